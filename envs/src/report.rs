@@ -1,0 +1,25 @@
+//! The progress record every training algorithm emits, so the harness can treat P3O and
+//! the baselines alike (progress bars, CSV rows, logs). Algorithms never print or write
+//! files themselves: they call a [`Reporter`] after every evaluation.
+
+/// One evaluation point of a training run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Report {
+    /// Counted environment steps so far, by the algorithm's own accounting
+    /// (EVALUATION.md §3: `N·(T+1)` per P3O iteration, `T` per baseline episode).
+    pub step: u64,
+    /// Iterations (P3O) or episodes (baselines) completed.
+    pub iteration: u64,
+    /// Wall-clock seconds since the start of training.
+    pub wall_time_s: f64,
+    /// Average return of the evaluation rollouts.
+    pub average_return: f64,
+    /// Its standard error.
+    pub return_sem: f64,
+    /// Algorithm-specific diagnostics with stable names (CSV columns), e.g. `log_z`,
+    /// `outer_ess`, `loss`, `entropy`. NaN where a value is not defined at this point.
+    pub diagnostics: Vec<(&'static str, f64)>,
+}
+
+/// Receives every [`Report`] of a run, in order.
+pub type Reporter<'a> = dyn FnMut(&Report) + 'a;
