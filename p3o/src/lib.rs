@@ -7,6 +7,7 @@
 //! The specification is `shared/spec/P3O.md`.
 
 pub mod head;
+pub mod nets;
 pub mod policy;
 
 pub use policy::{Evaluated, InputKind, SmcPolicy};
