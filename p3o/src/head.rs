@@ -35,17 +35,24 @@ pub fn action(mu: f64, rho: f64, eps: f64, squashed: bool) -> f64 {
     if squashed { x.tanh() } else { x }
 }
 
+/// The pre-squash point an action is scored at: `artanh(clip(a, ±0.99995))` for squashed
+/// heads, `a` itself otherwise.
+#[inline]
+pub fn pre_image(a: f64, squashed: bool) -> f64 {
+    if squashed {
+        a.clamp(-TANH_INVERSE_CLIP, TANH_INVERSE_CLIP).atanh()
+    } else {
+        a
+    }
+}
+
 /// `log π(a)` summed over the action components: for squashed heads
 /// `x = artanh(clip(a))`, `Σ log N(x; μ, σ²) − ℓdj(x)`; for plain heads `Σ log N(a; μ, σ²)`.
 #[inline]
 pub fn log_prob(a: &[f64], mu: &[f64], rho: &[f64], squashed: bool) -> f64 {
     let mut acc = 0.0;
     for i in 0..a.len() {
-        let x = if squashed {
-            a[i].clamp(-TANH_INVERSE_CLIP, TANH_INVERSE_CLIP).atanh()
-        } else {
-            a[i]
-        };
+        let x = pre_image(a[i], squashed);
         let r = (x - mu[i]) * (-rho[i]).exp();
         acc += -0.5 * r * r - rho[i] - HALF_LN_2PI;
         if squashed {

@@ -2,12 +2,26 @@
 //!
 //! * [`init`]: flax-default initialisation from our seeded streams;
 //! * [`blocks`]: the reusable blocks — [`Mlp`], [`GruCell`], [`GruEncoder`],
-//!   [`AttentionEncoder`] — each with a `Config` whose `init(&device)` builds it.
+//!   [`AttentionEncoder`] — each with a `Config` whose `init(&device)` builds it;
+//! * [`policies`]: [`RecurrentPolicy`], [`AttentionPolicy`], [`LinearPolicy`], each an
+//!   [`crate::SmcPolicy`];
+//! * [`data`]: training batches ([`Paths`], [`BeliefPairs`]) and the tensor log-density
+//!   of the action head ([`ActionTargets`]);
+//! * [`train`]: the losses ([`Fit`]) and the Adam [`Trainer`].
 
 pub mod blocks;
+pub mod data;
 pub mod init;
+pub mod policies;
+pub mod train;
 
 pub use blocks::{
     Activation, AttentionEncoder, AttentionEncoderConfig, EncoderLayout, GruCell, GruCellConfig,
     GruEncoder, GruEncoderConfig, Mlp, MlpConfig,
 };
+pub use data::{ActionTargets, BeliefPairs, NetError, Paths, gaussian_log_prob};
+pub use policies::{
+    AttentionPolicy, AttentionPolicyConfig, LinearPolicy, LinearPolicyConfig, RecurrentPolicy,
+    RecurrentPolicyConfig,
+};
+pub use train::{Fit, Trainer, TrainerConfig};

@@ -1,0 +1,483 @@
+//! The three P3O policies (P3O.md §8): [`RecurrentPolicy`] (GRU history encoder),
+//! [`AttentionPolicy`] (attention belief-set encoder) and [`LinearPolicy`] (linear in the
+//! belief mean). Each is a burn module with a free log-std `ρ`, implements
+//! [`SmcPolicy`] for batched inference (call it on the `.valid()` copy), and computes its
+//! training log-likelihood in tensors (see [`super::train`]).
+
+use super::blocks::{
+    AttentionEncoder, AttentionEncoderConfig, GruEncoder, GruEncoderConfig, Mlp, MlpConfig,
+};
+use super::data::{ActionTargets, BeliefPairs, Paths, guarded_means, tensor_like, to_f64_vec};
+use super::init::{NETS, dense, param};
+use crate::policy::{InputKind, SmcPolicy};
+use burn::module::Param;
+use burn::nn::Linear;
+use burn::prelude::*;
+use envs::{Beliefs, Pomdp, Task};
+
+/// Stream sub-tags of the policies' initialisation: `stream(seed, &[NETS, KIND])`.
+const RECURRENT: u64 = 1;
+const ATTENTION: u64 = 2;
+const LINEAR: u64 = 3;
+
+fn log_std_param(d_a: usize, init_std: f64, device: &Device) -> Param<Tensor<1>> {
+    param(vec![init_std.ln() as f32; d_a], [d_a], device)
+}
+
+fn copy_means(t: Tensor<2>, means: &mut [f64]) {
+    let v = to_f64_vec(t);
+    means.copy_from_slice(&v[..means.len()]);
+}
+
+// ----- recurrent ---------------------------------------------------------------------------
+
+/// Configuration of a [`RecurrentPolicy`]: GRU encoder, decoder MLP, log-std.
+#[derive(Config, Debug)]
+pub struct RecurrentPolicyConfig {
+    /// The history encoder.
+    pub encoder: GruEncoderConfig,
+    /// Hidden widths of the decoder MLP (appendix Table 2).
+    #[config(default = "vec![256, 256]")]
+    pub decoder_hidden: Vec<usize>,
+    /// Initial standard deviation `exp(ρ)`.
+    #[config(default = 1.0)]
+    pub init_std: f64,
+    /// Whether actions are tanh-squashed.
+    #[config(default = true)]
+    pub squashed: bool,
+    /// Seed of the initialisation.
+    #[config(default = 0)]
+    pub seed: u64,
+}
+
+impl RecurrentPolicyConfig {
+    /// The paper's policy for `task` (reference encoder layout).
+    pub fn for_task<P: Pomdp + ?Sized>(task: &P) -> Self {
+        Self::new(GruEncoderConfig::new(task.obs_dim(), task.action_dim()))
+            .with_squashed(task.squashed_actions())
+    }
+
+    /// Build, drawing all weights from `stream(seed, &[NETS, 1])` (encoder, then decoder).
+    pub fn init(&self, device: &Device) -> RecurrentPolicy {
+        let mut rng = envs::stream(self.seed, &[NETS, RECURRENT]);
+        let encoder = self.encoder.init_with(&mut rng, device);
+        let decoder = MlpConfig::new(
+            encoder.output_dim(),
+            self.decoder_hidden.clone(),
+            self.encoder.d_action,
+        )
+        .init_with(&mut rng, device);
+        RecurrentPolicy {
+            encoder,
+            decoder,
+            log_std: log_std_param(self.encoder.d_action, self.init_std, device),
+            squashed: self.squashed,
+        }
+    }
+}
+
+/// The recurrent policy: `(carry', e) = ENC(carry, z)`, `μ = DEC(e)`, free `ρ`.
+#[derive(Module, Debug)]
+pub struct RecurrentPolicy {
+    /// The GRU history encoder.
+    pub encoder: GruEncoder,
+    /// The decoder MLP → `μ`.
+    pub decoder: Mlp,
+    /// The log-std `ρ` (`[d_a]`).
+    pub log_std: Param<Tensor<1>>,
+    /// Whether actions are tanh-squashed.
+    #[module(skip)]
+    pub squashed: bool,
+}
+
+impl RecurrentPolicy {
+    /// Action dimension.
+    pub fn action_dim(&self) -> usize {
+        self.log_std.val().dims()[0]
+    }
+
+    /// One step: observation `[B, d_z]` (previous action for the `Appendix` layout) and
+    /// carry → (new carry, pre-squash mean `[B, d_a]`).
+    pub fn step(
+        &self,
+        obs: Tensor<2>,
+        prev_action: Option<Tensor<2>>,
+        carry: &[Tensor<2>],
+    ) -> (Vec<Tensor<2>>, Tensor<2>) {
+        let (carry, e) = self.encoder.step(obs, prev_action, carry);
+        (carry, self.decoder.forward(e))
+    }
+
+    /// The pathwise means: the encoder run from the zero carry along each path's own
+    /// observations `Z[0..T−1]` (previous actions `A[0..T−1]`); slot `k` of the result
+    /// (`[B, T, d_a]`) is the mean of the action at slot `k + 1`.
+    pub fn pathwise_means(&self, paths: &Paths) -> Tensor<3> {
+        let like = self.log_std.val();
+        let (b, t) = (paths.count, paths.steps());
+        let z = paths.batch_major(&paths.observations, paths.obs_dim, 0, t);
+        let z = tensor_like(&z, [b, t, paths.obs_dim], &like);
+        let a_prev = paths.batch_major(&paths.actions, paths.action_dim, 0, t);
+        let a_prev = tensor_like(&a_prev, [b, t, paths.action_dim], &like);
+        let (e, _) = self.encoder.forward_sequence(z, Some(a_prev));
+        self.decoder.forward(e)
+    }
+
+    /// Per step log-likelihoods `[B, T]`: slot `k` is `log π(A[k+1] | Z[0..k])`.
+    pub fn pathwise_step_log_likelihoods(
+        &self,
+        paths: &Paths,
+    ) -> Result<Tensor<2>, super::data::NetError> {
+        let (b, t, da) = (paths.count, paths.steps(), paths.action_dim);
+        let targets = paths.batch_major(&paths.actions, da, 1, t);
+        let targets = ActionTargets::new(&targets, da, self.squashed)?;
+        let mean = self.pathwise_means(paths).reshape([b * t, da]);
+        Ok(targets.log_prob(mean, self.log_std.val()).reshape([b, t]))
+    }
+
+    /// The sequence log-likelihood of each path, `Σ_{k=0}^{T−1} log π(A[k+1] | Z[0..k])`
+    /// (`[B]`, P3O.md §8.4 `pathwise_log_prob`).
+    pub fn sequence_log_likelihood(
+        &self,
+        paths: &Paths,
+    ) -> Result<Tensor<1>, super::data::NetError> {
+        Ok(self
+            .pathwise_step_log_likelihoods(paths)?
+            .sum_dim(1)
+            .squeeze_dim::<1>(1))
+    }
+
+    /// Batched inference on flat buffers (see [`SmcPolicy::forward`]), with optional
+    /// previous actions (`rows × d_a`, needed by the `Appendix` layout).
+    pub fn forward_rows(
+        &self,
+        rows: usize,
+        carries: &[f32],
+        observations: &[f64],
+        prev_actions: Option<&[f64]>,
+        new_carries: &mut [f32],
+        means: &mut [f64],
+    ) {
+        let like = self.log_std.val();
+        let device = like.device();
+        let cd = self.encoder.carry_dim();
+        let d_z = observations.len() / rows.max(1);
+        let carry = Tensor::<2>::from_data(
+            TensorData::new(carries[..rows * cd].to_vec(), [rows, cd]),
+            (&device, like.dtype()),
+        );
+        let mut parts = Vec::new();
+        let mut start = 0;
+        for h in self.encoder.hidden_sizes() {
+            parts.push(carry.clone().narrow(1, start, h));
+            start += h;
+        }
+        let obs = tensor_like(observations, [rows, d_z], &like);
+        let a_prev = prev_actions.map(|a| tensor_like(a, [rows, self.action_dim()], &like));
+        let (next, mean) = self.step(obs, a_prev, &parts);
+        let next = to_f64_vec(Tensor::cat(next, 1));
+        for (o, v) in new_carries[..rows * cd].iter_mut().zip(next) {
+            *o = v as f32;
+        }
+        copy_means(mean, means);
+    }
+}
+
+impl SmcPolicy for RecurrentPolicy {
+    fn input_kind(&self) -> InputKind {
+        InputKind::Recurrent
+    }
+    fn action_dim(&self) -> usize {
+        RecurrentPolicy::action_dim(self)
+    }
+    fn carry_dim(&self) -> usize {
+        self.encoder.carry_dim()
+    }
+    fn squashed(&self) -> bool {
+        self.squashed
+    }
+    fn log_std(&self) -> Vec<f64> {
+        to_f64_vec(self.log_std.val())
+    }
+    /// # Panics
+    /// For the `Appendix` encoder layout, which needs the previous actions that this
+    /// interface does not carry; call [`RecurrentPolicy::forward_rows`] instead.
+    fn forward(
+        &self,
+        rows: usize,
+        carries: &[f32],
+        observations: &[f64],
+        _beliefs: Option<&Beliefs>,
+        new_carries: &mut [f32],
+        means: &mut [f64],
+    ) {
+        assert!(
+            self.encoder.layout == super::blocks::EncoderLayout::Reference,
+            "the Appendix encoder layout needs previous actions: use RecurrentPolicy::forward_rows"
+        );
+        self.forward_rows(rows, carries, observations, None, new_carries, means);
+    }
+}
+
+// ----- attention ---------------------------------------------------------------------------
+
+/// Configuration of an [`AttentionPolicy`]: attention encoder, decoder MLP, log-std.
+#[derive(Config, Debug)]
+pub struct AttentionPolicyConfig {
+    /// The belief-set encoder (`d_feature` = the task's feature dimension).
+    pub encoder: AttentionEncoderConfig,
+    /// Hidden widths of the decoder MLP.
+    #[config(default = "vec![256, 256]")]
+    pub decoder_hidden: Vec<usize>,
+    /// Action dimension.
+    pub action_dim: usize,
+    /// Initial standard deviation `exp(ρ)`.
+    #[config(default = 1.0)]
+    pub init_std: f64,
+    /// Whether actions are tanh-squashed.
+    #[config(default = true)]
+    pub squashed: bool,
+    /// Seed of the initialisation.
+    #[config(default = 0)]
+    pub seed: u64,
+}
+
+impl AttentionPolicyConfig {
+    /// The paper's attention policy for `task` (8 heads).
+    pub fn for_task<P: Pomdp + ?Sized>(task: &P) -> Self {
+        Self::new(
+            AttentionEncoderConfig::new(task.feature_dim()),
+            task.action_dim(),
+        )
+        .with_squashed(task.squashed_actions())
+    }
+
+    /// Build for `task` (whose feature map is applied to the particles), drawing all
+    /// weights from `stream(seed, &[NETS, 2])`.
+    ///
+    /// # Panics
+    /// If the task's feature dimension differs from `encoder.d_feature`.
+    pub fn init(&self, task: &Task, device: &Device) -> AttentionPolicy {
+        assert_eq!(
+            task.feature_dim(),
+            self.encoder.d_feature,
+            "feature dimension of the task"
+        );
+        let mut rng = envs::stream(self.seed, &[NETS, ATTENTION]);
+        let encoder = self.encoder.init_with(&mut rng, device);
+        let decoder = MlpConfig::new(
+            encoder.output_dim(),
+            self.decoder_hidden.clone(),
+            self.action_dim,
+        )
+        .init_with(&mut rng, device);
+        AttentionPolicy {
+            encoder,
+            decoder,
+            log_std: log_std_param(self.action_dim, self.init_std, device),
+            squashed: self.squashed,
+            task: task.clone(),
+        }
+    }
+}
+
+/// The attention belief policy: `μ = DEC(ENC(φ(particles), weights))`, free `ρ`.
+#[derive(Module, Debug)]
+pub struct AttentionPolicy {
+    /// The belief-set encoder.
+    pub encoder: AttentionEncoder,
+    /// The decoder MLP → `μ`.
+    pub decoder: Mlp,
+    /// The log-std `ρ` (`[d_a]`).
+    pub log_std: Param<Tensor<1>>,
+    /// Whether actions are tanh-squashed.
+    #[module(skip)]
+    pub squashed: bool,
+    /// The task whose feature map φ is applied to the particles.
+    #[module(skip)]
+    pub task: Task,
+}
+
+impl AttentionPolicy {
+    /// Pre-squash means `[count, d_a]` for `count` beliefs given as particles
+    /// (`count × M × d_s`) and weights (`count × M`).
+    pub fn means(&self, particles: &[f64], weights: &[f64], m: usize) -> Tensor<2> {
+        let like = self.log_std.val();
+        let (d_s, d_f) = (self.task.state_dim(), self.task.feature_dim());
+        let count = weights.len() / m.max(1);
+        let mut feats = vec![0.0; count * m * d_f];
+        for (s, f) in particles.chunks_exact(d_s).zip(feats.chunks_exact_mut(d_f)) {
+            self.task.features(s, f);
+        }
+        let feats = tensor_like(&feats, [count, m, d_f], &like);
+        let w = tensor_like(weights, [count, m], &like);
+        self.decoder.forward(self.encoder.forward(feats, w))
+    }
+
+    /// `log π(a | belief)` for each pair (`[count]`).
+    pub fn log_likelihood(&self, pairs: &BeliefPairs) -> Result<Tensor<1>, super::data::NetError> {
+        let targets = ActionTargets::new(&pairs.actions, pairs.action_dim, self.squashed)?;
+        let mean = self.means(&pairs.particles, &pairs.weights, pairs.particles_per_belief);
+        Ok(targets.log_prob(mean, self.log_std.val()))
+    }
+}
+
+/// Normalised weights of every belief, `count × M`.
+fn normalised_weights(beliefs: &Beliefs) -> Vec<f64> {
+    let m = beliefs.particles_per_belief();
+    let mut w = vec![0.0; beliefs.count() * m];
+    for (b, out) in beliefs.iter().zip(w.chunks_exact_mut(m)) {
+        b.weights(out);
+    }
+    w
+}
+
+impl SmcPolicy for AttentionPolicy {
+    fn input_kind(&self) -> InputKind {
+        InputKind::Belief
+    }
+    fn action_dim(&self) -> usize {
+        self.log_std.val().dims()[0]
+    }
+    fn carry_dim(&self) -> usize {
+        0
+    }
+    fn squashed(&self) -> bool {
+        self.squashed
+    }
+    fn log_std(&self) -> Vec<f64> {
+        to_f64_vec(self.log_std.val())
+    }
+    /// # Panics
+    /// If `beliefs` is `None` or holds fewer than `rows` beliefs.
+    fn forward(
+        &self,
+        rows: usize,
+        _carries: &[f32],
+        _observations: &[f64],
+        beliefs: Option<&Beliefs>,
+        _new_carries: &mut [f32],
+        means: &mut [f64],
+    ) {
+        let beliefs = beliefs.expect("a belief policy needs beliefs");
+        assert!(beliefs.count() >= rows, "fewer beliefs than rows");
+        let m = beliefs.particles_per_belief();
+        let w = normalised_weights(beliefs);
+        let n = rows * m;
+        let mean = self.means(&beliefs.particles()[..n * beliefs.dim()], &w[..n], m);
+        copy_means(mean, means);
+    }
+}
+
+// ----- linear ------------------------------------------------------------------------------
+
+/// Configuration of a [`LinearPolicy`] (P3O.md §8.6).
+#[derive(Config, Debug)]
+pub struct LinearPolicyConfig {
+    /// State dimension `d_s`.
+    pub state_dim: usize,
+    /// Action dimension `d_a`.
+    pub action_dim: usize,
+    /// Initial standard deviation `exp(ρ)`.
+    #[config(default = 1.0)]
+    pub init_std: f64,
+    /// Whether actions are tanh-squashed (the reference linear policy is not).
+    #[config(default = false)]
+    pub squashed: bool,
+    /// Start from `W = 0, b = 0` instead of a LeCun-normal `W`.
+    #[config(default = false)]
+    pub zero_init: bool,
+    /// Seed of the initialisation.
+    #[config(default = 0)]
+    pub seed: u64,
+}
+
+impl LinearPolicyConfig {
+    /// Build, drawing `W` from `stream(seed, &[NETS, 3])` (or zero, see `zero_init`).
+    pub fn init(&self, device: &Device) -> LinearPolicy {
+        let mut rng = envs::stream(self.seed, &[NETS, LINEAR]);
+        let linear = if self.zero_init {
+            super::init::linear_from(
+                vec![0.0; self.state_dim * self.action_dim],
+                self.state_dim,
+                self.action_dim,
+                true,
+                device,
+            )
+        } else {
+            dense(&mut rng, self.state_dim, self.action_dim, true, device)
+        };
+        LinearPolicy {
+            linear,
+            log_std: log_std_param(self.action_dim, self.init_std, device),
+            squashed: self.squashed,
+        }
+    }
+}
+
+/// The linear belief policy: `μ = W x̄ + b` on the guarded weighted belief mean `x̄` (raw
+/// state, no feature map), free `ρ`, unsquashed by default.
+#[derive(Module, Debug)]
+pub struct LinearPolicy {
+    /// `W`, `b` (`Linear(d_s, d_a)`).
+    pub linear: Linear,
+    /// The log-std `ρ` (`[d_a]`).
+    pub log_std: Param<Tensor<1>>,
+    /// Whether actions are tanh-squashed.
+    #[module(skip)]
+    pub squashed: bool,
+}
+
+impl LinearPolicy {
+    /// Pre-squash means `[count, d_a]` for beliefs given as particles and weights.
+    pub fn means(&self, particles: &[f64], weights: &[f64], m: usize) -> Tensor<2> {
+        let d = self.linear.weight.val().dims()[0];
+        let xbar = guarded_means(particles, weights, m, d);
+        let count = xbar.len() / d;
+        self.linear
+            .forward(tensor_like(&xbar, [count, d], &self.log_std.val()))
+    }
+
+    /// `log π(a | belief)` for each pair (`[count]`).
+    pub fn log_likelihood(&self, pairs: &BeliefPairs) -> Result<Tensor<1>, super::data::NetError> {
+        let targets = ActionTargets::new(&pairs.actions, pairs.action_dim, self.squashed)?;
+        let mean = self.means(&pairs.particles, &pairs.weights, pairs.particles_per_belief);
+        Ok(targets.log_prob(mean, self.log_std.val()))
+    }
+}
+
+impl SmcPolicy for LinearPolicy {
+    fn input_kind(&self) -> InputKind {
+        InputKind::Belief
+    }
+    fn action_dim(&self) -> usize {
+        self.log_std.val().dims()[0]
+    }
+    fn carry_dim(&self) -> usize {
+        0
+    }
+    fn squashed(&self) -> bool {
+        self.squashed
+    }
+    fn log_std(&self) -> Vec<f64> {
+        to_f64_vec(self.log_std.val())
+    }
+    /// # Panics
+    /// If `beliefs` is `None` or holds fewer than `rows` beliefs.
+    fn forward(
+        &self,
+        rows: usize,
+        _carries: &[f32],
+        _observations: &[f64],
+        beliefs: Option<&Beliefs>,
+        _new_carries: &mut [f32],
+        means: &mut [f64],
+    ) {
+        let beliefs = beliefs.expect("a belief policy needs beliefs");
+        assert!(beliefs.count() >= rows, "fewer beliefs than rows");
+        let m = beliefs.particles_per_belief();
+        let w = normalised_weights(beliefs);
+        let n = rows * m;
+        let mean = self.means(&beliefs.particles()[..n * beliefs.dim()], &w[..n], m);
+        copy_means(mean, means);
+    }
+}

@@ -1,0 +1,119 @@
+//! Fitting the policies (P3O.md §9): the losses and one Adam trainer that keeps a single
+//! optimiser state over the whole run.
+//!
+//! * recurrent (§9.1): `loss = −(1/B) Σ_b Σ_{k=0}^{T−1} log π(A[k+1,b] | Z[0..k,b])`;
+//! * belief policies (§9.2): `loss = −mean over pairs of log π(a | belief)`.
+//!
+//! Adam with β₁ = 0.9, β₂ = 0.999, ε = 1e-8 (burn's default is 1e-5), no clipping, no
+//! weight decay, constant learning rate (§9.4). Build the policy on an autodiff device
+//! (`Device::flex().autodiff()`); [`Trainer::inference`] hands out the `.valid()` copy
+//! that the SMC calls through [`crate::SmcPolicy`].
+
+use super::data::{BeliefPairs, NetError, Paths};
+use super::policies::{AttentionPolicy, LinearPolicy, RecurrentPolicy};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+
+/// A policy that can be fitted: a module with a scalar loss on a batch.
+pub trait Fit: Module {
+    /// The training batch type.
+    type Batch;
+    /// The loss (a one-element tensor) on `batch`.
+    fn loss(&self, batch: &Self::Batch) -> Result<Tensor<1>, NetError>;
+}
+
+impl Fit for RecurrentPolicy {
+    type Batch = Paths;
+    fn loss(&self, batch: &Paths) -> Result<Tensor<1>, NetError> {
+        Ok(self.sequence_log_likelihood(batch)?.mean().neg())
+    }
+}
+
+impl Fit for AttentionPolicy {
+    type Batch = BeliefPairs;
+    fn loss(&self, batch: &BeliefPairs) -> Result<Tensor<1>, NetError> {
+        Ok(self.log_likelihood(batch)?.mean().neg())
+    }
+}
+
+impl Fit for LinearPolicy {
+    type Batch = BeliefPairs;
+    fn loss(&self, batch: &BeliefPairs) -> Result<Tensor<1>, NetError> {
+        Ok(self.log_likelihood(batch)?.mean().neg())
+    }
+}
+
+/// Adam settings of the policy fit (P3O.md §9.4).
+#[derive(Config, Debug)]
+pub struct TrainerConfig {
+    /// Learning rate (3e-4; 1e-3 in the triangulation and linear-2d examples).
+    #[config(default = 3e-4)]
+    pub learning_rate: f64,
+    /// Adam β₁.
+    #[config(default = 0.9)]
+    pub beta_1: f32,
+    /// Adam β₂.
+    #[config(default = 0.999)]
+    pub beta_2: f32,
+    /// Adam ε (the paper's 1e-8, not burn's default 1e-5).
+    #[config(default = 1e-8)]
+    pub epsilon: f32,
+}
+
+/// A policy and its Adam state; [`Trainer::step`] takes one gradient step.
+pub struct Trainer<P: Fit> {
+    policy: P,
+    optim: ModuleOptimizer,
+    learning_rate: f64,
+    steps: usize,
+}
+
+impl<P: Fit> Trainer<P> {
+    /// Start fitting `policy` (built on an autodiff device) with a fresh Adam state.
+    pub fn new(policy: P, config: &TrainerConfig) -> Self {
+        let optim = AdamConfig::new()
+            .with_beta_1(config.beta_1)
+            .with_beta_2(config.beta_2)
+            .with_epsilon(config.epsilon)
+            .init();
+        Self {
+            policy,
+            optim,
+            learning_rate: config.learning_rate,
+            steps: 0,
+        }
+    }
+
+    /// One Adam step on `batch`; returns the loss before the step.
+    pub fn step(&mut self, batch: &P::Batch) -> Result<f64, NetError> {
+        let loss = self.policy.loss(batch)?;
+        let value = super::data::to_f64_vec(loss.clone().detach())[0];
+        let grads = GradientsParams::from_grads(loss.backward(), &self.policy);
+        self.policy = self
+            .optim
+            .step(self.learning_rate, self.policy.clone(), grads);
+        self.steps += 1;
+        Ok(value)
+    }
+
+    /// The policy being trained (autodiff).
+    pub fn policy(&self) -> &P {
+        &self.policy
+    }
+
+    /// The inference copy (`.valid()`: no autodiff, same parameters) for the SMC.
+    pub fn inference(&self) -> P {
+        self.policy.valid()
+    }
+
+    /// Gradient steps taken so far.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// The trained policy.
+    pub fn into_policy(self) -> P {
+        self.policy
+    }
+}
