@@ -471,7 +471,7 @@ impl AttentionEncoderConfig {
     /// If `n_heads` does not divide `d_attention`.
     pub fn init_with(&self, rng: &mut Rng, device: &Device) -> AttentionEncoder {
         assert!(
-            self.n_heads > 0 && self.d_attention % self.n_heads == 0,
+            self.n_heads > 0 && self.d_attention.is_multiple_of(self.n_heads),
             "n_heads = {} must divide d_attention = {}",
             self.n_heads,
             self.d_attention

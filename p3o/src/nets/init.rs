@@ -21,6 +21,7 @@ use rand_distr::{Distribution, StandardNormal};
 pub const NETS: u64 = 0x4e_45_54_53; // "NETS"
 
 /// Standard deviation of a standard normal truncated to `[−2, 2]`.
+#[allow(clippy::excessive_precision)] // the digits of the spec (0.87962566103423978)
 pub const TRUNCATED_NORMAL_STD: f64 = 0.879_625_661_034_239_78;
 
 /// LayerNorm ε of flax (`1e-6`), used by every LayerNorm here.
@@ -122,10 +123,11 @@ mod tests {
         for (r, c) in [(16, 16), (12, 5), (5, 12)] {
             let q = orthogonal(&mut rng, r, c);
             // Gram matrix of the shorter side must be the identity.
-            let (n, k, at) = if r >= c {
-                (r, c, |q: &[f32], i: usize, j: usize, c: usize| q[i * c + j])
-            } else {
-                (c, r, |q: &[f32], i: usize, j: usize, c: usize| q[j * c + i])
+            // Entry i of the a-th orthonormal vector.
+            let tall = r >= c;
+            let (n, k) = if tall { (r, c) } else { (c, r) };
+            let at = |q: &[f32], i: usize, a: usize, c: usize| {
+                if tall { q[i * c + a] } else { q[a * c + i] }
             };
             for a in 0..k {
                 for b in 0..k {

@@ -25,3 +25,6 @@ pub use policies::{
     RecurrentPolicyConfig,
 };
 pub use train::{Fit, Trainer, TrainerConfig};
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,475 @@
+//! Tests of the networks against known answers: parameter counts (P3O.md §8.4–8.5),
+//! invariances (§14.2), the head oracles, inference/training consistency, finite
+//! differences of the sequence log-likelihood, and one Adam step.
+
+use super::*;
+use crate::SmcPolicy;
+use crate::head;
+use burn::module::{Module, ModuleMapper, Param};
+use burn::prelude::*;
+use burn::tensor::DType;
+use data::{tensor_like, to_f64_vec};
+use envs::{Beliefs, Task};
+use rand::RngExt;
+
+fn dev() -> Device {
+    Device::flex()
+}
+
+fn uniform(rng: &mut envs::Rng, n: usize, lo: f64, hi: f64) -> Vec<f64> {
+    (0..n).map(|_| rng.random_range(lo..hi)).collect()
+}
+
+/// Random slot-major paths with actions in (−1, 1).
+fn random_paths(seed: u64, b: usize, slots: usize, dz: usize, da: usize) -> Paths {
+    let mut rng = envs::stream(seed, &[99]);
+    let obs = uniform(&mut rng, slots * b * dz, -2.0, 2.0);
+    let mut act = uniform(&mut rng, slots * b * da, -0.95, 0.95);
+    act[..b * da].fill(0.0); // slot 0: the dummy zero action
+    Paths::new(b, slots, dz, da, obs, act).expect("consistent shapes")
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn parameter_counts_match_the_reference() {
+    // P3O.md §8.4: GRU policy, d_z = 2, d_a = 1.
+    let gru = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&dev());
+    assert_eq!(gru.num_params(), 397_442);
+    assert_eq!(gru.encoder.carry_dim(), 256);
+    assert_eq!(SmcPolicy::carry_dim(&gru), 256);
+    // §8.5: attention policy with pendulum features (d_φ = 3), d_a = 1; any head count.
+    let task = Task::from_name("pendulum").expect("pendulum exists");
+    for heads in [8, 4] {
+        let cfg = AttentionPolicyConfig::for_task(&task);
+        let cfg = AttentionPolicyConfig {
+            encoder: cfg.encoder.clone().with_n_heads(heads),
+            ..cfg
+        };
+        assert_eq!(
+            cfg.init(&task, &dev()).num_params(),
+            166_658,
+            "{heads} heads"
+        );
+    }
+}
+
+#[test]
+fn initialisation_is_a_pure_function_of_the_seed() {
+    let params = |seed| {
+        let p = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1))
+            .with_seed(seed)
+            .init(&dev());
+        to_f64_vec(p.encoder.cells[1].hidden_gates.weight.val())
+    };
+    assert_eq!(params(5), params(5));
+    assert_ne!(params(5), params(6));
+    // Biases zero, LayerNorm scale one, ρ = log(init_std).
+    let p = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1))
+        .with_init_std(0.5)
+        .init(&dev());
+    assert!(
+        to_f64_vec(p.encoder.dense[0].bias.as_ref().expect("bias").val())
+            .iter()
+            .all(|&v| v == 0.0)
+    );
+    assert!(
+        to_f64_vec(p.encoder.norms[0].gamma.val())
+            .iter()
+            .all(|&v| v == 1.0)
+    );
+    assert!((to_f64_vec(p.log_std.val())[0] - 0.5f64.ln()).abs() < 1e-7);
+}
+
+#[test]
+fn attention_encoder_is_permutation_and_scale_invariant() {
+    let enc = AttentionEncoderConfig::new(3).with_seed(11).init(&dev());
+    let (b, m, d) = (2, 7, 3);
+    let mut rng = envs::stream(1, &[2]);
+    let x = uniform(&mut rng, b * m * d, -1.5, 1.5);
+    let w = uniform(&mut rng, b * m, 0.05, 1.0);
+    let like = Tensor::<1>::zeros([1], &dev());
+    let run = |x: &[f64], w: &[f64]| {
+        to_f64_vec(enc.forward(
+            tensor_like(x, [b, m, d], &like),
+            tensor_like(w, [b, m], &like),
+        ))
+    };
+    let base = run(&x, &w);
+    // Joint permutation of (particles, weights) within each belief.
+    let perm = [3, 0, 6, 1, 5, 2, 4];
+    let mut xp = x.clone();
+    let mut wp = w.clone();
+    for bb in 0..b {
+        for (j, &pj) in perm.iter().enumerate() {
+            wp[bb * m + j] = w[bb * m + pj];
+            xp[(bb * m + j) * d..(bb * m + j + 1) * d]
+                .copy_from_slice(&x[(bb * m + pj) * d..(bb * m + pj + 1) * d]);
+        }
+    }
+    let permuted = run(&xp, &wp);
+    assert!(
+        max_abs_diff(&base, &permuted) < 1e-5,
+        "permutation: {}",
+        max_abs_diff(&base, &permuted)
+    );
+    // Rescaled weights (the 1e-8 guard is negligible at these sums).
+    let ws: Vec<f64> = w.iter().map(|v| v * 37.0).collect();
+    let scaled = run(&x, &ws);
+    assert!(
+        max_abs_diff(&base, &scaled) < 1e-5,
+        "rescaling: {}",
+        max_abs_diff(&base, &scaled)
+    );
+    // A weight of zero removes a particle from the pooling but not from the attention:
+    // the output must still depend on the particles, so it is not constant.
+    assert!(base.iter().any(|v| v.abs() > 1e-6));
+}
+
+#[test]
+fn reference_encoder_ignores_the_action() {
+    let enc = GruEncoderConfig::new(2, 1).with_seed(3).init(&dev());
+    let paths_a = random_paths(1, 4, 6, 2, 1);
+    let mut paths_b = paths_a.clone();
+    let mut rng = envs::stream(2, &[3]);
+    paths_b.actions = uniform(&mut rng, paths_b.actions.len(), -1.0, 1.0);
+    let like = Tensor::<1>::zeros([1], &dev());
+    let seq = |p: &Paths| {
+        let z = tensor_like(&p.batch_major(&p.observations, 2, 0, 5), [4, 5, 2], &like);
+        let a = tensor_like(&p.batch_major(&p.actions, 1, 0, 5), [4, 5, 1], &like);
+        to_f64_vec(enc.forward_sequence(z, Some(a)).0)
+    };
+    assert_eq!(seq(&paths_a), seq(&paths_b));
+    // The appendix layout does read the action.
+    let app = GruEncoderConfig::new(2, 1)
+        .with_layout(EncoderLayout::Appendix)
+        .with_seed(3)
+        .init(&dev());
+    let z = tensor_like(&[0.3, -0.4], [1, 2], &like);
+    let carry = app.zero_carry(1, &z);
+    let out = |a: f64| {
+        to_f64_vec(
+            app.step(z.clone(), Some(tensor_like(&[a], [1, 1], &like)), &carry)
+                .1,
+        )
+    };
+    assert!(max_abs_diff(&out(0.5), &out(-0.5)) > 1e-6);
+}
+
+#[test]
+fn tensor_head_log_prob_matches_the_oracles() {
+    // P3O.md §14.2: μ = (0.3, −0.2), σ = (1, 0.5).
+    let actions = [0.5, -0.9, 0.0, 0.0, 0.99999, -0.3];
+    let want = [-2.464478242728103, -1.2697298858494, -4.355568690197142];
+    let rho = [0.0, 0.5f64.ln()];
+    for dtype in [DType::F32, DType::F64] {
+        let like = Tensor::<1>::zeros([1], (&dev(), dtype));
+        let mean = tensor_like(&[0.3, -0.2, 0.3, -0.2, 0.3, -0.2], [3, 2], &like);
+        let log_std = tensor_like(&rho, [2], &like);
+        let targets = ActionTargets::new(&actions, 2, true).expect("shapes");
+        let got = to_f64_vec(targets.log_prob(mean, log_std));
+        let tol = if dtype == DType::F64 { 1e-12 } else { 2e-6 };
+        for i in 0..3 {
+            assert!(
+                (got[i] - want[i]).abs() < tol,
+                "{dtype:?} row {i}: {} vs {}",
+                got[i],
+                want[i]
+            );
+            let f64_head = head::log_prob(&actions[2 * i..2 * i + 2], &[0.3, -0.2], &rho, true);
+            assert!((got[i] - f64_head).abs() < tol);
+        }
+    }
+    // Unsquashed head: a plain Gaussian.
+    let like = Tensor::<1>::zeros([1], &dev());
+    let t = ActionTargets::new(&[1.0], 1, false).expect("shapes");
+    let got = to_f64_vec(t.log_prob(
+        tensor_like(&[0.0], [1, 1], &like),
+        tensor_like(&[0.0], [1], &like),
+    ));
+    assert!((got[0] - head::log_prob(&[1.0], &[0.0], &[0.0], false)).abs() < 1e-6);
+    assert!(matches!(
+        ActionTargets::new(&[1.0, 2.0, 3.0], 2, true),
+        Err(NetError::Shape { .. })
+    ));
+}
+
+#[test]
+fn stepped_inference_reproduces_the_pathwise_computation() {
+    let policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1))
+        .with_seed(7)
+        .init(&dev());
+    let (b, slots) = (3, 8);
+    let paths = random_paths(4, b, slots, 2, 1);
+    let t = slots - 1;
+    let path_means = to_f64_vec(policy.pathwise_means(&paths)); // [B, T, 1]
+    let path_ll = to_f64_vec(
+        policy
+            .pathwise_step_log_likelihoods(&paths)
+            .expect("shapes"),
+    );
+    let total = to_f64_vec(policy.sequence_log_likelihood(&paths).expect("shapes"));
+    let rho = SmcPolicy::log_std(&policy);
+    let cd = SmcPolicy::carry_dim(&policy);
+    let mut carries = vec![0.0f32; b * cd];
+    let mut sums = vec![0.0; b];
+    for k in 0..t {
+        let obs = &paths.observations[k * b * 2..(k + 1) * b * 2];
+        let mut next = vec![0.0f32; b * cd];
+        let mut means = vec![0.0; b];
+        SmcPolicy::forward(&policy, b, &carries, obs, None, &mut next, &mut means);
+        carries = next;
+        for row in 0..b {
+            let a = paths.actions[(k + 1) * b + row];
+            let ll = head::log_prob(&[a], &[means[row]], &rho, true);
+            sums[row] += ll;
+            assert!(
+                (means[row] - path_means[row * t + k]).abs() < 1e-5,
+                "mean k={k} row={row}"
+            );
+            assert!(
+                (ll - path_ll[row * t + k]).abs() < 1e-5,
+                "ll k={k} row={row}"
+            );
+        }
+    }
+    for row in 0..b {
+        assert!(
+            (sums[row] - total[row]).abs() < 1e-4 * t as f64,
+            "sum row={row}"
+        );
+    }
+}
+
+/// Casts every parameter to f64 on `device`, as a leaf that requires gradients.
+struct ToF64(Device);
+
+impl ModuleMapper for ToF64 {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let device = self.0.clone();
+        param.map(move |t| {
+            let data = t.into_data().convert::<f64>();
+            let t = Tensor::from_data(data, (&device, DType::F64));
+            if device.is_autodiff() {
+                t.require_grad()
+            } else {
+                t
+            }
+        })
+    }
+}
+
+/// Reads and overwrites entry `idx` of one of a few chosen parameters.
+fn probe(policy: &mut RecurrentPolicy, which: usize, idx: usize, delta: Option<f64>) -> f64 {
+    fn touch<const D: usize>(p: &mut Param<Tensor<D>>, idx: usize, delta: Option<f64>) -> f64 {
+        let t = p.val();
+        let shape = t.dims();
+        let device = t.device();
+        let mut v = to_f64_vec(t);
+        let old = v[idx];
+        if let Some(d) = delta {
+            v[idx] += d;
+            *p = Param::initialized(
+                p.id,
+                Tensor::from_data(TensorData::new(v, shape), (&device, DType::F64)),
+            );
+        }
+        old
+    }
+    match which {
+        0 => touch(&mut policy.encoder.dense[0].weight, idx, delta),
+        1 => touch(&mut policy.encoder.cells[0].hidden_gates.weight, idx, delta),
+        2 => touch(
+            policy.encoder.cells[1]
+                .hidden_candidate
+                .bias
+                .as_mut()
+                .expect("bias"),
+            idx,
+            delta,
+        ),
+        3 => touch(&mut policy.encoder.norms[1].gamma, idx, delta),
+        4 => touch(&mut policy.decoder.layers[2].weight, idx, delta),
+        _ => touch(&mut policy.log_std, idx, delta),
+    }
+}
+
+fn probe_grad(policy: &RecurrentPolicy, which: usize, grads: &burn::tensor::Gradients) -> Vec<f64> {
+    let g = |t: Option<Tensor<2>>| to_f64_vec(t.expect("gradient"));
+    let g1 = |t: Option<Tensor<1>>| to_f64_vec(t.expect("gradient"));
+    match which {
+        0 => g(policy.encoder.dense[0].weight.val().grad(grads)),
+        1 => g(policy.encoder.cells[0]
+            .hidden_gates
+            .weight
+            .val()
+            .grad(grads)),
+        2 => g1(policy.encoder.cells[1]
+            .hidden_candidate
+            .bias
+            .as_ref()
+            .expect("bias")
+            .val()
+            .grad(grads)),
+        3 => g1(policy.encoder.norms[1].gamma.val().grad(grads)),
+        4 => g(policy.decoder.layers[2].weight.val().grad(grads)),
+        _ => g1(policy.log_std.val().grad(grads)),
+    }
+}
+
+#[test]
+fn sequence_log_likelihood_gradient_matches_finite_differences() {
+    // f64 parameters and inputs: central differences with h = 1e-5 have truncation error
+    // O(h²) and rounding error O(1e-16/h), far below the 1e-6 relative tolerance.
+    let ad = dev().autodiff();
+    let plain = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1))
+        .with_seed(21)
+        .with_init_std(0.7)
+        .init(&dev());
+    let policy = plain.clone().map(&mut ToF64(ad.clone()));
+    assert_eq!(policy.log_std.val().dtype(), DType::F64);
+    let paths = random_paths(8, 3, 6, 2, 1);
+    let loss = policy.loss(&paths).expect("shapes");
+    let grads = loss.backward();
+    let h = 1e-5;
+    let eval = |p: &RecurrentPolicy| to_f64_vec(p.valid().loss(&paths).expect("shapes"))[0];
+    let f64_plain = plain.map(&mut ToF64(dev()));
+    for (which, fixed) in [(0, 300), (1, 20_000), (2, 100), (3, 7), (4, 250), (5, 0)] {
+        let g = probe_grad(&policy, which, &grads);
+        // The entry with the largest gradient (so a zero gradient cannot pass vacuously)
+        // and a fixed one.
+        let largest = (0..g.len())
+            .max_by(|&i, &j| g[i].abs().total_cmp(&g[j].abs()))
+            .expect("non-empty parameter");
+        assert!(g[largest].abs() > 1e-4, "param {which}: gradient vanishes");
+        for idx in [largest, fixed] {
+            let mut plus = f64_plain.clone();
+            probe(&mut plus, which, idx, Some(h));
+            let mut minus = f64_plain.clone();
+            probe(&mut minus, which, idx, Some(-h));
+            let fd = (eval(&plus) - eval(&minus)) / (2.0 * h);
+            let err = (fd - g[idx]).abs();
+            assert!(
+                err <= 1e-6 * fd.abs().max(g[idx].abs()) + 1e-9,
+                "param {which}[{idx}]: autodiff {} vs fd {fd}",
+                g[idx]
+            );
+        }
+    }
+}
+
+#[test]
+fn one_adam_step_lowers_the_loss() {
+    let ad = dev().autodiff();
+    let policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1))
+        .with_seed(2)
+        .init(&ad);
+    let paths = random_paths(5, 4, 6, 2, 1);
+    let mut trainer = Trainer::new(policy, &TrainerConfig::new().with_learning_rate(1e-3));
+    let before = trainer.step(&paths).expect("shapes");
+    let after = to_f64_vec(trainer.inference().loss(&paths).expect("shapes"))[0];
+    assert!(after < before, "loss {before} → {after}");
+    assert_eq!(trainer.steps(), 1);
+    // The inference copy has no autodiff and keeps the trained parameters.
+    let inf = trainer.inference();
+    assert!(!inf.log_std.val().is_autodiff());
+    assert_eq!(
+        to_f64_vec(inf.log_std.val()),
+        to_f64_vec(trainer.policy().log_std.val())
+    );
+}
+
+/// Beliefs with random particles and log-weights.
+fn random_beliefs(seed: u64, count: usize, m: usize, d: usize) -> Beliefs {
+    let mut beliefs = Beliefs::new(count, m, d);
+    let mut rng = envs::stream(seed, &[5]);
+    for b in beliefs.iter_mut() {
+        for p in b.particles.iter_mut() {
+            *p = rng.random_range(-2.0..2.0);
+        }
+        for lw in b.log_weights.iter_mut() {
+            *lw = rng.random_range(-3.0..0.5);
+        }
+    }
+    beliefs
+}
+
+#[test]
+fn belief_policies_agree_between_inference_and_training() {
+    let task = Task::from_name("pendulum").expect("pendulum exists");
+    let policy = AttentionPolicyConfig::for_task(&task)
+        .with_seed(9)
+        .init(&task, &dev());
+    let beliefs = random_beliefs(3, 5, 6, 2);
+    let mut means = vec![0.0; 5];
+    SmcPolicy::forward(&policy, 5, &[], &[], Some(&beliefs), &mut [], &mut means);
+    let mut rng = envs::stream(4, &[6]);
+    let actions = uniform(&mut rng, 5, -0.9, 0.9);
+    let pairs = BeliefPairs::from_beliefs(&beliefs, &actions, 1).expect("shapes");
+    let ll = to_f64_vec(policy.log_likelihood(&pairs).expect("shapes"));
+    let rho = SmcPolicy::log_std(&policy);
+    for i in 0..5 {
+        let want = head::log_prob(&actions[i..i + 1], &means[i..i + 1], &rho, true);
+        assert!((ll[i] - want).abs() < 1e-5);
+    }
+    let sub = pairs.subset(&[4, 1]);
+    let ll_sub = to_f64_vec(policy.log_likelihood(&sub).expect("shapes"));
+    assert!((ll_sub[0] - ll[4]).abs() < 1e-6 && (ll_sub[1] - ll[1]).abs() < 1e-6);
+}
+
+#[test]
+fn linear_policy_is_affine_in_the_belief_mean() {
+    let mut policy = LinearPolicyConfig::new(2, 1)
+        .with_zero_init(true)
+        .init(&dev());
+    let beliefs = random_beliefs(7, 4, 5, 2);
+    // W = (0.5, −1.5), b = 0.25.
+    policy.linear.weight = Param::from_data(TensorData::new(vec![0.5f32, -1.5], [2, 1]), &dev());
+    policy.linear.bias = Some(Param::from_data(
+        TensorData::new(vec![0.25f32], [1]),
+        &dev(),
+    ));
+    let mut means = vec![0.0; 4];
+    SmcPolicy::forward(&policy, 4, &[], &[], Some(&beliefs), &mut [], &mut means);
+    for (i, b) in beliefs.iter().enumerate() {
+        let mut xbar = [0.0; 2];
+        b.mean(&mut xbar);
+        let want = 0.5 * xbar[0] - 1.5 * xbar[1] + 0.25;
+        assert!((means[i] - want).abs() < 1e-5, "{} vs {want}", means[i]);
+    }
+    assert!(!SmcPolicy::squashed(&policy));
+    // Zero policy: a ~ N(0, 1).
+    let zero = LinearPolicyConfig::new(2, 1)
+        .with_zero_init(true)
+        .init(&dev());
+    let pairs = BeliefPairs::from_beliefs(&beliefs, &[0.3, -1.0, 2.0, 0.0], 1).expect("shapes");
+    let ll = to_f64_vec(zero.log_likelihood(&pairs).expect("shapes"));
+    for (i, a) in [0.3, -1.0, 2.0, 0.0].iter().enumerate() {
+        assert!((ll[i] - head::log_prob(&[*a], &[0.0], &[0.0], false)).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn data_constructors_check_shapes() {
+    assert!(matches!(
+        Paths::new(2, 3, 2, 1, vec![0.0; 11], vec![0.0; 6]),
+        Err(NetError::Shape { .. })
+    ));
+    assert!(matches!(
+        Paths::new(2, 1, 2, 1, vec![0.0; 4], vec![0.0; 2]),
+        Err(NetError::Empty(_))
+    ));
+    let p = random_paths(1, 3, 4, 2, 1);
+    let s = p.subset(&[2, 0]);
+    assert_eq!(s.count, 2);
+    assert_eq!(&s.observations[0..2], &p.observations[4..6]);
+    assert_eq!(&s.observations[2..4], &p.observations[0..2]);
+    let beliefs = random_beliefs(1, 2, 3, 2);
+    assert!(BeliefPairs::from_beliefs(&beliefs, &[0.0; 3], 1).is_err());
+}
