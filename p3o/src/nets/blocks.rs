@@ -11,7 +11,7 @@
 use super::init::{NETS, dense, layer_norm, linear_from, orthogonal};
 use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
-use burn::tensor::activation::{gelu_approximate, relu, sigmoid, softmax, tanh};
+use burn::tensor::activation::{relu, sigmoid, softmax};
 use envs::Rng;
 
 /// A pointwise nonlinearity.
@@ -32,11 +32,27 @@ impl Activation {
     pub fn forward<const D: usize>(self, x: Tensor<D>) -> Tensor<D> {
         match self {
             Activation::Relu => relu(x),
-            Activation::Gelu => gelu_approximate(x),
-            Activation::Tanh => tanh(x),
+            Activation::Gelu => gelu_tanh(x),
+            Activation::Tanh => tanh_via_sigmoid(x),
             Activation::Identity => x,
         }
     }
+}
+
+/// GELU, tanh approximation: `½x(1 + tanh(√(2/π)(x + 0.044715x³)))`, evaluated as the
+/// identical `x·σ(2√(2/π)(x + 0.044715x³))` (`½(1 + tanh u) = σ(2u)`). burn's
+/// `gelu_approximate` computes `x³` with `powf` and is about four times slower on Flex.
+pub fn gelu_tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    const TWO_SQRT_2_OVER_PI: f64 =
+        2.0 * std::f64::consts::FRAC_2_SQRT_PI * std::f64::consts::FRAC_1_SQRT_2;
+    let inner = x.clone() * ((x.clone() * x.clone()) * 0.044715 + 1.0) * TWO_SQRT_2_OVER_PI;
+    x * sigmoid(inner)
+}
+
+/// `tanh x = 2σ(2x) − 1`: burn's `tanh` on Flex is about 3.4× slower than its `sigmoid`
+/// (measured on 1M elements: 27 ms vs 8 ms). Absolute error ≈ 1e-7 in f32.
+pub fn tanh_via_sigmoid<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    sigmoid(x * 2.0) * 2.0 - 1.0
 }
 
 // ----- MLP ------------------------------------------------------------------------------
@@ -182,10 +198,13 @@ impl GruCell {
     /// lets a caller project a whole sequence at once.
     pub fn forward_projected(&self, x: Tensor<2>, h: Tensor<2>) -> Tensor<2> {
         let hd = self.d_hidden;
-        let gh = self.hidden_gates.forward(h.clone());
-        let r = sigmoid(x.clone().narrow(1, 0, hd) + gh.clone().narrow(1, 0, hd));
-        let u = sigmoid(x.clone().narrow(1, hd, hd) + gh.narrow(1, hd, hd));
-        let n = tanh(x.narrow(1, 2 * hd, hd) + r * self.hidden_candidate.forward(h.clone()));
+        // Both gates in one sigmoid over [B, 2H].
+        let ru = sigmoid(x.clone().narrow(1, 0, 2 * hd) + self.hidden_gates.forward(h.clone()));
+        let r = ru.clone().narrow(1, 0, hd);
+        let u = ru.narrow(1, hd, hd);
+        let n = tanh_via_sigmoid(
+            x.narrow(1, 2 * hd, hd) + r * self.hidden_candidate.forward(h.clone()),
+        );
         // (1 − u) ⊙ n + u ⊙ h = n + u ⊙ (h − n)
         n.clone() + u * (h - n)
     }
@@ -513,7 +532,7 @@ impl AttentionEncoder {
         let o = alpha.matmul(v).swap_dims(1, 2).reshape([b, m, width]);
         let mut x = self.out.forward(o);
         for layer in &self.hidden {
-            x = gelu_approximate(layer.forward(x));
+            x = gelu_tanh(layer.forward(x));
         }
         let total = weights.clone().sum_dim(1) + POOLING_EPS; // [B, 1]
         let w = (weights / total).unsqueeze_dim::<3>(2); // [B, M, 1]

@@ -473,3 +473,18 @@ fn data_constructors_check_shapes() {
     let beliefs = random_beliefs(1, 2, 3, 2);
     assert!(BeliefPairs::from_beliefs(&beliefs, &[0.0; 3], 1).is_err());
 }
+
+#[test]
+fn fast_activations_match_their_definitions() {
+    let xs: Vec<f64> = (-80..=80).map(|i| i as f64 * 0.1).collect();
+    let like = Tensor::<1>::zeros([1], (&dev(), DType::F64));
+    let x = tensor_like(&xs, [xs.len()], &like);
+    let gelu = to_f64_vec(blocks::gelu_tanh(x.clone()));
+    let tanh = to_f64_vec(blocks::tanh_via_sigmoid(x));
+    let c = (2.0 / std::f64::consts::PI).sqrt();
+    for (i, &v) in xs.iter().enumerate() {
+        let want = 0.5 * v * (1.0 + (c * (v + 0.044715 * v * v * v)).tanh());
+        assert!((gelu[i] - want).abs() < 1e-12, "gelu({v})");
+        assert!((tanh[i] - v.tanh()).abs() < 1e-12, "tanh({v})");
+    }
+}

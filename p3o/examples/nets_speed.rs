@@ -1,0 +1,122 @@
+//! Timing of the P3O policy networks on the CPU (Flex backend): batched inference through
+//! `SmcPolicy::forward` (whole batch, and the batch split in two halves with
+//! `rayon::join`), and one pathwise training step of the recurrent policy.
+//!
+//! `cargo run --release -p p3o --example nets_speed`
+
+use burn::prelude::*;
+use envs::Task;
+use p3o::SmcPolicy;
+use p3o::nets::{
+    AttentionPolicyConfig, GruEncoderConfig, Paths, RecurrentPolicyConfig, Trainer, TrainerConfig,
+};
+use std::time::Instant;
+
+/// CPU seconds (user + system) of the whole process so far, from `/proc/self/stat`
+/// (clock ticks of 10 ms); `None` where that file does not exist.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
+/// Milliseconds per call: wall clock, and CPU time of the process (which is what counts
+/// on a machine shared with other jobs; for the two-thread variant it adds both threads).
+fn time<F: FnMut()>(min_secs: f64, mut f: F) -> (f64, f64) {
+    f();
+    let (start, cpu0) = (Instant::now(), cpu_seconds());
+    let mut reps = 0;
+    while start.elapsed().as_secs_f64() < min_secs {
+        f();
+        reps += 1;
+    }
+    let wall = start.elapsed().as_secs_f64() * 1e3 / reps as f64;
+    let cpu = match (cpu0, cpu_seconds()) {
+        (Some(a), Some(b)) => (b - a) * 1e3 / reps as f64,
+        _ => f64::NAN,
+    };
+    (wall, cpu)
+}
+
+fn split_forward<P: SmcPolicy>(
+    p: &P,
+    rows: usize,
+    carries: &[f32],
+    obs: &[f64],
+    next: &mut [f32],
+    means: &mut [f64],
+) {
+    let (h, cd, dz, da) = (rows / 2, p.carry_dim(), obs.len() / rows, p.action_dim());
+    let (c0, c1) = carries.split_at(h * cd);
+    let (o0, o1) = obs.split_at(h * dz);
+    let (n0, n1) = next.split_at_mut(h * cd);
+    let (m0, m1) = means.split_at_mut(h * da);
+    rayon::join(
+        || p.forward(h, c0, o0, None, n0, m0),
+        || p.forward(rows - h, c1, o1, None, n1, m1),
+    );
+}
+
+fn main() {
+    let dev = Device::flex();
+    let policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&dev);
+    for rows in [16usize, 128, 256] {
+        let carries = vec![0.1f32; rows * 256];
+        let obs = vec![0.3f64; rows * 2];
+        let mut next = vec![0.0f32; rows * 256];
+        let mut means = vec![0.0; rows];
+        let whole = time(2.0, || {
+            policy.forward(rows, &carries, &obs, None, &mut next, &mut means)
+        });
+        let halves = time(2.0, || {
+            split_forward(&policy, rows, &carries, &obs, &mut next, &mut means)
+        });
+        println!(
+            "recurrent forward  B={rows:4}: whole {:.3} ms (cpu {:.3}), two halves with rayon::join {:.3} ms (cpu {:.3})",
+            whole.0, whole.1, halves.0, halves.1
+        );
+    }
+
+    let task = Task::from_name("pendulum").expect("pendulum");
+    let att = AttentionPolicyConfig::for_task(&task).init(&task, &dev);
+    for rows in [128usize, 256] {
+        let mut beliefs = envs::Beliefs::new(rows, 32, 2);
+        for (i, b) in beliefs.iter_mut().enumerate() {
+            for (j, p) in b.particles.iter_mut().enumerate() {
+                *p = ((i * 7 + j) % 13) as f64 / 13.0;
+            }
+        }
+        let mut means = vec![0.0; rows];
+        let whole = time(3.0, || {
+            att.forward(rows, &[], &[], Some(&beliefs), &mut [], &mut means)
+        });
+        println!(
+            "attention forward  B={rows:4}, M=32: {:.2} ms (cpu {:.2})",
+            whole.0, whole.1
+        );
+    }
+
+    let ad = dev.clone().autodiff();
+    for (b, slots) in [(16usize, 51usize), (16, 101), (64, 51)] {
+        let policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&ad);
+        let obs: Vec<f64> = (0..slots * b * 2)
+            .map(|i| ((i % 17) as f64 / 17.0) - 0.5)
+            .collect();
+        let act: Vec<f64> = (0..slots * b)
+            .map(|i| ((i % 11) as f64 / 11.0) - 0.5)
+            .collect();
+        let paths = Paths::new(b, slots, 2, 1, obs, act).expect("shapes");
+        let mut trainer = Trainer::new(policy, &TrainerConfig::new());
+        let ms = time(4.0, || {
+            trainer.step(&paths).expect("shapes");
+        });
+        println!(
+            "pathwise train step B={b}, T={}: {:.1} ms (cpu {:.1})",
+            slots - 1,
+            ms.0,
+            ms.1
+        );
+    }
+}
