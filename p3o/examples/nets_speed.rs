@@ -1,6 +1,7 @@
-//! Timing of the P3O policy networks on the CPU (Flex backend): batched inference through
-//! `SmcPolicy::forward` (whole batch, and the batch split in two halves with
-//! `rayon::join`), and one pathwise training step of the recurrent policy.
+//! Timing of the P3O policy networks on the CPU (Flex backend): batched inference of the
+//! recurrent policy as one burn call (`forward_rows`) and through `SmcPolicy::forward`
+//! (two halves on two threads from `split_rows` = 128 rows), the attention policy, and
+//! one pathwise Adam step of the recurrent policy.
 //!
 //! `cargo run --release -p p3o --example nets_speed`
 
@@ -40,41 +41,25 @@ fn time<F: FnMut()>(min_secs: f64, mut f: F) -> (f64, f64) {
     (wall, cpu)
 }
 
-fn split_forward<P: SmcPolicy>(
-    p: &P,
-    rows: usize,
-    carries: &[f32],
-    obs: &[f64],
-    next: &mut [f32],
-    means: &mut [f64],
-) {
-    let (h, cd, dz, da) = (rows / 2, p.carry_dim(), obs.len() / rows, p.action_dim());
-    let (c0, c1) = carries.split_at(h * cd);
-    let (o0, o1) = obs.split_at(h * dz);
-    let (n0, n1) = next.split_at_mut(h * cd);
-    let (m0, m1) = means.split_at_mut(h * da);
-    rayon::join(
-        || p.forward(h, c0, o0, None, n0, m0),
-        || p.forward(rows - h, c1, o1, None, n1, m1),
-    );
-}
-
 fn main() {
     let dev = Device::flex();
-    let policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&dev);
+    let mut policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&dev);
+    policy.split_rows = 128;
     for rows in [16usize, 128, 256] {
         let carries = vec![0.1f32; rows * 256];
         let obs = vec![0.3f64; rows * 2];
         let mut next = vec![0.0f32; rows * 256];
         let mut means = vec![0.0; rows];
+        // `forward_rows` is one burn call; `SmcPolicy::forward` splits batches of at least
+        // `split_rows` = 128 rows into two halves on two threads.
         let whole = time(2.0, || {
-            policy.forward(rows, &carries, &obs, None, &mut next, &mut means)
+            policy.forward_rows(rows, &carries, &obs, None, &mut next, &mut means)
         });
         let halves = time(2.0, || {
-            split_forward(&policy, rows, &carries, &obs, &mut next, &mut means)
+            policy.forward(rows, &carries, &obs, None, &mut next, &mut means)
         });
         println!(
-            "recurrent forward  B={rows:4}: whole {:.3} ms (cpu {:.3}), two halves with rayon::join {:.3} ms (cpu {:.3})",
+            "recurrent forward  B={rows:4}: whole {:.3} ms (cpu {:.3}), split over 2 threads {:.3} ms (cpu {:.3})",
             whole.0, whole.1, halves.0, halves.1
         );
     }

@@ -24,6 +24,44 @@ fn log_std_param(d_a: usize, init_std: f64, device: &Device) -> Param<Tensor<1>>
     param(vec![init_std.ln() as f32; d_a], [d_a], device)
 }
 
+/// Default of the policies' `split_rows` field: never split. burn runs one call on one
+/// core, and `SmcPolicy::forward` can evaluate a batch of at least `split_rows` rows as two
+/// halves on two threads (`rayon::join`). Measured with the `nets_speed` example on the
+/// project's 2-core machine shared with other jobs (load 4–7), recurrent policy at 256
+/// rows: one call 4.9–10.2 ms, split 5.0–8.4 ms; at 128 rows 2.4–2.8 ms vs 2.3–4.0 ms —
+/// no reliable gain there, so it is opt-in (set e.g. `policy.split_rows = 128` on a
+/// machine with idle cores).
+pub const NO_SPLIT: usize = usize::MAX;
+
+/// Run `f(first_row, rows, new_carries, means)` over `rows` rows, as two halves on two
+/// threads when `rows ≥ split`. Every row's result depends only on its inputs and the
+/// (deterministic) split, never on thread timing.
+fn split_rows<F>(
+    split: usize,
+    rows: usize,
+    cd: usize,
+    da: usize,
+    new_carries: &mut [f32],
+    means: &mut [f64],
+    f: &F,
+) where
+    F: Fn(usize, usize, &mut [f32], &mut [f64]) + Sync,
+{
+    if rows < split.max(2) {
+        f(
+            0,
+            rows,
+            &mut new_carries[..rows * cd],
+            &mut means[..rows * da],
+        );
+        return;
+    }
+    let h = rows / 2;
+    let (c0, c1) = new_carries[..rows * cd].split_at_mut(h * cd);
+    let (m0, m1) = means[..rows * da].split_at_mut(h * da);
+    rayon::join(|| f(0, h, c0, m0), || f(h, rows - h, c1, m1));
+}
+
 fn copy_means(t: Tensor<2>, means: &mut [f64]) {
     let v = to_f64_vec(t);
     means.copy_from_slice(&v[..means.len()]);
@@ -72,6 +110,7 @@ impl RecurrentPolicyConfig {
             decoder,
             log_std: log_std_param(self.encoder.d_action, self.init_std, device),
             squashed: self.squashed,
+            split_rows: NO_SPLIT,
         }
     }
 }
@@ -88,6 +127,10 @@ pub struct RecurrentPolicy {
     /// Whether actions are tanh-squashed.
     #[module(skip)]
     pub squashed: bool,
+    /// `SmcPolicy::forward` splits batches of at least this many rows over two threads
+    /// ([`NO_SPLIT`] by default).
+    #[module(skip)]
+    pub split_rows: usize,
 }
 
 impl RecurrentPolicy {
@@ -214,7 +257,26 @@ impl SmcPolicy for RecurrentPolicy {
             self.encoder.layout == super::blocks::EncoderLayout::Reference,
             "the Appendix encoder layout needs previous actions: use RecurrentPolicy::forward_rows"
         );
-        self.forward_rows(rows, carries, observations, None, new_carries, means);
+        let (cd, da) = (self.encoder.carry_dim(), RecurrentPolicy::action_dim(self));
+        let dz = observations.len() / rows.max(1);
+        split_rows(
+            self.split_rows,
+            rows,
+            cd,
+            da,
+            new_carries,
+            means,
+            &|r0, n, nc, m| {
+                self.forward_rows(
+                    n,
+                    &carries[r0 * cd..(r0 + n) * cd],
+                    &observations[r0 * dz..(r0 + n) * dz],
+                    None,
+                    nc,
+                    m,
+                )
+            },
+        );
     }
 }
 
@@ -275,6 +337,7 @@ impl AttentionPolicyConfig {
             decoder,
             log_std: log_std_param(self.action_dim, self.init_std, device),
             squashed: self.squashed,
+            split_rows: NO_SPLIT,
             task: task.clone(),
         }
     }
@@ -292,6 +355,10 @@ pub struct AttentionPolicy {
     /// Whether actions are tanh-squashed.
     #[module(skip)]
     pub squashed: bool,
+    /// `SmcPolicy::forward` splits batches of at least this many rows over two threads
+    /// ([`NO_SPLIT`] by default).
+    #[module(skip)]
+    pub split_rows: usize,
     /// The task whose feature map φ is applied to the particles.
     #[module(skip)]
     pub task: Task,
@@ -360,11 +427,21 @@ impl SmcPolicy for AttentionPolicy {
     ) {
         let beliefs = beliefs.expect("a belief policy needs beliefs");
         assert!(beliefs.count() >= rows, "fewer beliefs than rows");
-        let m = beliefs.particles_per_belief();
+        let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
         let w = normalised_weights(beliefs);
-        let n = rows * m;
-        let mean = self.means(&beliefs.particles()[..n * beliefs.dim()], &w[..n], m);
-        copy_means(mean, means);
+        let da = self.log_std.val().dims()[0];
+        split_rows(
+            self.split_rows,
+            rows,
+            0,
+            da,
+            &mut [],
+            means,
+            &|r0, n, _, out| {
+                let p = &beliefs.particles()[r0 * m * d..(r0 + n) * m * d];
+                copy_means(self.means(p, &w[r0 * m..(r0 + n) * m], m), out)
+            },
+        );
     }
 }
 
@@ -410,6 +487,7 @@ impl LinearPolicyConfig {
             linear,
             log_std: log_std_param(self.action_dim, self.init_std, device),
             squashed: self.squashed,
+            split_rows: NO_SPLIT,
         }
     }
 }
@@ -425,6 +503,10 @@ pub struct LinearPolicy {
     /// Whether actions are tanh-squashed.
     #[module(skip)]
     pub squashed: bool,
+    /// `SmcPolicy::forward` splits batches of at least this many rows over two threads
+    /// ([`NO_SPLIT`] by default).
+    #[module(skip)]
+    pub split_rows: usize,
 }
 
 impl LinearPolicy {
@@ -474,10 +556,20 @@ impl SmcPolicy for LinearPolicy {
     ) {
         let beliefs = beliefs.expect("a belief policy needs beliefs");
         assert!(beliefs.count() >= rows, "fewer beliefs than rows");
-        let m = beliefs.particles_per_belief();
+        let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
         let w = normalised_weights(beliefs);
-        let n = rows * m;
-        let mean = self.means(&beliefs.particles()[..n * beliefs.dim()], &w[..n], m);
-        copy_means(mean, means);
+        let da = self.log_std.val().dims()[0];
+        split_rows(
+            self.split_rows,
+            rows,
+            0,
+            da,
+            &mut [],
+            means,
+            &|r0, n, _, out| {
+                let p = &beliefs.particles()[r0 * m * d..(r0 + n) * m * d];
+                copy_means(self.means(p, &w[r0 * m..(r0 + n) * m], m), out)
+            },
+        );
     }
 }

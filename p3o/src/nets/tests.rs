@@ -488,3 +488,54 @@ fn fast_activations_match_their_definitions() {
         assert!((tanh[i] - v.tanh()).abs() < 1e-12, "tanh({v})");
     }
 }
+
+#[test]
+fn split_batches_give_the_same_means() {
+    // 200 rows ≥ split_rows: evaluated as two halves; compare with row blocks of 50
+    // evaluated separately below the threshold.
+    let rows = 200;
+    let mut policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1))
+        .with_seed(1)
+        .init(&dev());
+    assert_eq!(policy.split_rows, policies::NO_SPLIT);
+    policy.split_rows = 100;
+    let mut rng = envs::stream(9, &[1]);
+    let carries: Vec<f32> = uniform(&mut rng, rows * 256, -0.5, 0.5)
+        .iter()
+        .map(|&v| v as f32)
+        .collect();
+    let obs = uniform(&mut rng, rows * 2, -1.0, 1.0);
+    let (mut nc, mut means) = (vec![0.0f32; rows * 256], vec![0.0; rows]);
+    SmcPolicy::forward(&policy, rows, &carries, &obs, None, &mut nc, &mut means);
+    for r0 in (0..rows).step_by(50) {
+        let (mut nc1, mut m1) = (vec![0.0f32; 50 * 256], vec![0.0; 50]);
+        let c = &carries[r0 * 256..(r0 + 50) * 256];
+        SmcPolicy::forward(
+            &policy,
+            50,
+            c,
+            &obs[r0 * 2..(r0 + 50) * 2],
+            None,
+            &mut nc1,
+            &mut m1,
+        );
+        assert!(max_abs_diff(&m1, &means[r0..r0 + 50]) < 1e-6);
+        let d = nc1
+            .iter()
+            .zip(&nc[r0 * 256..(r0 + 50) * 256])
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(d < 1e-6);
+    }
+    let task = Task::from_name("pendulum").expect("pendulum exists");
+    let att = AttentionPolicyConfig::for_task(&task)
+        .with_seed(2)
+        .init(&task, &dev());
+    let beliefs = random_beliefs(2, 130, 4, 2);
+    let mut all = vec![0.0; 130];
+    SmcPolicy::forward(&att, 130, &[], &[], Some(&beliefs), &mut [], &mut all);
+    let first = beliefs.gather(&(0..10).collect::<Vec<_>>());
+    let mut part = vec![0.0; 10];
+    SmcPolicy::forward(&att, 10, &[], &[], Some(&first), &mut [], &mut part);
+    assert!(max_abs_diff(&part, &all[..10]) < 1e-6);
+}
