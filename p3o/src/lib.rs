@@ -8,5 +8,6 @@
 
 pub mod head;
 pub mod policy;
+pub mod smc;
 
 pub use policy::{Evaluated, InputKind, SmcPolicy};

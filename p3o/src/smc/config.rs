@@ -1,0 +1,115 @@
+//! Configuration of the nested SMC and of trajectory extraction, with the spec's
+//! defaults (P3O.md §10, §15).
+
+use envs::Resampler;
+use serde::{Deserialize, Serialize};
+
+/// The nested SMC forward pass (P3O.md §6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SmcConfig {
+    /// Outer ("history") particles `N` (default 128).
+    pub num_history_particles: usize,
+    /// Inner ("belief") particles `M` per history particle (default 32).
+    pub num_belief_particles: usize,
+    /// Tempering `η`, the inverse temperature of the potential (default 0.3).
+    pub tempering: f64,
+    /// Slew-rate penalty `λ` inside the potential (default 0.05).
+    pub slew_rate_penalty: f64,
+    /// Outer adaptive resampler (default systematic).
+    pub history_resampler: Resampler,
+    /// Inner adaptive resampler. The reference uses multinomial exactly when backward
+    /// sampling is on (eq. 14 assumes i.i.d. categorical indices, D8), systematic
+    /// otherwise; the default here is multinomial, matching the default extraction.
+    pub belief_resampler: Resampler,
+}
+
+impl Default for SmcConfig {
+    fn default() -> Self {
+        Self {
+            num_history_particles: 128,
+            num_belief_particles: 32,
+            tempering: 0.3,
+            slew_rate_penalty: 0.05,
+            history_resampler: Resampler::Systematic,
+            belief_resampler: Resampler::Multinomial,
+        }
+    }
+}
+
+/// Which weights enter the belief transition marginal of eq. (14) (P3O.md §7.3, D7).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TransMargWeights {
+    /// `LSE_k[log f + log W_k]` with normalised weights, as in the paper (default).
+    #[default]
+    Normalised,
+    /// `LSE_k[log f + lw_k]` with the stored unnormalised log-weights, as the reference
+    /// code does (adds `M·LSE(lw)` per candidate).
+    Reference,
+}
+
+/// How trajectories are extracted from one SMC run (P3O.md §7).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Extraction {
+    /// Genealogy tracing of `N` paths (§7.1).
+    Tracing {
+        /// Draw the `N` final particles from `W_T` with the outer resampler (reference
+        /// default), instead of taking each final particle once.
+        resample: bool,
+    },
+    /// MCMC backward sampling of `⌊N·mult⌋` paths (§7.4).
+    Mcmc {
+        /// Paths per outer particle (default 2).
+        mult: f64,
+    },
+    /// Full forward-filtering backward-sampling of `⌊N·mult⌋` paths (§7.5); costs `N`
+    /// times more than MCMC, for small `N`.
+    Ffbs {
+        /// Paths per outer particle.
+        mult: f64,
+    },
+}
+
+impl Default for Extraction {
+    fn default() -> Self {
+        Extraction::Mcmc { mult: 2.0 }
+    }
+}
+
+impl Extraction {
+    /// Number of paths extracted from a run with `n` outer particles.
+    pub fn num_paths(&self, n: usize) -> usize {
+        match *self {
+            Extraction::Tracing { .. } => n,
+            Extraction::Mcmc { mult } | Extraction::Ffbs { mult } => {
+                (n as f64 * mult).floor().max(0.0) as usize
+            }
+        }
+    }
+}
+
+/// Trajectory extraction settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExtractConfig {
+    /// The method (default MCMC backward sampling with `mult = 2`).
+    pub method: Extraction,
+    /// Weights in eq. (14) (default normalised, D7).
+    pub trans_marg_weights: TransMargWeights,
+    /// Delayed acceptance in MCMC backward sampling: accept first on the cheap factor
+    /// (eq. 14 plus the potential), and only then on the policy factor `SEQ_LOGP`. Same
+    /// invariant target as the plain MH step (default on).
+    pub delayed_acceptance: bool,
+}
+
+impl Default for ExtractConfig {
+    fn default() -> Self {
+        Self {
+            method: Extraction::default(),
+            trans_marg_weights: TransMargWeights::Normalised,
+            delayed_acceptance: true,
+        }
+    }
+}
