@@ -9,5 +9,6 @@
 pub mod head;
 pub mod nets;
 pub mod policy;
+pub mod smc;
 
 pub use policy::{Evaluated, InputKind, SmcPolicy};
