@@ -10,5 +10,7 @@ pub mod head;
 pub mod nets;
 pub mod policy;
 pub mod smc;
+pub mod train;
 
 pub use policy::{Evaluated, InputKind, SmcPolicy};
+pub use train::{P3oConfig, P3oError, PolicyKind, TrainSummary, train};

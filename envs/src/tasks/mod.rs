@@ -26,6 +26,7 @@ use std::str::FromStr;
 #[serde(rename_all = "kebab-case")]
 pub enum TaskName {
     /// `light-dark-2d`
+    #[serde(rename = "light-dark-2d")]
     LightDark2d,
     /// `triangulation`
     Triangulation,
@@ -34,6 +35,7 @@ pub enum TaskName {
     /// `cartpole`
     Cartpole,
     /// `linear-2d`
+    #[serde(rename = "linear-2d")]
     Linear2d,
 }
 
@@ -256,5 +258,21 @@ impl Pomdp for Task {
     #[inline]
     fn obs_log_prob(&self, z: &[f64], s: &[f64]) -> f64 {
         dispatch!(self, t => t.obs_log_prob(z, s))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde::Deserialize;
+    use serde::de::value::{Error, StrDeserializer};
+
+    #[test]
+    fn serde_names_are_the_registry_names() {
+        for name in TaskName::ALL {
+            let parsed = TaskName::deserialize(StrDeserializer::<Error>::new(name.as_str())).unwrap();
+            assert_eq!(parsed, name);
+            assert_eq!(name.as_str().parse::<TaskName>().unwrap(), name);
+        }
     }
 }

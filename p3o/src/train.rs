@@ -1,0 +1,506 @@
+//! The P3O training loop (Algorithm 1; P3O.md §9.5, EVALUATION.md §3.1) and its
+//! configuration, with the spec's defaults and the per-task settings of EVALUATION.md §4 as
+//! named presets.
+//!
+//! ```text
+//! evaluate(φ)                                   # logged at step 0
+//! while steps ≤ total_time_steps:
+//!     run   = nested SMC with the current policy (N histories × M belief particles)
+//!     steps += N·(T+1)
+//!     paths = extract(run)                      # MCMC backward sampling / tracing / FFBS
+//!     fit φ: one Adam step per minibatch of paths (recurrent) or (belief, action) pairs
+//!     evaluate(φ)                               # 1024 rollouts in the true simulator
+//! ```
+//!
+//! Every random stream is keyed by the run seed and the iteration, so a run is a pure
+//! function of its seed and configuration. Progress goes to a [`Reporter`] after every
+//! evaluation; nothing is printed.
+
+use crate::head;
+use crate::nets::{
+    self, AttentionPolicyConfig, EncoderLayout, Fit, LinearPolicyConfig, NetError,
+    RecurrentPolicyConfig, Trainer, TrainerConfig,
+};
+use crate::policy::{Evaluated, InputKind, SmcPolicy};
+use crate::smc::{self, ExtractConfig, Extraction, SmcConfig, SmcError};
+use burn::prelude::*;
+use envs::rollout::{ActionMode, EvalConfig, evaluate};
+use envs::{EnvError, Pomdp, Report, Reporter, Resampler, Task, TaskName};
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+use thiserror::Error;
+
+/// Stream tag of the minibatch shuffles: `stream(seed, [BATCH, iteration])`.
+const BATCH: u64 = 0x50_33_4f_42; // "P3OB"
+
+/// Which policy P3O trains (P3O.md §8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyKind {
+    /// GRU history encoder, trained pathwise on extracted paths (§9.1).
+    #[default]
+    Recurrent,
+    /// Attention belief-set encoder, trained on per-step (belief, action) pairs (§9.2).
+    Attention,
+    /// Linear in the belief mean, unsquashed (the linear-2d LQG comparison, §8.6).
+    Linear,
+}
+
+/// Evaluation settings of a P3O run (the belief filter uses the run's `M`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalSettings {
+    /// Rollouts per evaluation (1024).
+    pub rollouts: usize,
+    /// Deterministic (`tanh μ`, the experiments) or stochastic actions.
+    pub mode: ActionMode,
+}
+
+impl Default for EvalSettings {
+    fn default() -> Self {
+        Self { rollouts: 1024, mode: ActionMode::Deterministic }
+    }
+}
+
+/// Everything that defines a P3O run apart from the task and the seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct P3oConfig {
+    /// The policy.
+    pub policy: PolicyKind,
+    /// Budget in counted environment steps: each iteration adds `N·(T+1)`, and the loop
+    /// runs while `steps ≤ total_time_steps` (so `⌊total/(N(T+1))⌋ + 1` iterations).
+    pub total_time_steps: u64,
+    /// The nested SMC.
+    pub smc: SmcConfig,
+    /// Trajectory extraction. Belief policies always trace the genealogy (the reference
+    /// ignores the backward-sampling flags for them).
+    pub extraction: ExtractConfig,
+    /// Adam learning rate (3e-4).
+    pub learning_rate: f64,
+    /// Minibatch size: paths (recurrent) or (belief, action) pairs (belief policies).
+    pub batch_size: usize,
+    /// Initial policy standard deviation `exp(ρ)` (pre-squash).
+    pub init_std: f64,
+    /// Attention heads of the attention policy (8 in the experiment driver).
+    pub attention_heads: usize,
+    /// GRU encoder layout (D1/D2): the reference's (observations only) or the appendix's.
+    pub encoder_layout: EncoderLayout,
+    /// Evaluation after every iteration.
+    pub eval: EvalSettings,
+}
+
+impl Default for P3oConfig {
+    /// The experiment drivers' defaults (EVALUATION.md §4.1).
+    fn default() -> Self {
+        Self {
+            policy: PolicyKind::Recurrent,
+            total_time_steps: 1_000_000,
+            smc: SmcConfig::default(),
+            extraction: ExtractConfig::default(),
+            learning_rate: 3e-4,
+            batch_size: 16,
+            init_std: 1.0,
+            attention_heads: 8,
+            encoder_layout: EncoderLayout::Reference,
+            eval: EvalSettings::default(),
+        }
+    }
+}
+
+/// A named configuration from EVALUATION.md §4.
+#[derive(Debug, Clone, Copy)]
+pub struct Preset {
+    /// Name (`light-dark-readme`, `linear-2d-lqg`, …).
+    pub name: &'static str,
+    /// The task it is for (`None`: any task).
+    pub task: Option<TaskName>,
+    /// Where it comes from.
+    pub source: &'static str,
+}
+
+/// All presets, in EVALUATION.md's order.
+pub const PRESETS: [Preset; 11] = [
+    Preset { name: "default", task: None, source: "experiment drivers' defaults (EVALUATION.md §4.1)" },
+    Preset { name: "attention-default", task: None, source: "attention driver's defaults (§4.1)" },
+    Preset { name: "light-dark-readme", task: Some(TaskName::LightDark2d), source: "experiments/README.md light-dark command (§4.2)" },
+    Preset { name: "pendulum-recurrent", task: Some(TaskName::Pendulum), source: "examples/ pendulum recurrent (§4.3)" },
+    Preset { name: "pendulum-attention", task: Some(TaskName::Pendulum), source: "examples/ pendulum attention (§4.3)" },
+    Preset { name: "cartpole-recurrent", task: Some(TaskName::Cartpole), source: "examples/ cartpole recurrent (§4.3)" },
+    Preset { name: "cartpole-attention", task: Some(TaskName::Cartpole), source: "examples/ cartpole attention (§4.3)" },
+    Preset { name: "light-dark-recurrent", task: Some(TaskName::LightDark2d), source: "examples/ light-dark recurrent (§4.3)" },
+    Preset { name: "light-dark-attention", task: Some(TaskName::LightDark2d), source: "examples/ light-dark attention (§4.3)" },
+    Preset { name: "triangulation-recurrent", task: Some(TaskName::Triangulation), source: "examples/ triangulation recurrent (§4.3)" },
+    Preset { name: "linear-2d-lqg", task: Some(TaskName::Linear2d), source: "examples/ linear-2d linear-Gaussian policy (§4.3)" },
+];
+
+/// Counted steps of `iterations` P3O iterations on a task with horizon `t`, minus one
+/// iteration: the budget at which the `≤` loop runs exactly `iterations` times.
+pub fn budget_for_iterations(iterations: u64, n: usize, t: usize) -> u64 {
+    iterations.saturating_sub(1) * (n as u64) * (t as u64 + 1)
+}
+
+/// Number of iterations the loop runs for a budget (`⌊total/(N(T+1))⌋ + 1`).
+pub fn iterations_for_budget(total: u64, n: usize, t: usize) -> u64 {
+    total / ((n as u64) * (t as u64 + 1)) + 1
+}
+
+impl P3oConfig {
+    /// The preset called `name`; an unknown name is an error listing the valid ones.
+    pub fn preset(name: &str) -> Result<Self, P3oError> {
+        let recurrent = |n, m, lambda, eta, mult, lr, batch, epochs, t| {
+            let mut c = P3oConfig {
+                learning_rate: lr,
+                batch_size: batch,
+                ..P3oConfig::default()
+            };
+            c.smc.num_history_particles = n;
+            c.smc.num_belief_particles = m;
+            c.smc.slew_rate_penalty = lambda;
+            c.smc.tempering = eta;
+            c.smc.belief_resampler = Resampler::Multinomial;
+            c.extraction.method = Extraction::Mcmc { mult };
+            c.total_time_steps = budget_for_iterations(epochs, n, t);
+            c
+        };
+        let belief = |policy, n, m, lambda, eta, lr, batch, epochs, heads, t| {
+            let mut c = P3oConfig {
+                policy,
+                learning_rate: lr,
+                batch_size: batch,
+                attention_heads: heads,
+                ..P3oConfig::default()
+            };
+            c.smc.num_history_particles = n;
+            c.smc.num_belief_particles = m;
+            c.smc.slew_rate_penalty = lambda;
+            c.smc.tempering = eta;
+            c.smc.belief_resampler = Resampler::Systematic;
+            c.extraction.method = Extraction::Tracing { resample: true };
+            c.total_time_steps = budget_for_iterations(epochs, n, t);
+            c
+        };
+        Ok(match name {
+            "default" => P3oConfig::default(),
+            "attention-default" => {
+                let mut c = P3oConfig { policy: PolicyKind::Attention, ..P3oConfig::default() };
+                c.smc.belief_resampler = Resampler::Systematic;
+                c.extraction.method = Extraction::Tracing { resample: true };
+                c
+            }
+            "light-dark-readme" => {
+                let mut c = recurrent(256, 32, 0.001, 0.2, 2.0, 3e-4, 64, 1, 30);
+                c.total_time_steps = 500_000;
+                c
+            }
+            "pendulum-recurrent" => recurrent(128, 32, 0.05, 0.5, 2.0, 3e-4, 16, 50, 100),
+            "pendulum-attention" => belief(PolicyKind::Attention, 128, 32, 0.05, 0.5, 3e-4, 256, 100, 4, 100),
+            "cartpole-recurrent" => recurrent(128, 32, 0.05, 0.5, 2.0, 3e-4, 16, 100, 100),
+            "cartpole-attention" => belief(PolicyKind::Attention, 128, 32, 0.05, 0.5, 3e-4, 256, 100, 4, 100),
+            "light-dark-recurrent" => recurrent(256, 32, 0.0, 0.2, 2.0, 3e-4, 64, 250, 30),
+            "light-dark-attention" => belief(PolicyKind::Attention, 256, 32, 0.001, 0.25, 3e-4, 256, 500, 8, 30),
+            "triangulation-recurrent" => recurrent(128, 32, 0.05, 0.1, 4.0, 1e-3, 128, 250, 30),
+            "linear-2d-lqg" => belief(PolicyKind::Linear, 256, 256, 0.001, 1.0, 1e-3, 64, 100, 8, 50),
+            _ => {
+                return Err(P3oError::InvalidConfig(format!(
+                    "unknown P3O preset `{name}`; valid presets are: {}",
+                    PRESETS.iter().map(|p| p.name).collect::<Vec<_>>().join(", ")
+                )));
+            }
+        })
+    }
+
+    /// The preset a task runs with by default: the README command for light-dark, the
+    /// example settings elsewhere (`policy` picks the recurrent or the belief variant).
+    pub fn for_task(task: TaskName, policy: PolicyKind) -> Self {
+        let name = match (task, policy) {
+            (TaskName::LightDark2d, PolicyKind::Recurrent) => "light-dark-readme",
+            (TaskName::LightDark2d, _) => "light-dark-attention",
+            (TaskName::Pendulum, PolicyKind::Recurrent) => "pendulum-recurrent",
+            (TaskName::Pendulum, _) => "pendulum-attention",
+            (TaskName::Cartpole, PolicyKind::Recurrent) => "cartpole-recurrent",
+            (TaskName::Cartpole, _) => "cartpole-attention",
+            (TaskName::Triangulation, PolicyKind::Recurrent) => "triangulation-recurrent",
+            (TaskName::Triangulation, _) => "attention-default",
+            (TaskName::Linear2d, _) => "linear-2d-lqg",
+        };
+        let mut c = Self::preset(name).expect("every task maps to a registered preset");
+        if policy != c.policy && task != TaskName::Linear2d {
+            c.policy = policy;
+        }
+        c
+    }
+
+    /// Check the settings a run cannot start without.
+    pub fn validate(&self) -> Result<(), P3oError> {
+        let bad = |msg: String| Err(P3oError::InvalidConfig(msg));
+        if self.total_time_steps == 0 {
+            return bad("total_time_steps must be positive".into());
+        }
+        if self.smc.num_history_particles == 0 || self.smc.num_belief_particles == 0 {
+            return bad("num_history_particles and num_belief_particles must be positive".into());
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size must be positive".into());
+        }
+        if !(self.learning_rate > 0.0) || !(self.init_std > 0.0) {
+            return bad("learning_rate and init_std must be positive".into());
+        }
+        if self.eval.rollouts == 0 {
+            return bad("eval.rollouts must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+/// What can stop a P3O run.
+#[derive(Debug, Error)]
+pub enum P3oError {
+    /// A bad setting.
+    #[error("invalid P3O configuration: {0}")]
+    InvalidConfig(String),
+    /// The nested SMC or extraction failed.
+    #[error("iteration {iteration}: {source}")]
+    Smc {
+        /// Iteration (0-based).
+        iteration: u64,
+        /// The cause.
+        source: SmcError,
+    },
+    /// The policy fit failed.
+    #[error("iteration {iteration}: policy fit: {source}")]
+    Fit {
+        /// Iteration (0-based).
+        iteration: u64,
+        /// The cause.
+        source: NetError,
+    },
+    /// An evaluation failed.
+    #[error("evaluation {index}: {source}")]
+    Eval {
+        /// Evaluation index (0 = before training).
+        index: u64,
+        /// The cause.
+        source: EnvError,
+    },
+}
+
+/// Summary of a finished run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainSummary {
+    /// Every report, in order (step 0 first).
+    pub reports: Vec<Report>,
+    /// Mean of the last five evaluations' average returns (the issue's final-return
+    /// measure; fewer if the run had fewer).
+    pub final_return: f64,
+    /// Total wall time in seconds.
+    pub wall_time_s: f64,
+}
+
+/// The diagnostics columns a P3O report carries, in order.
+pub const DIAGNOSTICS: [&str; 9] = [
+    "log_z",
+    "mean_outer_ess",
+    "mean_inner_ess",
+    "outer_resampling_rate",
+    "loss",
+    "entropy",
+    "bs_move_rate",
+    "bs_stage1_rate",
+    "bs_stage2_rate",
+];
+
+/// Train P3O on `task` with `config` and `seed`, reporting after every evaluation.
+pub fn train(task: &Task, config: &P3oConfig, seed: u64, reporter: &mut Reporter<'_>) -> Result<TrainSummary, P3oError> {
+    config.validate()?;
+    let device = Device::flex().autodiff();
+    let trainer_config = TrainerConfig::new().with_learning_rate(config.learning_rate);
+    match config.policy {
+        PolicyKind::Recurrent => {
+            let mut enc = nets::GruEncoderConfig::new(task.obs_dim(), task.action_dim());
+            enc.layout = config.encoder_layout;
+            let policy = RecurrentPolicyConfig::new(enc)
+                .with_squashed(task.squashed_actions())
+                .with_init_std(config.init_std)
+                .with_seed(seed)
+                .init(&device);
+            run_loop(task, config, seed, Trainer::new(policy, &trainer_config), reporter, |paths, _| {
+                nets::Paths::new(paths.count(), task.horizon() + 1, task.obs_dim(), task.action_dim(), paths.observations, paths.actions)
+            })
+        }
+        PolicyKind::Attention => {
+            let mut cfg = AttentionPolicyConfig::for_task(task).with_init_std(config.init_std).with_seed(seed);
+            cfg.encoder.n_heads = config.attention_heads;
+            let policy = cfg.init(task, &device);
+            run_loop(task, config, seed, Trainer::new(policy, &trainer_config), reporter, belief_pairs(task))
+        }
+        PolicyKind::Linear => {
+            let policy = LinearPolicyConfig::new(task.state_dim(), task.action_dim())
+                .with_squashed(task.squashed_actions())
+                .with_init_std(config.init_std)
+                .with_seed(seed)
+                .init(&device);
+            run_loop(task, config, seed, Trainer::new(policy, &trainer_config), reporter, belief_pairs(task))
+        }
+    }
+}
+
+/// Per-step (belief, action) training pairs of a belief policy (§9.2).
+fn belief_pairs(task: &Task) -> impl Fn(smc::Paths, (u64, u64)) -> Result<nets::BeliefPairs, NetError> + '_ {
+    move |paths, (seed, iteration)| {
+        let pairs = paths.belief_pairs(seed, iteration).ok_or(NetError::Empty("beliefs along the paths"))?;
+        nets::BeliefPairs::from_beliefs(&pairs.beliefs, &pairs.actions, task.action_dim())
+    }
+}
+
+/// A training batch type that can be cut into minibatches.
+pub trait Subset: Sized {
+    /// Number of training items (paths or pairs).
+    fn len(&self) -> usize;
+    /// Whether there are none.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// The items at `indices`.
+    fn subset(&self, indices: &[usize]) -> Self;
+}
+
+impl Subset for nets::Paths {
+    fn len(&self) -> usize {
+        self.count
+    }
+    fn subset(&self, indices: &[usize]) -> Self {
+        nets::Paths::subset(self, indices)
+    }
+}
+
+impl Subset for nets::BeliefPairs {
+    fn len(&self) -> usize {
+        self.count
+    }
+    fn subset(&self, indices: &[usize]) -> Self {
+        nets::BeliefPairs::subset(self, indices)
+    }
+}
+
+fn run_loop<Pol, F>(
+    task: &Task,
+    config: &P3oConfig,
+    seed: u64,
+    mut trainer: Trainer<Pol>,
+    reporter: &mut Reporter<'_>,
+    make_batch: F,
+) -> Result<TrainSummary, P3oError>
+where
+    Pol: Fit + SmcPolicy,
+    Pol::Batch: Subset,
+    F: Fn(smc::Paths, (u64, u64)) -> Result<Pol::Batch, NetError>,
+{
+    let start = Instant::now();
+    let (n, t) = (config.smc.num_history_particles, task.horizon());
+    let per_iteration = (n as u64) * (t as u64 + 1);
+    let eval_config = EvalConfig {
+        rollouts: config.eval.rollouts,
+        particles: config.smc.num_belief_particles,
+        mode: config.eval.mode,
+        ..EvalConfig::default()
+    };
+    // Belief policies always trace the genealogy (EVALUATION.md §3.1).
+    let mut extraction = config.extraction.clone();
+    let belief_policy = trainer.inference().input_kind() == InputKind::Belief;
+    if belief_policy && !matches!(extraction.method, Extraction::Tracing { .. }) {
+        extraction.method = Extraction::Tracing { resample: true };
+    }
+
+    let mut reports = Vec::new();
+    let mut emit = |report: Report, reports: &mut Vec<Report>| {
+        reporter(&report);
+        reports.push(report);
+    };
+    let nan = f64::NAN;
+
+    // Evaluation before training, logged at step 0.
+    let policy = trainer.inference();
+    let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, 0).map_err(|source| P3oError::Eval { index: 0, source })?;
+    let entropy = head::base_entropy(&policy.log_std());
+    emit(
+        Report {
+            step: 0,
+            iteration: 0,
+            wall_time_s: start.elapsed().as_secs_f64(),
+            average_return: ev.average_return,
+            return_sem: ev.return_sem,
+            diagnostics: diagnostics([nan, nan, nan, nan, nan, entropy, nan, nan, nan]),
+        },
+        &mut reports,
+    );
+
+    let mut steps: u64 = 0;
+    let mut iteration: u64 = 0;
+    while steps <= config.total_time_steps {
+        let policy = trainer.inference();
+        let run = smc::nested_smc(task, &policy, &config.smc, seed, iteration)
+            .map_err(|source| P3oError::Smc { iteration, source })?;
+        steps += per_iteration;
+        let paths = smc::extract(task, &policy, &run, &config.smc, &extraction, seed, iteration)
+            .map_err(|source| P3oError::Smc { iteration, source })?;
+        let stats = paths.stats.clone();
+        let data = make_batch(paths, (seed, iteration)).map_err(|source| P3oError::Fit { iteration, source })?;
+
+        // One pass of shuffled minibatches, dropping the incomplete last batch (§9.3).
+        let mut order: Vec<usize> = (0..data.len()).collect();
+        order.shuffle(&mut envs::stream(seed, &[BATCH, iteration]));
+        let batches = data.len() / config.batch_size;
+        if batches == 0 {
+            return Err(P3oError::InvalidConfig(format!(
+                "batch_size {} exceeds the {} training items of an iteration",
+                config.batch_size,
+                data.len()
+            )));
+        }
+        let mut loss_sum = 0.0;
+        for chunk in order.chunks_exact(config.batch_size) {
+            loss_sum += trainer.step(&data.subset(chunk)).map_err(|source| P3oError::Fit { iteration, source })?;
+        }
+        iteration += 1;
+
+        let policy = trainer.inference();
+        let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, iteration)
+            .map_err(|source| P3oError::Eval { index: iteration, source })?;
+        let slots = run.diagnostics.len().max(1) as f64;
+        let mean = |f: fn(&smc::SlotDiagnostics) -> f64| run.diagnostics.iter().map(f).sum::<f64>() / slots;
+        let (move_rate, s1, s2) = stats.map_or((nan, nan, nan), |s| (s.move_rate(), s.stage1_rate(), s.stage2_rate()));
+        emit(
+            Report {
+                step: steps,
+                iteration,
+                wall_time_s: start.elapsed().as_secs_f64(),
+                average_return: ev.average_return,
+                return_sem: ev.return_sem,
+                diagnostics: diagnostics([
+                    run.log_z(),
+                    mean(|d| d.outer_ess),
+                    mean(|d| d.mean_inner_ess),
+                    mean(|d| if d.resampled { 1.0 } else { 0.0 }),
+                    loss_sum / batches as f64,
+                    head::base_entropy(&policy.log_std()),
+                    move_rate,
+                    s1,
+                    s2,
+                ]),
+            },
+            &mut reports,
+        );
+    }
+    let last: Vec<f64> = reports.iter().rev().take(5).map(|r| r.average_return).collect();
+    Ok(TrainSummary {
+        final_return: last.iter().sum::<f64>() / last.len() as f64,
+        wall_time_s: start.elapsed().as_secs_f64(),
+        reports,
+    })
+}
+
+fn diagnostics(values: [f64; 9]) -> Vec<(&'static str, f64)> {
+    DIAGNOSTICS.iter().copied().zip(values).collect()
+}
