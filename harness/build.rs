@@ -1,0 +1,34 @@
+//! Embed the git revision as `P3O_GIT_REVISION` (unless the environment already sets
+//! it, e.g. for a build from a source tarball); `unknown` when git is unavailable.
+
+use std::process::Command;
+
+fn git(args: &[&str]) -> Option<String> {
+    let out = Command::new("git").args(args).output().ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    let s = String::from_utf8(out.stdout).ok()?.trim().to_string();
+    (!s.is_empty()).then_some(s)
+}
+
+fn main() {
+    println!("cargo:rerun-if-env-changed=P3O_GIT_REVISION");
+    if std::env::var_os("P3O_GIT_REVISION").is_some() {
+        return;
+    }
+    let rev = git(&["describe", "--always", "--dirty", "--abbrev=12"])
+        .unwrap_or_else(|| "unknown".into());
+    println!("cargo:rustc-env=P3O_GIT_REVISION={rev}");
+    // Rebuild when HEAD moves (works in worktrees too: ask git where the files are).
+    for p in ["HEAD", "packed-refs"] {
+        if let Some(path) = git(&["rev-parse", "--git-path", p]) {
+            println!("cargo:rerun-if-changed={path}");
+        }
+    }
+    if let Some(r) = git(&["symbolic-ref", "-q", "HEAD"])
+        && let Some(path) = git(&["rev-parse", "--git-path", &r])
+    {
+        println!("cargo:rerun-if-changed={path}");
+    }
+}

@@ -1,0 +1,238 @@
+//! The runner interface every learner plugs into.
+//!
+//! A learner crate (`p3o`, `baselines`) provides a type implementing [`Learner`]: a
+//! serde configuration struct with the spec's defaults, the configuration of each
+//! [`PresetSource`], and `train`, which runs one seeded run under a step budget and calls
+//! the [`envs::Reporter`] after every evaluation. [`TypedRunner`] erases the config type
+//! so the harness handles every algorithm alike through [`Runner`] (TOML in, TOML out),
+//! and a [`Registry`] maps each [`Algorithm`] to its runner. [`BuiltIn`] is the registry
+//! of the learners compiled into this binary.
+
+use crate::config::{PresetSource, check_known_keys, merge_into};
+use crate::error::{HarnessError, one_line};
+use envs::{Reporter, Task, TaskName};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::marker::PhantomData;
+use std::str::FromStr;
+use std::sync::Arc;
+
+/// The algorithms the harness knows by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algorithm {
+    /// P3O with the recurrent (GRU) history policy: `p3o`.
+    P3o,
+    /// P3O with the belief-attention policy: `p3o-attention`.
+    P3oAttention,
+    /// SLAC baseline (SAC on a GRU over observations): `slac`.
+    Slac,
+    /// DVRL baseline (SAC on the weighted particle belief): `dvrl`.
+    Dvrl,
+    /// DualSMC baseline (SAC with an SMC planner): `dualsmc`.
+    Dualsmc,
+}
+
+impl Algorithm {
+    /// Every algorithm, P3O first.
+    pub const ALL: [Algorithm; 5] = [
+        Algorithm::P3o,
+        Algorithm::P3oAttention,
+        Algorithm::Slac,
+        Algorithm::Dvrl,
+        Algorithm::Dualsmc,
+    ];
+
+    /// The registry name (also the output directory name).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Algorithm::P3o => "p3o",
+            Algorithm::P3oAttention => "p3o-attention",
+            Algorithm::Slac => "slac",
+            Algorithm::Dvrl => "dvrl",
+            Algorithm::Dualsmc => "dualsmc",
+        }
+    }
+
+    /// One-line description for `harness list`.
+    pub fn description(self) -> &'static str {
+        match self {
+            Algorithm::P3o => "P3O, recurrent GRU history policy (P3O.md)",
+            Algorithm::P3oAttention => "P3O, attention policy over the particle belief (P3O.md)",
+            Algorithm::Slac => "SLAC: SAC with a GRU over observations (BASELINES.md)",
+            Algorithm::Dvrl => "DVRL: SAC on the weighted particle belief (BASELINES.md)",
+            Algorithm::Dualsmc => "DualSMC: SAC with an SMC planner (BASELINES.md)",
+        }
+    }
+
+    /// The valid names, comma-separated.
+    pub fn valid_names() -> String {
+        Self::ALL
+            .iter()
+            .map(|a| a.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
+impl fmt::Display for Algorithm {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Algorithm {
+    type Err = HarnessError;
+    fn from_str(s: &str) -> Result<Self, HarnessError> {
+        Self::ALL
+            .iter()
+            .copied()
+            .find(|a| a.as_str() == s)
+            .ok_or_else(|| HarnessError::UnknownAlgorithm {
+                name: s.to_string(),
+                valid: Self::valid_names(),
+            })
+    }
+}
+
+/// What one training run is asked to do.
+#[derive(Debug, Clone)]
+pub struct RunSpec {
+    /// The task, built with the resolved task options.
+    pub task: Task,
+    /// The run seed: every random draw of the run derives from it (`envs::stream`).
+    pub seed: u64,
+    /// Budget in counted environment steps (EVALUATION.md §3): P3O stops after the first
+    /// iteration whose counter exceeds it, the baselines log below it.
+    pub budget: u64,
+}
+
+/// The error a learner returns from a failed run.
+pub type LearnerError = Box<dyn std::error::Error + Send + Sync>;
+
+/// A training algorithm as the learner crates implement it.
+pub trait Learner: Send + Sync + 'static {
+    /// The algorithm's configuration: one serde struct whose defaults are the spec's.
+    type Config: Serialize + DeserializeOwned + Clone + Send + Sync;
+
+    /// The configuration of `source` for `task` (the config-class defaults, or the
+    /// light-dark README command line of EVALUATION.md §4.2).
+    fn preset(source: PresetSource, task: TaskName) -> Self::Config;
+
+    /// Train one run and call `reporter` after every evaluation (including the one at
+    /// step 0), in order. Never prints and never writes files.
+    fn train(
+        spec: &RunSpec,
+        config: &Self::Config,
+        reporter: &mut Reporter<'_>,
+    ) -> Result<(), LearnerError>;
+}
+
+/// A learner with its configuration type erased to TOML, as the harness drives it.
+pub trait Runner: Send + Sync {
+    /// The algorithm this runner trains.
+    fn algorithm(&self) -> Algorithm;
+
+    /// The fully resolved configuration: the preset's, with `overrides` merged in
+    /// (unknown keys and invalid values are errors), as a TOML table.
+    fn resolve(
+        &self,
+        source: PresetSource,
+        task: TaskName,
+        overrides: &toml::Table,
+    ) -> Result<toml::Table, HarnessError>;
+
+    /// Train one run with a configuration produced by [`Runner::resolve`].
+    fn train(
+        &self,
+        spec: &RunSpec,
+        resolved: &toml::Table,
+        reporter: &mut Reporter<'_>,
+    ) -> Result<(), LearnerError>;
+}
+
+/// The [`Runner`] of a [`Learner`].
+pub struct TypedRunner<L: Learner> {
+    algorithm: Algorithm,
+    _learner: PhantomData<fn() -> L>,
+}
+
+impl<L: Learner> TypedRunner<L> {
+    /// The runner that trains `algorithm` with learner `L`.
+    pub fn new(algorithm: Algorithm) -> Self {
+        Self {
+            algorithm,
+            _learner: PhantomData,
+        }
+    }
+}
+
+impl<L: Learner> Runner for TypedRunner<L> {
+    fn algorithm(&self) -> Algorithm {
+        self.algorithm
+    }
+
+    fn resolve(
+        &self,
+        source: PresetSource,
+        task: TaskName,
+        overrides: &toml::Table,
+    ) -> Result<toml::Table, HarnessError> {
+        let what = format!("algorithm {}", self.algorithm);
+        let bad = |e: &dyn fmt::Display| HarnessError::BadConfig {
+            what: what.clone(),
+            reason: one_line(&e.to_string()),
+        };
+        let base = toml::Table::try_from(L::preset(source, task)).map_err(|e| bad(&e))?;
+        let mut merged = base;
+        merge_into(&mut merged, overrides);
+        let config: L::Config = merged.clone().try_into().map_err(|e| bad(&e))?;
+        let resolved = toml::Table::try_from(config).map_err(|e| bad(&e))?;
+        check_known_keys(overrides, &resolved, "", &what)?;
+        Ok(resolved)
+    }
+
+    fn train(
+        &self,
+        spec: &RunSpec,
+        resolved: &toml::Table,
+        reporter: &mut Reporter<'_>,
+    ) -> Result<(), LearnerError> {
+        let config: L::Config = resolved.clone().try_into()?;
+        L::train(spec, &config, reporter)
+    }
+}
+
+/// Maps each algorithm to the runner that trains it.
+pub trait Registry: Send + Sync {
+    /// The runner of `algorithm`, or [`HarnessError::NotBuilt`].
+    fn runner(&self, algorithm: Algorithm) -> Result<Arc<dyn Runner>, HarnessError>;
+}
+
+/// The learners compiled into this binary.
+///
+/// When a learner crate is merged, its arm becomes
+/// `Ok(Arc::new(TypedRunner::<p3o::Recurrent>::new(algorithm)))`; until then the arm
+/// reports that the algorithm is not built in. No results are ever made up.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct BuiltIn;
+
+impl Registry for BuiltIn {
+    fn runner(&self, algorithm: Algorithm) -> Result<Arc<dyn Runner>, HarnessError> {
+        match algorithm {
+            // Not merged yet: the P3O learner (crate `p3o`) and the SAC baselines
+            // (crate `baselines`).
+            Algorithm::P3o
+            | Algorithm::P3oAttention
+            | Algorithm::Slac
+            | Algorithm::Dvrl
+            | Algorithm::Dualsmc => Err(HarnessError::NotBuilt(algorithm.to_string())),
+        }
+    }
+}
+
+/// Whether `algorithm` is available in `registry` (for `harness list`).
+pub fn is_built(registry: &dyn Registry, algorithm: Algorithm) -> bool {
+    registry.runner(algorithm).is_ok()
+}

@@ -1,0 +1,488 @@
+//! Configuration: presets, `--config` files, `--set key=value` overrides, and the fully
+//! resolved configuration written beside every run's CSV.
+//!
+//! Resolution order (later wins): the preset's configuration of the algorithm and task,
+//! then the `--config` TOML file, then each `--set` in command-line order. Override keys
+//! are dotted paths whose first component says what they configure: `task.…` (or
+//! `task_options.…`) for the task options ([`envs::TaskOptions`]), or an algorithm name
+//! (`p3o.eta=0.3`, `slac.alpha=0.1`) for that algorithm's configuration. A config file
+//! has the same layout: a `[task_options]` table and one table per algorithm name. A
+//! resolved `config.toml` written by the harness is accepted as a config file too: its
+//! `[algorithm]` table applies to the algorithm named in its `[run]` table.
+
+use crate::algo::Algorithm;
+use crate::error::{HarnessError, one_line};
+use envs::{TaskName, TaskOptions};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+/// The harness's version (the workspace version).
+pub const HARNESS_VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// The git revision the binary was built from (`git describe --always --dirty` at build
+/// time, or the `P3O_GIT_REVISION` environment variable), or `unknown`.
+pub fn git_revision() -> &'static str {
+    option_env!("P3O_GIT_REVISION").unwrap_or("unknown")
+}
+
+/// A named hyperparameter set (EVALUATION.md §4) with its step budget per task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// The defaults of the config classes (§4.1) on every task, budget 1 000 000.
+    Default,
+    /// The light-dark command lines of `experiments/README.md` (§4.2), budget 500 000;
+    /// defined for `light-dark-2d` only.
+    Readme,
+    /// What `scripts/reproduce-paper.sh` runs: `readme` on light-dark-2d, `default` on
+    /// every other task.
+    Paper,
+}
+
+/// The source of an algorithm's configuration that a [`Preset`] selects for one task:
+/// what a [`crate::algo::Learner`] must provide.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PresetSource {
+    /// The config classes' defaults (EVALUATION.md §4.1).
+    ConfigDefaults,
+    /// The light-dark README command line (EVALUATION.md §4.2).
+    LightDarkReadme,
+}
+
+impl Preset {
+    /// Every preset.
+    pub const ALL: [Preset; 3] = [Preset::Default, Preset::Readme, Preset::Paper];
+
+    /// The registry name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Preset::Default => "default",
+            Preset::Readme => "readme",
+            Preset::Paper => "paper",
+        }
+    }
+
+    /// One-line description for `harness list`.
+    pub fn description(self) -> &'static str {
+        match self {
+            Preset::Default => "config-class defaults of EVALUATION.md §4.1, every task",
+            Preset::Readme => "light-dark command lines of EVALUATION.md §4.2 (light-dark-2d only)",
+            Preset::Paper => "readme on light-dark-2d, default elsewhere (reproduce-paper.sh)",
+        }
+    }
+
+    /// The valid names, comma-separated.
+    pub fn valid_names() -> String {
+        Self::ALL
+            .iter()
+            .map(|p| p.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    /// The tasks this preset defines.
+    pub fn tasks(self) -> Vec<TaskName> {
+        match self {
+            Preset::Default | Preset::Paper => TaskName::ALL.to_vec(),
+            Preset::Readme => vec![TaskName::LightDark2d],
+        }
+    }
+
+    /// The configuration source and default budget of this preset on `task`.
+    pub fn resolve(self, task: TaskName) -> Result<(PresetSource, u64), HarnessError> {
+        match (self, task) {
+            (Preset::Default, _) => Ok((PresetSource::ConfigDefaults, 1_000_000)),
+            (Preset::Readme | Preset::Paper, TaskName::LightDark2d) => {
+                Ok((PresetSource::LightDarkReadme, 500_000))
+            }
+            (Preset::Paper, _) => Ok((PresetSource::ConfigDefaults, 1_000_000)),
+            (Preset::Readme, _) => Err(HarnessError::PresetLacksTask {
+                preset: self.as_str().into(),
+                task: task.as_str().into(),
+                defined: self
+                    .tasks()
+                    .iter()
+                    .map(|t| t.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            }),
+        }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Preset {
+    type Err = HarnessError;
+    fn from_str(s: &str) -> Result<Self, HarnessError> {
+        Self::ALL
+            .iter()
+            .copied()
+            .find(|p| p.as_str() == s)
+            .ok_or_else(|| HarnessError::UnknownPreset {
+                name: s.to_string(),
+                valid: Self::valid_names(),
+            })
+    }
+}
+
+/// User overrides, split by what they configure.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Overrides {
+    /// Overrides of [`envs::TaskOptions`].
+    pub task: toml::Table,
+    /// Overrides per algorithm.
+    pub algorithms: BTreeMap<Algorithm, toml::Table>,
+}
+
+impl Overrides {
+    /// The overrides of `algorithm` (empty if none).
+    pub fn algorithm(&self, algorithm: Algorithm) -> toml::Table {
+        self.algorithms.get(&algorithm).cloned().unwrap_or_default()
+    }
+
+    /// Merge a config file (see the module docs for its layout).
+    pub fn add_file(&mut self, path: &Path) -> Result<(), HarnessError> {
+        let bad = |reason: String| HarnessError::BadConfigFile {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let mut table: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| bad(one_line(&e.to_string())))?;
+        if let Some(run) = table.remove("run") {
+            // A resolved config.toml: its [algorithm] belongs to run.algorithm.
+            let name = run
+                .get("algorithm")
+                .and_then(|v| v.as_str())
+                .ok_or_else(|| bad("[run] has no `algorithm` string".into()))?;
+            let algo: Algorithm = name.parse().map_err(|e: HarnessError| bad(e.to_string()))?;
+            table.remove("provenance");
+            if let Some(a) = table.remove("algorithm") {
+                table.insert(algo.as_str().to_string(), a);
+            }
+        }
+        for (key, value) in table {
+            let toml::Value::Table(t) = value else {
+                return Err(bad(format!(
+                    "top-level key `{key}` must be a table ([task_options] or [<algorithm>])"
+                )));
+            };
+            let target = self.target(&key).map_err(|_| {
+                bad(format!(
+                    "unknown table [{key}]; valid tables are: task_options, {}",
+                    Algorithm::valid_names()
+                ))
+            })?;
+            merge_into(target, &t);
+        }
+        Ok(())
+    }
+
+    /// Apply one `--set KEY=VALUE`.
+    pub fn add_set(&mut self, arg: &str) -> Result<(), HarnessError> {
+        let bad = |reason: String| HarnessError::BadSet {
+            arg: arg.to_string(),
+            reason,
+        };
+        let (key, value) = arg.split_once('=').ok_or_else(|| bad("no `=`".into()))?;
+        let path: Vec<&str> = key.trim().split('.').collect();
+        if path.iter().any(|p| {
+            p.is_empty()
+                || !p
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        }) {
+            return Err(bad(format!("bad key `{key}`")));
+        }
+        if path.len() < 2 {
+            return Err(bad(format!(
+                "key `{key}` needs a prefix: `task.` or an algorithm name ({}) followed by `.`",
+                Algorithm::valid_names()
+            )));
+        }
+        let value = parse_value(value.trim()).map_err(bad)?;
+        let target = self.target(path[0]).map_err(|_| {
+            bad(format!(
+                "unknown prefix `{}`; valid prefixes are: task, {}",
+                path[0],
+                Algorithm::valid_names()
+            ))
+        })?;
+        set_path(target, &path[1..], value).map_err(bad)
+    }
+
+    fn target(&mut self, prefix: &str) -> Result<&mut toml::Table, ()> {
+        if prefix == "task" || prefix == "task_options" {
+            return Ok(&mut self.task);
+        }
+        let algo: Algorithm = prefix.parse().map_err(|_| ())?;
+        Ok(self.algorithms.entry(algo).or_default())
+    }
+}
+
+/// Parse the value of a `--set`: any TOML value (`0.3`, `true`, `"x"`, `[1, 2]`), or a
+/// bare word (`systematic`, `mh-backward`) taken as a string.
+fn parse_value(text: &str) -> Result<toml::Value, String> {
+    if text.is_empty() {
+        return Err("empty value".into());
+    }
+    match format!("v = {text}").parse::<toml::Table>() {
+        Ok(mut t) => t.remove("v").ok_or_else(|| "no value".to_string()),
+        Err(e) => {
+            let bare = text
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+                && text.starts_with(|c: char| c.is_ascii_alphabetic());
+            if bare {
+                Ok(toml::Value::String(text.to_string()))
+            } else {
+                Err(format!(
+                    "value `{text}` is not TOML ({})",
+                    one_line(e.message())
+                ))
+            }
+        }
+    }
+}
+
+fn set_path(table: &mut toml::Table, path: &[&str], value: toml::Value) -> Result<(), String> {
+    let (last, parents) = path.split_last().ok_or("empty key")?;
+    let mut t = table;
+    for p in parents {
+        let entry = t
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        t = entry
+            .as_table_mut()
+            .ok_or_else(|| format!("`{p}` is already set to a value, not a table"))?;
+    }
+    t.insert(last.to_string(), value);
+    Ok(())
+}
+
+/// Deep-merge `over` into `base`: tables merge key by key, anything else replaces.
+pub fn merge_into(base: &mut toml::Table, over: &toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_into(b, o),
+            _ => {
+                base.insert(k.clone(), v.clone());
+            }
+        }
+    }
+}
+
+/// Every key of `overrides` must exist in `resolved` (which was re-serialised from the
+/// typed configuration, so a misspelt key that serde silently ignored shows up here).
+pub fn check_known_keys(
+    overrides: &toml::Table,
+    resolved: &toml::Table,
+    prefix: &str,
+    what: &str,
+) -> Result<(), HarnessError> {
+    for (k, v) in overrides {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match resolved.get(k) {
+            None => {
+                return Err(HarnessError::UnknownKey {
+                    key,
+                    what: what.to_string(),
+                    valid: resolved.keys().cloned().collect::<Vec<_>>().join(", "),
+                });
+            }
+            Some(toml::Value::Table(r)) => {
+                if let toml::Value::Table(o) = v {
+                    check_known_keys(o, r, &key, what)?;
+                }
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(())
+}
+
+/// The task options with `overrides` applied.
+pub fn resolve_task_options(overrides: &toml::Table) -> Result<TaskOptions, HarnessError> {
+    let what = "task options";
+    let bad = |e: &dyn fmt::Display| HarnessError::BadConfig {
+        what: what.into(),
+        reason: one_line(&e.to_string()),
+    };
+    let mut table = toml::Table::try_from(TaskOptions::default()).map_err(|e| bad(&e))?;
+    merge_into(&mut table, overrides);
+    let options: TaskOptions = table.try_into().map_err(|e| bad(&e))?;
+    let resolved = toml::Table::try_from(options).map_err(|e| bad(&e))?;
+    check_known_keys(overrides, &resolved, "task", what)?;
+    Ok(options)
+}
+
+/// The `[run]` table: what was run, independent of the learner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSection {
+    /// The algorithm.
+    pub algorithm: Algorithm,
+    /// The task.
+    pub task: TaskName,
+    /// The preset the configuration started from.
+    pub preset: Preset,
+    /// Budget in counted environment steps.
+    pub budget: u64,
+}
+
+/// The `[provenance]` table: which build produced the results. Not compared when a
+/// sweep resumes (a rebuild may resume a sweep), only recorded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    /// [`HARNESS_VERSION`].
+    pub harness_version: String,
+    /// [`git_revision`].
+    pub git_revision: String,
+}
+
+impl Provenance {
+    /// This build's provenance.
+    pub fn current() -> Self {
+        Self {
+            harness_version: HARNESS_VERSION.to_string(),
+            git_revision: git_revision().to_string(),
+        }
+    }
+}
+
+/// The fully resolved configuration of the runs in one `<out>/<task>/<algorithm>`
+/// directory, written there as `config.toml`. The seed is not part of it: it is in each
+/// CSV's name (`seed-<k>.csv`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResolvedConfig {
+    /// What was run.
+    pub run: RunSection,
+    /// The task options.
+    pub task_options: TaskOptions,
+    /// The algorithm's resolved configuration (the learner's config struct as TOML).
+    pub algorithm: toml::Table,
+    /// Which build ran it.
+    pub provenance: Provenance,
+}
+
+impl ResolvedConfig {
+    /// As TOML text.
+    pub fn to_toml(&self) -> Result<String, HarnessError> {
+        toml::to_string(self).map_err(|e| HarnessError::BadConfig {
+            what: "resolved config".into(),
+            reason: one_line(&e.to_string()),
+        })
+    }
+
+    /// Parse a `config.toml`.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self, HarnessError> {
+        toml::from_str(text).map_err(|e| HarnessError::BadConfigFile {
+            path: path.to_path_buf(),
+            reason: one_line(&e.to_string()),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn set_parses_values_and_prefixes() {
+        let mut o = Overrides::default();
+        o.add_set("p3o.eta=0.3").unwrap();
+        o.add_set("p3o.smc.resampler=systematic").unwrap();
+        o.add_set("task.light_dark.dynamics=\"trapezoidal\"")
+            .unwrap();
+        o.add_set("slac.sizes=[1, 2]").unwrap();
+        let p = o.algorithm(Algorithm::P3o);
+        assert_eq!(p["eta"].as_float(), Some(0.3));
+        assert_eq!(p["smc"]["resampler"].as_str(), Some("systematic"));
+        assert_eq!(
+            o.task["light_dark"]["dynamics"].as_str(),
+            Some("trapezoidal")
+        );
+        assert_eq!(
+            o.algorithm(Algorithm::Slac)["sizes"]
+                .as_array()
+                .map(|a| a.len()),
+            Some(2)
+        );
+        for bad in [
+            "eta",
+            "eta=0.3",
+            "p3o.=1",
+            "p3o.eta=",
+            "p3o.eta=[1,",
+            "foo.eta=1",
+            "p3o.x y=1",
+        ] {
+            assert!(
+                matches!(o.add_set(bad), Err(HarnessError::BadSet { .. })),
+                "{bad} should be rejected"
+            );
+        }
+    }
+
+    #[test]
+    fn task_options_resolve_and_reject_unknown_keys() {
+        let mut o = Overrides::default();
+        o.add_set("task.light_dark.dynamics=trapezoidal").unwrap();
+        let opts = resolve_task_options(&o.task).unwrap();
+        assert_eq!(
+            opts.light_dark.dynamics,
+            envs::tasks::LightDarkDynamics::Trapezoidal
+        );
+        let mut o = Overrides::default();
+        o.add_set("task.light_dark.dynamic=trapezoidal").unwrap();
+        let e = resolve_task_options(&o.task).unwrap_err();
+        assert!(e.is_usage());
+        assert!(e.to_string().contains("dynamic"), "{e}");
+    }
+
+    #[test]
+    fn presets_give_spec_budgets() {
+        assert_eq!(
+            Preset::Default.resolve(TaskName::Pendulum).unwrap(),
+            (PresetSource::ConfigDefaults, 1_000_000)
+        );
+        assert_eq!(
+            Preset::Paper.resolve(TaskName::LightDark2d).unwrap(),
+            (PresetSource::LightDarkReadme, 500_000)
+        );
+        assert!(Preset::Readme.resolve(TaskName::Cartpole).is_err());
+    }
+
+    #[test]
+    fn resolved_config_round_trips_through_toml() {
+        let c = ResolvedConfig {
+            run: RunSection {
+                algorithm: Algorithm::P3oAttention,
+                task: TaskName::Triangulation,
+                preset: Preset::Default,
+                budget: 1234,
+            },
+            task_options: TaskOptions::default(),
+            algorithm: toml::Table::new(),
+            provenance: Provenance::current(),
+        };
+        let text = c.to_toml().unwrap();
+        assert!(text.contains("algorithm = \"p3o-attention\""), "{text}");
+        assert_eq!(ResolvedConfig::from_toml(&text, Path::new("x")).unwrap(), c);
+    }
+}

@@ -1,0 +1,149 @@
+//! Figures, drawn with plotters to SVG from CSV files alone.
+//!
+//! * [`curves`]: learning curves (one panel per task, one line per algorithm with a
+//!   ±1 SEM band over seeds) and the aggregated `Step,Mean,Sem` CSVs;
+//! * [`summary`]: the final-return table `summary.md` / `summary.csv`;
+//! * [`special`]: the figures of EVALUATION.md §5.1, each from a CSV with a documented
+//!   schema that the corresponding experiment writes:
+//!
+//! | file | columns | figure |
+//! |---|---|---|
+//! | `light_dark_belief.csv` | `t, mean_x, mean_y, cov_xx, cov_xy, cov_yy` | light-dark belief trajectory over the noise field |
+//! | `triangulation_belief.csv` | `t, mean_x, mean_y, cov_xx, cov_xy, cov_yy` (state indices 0 and 2) | path + largest position-covariance eigenvalue vs t |
+//! | `smc_policy_training.csv` + `lqg_optimal_baseline.csv` beside it | `Iteration, Reward[, Sem]` and `Iteration, Reward, Sem` | P3O return per iteration vs the LQG optimum ± 1.96·SEM |
+//! | `tempering_covariance_trace.csv`, `tempering_log_marginal.csv` | `Temperature, Mean, SEM` | gradient-covariance trace (or log-marginal) vs η, log x-axis |
+//!
+//! In the belief files, `mean_*` is the belief mean averaged over the evaluation
+//! trajectories at slot `t`, and `cov_*` the average of each trajectory's weighted
+//! belief covariance (position block).
+
+pub mod curves;
+pub mod special;
+pub mod summary;
+
+use crate::analysis::Smoothing;
+use crate::error::HarnessError;
+use crate::output::discover_runs;
+use plotters::style::RGBColor;
+use std::path::{Path, PathBuf};
+
+/// Options of `harness figures`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FigureOptions {
+    /// Smoothing of each run's curve before aggregation.
+    pub smoothing: Smoothing,
+    /// Downsample to this many steps (0: all).
+    pub num_points: usize,
+    /// Bootstrap resamples for the summary's 95 % interval.
+    pub bootstrap_resamples: usize,
+}
+
+impl Default for FigureOptions {
+    fn default() -> Self {
+        Self {
+            smoothing: Smoothing::None,
+            num_points: 0,
+            bootstrap_resamples: 10_000,
+        }
+    }
+}
+
+/// Colour-blind-friendly palette (Tableau 10); algorithm `i` of
+/// [`crate::algo::Algorithm::ALL`] always gets colour `i`.
+pub const PALETTE: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
+];
+
+/// The colour of the series called `name` (fixed for known algorithms; others by
+/// `fallback` index).
+pub fn series_color(name: &str, fallback: usize) -> RGBColor {
+    let i = crate::algo::Algorithm::ALL
+        .iter()
+        .position(|a| a.as_str() == name)
+        .unwrap_or(crate::algo::Algorithm::ALL.len() + fallback);
+    PALETTE[i % PALETTE.len()]
+}
+
+/// Map a plotters error to [`HarnessError::Plot`].
+pub(crate) fn plot_err<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> HarnessError + '_ {
+    move |e| HarnessError::Plot {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    }
+}
+
+/// A padded `[lo, hi]` range over the finite values (or `[-1, 1]` if there are none).
+pub(crate) fn padded_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in values.into_iter().filter(|v| v.is_finite()) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        return (-1.0, 1.0);
+    }
+    if hi - lo < 1e-12 * (1.0 + lo.abs()) {
+        let d = 0.5 * (1.0 + lo.abs() * 0.1);
+        return (lo - d, hi + d);
+    }
+    let pad = 0.05 * (hi - lo);
+    (lo - pad, hi + pad)
+}
+
+/// Compact tick labels (`250k`, `1.5M`) for step axes.
+pub(crate) fn step_label(v: &f64) -> String {
+    let a = v.abs();
+    if a >= 1e6 {
+        format!("{:.2}M", v / 1e6).replace(".00M", "M")
+    } else if a >= 1e3 {
+        format!("{:.0}k", v / 1e3)
+    } else {
+        format!("{v:.0}")
+    }
+}
+
+/// Draw everything `dir` allows into `out`: learning curves and the summary if `dir`
+/// holds run CSVs, and each special figure whose CSV is found under `dir` (written
+/// into `out` under the CSV's name, prefixed by its sub-directory). Returns the files
+/// written; finding nothing to draw is an error.
+pub fn render_all(
+    dir: &Path,
+    out: &Path,
+    options: &FigureOptions,
+) -> Result<Vec<PathBuf>, HarnessError> {
+    if !dir.is_dir() {
+        return Err(HarnessError::io(
+            "reading results directory",
+            dir,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "not a directory"),
+        ));
+    }
+    let mut written = Vec::new();
+    let runs = discover_runs(dir)?;
+    if !runs.is_empty() {
+        let data = curves::load(&runs)?;
+        written.extend(curves::write_aggregates(&data, out, options)?);
+        written.push(curves::plot_learning_curves(
+            &data,
+            &out.join("learning-curves.svg"),
+            options,
+        )?);
+        written.extend(summary::write_summary(
+            &data,
+            out,
+            options.bootstrap_resamples,
+        )?);
+    }
+    written.extend(special::render_found(dir, out)?);
+    if written.is_empty() {
+        return Err(HarnessError::NoRuns(dir.to_path_buf()));
+    }
+    Ok(written)
+}

@@ -1,0 +1,157 @@
+//! The summary table: the final return (the last evaluation of each run) per task and
+//! algorithm, as mean ± SEM over seeds (ddof = 1) with a 95 % percentile-bootstrap
+//! confidence interval of the mean; the best mean per task in bold.
+
+use super::curves::TaskRuns;
+use crate::analysis::bootstrap_ci;
+use crate::error::HarnessError;
+use crate::output::atomic_write;
+use std::path::{Path, PathBuf};
+
+/// One cell of the summary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SummaryRow {
+    /// Task.
+    pub task: String,
+    /// Algorithm.
+    pub algorithm: String,
+    /// Seeds aggregated.
+    pub runs: usize,
+    /// The largest final step among the runs.
+    pub final_step: u64,
+    /// Mean final return.
+    pub mean: f64,
+    /// Its SEM (ddof = 1; NaN for one run).
+    pub sem: f64,
+    /// 95 % bootstrap interval, low end.
+    pub ci_low: f64,
+    /// 95 % bootstrap interval, high end.
+    pub ci_high: f64,
+}
+
+/// The summary rows, in task and algorithm order. The bootstrap of cell `(i, j)` uses
+/// seed `i·1000 + j`, so the table is reproducible.
+pub fn summarize(data: &[TaskRuns], resamples: usize) -> Vec<SummaryRow> {
+    let mut rows = Vec::new();
+    for (i, t) in data.iter().enumerate() {
+        for (j, g) in t.groups.iter().enumerate() {
+            let finals: Vec<f64> = g
+                .curves
+                .iter()
+                .filter_map(|c| c.returns.last().copied())
+                .collect();
+            let final_step = g
+                .curves
+                .iter()
+                .filter_map(|c| c.steps.last().copied())
+                .max()
+                .unwrap_or(0);
+            let (mean, sem) = envs::stats::mean_sem(&finals);
+            let (ci_low, ci_high) = bootstrap_ci(&finals, 0.95, resamples, (i * 1000 + j) as u64);
+            rows.push(SummaryRow {
+                task: t.task.clone(),
+                algorithm: g.algorithm.clone(),
+                runs: finals.len(),
+                final_step,
+                mean,
+                sem,
+                ci_low,
+                ci_high,
+            });
+        }
+    }
+    rows
+}
+
+fn fmt_num(v: f64) -> String {
+    if !v.is_finite() {
+        return "–".into();
+    }
+    let a = v.abs();
+    if a >= 100.0 {
+        format!("{v:.1}")
+    } else if a >= 1.0 {
+        format!("{v:.2}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
+/// The Markdown table: one row per task, one column per algorithm, each cell
+/// `mean ± SEM [low, high] (n)`; the best mean of each task in bold.
+pub fn markdown(rows: &[SummaryRow]) -> String {
+    let mut algos: Vec<&str> = Vec::new();
+    let mut tasks: Vec<&str> = Vec::new();
+    for r in rows {
+        if !algos.contains(&r.algorithm.as_str()) {
+            algos.push(&r.algorithm);
+        }
+        if !tasks.contains(&r.task.as_str()) {
+            tasks.push(&r.task);
+        }
+    }
+    let mut s = String::from(
+        "# Final average return\n\nMean ± SEM (ddof = 1) over seeds of the last evaluation of each run, \
+         95 % bootstrap interval of the mean in brackets, number of seeds in parentheses. \
+         Best mean per task in bold.\n\n",
+    );
+    s.push_str(&format!("| task | {} |\n", algos.join(" | ")));
+    s.push_str(&format!("|---|{}\n", "---|".repeat(algos.len())));
+    for task in tasks {
+        let best = rows
+            .iter()
+            .filter(|r| r.task == task && r.mean.is_finite())
+            .map(|r| r.mean)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let cells: Vec<String> = algos
+            .iter()
+            .map(
+                |a| match rows.iter().find(|r| r.task == task && r.algorithm == *a) {
+                    None => "".to_string(),
+                    Some(r) => {
+                        let m = if r.mean == best {
+                            format!("**{}**", fmt_num(r.mean))
+                        } else {
+                            fmt_num(r.mean)
+                        };
+                        format!(
+                            "{m} ± {} [{}, {}] ({})",
+                            fmt_num(r.sem),
+                            fmt_num(r.ci_low),
+                            fmt_num(r.ci_high),
+                            r.runs
+                        )
+                    }
+                },
+            )
+            .collect();
+        s.push_str(&format!("| {task} | {} |\n", cells.join(" | ")));
+    }
+    s
+}
+
+/// The CSV: `task,algorithm,runs,final_step,mean,sem,ci95_low,ci95_high`.
+pub fn csv(rows: &[SummaryRow]) -> String {
+    let mut s = String::from("task,algorithm,runs,final_step,mean,sem,ci95_low,ci95_high\n");
+    for r in rows {
+        s.push_str(&format!(
+            "{},{},{},{},{},{},{},{}\n",
+            r.task, r.algorithm, r.runs, r.final_step, r.mean, r.sem, r.ci_low, r.ci_high
+        ));
+    }
+    s
+}
+
+/// Write `summary.md` and `summary.csv` into `out`.
+pub fn write_summary(
+    data: &[TaskRuns],
+    out: &Path,
+    resamples: usize,
+) -> Result<Vec<PathBuf>, HarnessError> {
+    let rows = summarize(data, resamples);
+    let md = out.join("summary.md");
+    let cs = out.join("summary.csv");
+    atomic_write(&md, markdown(&rows).as_bytes())?;
+    atomic_write(&cs, csv(&rows).as_bytes())?;
+    Ok(vec![md, cs])
+}

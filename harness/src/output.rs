@@ -1,0 +1,564 @@
+//! Result files: atomic writes, the per-run CSV recorder, the `config.toml` guard of a
+//! run directory, and reading results back.
+//!
+//! Layout: `<out>/<task>/<algorithm>/seed-<k>.csv`, one per finished run, and
+//! `<out>/<task>/<algorithm>/config.toml`, the [`ResolvedConfig`] shared by those seeds.
+//! Every file is written to a temporary file in the same directory and renamed, so a
+//! `seed-<k>.csv` exists only once its run has finished. While a run is going its rows
+//! are appended to `seed-<k>.partial.csv`, which readers and the resume logic ignore
+//! and which the finished CSV replaces.
+
+use crate::algo::Algorithm;
+use crate::config::ResolvedConfig;
+use crate::error::HarnessError;
+use envs::{Report, TaskName};
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Write `bytes` to `path` atomically: a temporary file in the same directory, flushed
+/// to disk, then renamed over `path`. Readers see the old file or the whole new one.
+pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), HarnessError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    fs::create_dir_all(dir).map_err(|e| HarnessError::io("creating", dir, e))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let mut tmp = tempfile::Builder::new()
+        .prefix(&format!(".{name}."))
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(|e| HarnessError::io("creating a temporary file in", dir, e))?;
+    tmp.write_all(bytes)
+        .and_then(|_| tmp.as_file().sync_all())
+        .map_err(|e| HarnessError::io("writing", tmp.path().to_path_buf(), e))?;
+    tmp.persist(path)
+        .map_err(|e| HarnessError::io("renaming a temporary file to", path, e.error))?;
+    Ok(())
+}
+
+/// `<out>/<task>/<algorithm>`.
+pub fn run_dir(out: &Path, task: TaskName, algorithm: Algorithm) -> PathBuf {
+    out.join(task.as_str()).join(algorithm.as_str())
+}
+
+/// `<dir>/seed-<seed>.csv`.
+pub fn run_csv(dir: &Path, seed: u64) -> PathBuf {
+    dir.join(format!("seed-{seed}.csv"))
+}
+
+/// `<dir>/seed-<seed>.partial.csv`.
+pub fn partial_csv(dir: &Path, seed: u64) -> PathBuf {
+    dir.join(format!("seed-{seed}.partial.csv"))
+}
+
+/// The fixed leading columns of a run CSV; the algorithm's diagnostics follow, named
+/// as in [`Report::diagnostics`], in order of first appearance.
+pub const BASE_COLUMNS: [&str; 5] = [
+    "step",
+    "iteration",
+    "wall_time_s",
+    "average_return",
+    "return_sem",
+];
+
+/// The CSV text of `reports` (header and one row per report). A diagnostic missing
+/// from a report is written as `NaN`.
+pub fn csv_text(reports: &[Report]) -> String {
+    let columns = diagnostic_columns(reports);
+    let mut s = header(&columns);
+    for r in reports {
+        s.push_str(&row(r, &columns));
+    }
+    s
+}
+
+fn diagnostic_columns(reports: &[Report]) -> Vec<&'static str> {
+    let mut cols: Vec<&'static str> = Vec::new();
+    for r in reports {
+        for (name, _) in &r.diagnostics {
+            if !cols.contains(name) {
+                cols.push(name);
+            }
+        }
+    }
+    cols
+}
+
+fn header(diagnostics: &[&str]) -> String {
+    let mut all: Vec<&str> = BASE_COLUMNS.to_vec();
+    all.extend_from_slice(diagnostics);
+    let mut s = all.join(",");
+    s.push('\n');
+    s
+}
+
+fn row(r: &Report, diagnostics: &[&str]) -> String {
+    let mut s = format!(
+        "{},{},{},{},{}",
+        r.step, r.iteration, r.wall_time_s, r.average_return, r.return_sem
+    );
+    for name in diagnostics {
+        let v = r
+            .diagnostics
+            .iter()
+            .find(|(n, _)| n == name)
+            .map_or(f64::NAN, |(_, v)| *v);
+        s.push_str(&format!(",{v}"));
+    }
+    s.push('\n');
+    s
+}
+
+/// Collects the reports of one run: appends them to the partial CSV as they arrive and
+/// writes the final CSV atomically when the run has finished.
+#[derive(Debug)]
+pub struct RunRecorder {
+    dir: PathBuf,
+    seed: u64,
+    reports: Vec<Report>,
+    columns: Vec<&'static str>,
+    error: Option<HarnessError>,
+}
+
+impl RunRecorder {
+    /// A recorder for seed `seed` in run directory `dir`.
+    pub fn new(dir: &Path, seed: u64) -> Self {
+        Self {
+            dir: dir.to_path_buf(),
+            seed,
+            reports: Vec::new(),
+            columns: Vec::new(),
+            error: None,
+        }
+    }
+
+    /// The reports so far.
+    pub fn reports(&self) -> &[Report] {
+        &self.reports
+    }
+
+    /// Record one report (and append it to the partial CSV). A write failure is kept
+    /// and returned by [`RunRecorder::finish`].
+    pub fn record(&mut self, report: &Report) {
+        self.reports.push(report.clone());
+        if self.error.is_some() {
+            return;
+        }
+        if let Err(e) = self.append_partial(report) {
+            self.error = Some(e);
+        }
+    }
+
+    fn append_partial(&mut self, report: &Report) -> Result<(), HarnessError> {
+        let path = partial_csv(&self.dir, self.seed);
+        let new_column = report
+            .diagnostics
+            .iter()
+            .any(|(n, _)| !self.columns.contains(n));
+        if new_column || self.reports.len() == 1 {
+            // (Re)write the whole partial file with the widened header.
+            self.columns = diagnostic_columns(&self.reports);
+            fs::create_dir_all(&self.dir)
+                .map_err(|e| HarnessError::io("creating", &self.dir, e))?;
+            fs::write(&path, csv_text(&self.reports))
+                .map_err(|e| HarnessError::io("writing", &path, e))?;
+        } else {
+            let mut f = fs::OpenOptions::new()
+                .append(true)
+                .open(&path)
+                .map_err(|e| HarnessError::io("opening", &path, e))?;
+            f.write_all(row(report, &self.columns).as_bytes())
+                .map_err(|e| HarnessError::io("appending to", &path, e))?;
+        }
+        Ok(())
+    }
+
+    /// The run has finished: write `seed-<k>.csv` atomically and remove the partial
+    /// file. Returns the CSV's path.
+    pub fn finish(self) -> Result<PathBuf, HarnessError> {
+        if let Some(e) = self.error {
+            return Err(e);
+        }
+        if self.reports.is_empty() {
+            return Err(HarnessError::RunFailed {
+                run: format!("{}/seed-{}", self.dir.display(), self.seed),
+                reason: "the learner returned without reporting any evaluation".into(),
+            });
+        }
+        let path = run_csv(&self.dir, self.seed);
+        atomic_write(&path, csv_text(&self.reports).as_bytes())?;
+        let partial = partial_csv(&self.dir, self.seed);
+        match fs::remove_file(&partial) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(HarnessError::io("removing", partial, e)),
+        }
+        Ok(path)
+    }
+}
+
+/// Whether `dir` holds any CSV (finished or partial).
+fn holds_csvs(dir: &Path) -> Result<bool, HarnessError> {
+    match fs::read_dir(dir) {
+        Ok(entries) => Ok(entries
+            .filter_map(Result::ok)
+            .any(|e| e.file_name().to_string_lossy().ends_with(".csv"))),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(HarnessError::io("reading", dir, e)),
+    }
+}
+
+/// The first difference between two configurations, ignoring provenance and, unless
+/// `with_algorithm`, the algorithm table.
+pub fn config_difference(
+    there: &ResolvedConfig,
+    now: &ResolvedConfig,
+    with_algorithm: bool,
+) -> Option<String> {
+    let (a, b) = (&there.run, &now.run);
+    if a.algorithm != b.algorithm {
+        return Some(format!(
+            "algorithm {} there, {} now",
+            a.algorithm, b.algorithm
+        ));
+    }
+    if a.task != b.task {
+        return Some(format!("task {} there, {} now", a.task, b.task));
+    }
+    if a.preset != b.preset {
+        return Some(format!("preset {} there, {} now", a.preset, b.preset));
+    }
+    if a.budget != b.budget {
+        return Some(format!("budget {} there, {} now", a.budget, b.budget));
+    }
+    if there.task_options != now.task_options {
+        return Some(format!(
+            "task options {:?} there, {:?} now",
+            there.task_options, now.task_options
+        ));
+    }
+    if with_algorithm {
+        return table_difference(&there.algorithm, &now.algorithm, "algorithm");
+    }
+    None
+}
+
+fn table_difference(a: &toml::Table, b: &toml::Table, prefix: &str) -> Option<String> {
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    for k in keys {
+        let key = format!("{prefix}.{k}");
+        match (a.get(k), b.get(k)) {
+            (Some(toml::Value::Table(x)), Some(toml::Value::Table(y))) => {
+                if let Some(d) = table_difference(x, y, &key) {
+                    return Some(d);
+                }
+            }
+            (x, y) if x != y => {
+                let show =
+                    |v: Option<&toml::Value>| v.map_or("unset".to_string(), |v| v.to_string());
+                return Some(format!("{key} = {} there, {} now", show(x), show(y)));
+            }
+            _ => {}
+        }
+    }
+    None
+}
+
+/// Make sure `dir` may receive results of `config`, and write its `config.toml`.
+///
+/// * no `config.toml` and no CSV: write it;
+/// * an equal `config.toml` (provenance aside): keep the existing file;
+/// * a different one (or CSVs without any `config.toml`): if the directory holds any
+///   CSV, [`HarnessError::ConfigConflict`]; otherwise no results are at stake and the
+///   file is replaced.
+///
+/// With `with_algorithm = false` only the learner-independent part is compared and
+/// nothing is written (the check the harness runs before it needs the learner).
+/// Returns a note when the existing results came from another build.
+pub fn prepare_run_dir(
+    dir: &Path,
+    config: &ResolvedConfig,
+    with_algorithm: bool,
+) -> Result<Option<String>, HarnessError> {
+    let path = dir.join("config.toml");
+    let existing = match fs::read_to_string(&path) {
+        Ok(text) => Some(ResolvedConfig::from_toml(&text, &path)?),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(HarnessError::io("reading", &path, e)),
+    };
+    let conflict = match &existing {
+        Some(there) => config_difference(there, config, with_algorithm),
+        None => Some("it has CSVs but no config.toml".to_string()),
+    };
+    if let Some(detail) = conflict {
+        if holds_csvs(dir)? {
+            return Err(HarnessError::ConfigConflict {
+                dir: dir.to_path_buf(),
+                detail,
+            });
+        }
+        if with_algorithm {
+            atomic_write(&path, config.to_toml()?.as_bytes())?;
+        }
+        return Ok(None);
+    }
+    Ok(existing.and_then(|there| {
+        (there.provenance != config.provenance).then(|| {
+            format!(
+                "{}: existing results were made by harness {} at revision {}, this is {} at {}",
+                dir.display(),
+                there.provenance.harness_version,
+                there.provenance.git_revision,
+                config.provenance.harness_version,
+                config.provenance.git_revision
+            )
+        })
+    }))
+}
+
+/// A CSV of numbers with named columns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NumericTable {
+    /// The file it came from.
+    pub path: PathBuf,
+    /// Column names.
+    pub headers: Vec<String>,
+    /// Rows, one value per column.
+    pub rows: Vec<Vec<f64>>,
+}
+
+impl NumericTable {
+    /// Read a CSV whose every field is a number (`NaN` allowed). Headers are trimmed.
+    pub fn read(path: &Path) -> Result<Self, HarnessError> {
+        let bad = |reason: String| HarnessError::BadCsv {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let mut rdr = csv::ReaderBuilder::new()
+            .trim(csv::Trim::All)
+            .from_path(path)
+            .map_err(|e| bad(e.to_string()))?;
+        let headers: Vec<String> = rdr
+            .headers()
+            .map_err(|e| bad(e.to_string()))?
+            .iter()
+            .map(str::to_string)
+            .collect();
+        let mut rows = Vec::new();
+        for (i, rec) in rdr.records().enumerate() {
+            let rec = rec.map_err(|e| bad(e.to_string()))?;
+            let row = rec
+                .iter()
+                .enumerate()
+                .map(|(j, f)| {
+                    f.parse::<f64>().map_err(|_| {
+                        bad(format!(
+                            "row {}, column `{}`: `{f}` is not a number",
+                            i + 2,
+                            headers.get(j).map_or("?", |h| h.as_str())
+                        ))
+                    })
+                })
+                .collect::<Result<Vec<f64>, _>>()?;
+            rows.push(row);
+        }
+        Ok(Self {
+            path: path.to_path_buf(),
+            headers,
+            rows,
+        })
+    }
+
+    /// The column called `name`, or an error naming the columns that exist.
+    pub fn column(&self, name: &str) -> Result<Vec<f64>, HarnessError> {
+        let j =
+            self.headers
+                .iter()
+                .position(|h| h == name)
+                .ok_or_else(|| HarnessError::BadCsv {
+                    path: self.path.clone(),
+                    reason: format!(
+                        "no column `{name}`; its columns are: {}",
+                        self.headers.join(", ")
+                    ),
+                })?;
+        Ok(self.rows.iter().map(|r| r[j]).collect())
+    }
+
+    /// Whether a column called `name` exists.
+    pub fn has(&self, name: &str) -> bool {
+        self.headers.iter().any(|h| h == name)
+    }
+}
+
+/// One finished run found on disk.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunFile {
+    /// The task directory's name.
+    pub task: String,
+    /// The algorithm directory's name.
+    pub algorithm: String,
+    /// The seed from the file name.
+    pub seed: u64,
+    /// The CSV.
+    pub path: PathBuf,
+}
+
+fn order_key<T: Copy + PartialEq>(all: &[T], name: &str, as_str: fn(T) -> &'static str) -> usize {
+    all.iter()
+        .position(|&x| as_str(x) == name)
+        .unwrap_or(all.len())
+}
+
+/// Every `<dir>/<task>/<algorithm>/seed-<k>.csv`, ordered by task (paper order, then
+/// unknown names alphabetically), algorithm (P3O first) and seed.
+pub fn discover_runs(dir: &Path) -> Result<Vec<RunFile>, HarnessError> {
+    let list = |d: &Path| -> Result<Vec<PathBuf>, HarnessError> {
+        let mut v: Vec<PathBuf> = fs::read_dir(d)
+            .map_err(|e| HarnessError::io("reading", d, e))?
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .collect();
+        v.sort();
+        Ok(v)
+    };
+    let mut runs = Vec::new();
+    for task_dir in list(dir)?.into_iter().filter(|p| p.is_dir()) {
+        for algo_dir in list(&task_dir)?.into_iter().filter(|p| p.is_dir()) {
+            for file in list(&algo_dir)? {
+                let name = file.file_name().map(|n| n.to_string_lossy().into_owned());
+                let seed = name
+                    .as_deref()
+                    .and_then(|n| n.strip_prefix("seed-"))
+                    .and_then(|n| n.strip_suffix(".csv"))
+                    .and_then(|n| n.parse::<u64>().ok());
+                if let Some(seed) = seed {
+                    let dir_name = |p: &Path| {
+                        p.file_name()
+                            .map(|n| n.to_string_lossy().into_owned())
+                            .unwrap_or_default()
+                    };
+                    runs.push(RunFile {
+                        task: dir_name(&task_dir),
+                        algorithm: dir_name(&algo_dir),
+                        seed,
+                        path: file.clone(),
+                    });
+                }
+            }
+        }
+    }
+    runs.sort_by(|a, b| {
+        let ka = (
+            order_key(&TaskName::ALL, &a.task, TaskName::as_str),
+            &a.task,
+            order_key(&Algorithm::ALL, &a.algorithm, Algorithm::as_str),
+            &a.algorithm,
+            a.seed,
+        );
+        let kb = (
+            order_key(&TaskName::ALL, &b.task, TaskName::as_str),
+            &b.task,
+            order_key(&Algorithm::ALL, &b.algorithm, Algorithm::as_str),
+            &b.algorithm,
+            b.seed,
+        );
+        ka.cmp(&kb)
+    });
+    Ok(runs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(step: u64, ret: f64, diag: Vec<(&'static str, f64)>) -> Report {
+        Report {
+            step,
+            iteration: step / 10,
+            wall_time_s: 0.5,
+            average_return: ret,
+            return_sem: 0.25,
+            diagnostics: diag,
+        }
+    }
+
+    #[test]
+    fn atomic_write_replaces_whole_file_and_leaves_no_temporaries() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("sub").join("a.txt");
+        atomic_write(&p, b"first").unwrap();
+        atomic_write(&p, b"second, longer").unwrap();
+        assert_eq!(fs::read_to_string(&p).unwrap(), "second, longer");
+        let names: Vec<_> = fs::read_dir(p.parent().unwrap())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, vec!["a.txt".to_string()]);
+    }
+
+    #[test]
+    fn recorder_writes_csv_only_when_finished() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut rec = RunRecorder::new(dir.path(), 3);
+        rec.record(&report(0, -10.0, vec![("log_z", 1.5)]));
+        rec.record(&report(10, -5.0, vec![("log_z", 2.0), ("loss", 0.1)]));
+        rec.record(&report(20, -4.0, vec![("loss", 0.2)]));
+        assert!(!run_csv(dir.path(), 3).exists());
+        let partial = fs::read_to_string(partial_csv(dir.path(), 3)).unwrap();
+        assert_eq!(partial.lines().count(), 4);
+        assert!(
+            partial
+                .starts_with("step,iteration,wall_time_s,average_return,return_sem,log_z,loss\n")
+        );
+        let path = rec.finish().unwrap();
+        assert!(!partial_csv(dir.path(), 3).exists());
+        let text = fs::read_to_string(&path).unwrap();
+        assert_eq!(
+            text,
+            "step,iteration,wall_time_s,average_return,return_sem,log_z,loss\n\
+             0,0,0.5,-10,0.25,1.5,NaN\n10,1,0.5,-5,0.25,2,0.1\n20,2,0.5,-4,0.25,NaN,0.2\n"
+        );
+        let t = NumericTable::read(&path).unwrap();
+        assert_eq!(t.column("average_return").unwrap(), vec![-10.0, -5.0, -4.0]);
+        assert!(t.column("log_z").unwrap()[2].is_nan());
+        assert!(t.column("nope").unwrap_err().to_string().contains("log_z"));
+    }
+
+    #[test]
+    fn discovery_orders_runs_and_ignores_partials() {
+        let dir = tempfile::tempdir().unwrap();
+        for (task, algo, file) in [
+            ("pendulum", "slac", "seed-10.csv"),
+            ("pendulum", "slac", "seed-2.csv"),
+            ("pendulum", "p3o", "seed-0.csv"),
+            ("light-dark-2d", "dvrl", "seed-0.csv"),
+            ("pendulum", "p3o", "seed-1.partial.csv"),
+        ] {
+            let d = dir.path().join(task).join(algo);
+            fs::create_dir_all(&d).unwrap();
+            fs::write(d.join(file), "step,average_return\n0,1\n").unwrap();
+        }
+        let runs = discover_runs(dir.path()).unwrap();
+        let got: Vec<_> = runs
+            .iter()
+            .map(|r| format!("{}/{}/{}", r.task, r.algorithm, r.seed))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                "light-dark-2d/dvrl/0",
+                "pendulum/p3o/0",
+                "pendulum/slac/2",
+                "pendulum/slac/10"
+            ]
+        );
+    }
+}

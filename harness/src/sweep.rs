@@ -1,0 +1,410 @@
+//! Sweeps: the grid of (task, algorithm, seed) runs, its deterministic sharding, the
+//! plan (resolved configurations, directory guards, skipping finished runs) and the
+//! parallel execution of the plan.
+//!
+//! Planning checks everything before anything runs: unknown names, presets, overrides,
+//! budgets, learners that are not built in, and output directories that hold results
+//! of another configuration are all reported before the first run starts.
+
+use crate::algo::{Algorithm, Registry, RunSpec, Runner};
+use crate::config::{
+    Overrides, Preset, Provenance, ResolvedConfig, RunSection, resolve_task_options,
+};
+use crate::error::HarnessError;
+use crate::output::{RunRecorder, prepare_run_dir, run_csv, run_dir};
+use crate::progress::Progress;
+use envs::{Task, TaskName};
+use std::fmt;
+use std::path::PathBuf;
+use std::str::FromStr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// Parse `--seeds`: `A..B` (B exclusive), `A..=B`, a comma list, or one seed.
+pub fn parse_seeds(arg: &str) -> Result<Vec<u64>, HarnessError> {
+    let bad = |reason: &str| HarnessError::BadSeeds {
+        arg: arg.to_string(),
+        reason: reason.to_string(),
+    };
+    let num = |s: &str| {
+        s.trim()
+            .parse::<u64>()
+            .map_err(|_| bad(&format!("`{}` is not a non-negative integer", s.trim())))
+    };
+    let seeds: Vec<u64> = if let Some((a, b)) = arg.split_once("..=") {
+        (num(a)?..=num(b)?).collect()
+    } else if let Some((a, b)) = arg.split_once("..") {
+        (num(a)?..num(b)?).collect()
+    } else {
+        arg.split(',').map(num).collect::<Result<_, _>>()?
+    };
+    if seeds.is_empty() {
+        return Err(bad("the range is empty"));
+    }
+    let mut sorted = seeds.clone();
+    sorted.sort_unstable();
+    sorted.dedup();
+    if sorted.len() != seeds.len() {
+        return Err(bad("a seed is listed twice"));
+    }
+    Ok(seeds)
+}
+
+/// A 1/N slice of a sweep: the runs whose grid index is `index` modulo `count`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// This shard, `0 ≤ index < count`.
+    pub index: usize,
+    /// Number of shards.
+    pub count: usize,
+}
+
+impl Default for Shard {
+    fn default() -> Self {
+        Shard { index: 0, count: 1 }
+    }
+}
+
+impl FromStr for Shard {
+    type Err = HarnessError;
+    fn from_str(s: &str) -> Result<Self, HarnessError> {
+        let bad = || HarnessError::BadShard { arg: s.to_string() };
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let index: usize = i.trim().parse().map_err(|_| bad())?;
+        let count: usize = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+impl fmt::Display for Shard {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+impl Shard {
+    /// The grid positions of this shard. Round-robin, so every shard gets a similar mix
+    /// of tasks and algorithms; the shards of one `count` are disjoint and cover the grid.
+    pub fn positions(self, len: usize) -> impl Iterator<Item = usize> {
+        (self.index..len).step_by(self.count)
+    }
+}
+
+/// One run of a sweep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct RunKey {
+    /// The task.
+    pub task: TaskName,
+    /// The algorithm.
+    pub algorithm: Algorithm,
+    /// The seed.
+    pub seed: u64,
+}
+
+impl fmt::Display for RunKey {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}/{}/seed-{}", self.task, self.algorithm, self.seed)
+    }
+}
+
+/// The full grid, task-major, then algorithm, then seed (in the order given).
+pub fn grid(tasks: &[TaskName], algorithms: &[Algorithm], seeds: &[u64]) -> Vec<RunKey> {
+    let mut v = Vec::with_capacity(tasks.len() * algorithms.len() * seeds.len());
+    for &task in tasks {
+        for &algorithm in algorithms {
+            for &seed in seeds {
+                v.push(RunKey {
+                    task,
+                    algorithm,
+                    seed,
+                });
+            }
+        }
+    }
+    v
+}
+
+/// What a sweep is asked to do.
+#[derive(Debug, Clone)]
+pub struct SweepRequest {
+    /// Algorithms, in order.
+    pub algorithms: Vec<Algorithm>,
+    /// Tasks, in order.
+    pub tasks: Vec<TaskName>,
+    /// Seeds.
+    pub seeds: Vec<u64>,
+    /// The preset.
+    pub preset: Preset,
+    /// Budget override (else the preset's per task).
+    pub budget: Option<u64>,
+    /// Config-file and `--set` overrides.
+    pub overrides: Overrides,
+    /// This process's shard.
+    pub shard: Shard,
+    /// Output root.
+    pub out: PathBuf,
+}
+
+/// A run that is due.
+pub struct PlannedRun {
+    /// Which run.
+    pub key: RunKey,
+    /// Its `<out>/<task>/<algorithm>` directory.
+    pub dir: PathBuf,
+    /// Its resolved configuration.
+    pub config: Arc<ResolvedConfig>,
+    /// The learner.
+    pub runner: Arc<dyn Runner>,
+    /// Task, seed and budget.
+    pub spec: RunSpec,
+}
+
+/// The outcome of planning.
+pub struct Plan {
+    /// Runs to do, in grid order.
+    pub runs: Vec<PlannedRun>,
+    /// Runs of this shard whose CSV already exists.
+    pub skipped: Vec<RunKey>,
+    /// Size of the whole grid (all shards).
+    pub grid_len: usize,
+    /// Remarks for the user (results made by another build).
+    pub notes: Vec<String>,
+}
+
+/// Plan a sweep: validate every input, resolve each (task, algorithm) configuration,
+/// guard the output directories (writing their `config.toml`), and list the runs of
+/// this shard that are not finished yet.
+pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, HarnessError> {
+    if let Some(b) = req.budget
+        && b == 0
+    {
+        return Err(HarnessError::ZeroBudget(b));
+    }
+    let task_options = resolve_task_options(&req.overrides.task)?;
+    let keys = grid(&req.tasks, &req.algorithms, &req.seeds);
+    let mine: Vec<RunKey> = req.shard.positions(keys.len()).map(|i| keys[i]).collect();
+
+    // Phase 1, learner-independent: presets, budgets, and a first directory check.
+    let mut pairs = Vec::new();
+    for &task in &req.tasks {
+        for &algorithm in &req.algorithms {
+            let (source, default_budget) = req.preset.resolve(task)?;
+            let run = RunSection {
+                algorithm,
+                task,
+                preset: req.preset,
+                budget: req.budget.unwrap_or(default_budget),
+            };
+            let pre = ResolvedConfig {
+                run,
+                task_options,
+                algorithm: toml::Table::new(),
+                provenance: Provenance::current(),
+            };
+            let dir = run_dir(&req.out, task, algorithm);
+            prepare_run_dir(&dir, &pre, false)?;
+            pairs.push((pre, source, dir));
+        }
+    }
+    // Phase 2: the learners resolve their configurations.
+    let mut resolved = Vec::new();
+    for (mut config, source, dir) in pairs {
+        let runner = registry.runner(config.run.algorithm)?;
+        config.algorithm = runner.resolve(
+            source,
+            config.run.task,
+            &req.overrides.algorithm(config.run.algorithm),
+        )?;
+        resolved.push((Arc::new(config), runner, dir));
+    }
+    // Phase 3: write the configs of this shard's directories, list the due runs.
+    let mut notes = Vec::new();
+    let mut prepared: Vec<(TaskName, Algorithm)> = Vec::new();
+    let mut runs = Vec::new();
+    let mut skipped = Vec::new();
+    for key in mine {
+        let (config, runner, dir) = resolved
+            .iter()
+            .find(|(c, _, _)| c.run.task == key.task && c.run.algorithm == key.algorithm)
+            .map(|(c, r, d)| (c.clone(), r.clone(), d.clone()))
+            .ok_or_else(|| HarnessError::BadConfig {
+                what: "sweep".into(),
+                reason: format!("no configuration planned for {key}"),
+            })?;
+        if !prepared.contains(&(key.task, key.algorithm)) {
+            notes.extend(prepare_run_dir(&dir, &config, true)?);
+            prepared.push((key.task, key.algorithm));
+        }
+        if run_csv(&dir, key.seed).exists() {
+            skipped.push(key);
+            continue;
+        }
+        let spec = RunSpec {
+            task: Task::new(key.task, &config.task_options),
+            seed: key.seed,
+            budget: config.run.budget,
+        };
+        runs.push(PlannedRun {
+            key,
+            dir,
+            config,
+            runner,
+            spec,
+        });
+    }
+    Ok(Plan {
+        runs,
+        skipped,
+        grid_len: keys.len(),
+        notes,
+    })
+}
+
+/// How a sweep went.
+#[derive(Debug, Default)]
+pub struct SweepOutcome {
+    /// CSVs written.
+    pub finished: Vec<PathBuf>,
+    /// Runs that failed, with the reason.
+    pub failed: Vec<(RunKey, HarnessError)>,
+}
+
+/// Run one planned run to completion: train, record every report, write the CSV.
+pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, HarnessError> {
+    let label = run.key.to_string();
+    let bar = progress.start_run(&label, run.spec.budget);
+    let mut recorder = RunRecorder::new(&run.dir, run.key.seed);
+    let started = Instant::now();
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        run.runner
+            .train(&run.spec, &run.config.algorithm, &mut |r| {
+                recorder.record(r);
+                bar.report(r);
+            })
+    }));
+    let outcome = match result {
+        Ok(Ok(())) => recorder.finish(),
+        Ok(Err(e)) => Err(HarnessError::RunFailed {
+            run: label.clone(),
+            reason: e.to_string(),
+        }),
+        Err(panic) => Err(HarnessError::RunFailed {
+            run: label.clone(),
+            reason: format!(
+                "the learner panicked: {}",
+                panic
+                    .downcast_ref::<String>()
+                    .map(String::as_str)
+                    .or_else(|| panic.downcast_ref::<&str>().copied())
+                    .unwrap_or("(no message)")
+            ),
+        }),
+    };
+    let msg = match &outcome {
+        Ok(p) => format!(
+            "done in {:.1}s -> {}",
+            started.elapsed().as_secs_f64(),
+            p.display()
+        ),
+        Err(e) => format!("FAILED: {e}"),
+    };
+    progress.end_run(bar, outcome.is_ok(), &msg);
+    outcome
+}
+
+/// Run the plan with `jobs` runs in parallel (each learner may use rayon inside). A
+/// failed run does not stop the others; its partial CSV stays, its CSV is not written.
+pub fn execute(plan: &Plan, jobs: usize, progress: &Progress) -> SweepOutcome {
+    let next = AtomicUsize::new(0);
+    let results = std::sync::Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.max(1).min(plan.runs.len().max(1)) {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(run) = plan.runs.get(i) else { break };
+                    let r = execute_run(run, progress);
+                    if let Ok(mut v) = results.lock() {
+                        v.push((i, run.key, r));
+                    }
+                }
+            });
+        }
+    });
+    let mut results = results.into_inner().unwrap_or_default();
+    results.sort_by_key(|(i, _, _)| *i);
+    let mut outcome = SweepOutcome::default();
+    for (_, key, r) in results {
+        match r {
+            Ok(p) => outcome.finished.push(p),
+            Err(e) => outcome.failed.push((key, e)),
+        }
+    }
+    progress.finish();
+    outcome
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seeds_parse() {
+        assert_eq!(parse_seeds("0..3").unwrap(), vec![0, 1, 2]);
+        assert_eq!(parse_seeds("2..=4").unwrap(), vec![2, 3, 4]);
+        assert_eq!(parse_seeds("5,1,9").unwrap(), vec![5, 1, 9]);
+        assert_eq!(parse_seeds("7").unwrap(), vec![7]);
+        for bad in ["3..3", "a..4", "1,1", "", "-1"] {
+            assert!(parse_seeds(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn shards_are_disjoint_covering_and_deterministic() {
+        let keys = grid(
+            &TaskName::ALL,
+            &Algorithm::ALL,
+            &(0..10).collect::<Vec<_>>(),
+        );
+        assert_eq!(keys.len(), 250);
+        for count in [1, 2, 3, 7, 250, 300] {
+            let mut seen = vec![0usize; keys.len()];
+            for index in 0..count {
+                let shard = Shard { index, count };
+                let a: Vec<_> = shard.positions(keys.len()).collect();
+                let b: Vec<_> = shard.positions(keys.len()).collect();
+                assert_eq!(a, b);
+                // Balanced: sizes differ by at most one.
+                assert!(a.len() == keys.len() / count || a.len() == keys.len() / count + 1);
+                for i in a {
+                    seen[i] += 1;
+                }
+            }
+            assert!(seen.iter().all(|&c| c == 1), "count {count}");
+        }
+        assert_eq!(
+            "2/5".parse::<Shard>().unwrap(),
+            Shard { index: 2, count: 5 }
+        );
+        for bad in ["5/5", "1/0", "x/2", "3"] {
+            assert!(bad.parse::<Shard>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn grid_is_task_major() {
+        let g = grid(
+            &[TaskName::Pendulum, TaskName::Cartpole],
+            &[Algorithm::P3o, Algorithm::Slac],
+            &[0, 1],
+        );
+        assert_eq!(g.len(), 8);
+        assert_eq!(g[0].to_string(), "pendulum/p3o/seed-0");
+        assert_eq!(g[3].to_string(), "pendulum/slac/seed-1");
+        assert_eq!(g[4].to_string(), "cartpole/p3o/seed-0");
+    }
+}
