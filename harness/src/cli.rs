@@ -121,12 +121,10 @@ pub struct FigureArgs {
     pub out: Option<PathBuf>,
 }
 
-fn parse_list<T: std::str::FromStr<Err = E>, E: Into<HarnessError>>(
-    items: &[String],
-    all: &[T],
-) -> Result<Vec<T>, HarnessError>
+fn parse_list<T, E>(items: &[String], all: &[T]) -> Result<Vec<T>, HarnessError>
 where
-    T: Copy + PartialEq,
+    T: std::str::FromStr<Err = E> + Copy + PartialEq,
+    E: Into<HarnessError>,
 {
     let mut v = Vec::new();
     for s in items.iter().map(|s| s.trim()).filter(|s| !s.is_empty()) {

@@ -335,12 +335,29 @@ pub fn resolve_task_options(overrides: &toml::Table) -> Result<TaskOptions, Harn
 pub struct RunSection {
     /// The algorithm.
     pub algorithm: Algorithm,
-    /// The task.
+    /// The task, by its registry name ([`TaskName::as_str`]; the derived serde name of
+    /// `envs::TaskName` spells `light-dark2d`, so it is not used here).
+    #[serde(with = "task_name_serde")]
     pub task: TaskName,
     /// The preset the configuration started from.
     pub preset: Preset,
     /// Budget in counted environment steps.
     pub budget: u64,
+}
+
+/// (De)serialise a [`TaskName`] as its registry name.
+mod task_name_serde {
+    use envs::TaskName;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(t: &TaskName, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(t.as_str())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<TaskName, D::Error> {
+        let name = String::deserialize(d)?;
+        name.parse().map_err(serde::de::Error::custom)
+    }
 }
 
 /// The `[provenance]` table: which build produced the results. Not compared when a

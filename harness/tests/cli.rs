@@ -1,0 +1,290 @@
+//! The binary's handling of bad input: each case prints one `error:` line naming what
+//! is wrong and what would be valid, exits with code 2, and leaves existing files alone.
+
+use std::path::Path;
+use std::process::Command;
+
+fn harness(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_harness"))
+        .args(args)
+        .output()
+        .expect("run the harness binary");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Exit code 2 and exactly one stderr line containing every `needle`.
+fn assert_usage_error(args: &[&str], needles: &[&str]) {
+    let (code, _, err) = harness(args);
+    assert_eq!(code, 2, "{args:?}: {err}");
+    assert_eq!(err.lines().count(), 1, "one line expected, got:\n{err}");
+    assert!(err.starts_with("error: "), "{err}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
+    }
+}
+
+#[test]
+fn unknown_algorithm_lists_the_valid_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    assert_usage_error(
+        &[
+            "sweep", "--algos", "p3o,sac", "--envs", "pendulum", "--out", out,
+        ],
+        &[
+            "unknown algorithm `sac`",
+            "valid algorithms are: p3o, p3o-attention, slac, dvrl, dualsmc",
+        ],
+    );
+    assert_usage_error(
+        &["run", "--algo", "ppo", "--env", "pendulum", "--out", out],
+        &["unknown algorithm `ppo`"],
+    );
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        0,
+        "nothing written"
+    );
+}
+
+#[test]
+fn unknown_task_and_preset_list_the_valid_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    assert_usage_error(
+        &[
+            "sweep",
+            "--algos",
+            "p3o",
+            "--envs",
+            "pendulum,moon",
+            "--out",
+            out,
+        ],
+        &[
+            "unknown task `moon`",
+            "valid tasks are: light-dark-2d, triangulation, pendulum, cartpole, linear-2d",
+        ],
+    );
+    assert_usage_error(
+        &[
+            "sweep", "--algos", "p3o", "--envs", "pendulum", "--preset", "fast", "--out", out,
+        ],
+        &[
+            "unknown preset `fast`",
+            "valid presets are: default, readme, paper",
+        ],
+    );
+    assert_usage_error(
+        &[
+            "sweep", "--algos", "p3o", "--envs", "cartpole", "--preset", "readme", "--out", out,
+        ],
+        &[
+            "preset `readme` does not define task `cartpole`",
+            "light-dark-2d",
+        ],
+    );
+}
+
+#[test]
+fn bad_budget_seeds_shard_and_smoothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    let base = [
+        "sweep", "--algos", "slac", "--envs", "pendulum", "--out", out,
+    ];
+    let with = |extra: &[&'static str]| {
+        let mut v: Vec<&str> = base.to_vec();
+        v.extend_from_slice(extra);
+        v
+    };
+    assert_usage_error(
+        &with(&["--budget", "0"]),
+        &["budget must be a positive number", "got 0"],
+    );
+    assert_usage_error(
+        &with(&["--seeds", "5..5"]),
+        &["bad --seeds `5..5`", "empty"],
+    );
+    assert_usage_error(
+        &with(&["--shard", "4/4"]),
+        &["bad --shard `4/4`", "0 <= I < N"],
+    );
+    assert_usage_error(
+        &["figures", out, "--smooth", "box:3"],
+        &["`box:3` is not a smoothing", "ravg", "gauss"],
+    );
+}
+
+#[test]
+fn malformed_set_and_config_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let out = out.to_str().unwrap();
+    let base = [
+        "sweep", "--algos", "slac", "--envs", "pendulum", "--out", out,
+    ];
+    let with = |extra: &[&str]| {
+        let mut v: Vec<String> = base.iter().map(|s| s.to_string()).collect();
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let run = |v: Vec<String>, needles: &[&str]| {
+        let refs: Vec<&str> = v.iter().map(String::as_str).collect();
+        assert_usage_error(&refs, needles);
+    };
+    run(
+        with(&["--set", "slac.alpha"]),
+        &["malformed --set `slac.alpha`", "no `=`", "KEY=VALUE"],
+    );
+    run(
+        with(&["--set", "slac.alpha=[0.2,"]),
+        &["malformed --set", "is not TOML"],
+    );
+    run(
+        with(&["--set", "sac.alpha=0.2"]),
+        &["unknown prefix `sac`", "task, p3o, p3o-attention"],
+    );
+    run(
+        with(&["--set", "task.light_dark.dynamic=trapezoidal"]),
+        &["task options", "dynamic"],
+    );
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[slac]\nalpha = = 0.2\n").unwrap();
+    run(
+        with(&["--config", bad.to_str().unwrap()]),
+        &["malformed config file", "bad.toml"],
+    );
+    std::fs::write(&bad, "[sac]\nalpha = 0.2\n").unwrap();
+    run(
+        with(&["--config", bad.to_str().unwrap()]),
+        &["unknown table [sac]", "task_options"],
+    );
+    let missing = dir.path().join("missing.toml");
+    run(
+        with(&["--config", missing.to_str().unwrap()]),
+        &["malformed config file", "missing.toml"],
+    );
+    assert!(!Path::new(out).exists(), "nothing written");
+}
+
+#[test]
+fn directory_with_results_of_another_config_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("pendulum").join("slac");
+    std::fs::create_dir_all(&run_dir).unwrap();
+    let config = harness::ResolvedConfig {
+        run: harness::config::RunSection {
+            algorithm: harness::Algorithm::Slac,
+            task: envs::TaskName::Pendulum,
+            preset: harness::Preset::Default,
+            budget: 5000,
+        },
+        task_options: envs::TaskOptions::default(),
+        algorithm: toml::Table::new(),
+        provenance: harness::config::Provenance::current(),
+    };
+    let cfg_text = config.to_toml().unwrap();
+    std::fs::write(run_dir.join("config.toml"), &cfg_text).unwrap();
+    let csv = "step,iteration,wall_time_s,average_return,return_sem\n0,0,0,-400,1\n";
+    std::fs::write(run_dir.join("seed-0.csv"), csv).unwrap();
+    let out = dir.path().to_str().unwrap();
+    assert_usage_error(
+        &[
+            "sweep", "--algos", "slac", "--envs", "pendulum", "--seeds", "0..2", "--budget",
+            "6000", "--out", out,
+        ],
+        &[
+            "already holds results of a different configuration",
+            "budget 5000 there, 6000 now",
+            "nothing was overwritten",
+        ],
+    );
+    // CSVs without a config.toml are refused too.
+    let other = dir.path().join("cartpole").join("slac");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::write(other.join("seed-3.csv"), csv).unwrap();
+    assert_usage_error(
+        &[
+            "sweep", "--algos", "slac", "--envs", "cartpole", "--out", out,
+        ],
+        &["cartpole/slac", "it has CSVs but no config.toml"],
+    );
+    assert_eq!(
+        std::fs::read_to_string(run_dir.join("config.toml")).unwrap(),
+        cfg_text
+    );
+    assert_eq!(
+        std::fs::read_to_string(run_dir.join("seed-0.csv")).unwrap(),
+        csv
+    );
+    assert_eq!(std::fs::read_dir(&other).unwrap().count(), 1);
+}
+
+#[test]
+fn algorithms_not_merged_yet_say_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    assert_usage_error(
+        &[
+            "run",
+            "--algo",
+            "dvrl",
+            "--env",
+            "light-dark-2d",
+            "--out",
+            out,
+        ],
+        &["algorithm `dvrl` is not built into this harness yet"],
+    );
+    let (code, stdout, _) = harness(&["list"]);
+    assert_eq!(code, 0);
+    for name in [
+        "light-dark-2d",
+        "linear-2d",
+        "p3o-attention",
+        "dualsmc",
+        "readme",
+        "paper",
+    ] {
+        assert!(
+            stdout.contains(name),
+            "{name} missing from `harness list`:\n{stdout}"
+        );
+    }
+}
+
+#[test]
+fn figures_from_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    assert_usage_error(&["figures", dir.path().to_str().unwrap()], &["no run CSVs"]);
+    let run_dir = dir.path().join("triangulation").join("p3o-attention");
+    std::fs::create_dir_all(&run_dir).unwrap();
+    for seed in 0..2 {
+        let mut s = String::from("step,iteration,wall_time_s,average_return,return_sem\n");
+        for i in 0..5 {
+            s.push_str(&format!(
+                "{},{i},0,{},1\n",
+                i * 3968,
+                -3000.0 + 100.0 * (i + seed) as f64
+            ));
+        }
+        std::fs::write(run_dir.join(format!("seed-{seed}.csv")), s).unwrap();
+    }
+    let (code, stdout, err) = harness(&[
+        "figures",
+        dir.path().to_str().unwrap(),
+        "--smooth",
+        "gauss:2",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("learning-curves.svg") && stdout.contains("summary.md"));
+    let svg = std::fs::read_to_string(dir.path().join("figures/learning-curves.svg")).unwrap();
+    roxmltree::Document::parse(&svg).unwrap();
+    let md = std::fs::read_to_string(dir.path().join("figures/summary.md")).unwrap();
+    assert!(md.contains("| triangulation | **"), "{md}");
+}

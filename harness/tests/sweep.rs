@@ -1,0 +1,338 @@
+//! Sweep planning and execution end to end, with test learners plugged into the runner
+//! interface (the real learners are separate crates): CSVs and configs are written,
+//! a sweep interrupted by a failing run resumes and does only what is missing, shards
+//! of one grid share an output directory, and conflicting configurations are refused.
+
+use envs::{Report, Reporter, TaskName};
+use harness::algo::{Learner, LearnerError};
+use harness::config::{Overrides, Preset, PresetSource};
+use harness::progress::Progress;
+use harness::sweep::{Shard, SweepRequest, execute, plan};
+use harness::{Algorithm, HarnessError, Registry, RunSpec, Runner, TypedRunner};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Test learner config.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct CountConfig {
+    steps_per_iteration: u64,
+    offset: f64,
+}
+
+impl Default for CountConfig {
+    fn default() -> Self {
+        Self {
+            steps_per_iteration: 100,
+            offset: -50.0,
+        }
+    }
+}
+
+/// Reports a deterministic curve `offset + seed + i` every `steps_per_iteration`
+/// counted steps until the counter exceeds the budget (the P3O schedule of
+/// EVALUATION.md §3.1).
+fn count_train(
+    spec: &RunSpec,
+    c: &CountConfig,
+    reporter: &mut Reporter<'_>,
+    fail_at: Option<u64>,
+) -> Result<(), LearnerError> {
+    let mut step = 0;
+    let mut i = 0;
+    loop {
+        if Some(i) == fail_at {
+            return Err("injected failure".into());
+        }
+        reporter(&Report {
+            step,
+            iteration: i,
+            wall_time_s: i as f64 * 0.25,
+            average_return: c.offset + spec.seed as f64 + i as f64,
+            return_sem: 0.5,
+            diagnostics: vec![("loss", 1.0 / (i + 1) as f64)],
+        });
+        if step > spec.budget {
+            return Ok(());
+        }
+        step += c.steps_per_iteration;
+        i += 1;
+    }
+}
+
+struct Count;
+impl Learner for Count {
+    type Config = CountConfig;
+    fn preset(source: PresetSource, _task: TaskName) -> CountConfig {
+        match source {
+            PresetSource::ConfigDefaults => CountConfig::default(),
+            PresetSource::LightDarkReadme => CountConfig {
+                offset: -10.0,
+                ..CountConfig::default()
+            },
+        }
+    }
+    fn train(spec: &RunSpec, c: &CountConfig, r: &mut Reporter<'_>) -> Result<(), LearnerError> {
+        count_train(spec, c, r, None)
+    }
+}
+
+/// Fails seed 1 at its third evaluation while `FAIL` is set.
+static FAIL: AtomicBool = AtomicBool::new(true);
+struct Flaky;
+impl Learner for Flaky {
+    type Config = CountConfig;
+    fn preset(_: PresetSource, _: TaskName) -> CountConfig {
+        CountConfig::default()
+    }
+    fn train(spec: &RunSpec, c: &CountConfig, r: &mut Reporter<'_>) -> Result<(), LearnerError> {
+        let fail = (FAIL.load(Ordering::SeqCst) && spec.seed == 1).then_some(2);
+        count_train(spec, c, r, fail)
+    }
+}
+
+/// `p3o` and `slac` are the counting learner, `dvrl` the flaky one, the rest not built.
+struct Test;
+impl Registry for Test {
+    fn runner(&self, a: Algorithm) -> Result<Arc<dyn Runner>, HarnessError> {
+        match a {
+            Algorithm::P3o | Algorithm::Slac => Ok(Arc::new(TypedRunner::<Count>::new(a))),
+            Algorithm::Dvrl => Ok(Arc::new(TypedRunner::<Flaky>::new(a))),
+            _ => Err(HarnessError::NotBuilt(a.to_string())),
+        }
+    }
+}
+
+fn request(out: &Path, algorithms: Vec<Algorithm>, budget: u64) -> SweepRequest {
+    SweepRequest {
+        algorithms,
+        tasks: vec![TaskName::Pendulum, TaskName::LightDark2d],
+        seeds: vec![0, 1, 2],
+        preset: Preset::Paper,
+        budget: Some(budget),
+        overrides: Overrides::default(),
+        shard: Shard::default(),
+        out: out.to_path_buf(),
+    }
+}
+
+fn quiet() -> Progress {
+    Progress::new(0, true)
+}
+
+fn csvs(out: &Path) -> Vec<String> {
+    let mut v: Vec<String> = harness::output::discover_runs(out)
+        .unwrap()
+        .into_iter()
+        .map(|r| format!("{}/{}/{}", r.task, r.algorithm, r.seed))
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn sweep_writes_csvs_and_configs_then_skips_finished_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let req = request(dir.path(), vec![Algorithm::P3o, Algorithm::Slac], 250);
+    let p = plan(&req, &Test).unwrap();
+    assert_eq!((p.grid_len, p.runs.len(), p.skipped.len()), (12, 12, 0));
+    let outcome = execute(&p, 2, &quiet());
+    assert!(outcome.failed.is_empty());
+    assert_eq!(outcome.finished.len(), 12);
+    let csv = std::fs::read_to_string(dir.path().join("pendulum/slac/seed-2.csv")).unwrap();
+    // Steps 0, 100, 200, 300: the last one exceeds the budget of 250.
+    assert_eq!(
+        csv,
+        "step,iteration,wall_time_s,average_return,return_sem,loss\n\
+         0,0,0,-48,0.5,1\n100,1,0.25,-47,0.5,0.5\n200,2,0.5,-46,0.5,0.3333333333333333\n300,3,0.75,-45,0.5,0.25\n"
+    );
+    // The light-dark runs used the README source of the paper preset.
+    let ld = std::fs::read_to_string(dir.path().join("light-dark-2d/p3o/seed-0.csv")).unwrap();
+    assert!(ld.lines().nth(1).unwrap().starts_with("0,0,0,-10,"), "{ld}");
+    let config = std::fs::read_to_string(dir.path().join("light-dark-2d/p3o/config.toml")).unwrap();
+    for needle in [
+        "algorithm = \"p3o\"",
+        "task = \"light-dark-2d\"",
+        "preset = \"paper\"",
+        "budget = 250",
+        "offset = -10.0",
+        "harness_version = \"0.1.0\"",
+        "git_revision = ",
+        "dynamics = \"reference\"",
+    ] {
+        assert!(config.contains(needle), "{needle} missing from\n{config}");
+    }
+    assert!(
+        !config.contains("seed"),
+        "the config is shared by all seeds"
+    );
+    // No temporaries or partial files left.
+    for entry in std::fs::read_dir(dir.path().join("pendulum/p3o")).unwrap() {
+        let name = entry.unwrap().file_name().to_string_lossy().into_owned();
+        assert!(
+            name == "config.toml" || (name.starts_with("seed-") && !name.contains("partial")),
+            "{name}"
+        );
+    }
+    // Rerun: everything is finished.
+    let again = plan(&req, &Test).unwrap();
+    assert_eq!((again.runs.len(), again.skipped.len()), (0, 12));
+}
+
+#[test]
+fn interrupted_sweep_leaves_no_complete_looking_file_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut req = request(dir.path(), vec![Algorithm::Dvrl], 450);
+    req.tasks = vec![TaskName::Cartpole];
+    FAIL.store(true, Ordering::SeqCst);
+    let p = plan(&req, &Test).unwrap();
+    let outcome = execute(&p, 1, &quiet());
+    assert_eq!(outcome.failed.len(), 1);
+    assert!(outcome.failed[0].1.to_string().contains("injected failure"));
+    let run_dir = dir.path().join("cartpole/dvrl");
+    assert!(!run_dir.join("seed-1.csv").exists());
+    let partial = std::fs::read_to_string(run_dir.join("seed-1.partial.csv")).unwrap();
+    assert_eq!(
+        partial.lines().count(),
+        3,
+        "header + the two reports before the failure"
+    );
+    assert_eq!(csvs(dir.path()), ["cartpole/dvrl/0", "cartpole/dvrl/2"]);
+    let finished_before = std::fs::read(run_dir.join("seed-0.csv")).unwrap();
+    // Resume: only seed 1 is due; the finished files are not touched.
+    FAIL.store(false, Ordering::SeqCst);
+    let p = plan(&req, &Test).unwrap();
+    assert_eq!(
+        p.runs.iter().map(|r| r.key.seed).collect::<Vec<_>>(),
+        vec![1]
+    );
+    assert_eq!(p.skipped.len(), 2);
+    let outcome = execute(&p, 1, &quiet());
+    assert!(outcome.failed.is_empty());
+    assert_eq!(
+        csvs(dir.path()),
+        ["cartpole/dvrl/0", "cartpole/dvrl/1", "cartpole/dvrl/2"]
+    );
+    assert!(!run_dir.join("seed-1.partial.csv").exists());
+    assert_eq!(
+        std::fs::read(run_dir.join("seed-0.csv")).unwrap(),
+        finished_before
+    );
+    let seed1 = std::fs::read_to_string(run_dir.join("seed-1.csv")).unwrap();
+    assert_eq!(seed1.lines().count(), 1 + 6, "steps 0..=500");
+}
+
+#[test]
+fn shards_share_one_output_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let full = request(dir.path(), vec![Algorithm::P3o, Algorithm::Slac], 100);
+    let mut planned = Vec::new();
+    for index in 0..3 {
+        let mut req = full.clone();
+        req.shard = Shard { index, count: 3 };
+        let p = plan(&req, &Test).unwrap();
+        assert_eq!(p.runs.len(), 4);
+        planned.extend(p.runs.iter().map(|r| r.key));
+        assert!(execute(&p, 1, &quiet()).failed.is_empty());
+    }
+    planned.sort();
+    planned.dedup();
+    assert_eq!(planned.len(), 12, "shards are disjoint and cover the grid");
+    assert_eq!(csvs(dir.path()).len(), 12);
+    assert!(plan(&full, &Test).unwrap().runs.is_empty());
+}
+
+#[test]
+fn parallel_jobs_give_the_same_csvs() {
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    for (d, jobs) in [(&a, 1), (&b, 3)] {
+        let req = request(d.path(), vec![Algorithm::P3o, Algorithm::Slac], 300);
+        let p = plan(&req, &Test).unwrap();
+        assert!(execute(&p, jobs, &quiet()).failed.is_empty());
+    }
+    for r in harness::output::discover_runs(a.path()).unwrap() {
+        let rel = r.path.strip_prefix(a.path()).unwrap();
+        assert_eq!(
+            std::fs::read(&r.path).unwrap(),
+            std::fs::read(b.path().join(rel)).unwrap()
+        );
+    }
+}
+
+#[test]
+fn a_different_config_is_refused_and_nothing_is_overwritten() {
+    let dir = tempfile::tempdir().unwrap();
+    let req = request(dir.path(), vec![Algorithm::Slac], 200);
+    let p = plan(&req, &Test).unwrap();
+    assert!(execute(&p, 1, &quiet()).failed.is_empty());
+    let csv_path = dir.path().join("pendulum/slac/seed-0.csv");
+    let cfg_path = dir.path().join("pendulum/slac/config.toml");
+    let (csv, cfg) = (
+        std::fs::read(&csv_path).unwrap(),
+        std::fs::read(&cfg_path).unwrap(),
+    );
+
+    let mut other_budget = req.clone();
+    other_budget.budget = Some(300);
+    let e = plan(&other_budget, &Test).err().expect("budget conflict");
+    assert!(matches!(e, HarnessError::ConfigConflict { .. }));
+    assert!(e.to_string().contains("budget 200 there, 300 now"), "{e}");
+
+    let mut other_value = req.clone();
+    other_value.overrides.add_set("slac.offset=3").unwrap();
+    let e = plan(&other_value, &Test).err().expect("algorithm conflict");
+    assert!(
+        e.to_string().contains("algorithm.offset = -50.0 there, 3"),
+        "{e}"
+    );
+    assert!(e.is_usage());
+
+    let mut other_task = req.clone();
+    other_task
+        .overrides
+        .add_set("task.light_dark.dynamics=trapezoidal")
+        .unwrap();
+    let e = plan(&other_task, &Test)
+        .err()
+        .expect("task option conflict");
+    assert!(e.to_string().contains("task options"), "{e}");
+
+    assert_eq!(std::fs::read(&csv_path).unwrap(), csv);
+    assert_eq!(std::fs::read(&cfg_path).unwrap(), cfg);
+}
+
+#[test]
+fn learner_config_overrides_are_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut req = request(dir.path(), vec![Algorithm::P3o], 100);
+    req.overrides.add_set("p3o.ofset=1").unwrap();
+    let e = plan(&req, &Test).err().expect("unknown key");
+    assert!(e.is_usage());
+    assert!(e.to_string().contains("ofset"), "{e}");
+    let mut req = request(dir.path(), vec![Algorithm::P3o], 100);
+    req.overrides.add_set("p3o.offset=\"high\"").unwrap();
+    let e = plan(&req, &Test).err().expect("wrong type");
+    assert!(matches!(e, HarnessError::BadConfig { .. }), "{e}");
+    // The value reaches the learner.
+    let mut req = request(dir.path(), vec![Algorithm::P3o], 100);
+    req.overrides.add_set("p3o.offset=7.5").unwrap();
+    let p = plan(&req, &Test).unwrap();
+    assert!(execute(&p, 1, &quiet()).failed.is_empty());
+    let csv = std::fs::read_to_string(dir.path().join("pendulum/p3o/seed-0.csv")).unwrap();
+    assert!(
+        csv.lines().nth(1).unwrap().starts_with("0,0,0,7.5,"),
+        "{csv}"
+    );
+    // Planning fails before anything is written when one algorithm is not built.
+    let dir = tempfile::tempdir().unwrap();
+    let req = request(dir.path(), vec![Algorithm::P3o, Algorithm::Dualsmc], 100);
+    let e = plan(&req, &Test).err().expect("not built");
+    assert_eq!(
+        e.to_string(),
+        "algorithm `dualsmc` is not built into this harness yet"
+    );
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+}
