@@ -50,13 +50,7 @@ impl Progress {
     /// Bars if stdout is a terminal and `quiet` is off, log lines otherwise.
     pub fn new(total: usize, quiet: bool) -> Self {
         if !quiet && std::io::stdout().is_terminal() {
-            let multi = MultiProgress::with_draw_target(ProgressDrawTarget::stdout());
-            let sweep = multi.add(ProgressBar::new(total as u64));
-            sweep.set_style(style(
-                "sweep {bar:30.cyan/blue} {pos}/{len} runs  elapsed {elapsed}  ETA {eta}  {msg}",
-            ));
-            sweep.tick();
-            Progress::Bars { multi, sweep }
+            Self::bars(total, ProgressDrawTarget::stdout())
         } else {
             Progress::Log {
                 start: Instant::now(),
@@ -64,6 +58,17 @@ impl Progress {
                 done: std::sync::atomic::AtomicUsize::new(0),
             }
         }
+    }
+
+    /// Bars drawn to `target`.
+    pub fn bars(total: usize, target: ProgressDrawTarget) -> Self {
+        let multi = MultiProgress::with_draw_target(target);
+        let sweep = multi.add(ProgressBar::new(total as u64));
+        sweep.set_style(style(
+            "sweep {bar:30.cyan/blue} {pos}/{len} runs  elapsed {elapsed}  ETA {eta}  {msg}",
+        ));
+        sweep.tick();
+        Progress::Bars { multi, sweep }
     }
 
     /// Print a line above the bars (or as a log line).

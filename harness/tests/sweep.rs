@@ -138,7 +138,9 @@ fn sweep_writes_csvs_and_configs_then_skips_finished_runs() {
     let req = request(dir.path(), vec![Algorithm::P3o, Algorithm::Slac], 250);
     let p = plan(&req, &Test).unwrap();
     assert_eq!((p.grid_len, p.runs.len(), p.skipped.len()), (12, 12, 0));
-    let outcome = execute(&p, 2, &quiet());
+    // Through the progress-bar display (drawn nowhere), two runs at a time.
+    let bars = Progress::bars(p.runs.len(), indicatif::ProgressDrawTarget::hidden());
+    let outcome = execute(&p, 2, &bars);
     assert!(outcome.failed.is_empty());
     assert_eq!(outcome.finished.len(), 12);
     let csv = std::fs::read_to_string(dir.path().join("pendulum/slac/seed-2.csv")).unwrap();
