@@ -18,13 +18,26 @@ use std::sync::atomic::{AtomicBool, Ordering};
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 struct CountConfig {
+    /// A nested table before a plain value: TOML output must still be valid.
+    schedule: Schedule,
     steps_per_iteration: u64,
     offset: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+struct Schedule {
+    warmup: u64,
+    name: String,
 }
 
 impl Default for CountConfig {
     fn default() -> Self {
         Self {
+            schedule: Schedule {
+                warmup: 3,
+                name: "constant".into(),
+            },
             steps_per_iteration: 100,
             offset: -50.0,
         }
@@ -337,4 +350,43 @@ fn learner_config_overrides_are_checked() {
         "algorithm `dualsmc` is not built into this harness yet"
     );
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+}
+
+#[test]
+fn a_written_config_toml_reproduces_the_configuration() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut req = request(dir.path(), vec![Algorithm::Slac], 100);
+    req.tasks = vec![TaskName::Pendulum];
+    req.seeds = vec![0];
+    req.overrides.add_set("slac.offset=2.5").unwrap();
+    req.overrides.add_set("slac.schedule.name=cosine").unwrap();
+    req.overrides
+        .add_set("task.light_dark.dynamics=trapezoidal")
+        .unwrap();
+    let p = plan(&req, &Test).unwrap();
+    assert!(execute(&p, 1, &quiet()).failed.is_empty());
+    let written = dir.path().join("pendulum/slac/config.toml");
+    let text = std::fs::read_to_string(&written).unwrap();
+    assert!(
+        text.contains("[algorithm.schedule]") && text.contains("name = \"cosine\""),
+        "{text}"
+    );
+
+    // Feed it back as --config into a fresh directory: the same configuration results.
+    let other = tempfile::tempdir().unwrap();
+    let mut again = request(other.path(), vec![Algorithm::Slac], 100);
+    again.tasks = vec![TaskName::Pendulum];
+    again.seeds = vec![0];
+    again.overrides.add_file(&written).unwrap();
+    let p2 = plan(&again, &Test).unwrap();
+    assert_eq!(p2.runs[0].config.algorithm, p.runs[0].config.algorithm);
+    assert_eq!(
+        p2.runs[0].config.task_options,
+        p.runs[0].config.task_options
+    );
+    assert!(execute(&p2, 1, &quiet()).failed.is_empty());
+    assert_eq!(
+        std::fs::read(dir.path().join("pendulum/slac/seed-0.csv")).unwrap(),
+        std::fs::read(other.path().join("pendulum/slac/seed-0.csv")).unwrap()
+    );
 }
