@@ -30,6 +30,9 @@ pub enum Command {
     Run(RunArgs),
     /// Train a grid of runs (algorithms × tasks × seeds), skipping finished ones.
     Sweep(SweepArgs),
+    /// Compute the LQG optimum on linear-2d (EVALUATION.md §6) and write
+    /// `lqg_optimal_baseline.csv` for the P3O-vs-LQG figure.
+    Lqg(LqgArgs),
     /// Draw learning curves and the summary table from a results directory, plus the
     /// special figures for any of their CSVs found below it.
     Figures(FigureArgs),
@@ -100,6 +103,30 @@ pub struct SweepArgs {
     /// Shared options.
     #[command(flatten)]
     pub common: CommonArgs,
+}
+
+/// `harness lqg`.
+#[derive(Debug, Args)]
+pub struct LqgArgs {
+    /// Monte-Carlo trajectories.
+    #[arg(long, default_value_t = 1024)]
+    pub trajectories: usize,
+    /// Seed of the trajectories (the reference uses 42).
+    #[arg(long, default_value_t = 42)]
+    pub seed: u64,
+    /// Kalman-filter start: `oracle` (the authors' benchmark: the true s_0) or
+    /// `prior-mean` (the information P3O has).
+    #[arg(long, default_value = "oracle")]
+    pub init: String,
+    /// LQR gains: `stationary` (K_inf, the reference) or `finite-horizon`.
+    #[arg(long, default_value = "stationary")]
+    pub schedule: String,
+    /// Rows of the CSV (one per P3O iteration to compare with).
+    #[arg(long, default_value_t = 100)]
+    pub iterations: usize,
+    /// Directory to write `lqg_optimal_baseline.csv` into.
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 /// `harness figures`.
@@ -267,6 +294,56 @@ fn list(registry: &dyn Registry) {
     }
 }
 
+fn parse_enum<T: serde::de::DeserializeOwned>(
+    what: &str,
+    value: &str,
+    valid: &str,
+) -> Result<T, HarnessError> {
+    T::deserialize(serde::de::value::StrDeserializer::<serde::de::value::Error>::new(value))
+        .map_err(|_| HarnessError::BadConfig {
+            what: what.into(),
+            reason: format!("`{value}` is not valid; valid values are: {valid}"),
+        })
+}
+
+fn lqg(a: &LqgArgs) -> Result<(), HarnessError> {
+    use envs::lqg::{GainSchedule, KalmanInit, LqgController};
+    let init: KalmanInit = parse_enum("--init", &a.init, "oracle, prior-mean")?;
+    let schedule: GainSchedule =
+        parse_enum("--schedule", &a.schedule, "stationary, finite-horizon")?;
+    if a.trajectories < 2 {
+        return Err(HarnessError::BadConfig {
+            what: "--trajectories".into(),
+            reason: "needs at least 2 trajectories for a standard error".into(),
+        });
+    }
+    let ctrl = LqgController::linear_2d(init, schedule).map_err(|e| HarnessError::BadConfig {
+        what: "LQG controller".into(),
+        reason: e.to_string(),
+    })?;
+    let (mean, sem) =
+        ctrl.expected_return(a.trajectories, a.seed)
+            .map_err(|e| HarnessError::RunFailed {
+                run: "lqg".into(),
+                reason: e.to_string(),
+            })?;
+    let path = a.out.join("lqg_optimal_baseline.csv");
+    crate::output::atomic_write(
+        &path,
+        crate::figures::special::lqg_baseline_csv(mean, sem, a.iterations).as_bytes(),
+    )?;
+    println!(
+        "LQG optimum on linear-2d ({} trajectories, seed {}, init {}, gains {}): {mean:.4} ± {sem:.4} (95 % CI ± {:.4}) -> {}",
+        a.trajectories,
+        a.seed,
+        a.init,
+        a.schedule,
+        1.96 * sem,
+        path.display()
+    );
+    Ok(())
+}
+
 /// Run the command line with the built-in learners.
 pub fn run(cli: Cli) -> Result<(), HarnessError> {
     run_with(cli, &BuiltIn)
@@ -308,6 +385,7 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
             let req = sweep_request(algorithms, tasks, seeds, shard, &a.common)?;
             run_sweep(&req, a.jobs, &a.common, registry)
         }
+        Command::Lqg(a) => lqg(&a),
         Command::Figures(a) => {
             let smoothing: Smoothing = a.smooth.parse()?;
             let out = a.out.clone().unwrap_or_else(|| a.dir.join("figures"));

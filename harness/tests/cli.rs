@@ -288,3 +288,27 @@ fn figures_from_the_command_line() {
     let md = std::fs::read_to_string(dir.path().join("figures/summary.md")).unwrap();
     assert!(md.contains("| triangulation | **"), "{md}");
 }
+
+#[test]
+fn lqg_optimum_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    let (code, stdout, err) = harness(&["lqg", "--out", out, "--iterations", "3"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("LQG optimum on linear-2d"), "{stdout}");
+    let t =
+        harness::output::NumericTable::read(&dir.path().join("lqg_optimal_baseline.csv")).unwrap();
+    let reward = t.column("Reward").unwrap();
+    let sem = t.column("Sem").unwrap();
+    assert_eq!(reward.len(), 3);
+    // EVALUATION.md §6: the optimum is about −2.20; 1024 trajectories give SEM ~ 0.03.
+    assert!(
+        (reward[0] + 2.2).abs() < 5.0 * sem[0] + 0.01,
+        "{reward:?} ± {sem:?}"
+    );
+    assert!(sem[0] > 0.0 && sem[0] < 0.2);
+    assert_usage_error(
+        &["lqg", "--out", out, "--init", "perfect"],
+        &["--init", "`perfect` is not valid", "oracle, prior-mean"],
+    );
+}

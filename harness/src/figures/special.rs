@@ -42,6 +42,64 @@ impl BeliefTrajectory {
     }
 }
 
+impl BeliefTrajectory {
+    /// The trajectory of an evaluation's rollout-averaged belief (its `belief_mean` and
+    /// `belief_cov`, slots `0..=T`), on the state components `x` and `y` (light-dark:
+    /// 0 and 1; triangulation: 0 and 2).
+    pub fn from_evaluation(
+        eval: &envs::rollout::Evaluation,
+        x: usize,
+        y: usize,
+    ) -> Result<Self, HarnessError> {
+        let ds = eval.state_dim;
+        if x >= ds || y >= ds || ds == 0 {
+            return Err(HarnessError::BadConfig {
+                what: "belief trajectory".into(),
+                reason: format!("components {x} and {y} do not exist in a state of dimension {ds}"),
+            });
+        }
+        let slots = eval.belief_mean.len() / ds;
+        let mut b = BeliefTrajectory {
+            t: Vec::with_capacity(slots),
+            mean_x: Vec::with_capacity(slots),
+            mean_y: Vec::with_capacity(slots),
+            cov: Vec::with_capacity(slots),
+        };
+        for k in 0..slots {
+            let m = &eval.belief_mean[k * ds..(k + 1) * ds];
+            let c = &eval.belief_cov[k * ds * ds..(k + 1) * ds * ds];
+            b.t.push(k as f64);
+            b.mean_x.push(m[x]);
+            b.mean_y.push(m[y]);
+            b.cov.push([c[x * ds + x], c[x * ds + y], c[y * ds + y]]);
+        }
+        Ok(b)
+    }
+
+    /// The CSV text of the `t, mean_x, mean_y, cov_xx, cov_xy, cov_yy` schema.
+    pub fn to_csv(&self) -> String {
+        let mut s = String::from("t,mean_x,mean_y,cov_xx,cov_xy,cov_yy\n");
+        for i in 0..self.t.len() {
+            let c = self.cov[i];
+            s.push_str(&format!(
+                "{},{},{},{},{},{}\n",
+                self.t[i], self.mean_x[i], self.mean_y[i], c[0], c[1], c[2]
+            ));
+        }
+        s
+    }
+}
+
+/// The `lqg_optimal_baseline.csv` text: the LQG optimum's mean return and SEM repeated
+/// for iterations `0..iterations` (the example script's layout).
+pub fn lqg_baseline_csv(mean: f64, sem: f64, iterations: usize) -> String {
+    let mut s = String::from("Iteration,Reward,Sem\n");
+    for i in 0..iterations.max(1) {
+        s.push_str(&format!("{i},{mean},{sem}\n"));
+    }
+    s
+}
+
 /// Eigen-decomposition of the symmetric 2×2 matrix `[[a, b], [b, d]]`: the eigenvalues
 /// (largest first) and the angle of the first eigenvector.
 pub fn eig2(a: f64, b: f64, d: f64) -> (f64, f64, f64) {
@@ -585,6 +643,37 @@ pub fn render_found(dir: &Path, out: &Path) -> Result<Vec<PathBuf>, HarnessError
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn belief_trajectory_from_a_real_evaluation() {
+        // A zero-action policy on light-dark: 64 rollouts, 16 particles.
+        let task = envs::tasks::LightDark2d::default();
+        let policy = envs::rollout::ConstantPolicy {
+            action: vec![0.0, 0.0],
+        };
+        let cfg = envs::rollout::EvalConfig {
+            rollouts: 64,
+            particles: 16,
+            ..Default::default()
+        };
+        let eval = envs::rollout::evaluate(&task, &policy, &cfg, 0, 0).unwrap();
+        let b = BeliefTrajectory::from_evaluation(&eval, 0, 1).unwrap();
+        assert_eq!(b.t.len(), 31);
+        // Slot 0: the mean of a belief initialised around (2, 2), spread ~1.
+        assert!(
+            (b.mean_x[0] - 2.0).abs() < 0.5 && (b.mean_y[0] - 2.0).abs() < 0.5,
+            "{b:?}"
+        );
+        assert!(b.cov[0][0] > 0.1 && b.cov[0][2] > 0.1);
+        assert_eq!(b.mean_x[7], eval.belief_mean[7 * 4]);
+        assert_eq!(b.cov[7][1], eval.belief_cov[7 * 16 + 1]);
+        // Round trip through the CSV schema.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("light_dark_belief.csv");
+        std::fs::write(&p, b.to_csv()).unwrap();
+        assert_eq!(BeliefTrajectory::read(&p).unwrap(), b);
+        assert!(BeliefTrajectory::from_evaluation(&eval, 0, 4).is_err());
+    }
 
     #[test]
     fn eig2_and_ellipse_follow_the_square_root_convention() {
