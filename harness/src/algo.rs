@@ -7,6 +7,59 @@
 //! so the harness handles every algorithm alike through [`Runner`] (TOML in, TOML out),
 //! and a [`Registry`] maps each [`Algorithm`] to its runner. [`BuiltIn`] is the registry
 //! of the learners compiled into this binary.
+//!
+//! Plugging a learner in takes a config struct, a [`Learner`] impl and one arm in
+//! [`BuiltIn::runner`]. An illustration (a "learner" that only evaluates a fixed action
+//! each iteration, to show the calls; a real one trains between the evaluations):
+//!
+//! ```
+//! use envs::rollout::{ConstantPolicy, EvalConfig, evaluate};
+//! use envs::{Report, Reporter, TaskName, Pomdp};
+//! use harness::algo::{Learner, LearnerError, RunSpec};
+//! use harness::config::PresetSource;
+//! use serde::{Deserialize, Serialize};
+//!
+//! #[derive(Clone, Serialize, Deserialize)]
+//! #[serde(default, deny_unknown_fields)]
+//! struct FixedConfig { action: f64, rollouts: usize }
+//! impl Default for FixedConfig {
+//!     fn default() -> Self { Self { action: 0.0, rollouts: 1024 } }
+//! }
+//!
+//! struct Fixed;
+//! impl Learner for Fixed {
+//!     type Config = FixedConfig;
+//!     fn preset(_: PresetSource, _: TaskName) -> FixedConfig { FixedConfig::default() }
+//!     fn train(spec: &RunSpec, c: &FixedConfig, report: &mut Reporter<'_>) -> Result<(), LearnerError> {
+//!         let policy = ConstantPolicy { action: vec![c.action; spec.task.action_dim()] };
+//!         let eval = EvalConfig { rollouts: c.rollouts, ..EvalConfig::default() };
+//!         let per_iteration = 128 * (spec.task.horizon() as u64 + 1); // N·(T+1)
+//!         let (mut step, mut iteration) = (0, 0);
+//!         loop {
+//!             let e = evaluate(&spec.task, &policy, &eval, spec.seed, iteration)?;
+//!             report(&Report {
+//!                 step, iteration, wall_time_s: 0.0,
+//!                 average_return: e.average_return, return_sem: e.return_sem,
+//!                 diagnostics: vec![("action", c.action)],
+//!             });
+//!             if step > spec.budget { return Ok(()); }
+//!             step += per_iteration;
+//!             iteration += 1;
+//!         }
+//!     }
+//! }
+//!
+//! // The harness drives it through the erased `Runner`:
+//! use harness::{Algorithm, Runner, TypedRunner};
+//! let runner = TypedRunner::<Fixed>::new(Algorithm::P3o);
+//! let mut over = toml::Table::new();
+//! over.insert("rollouts".into(), toml::Value::Integer(16));
+//! let resolved = runner.resolve(PresetSource::ConfigDefaults, TaskName::Pendulum, &over).unwrap();
+//! let spec = RunSpec { task: envs::Task::from_name("pendulum").unwrap(), seed: 0, budget: 20_000 };
+//! let mut steps = Vec::new();
+//! runner.train(&spec, &resolved, &mut |r: &Report| steps.push(r.step)).unwrap();
+//! assert_eq!(steps, [0, 12_928, 25_856]); // the P3O schedule: stops once past the budget
+//! ```
 
 use crate::config::{PresetSource, check_known_keys, merge_into};
 use crate::error::{HarnessError, one_line};

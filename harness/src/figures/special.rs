@@ -189,7 +189,7 @@ pub fn plot_light_dark(b: &BeliefTrajectory, path: &Path) -> Result<PathBuf, Har
             .label_style(("sans-serif", 14))
             .draw()
             .map_err(&err)?;
-        draw_belief_path(&mut chart, b, &marker_indices(b), path)?;
+        draw_belief_path(&mut chart, b, &marker_indices(b), true, path)?;
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::UpperRight)
@@ -213,6 +213,7 @@ fn draw_belief_path(
     chart: &mut Chart<'_, '_>,
     b: &BeliefTrajectory,
     markers: &[usize],
+    ellipses: bool,
     file: &Path,
 ) -> Result<(), HarnessError> {
     let e = plot_err(file);
@@ -230,7 +231,7 @@ fn draw_belief_path(
         return Err(err("the belief CSV has no rows".into()));
     };
     let ell = RGBColor(31, 119, 180);
-    for &i in markers {
+    for &i in markers.iter().filter(|_| ellipses) {
         chart
             .draw_series(std::iter::once(PathElement::new(
                 ellipse(b.mean_x[i], b.mean_y[i], b.cov[i], 64),
@@ -275,7 +276,7 @@ fn draw_belief_path(
 }
 
 /// The triangulation figure: left (2/3 of the width) the averaged belief-mean path in
-/// the (x, y) plane with its ellipses; right the largest eigenvalue of the averaged
+/// the (x, y) plane, a marker per slot; right the largest eigenvalue of the averaged
 /// position covariance against the time step.
 pub fn plot_triangulation(b: &BeliefTrajectory, path: &Path) -> Result<PathBuf, HarnessError> {
     let err = plot_err(path);
@@ -283,14 +284,8 @@ pub fn plot_triangulation(b: &BeliefTrajectory, path: &Path) -> Result<PathBuf, 
         let root = SVGBackend::new(path, (1050, 420)).into_drawing_area();
         root.fill(&WHITE).map_err(&err)?;
         let (left, right) = root.split_horizontally(700);
-        let (xa, xb) = padded_range(b.mean_x.iter().zip(&b.cov).flat_map(|(m, c)| {
-            let r = 0.5 * c[0].max(0.0).sqrt();
-            [m - r, m + r]
-        }));
-        let (ya, yb) = padded_range(b.mean_y.iter().zip(&b.cov).flat_map(|(m, c)| {
-            let r = 0.5 * c[2].max(0.0).sqrt();
-            [m - r, m + r]
-        }));
+        let (xa, xb) = padded_range(b.mean_x.iter().copied());
+        let (ya, yb) = padded_range(b.mean_y.iter().copied());
         let mut chart = ChartBuilder::on(&left)
             .caption("triangulation: mean belief path", ("sans-serif", 20))
             .margin(10)
@@ -306,7 +301,7 @@ pub fn plot_triangulation(b: &BeliefTrajectory, path: &Path) -> Result<PathBuf, 
             .draw()
             .map_err(&err)?;
         let all: Vec<usize> = (0..b.t.len()).collect();
-        draw_belief_path(&mut chart, b, &all, path)?;
+        draw_belief_path(&mut chart, b, &all, false, path)?;
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::UpperRight)
