@@ -37,6 +37,8 @@ pub enum RunProgress {
         label: String,
         /// When the run started.
         start: Instant,
+        /// When the sweep started (the time stamp of every log line).
+        sweep_start: Instant,
     },
 }
 
@@ -96,11 +98,12 @@ impl Progress {
                 bar.tick();
                 RunProgress::Bar(bar)
             }
-            Progress::Log { .. } => {
+            Progress::Log { start, .. } => {
                 self.println(&format!("{label}: started, budget {budget} steps"));
                 RunProgress::Log {
                     label: label.to_string(),
                     start: Instant::now(),
+                    sweep_start: *start,
                 }
             }
         }
@@ -119,7 +122,7 @@ impl Progress {
                     let _ = multi.println(format!("{label}: {outcome}"));
                 }
             }
-            (Progress::Log { done, total, .. }, RunProgress::Log { label, start }) => {
+            (Progress::Log { done, total, .. }, RunProgress::Log { label, start, .. }) => {
                 let d = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
                 self.println(&format!(
                     "{label}: {outcome} after {:.1}s [{d}/{total} runs]",
@@ -149,10 +152,12 @@ impl RunProgress {
                     r.average_return, r.return_sem
                 ));
             }
-            RunProgress::Log { label, start } => {
+            RunProgress::Log {
+                label, sweep_start, ..
+            } => {
                 println!(
                     "[{:>8.1}s] {label}: step {} iteration {} return {:.4} ± {:.4}",
-                    start.elapsed().as_secs_f64(),
+                    sweep_start.elapsed().as_secs_f64(),
                     r.step,
                     r.iteration,
                     r.average_return,
