@@ -274,13 +274,10 @@ pub struct BuiltIn;
 impl Registry for BuiltIn {
     fn runner(&self, algorithm: Algorithm) -> Result<Arc<dyn Runner>, HarnessError> {
         match algorithm {
-            // Not merged yet: the P3O learner (crate `p3o`) and the SAC baselines
-            // (crate `baselines`).
-            Algorithm::P3o
-            | Algorithm::P3oAttention
-            | Algorithm::Slac
-            | Algorithm::Dvrl
-            | Algorithm::Dualsmc => Err(HarnessError::NotBuilt(algorithm.to_string())),
+            Algorithm::P3o => Ok(Arc::new(TypedRunner::<crate::learners::P3oRecurrent>::new(algorithm))),
+            Algorithm::P3oAttention => Ok(Arc::new(TypedRunner::<crate::learners::P3oAttention>::new(algorithm))),
+            // Not merged yet: the SAC baselines (crate `baselines`).
+            Algorithm::Slac | Algorithm::Dvrl | Algorithm::Dualsmc => Err(HarnessError::NotBuilt(algorithm.to_string())),
         }
     }
 }

@@ -14,6 +14,7 @@ pub mod cli;
 pub mod config;
 pub mod error;
 pub mod figures;
+pub mod learners;
 pub mod output;
 pub mod progress;
 pub mod sweep;

@@ -59,13 +59,25 @@ fn run() -> Result<(), String> {
         None => None,
     };
     println!("# P3O {:?} on {name}, seed {seed}: {config:?}", config.policy);
-    println!("step,iteration,wall_time_s,average_return,return_sem,log_z,loss,entropy,bs_move_rate");
+    println!("step,iteration,wall_time_s,average_return,return_sem,log_z,loss,entropy,bs_move_rate,smc_s,extract_s,fit_s,eval_s");
     let mut write_err = None;
     let summary = train(&task, &config, seed, &mut |r| {
         let d = |k: &str| r.diagnostics.iter().find(|(n, _)| *n == k).map_or(f64::NAN, |(_, v)| *v);
         let line = format!(
-            "{},{},{:.2},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
-            r.step, r.iteration, r.wall_time_s, r.average_return, r.return_sem, d("log_z"), d("loss"), d("entropy"), d("bs_move_rate")
+            "{},{},{:.2},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.3},{:.3},{:.3},{:.3}",
+            r.step,
+            r.iteration,
+            r.wall_time_s,
+            r.average_return,
+            r.return_sem,
+            d("log_z"),
+            d("loss"),
+            d("entropy"),
+            d("bs_move_rate"),
+            d("smc_time_s"),
+            d("extract_time_s"),
+            d("fit_time_s"),
+            d("eval_time_s")
         );
         println!("{line}");
         if let Some(f) = out.as_mut() {

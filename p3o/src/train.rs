@@ -299,7 +299,7 @@ pub struct TrainSummary {
 }
 
 /// The diagnostics columns a P3O report carries, in order.
-pub const DIAGNOSTICS: [&str; 9] = [
+pub const DIAGNOSTICS: [&str; 13] = [
     "log_z",
     "mean_outer_ess",
     "mean_inner_ess",
@@ -309,6 +309,10 @@ pub const DIAGNOSTICS: [&str; 9] = [
     "bs_move_rate",
     "bs_stage1_rate",
     "bs_stage2_rate",
+    "smc_time_s",
+    "extract_time_s",
+    "fit_time_s",
+    "eval_time_s",
 ];
 
 /// Train P3O on `task` with `config` and `seed`, reporting after every evaluation.
@@ -422,7 +426,9 @@ where
 
     // Evaluation before training, logged at step 0.
     let policy = trainer.inference();
+    let clock = Instant::now();
     let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, 0).map_err(|source| P3oError::Eval { index: 0, source })?;
+    let eval_time = clock.elapsed().as_secs_f64();
     let entropy = head::base_entropy(&policy.log_std());
     emit(
         Report {
@@ -431,7 +437,7 @@ where
             wall_time_s: start.elapsed().as_secs_f64(),
             average_return: ev.average_return,
             return_sem: ev.return_sem,
-            diagnostics: diagnostics([nan, nan, nan, nan, nan, entropy, nan, nan, nan]),
+            diagnostics: diagnostics([nan, nan, nan, nan, nan, entropy, nan, nan, nan, nan, nan, nan, eval_time]),
         },
         &mut reports,
     );
@@ -440,13 +446,18 @@ where
     let mut iteration: u64 = 0;
     while steps <= config.total_time_steps {
         let policy = trainer.inference();
+        let clock = Instant::now();
         let run = smc::nested_smc(task, &policy, &config.smc, seed, iteration)
             .map_err(|source| P3oError::Smc { iteration, source })?;
         steps += per_iteration;
+        let smc_time = clock.elapsed().as_secs_f64();
+        let clock = Instant::now();
         let paths = smc::extract(task, &policy, &run, &config.smc, &extraction, seed, iteration)
             .map_err(|source| P3oError::Smc { iteration, source })?;
         let stats = paths.stats.clone();
         let data = make_batch(paths, (seed, iteration)).map_err(|source| P3oError::Fit { iteration, source })?;
+        let extract_time = clock.elapsed().as_secs_f64();
+        let clock = Instant::now();
 
         // One pass of shuffled minibatches, dropping the incomplete last batch (§9.3).
         let mut order: Vec<usize> = (0..data.len()).collect();
@@ -464,10 +475,13 @@ where
             loss_sum += trainer.step(&data.subset(chunk)).map_err(|source| P3oError::Fit { iteration, source })?;
         }
         iteration += 1;
+        let fit_time = clock.elapsed().as_secs_f64();
 
         let policy = trainer.inference();
+        let clock = Instant::now();
         let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, iteration)
             .map_err(|source| P3oError::Eval { index: iteration, source })?;
+        let eval_time = clock.elapsed().as_secs_f64();
         let slots = run.diagnostics.len().max(1) as f64;
         let mean = |f: fn(&smc::SlotDiagnostics) -> f64| run.diagnostics.iter().map(f).sum::<f64>() / slots;
         let (move_rate, s1, s2) = stats.map_or((nan, nan, nan), |s| (s.move_rate(), s.stage1_rate(), s.stage2_rate()));
@@ -488,6 +502,10 @@ where
                     move_rate,
                     s1,
                     s2,
+                    smc_time,
+                    extract_time,
+                    fit_time,
+                    eval_time,
                 ]),
             },
             &mut reports,
@@ -501,6 +519,6 @@ where
     })
 }
 
-fn diagnostics(values: [f64; 9]) -> Vec<(&'static str, f64)> {
+fn diagnostics(values: [f64; 13]) -> Vec<(&'static str, f64)> {
     DIAGNOSTICS.iter().copied().zip(values).collect()
 }
