@@ -37,6 +37,8 @@ pub struct Slot {
     pub beliefs: Beliefs,
     /// Raw belief-expected rewards `ℓ_t` (no tempering, no slew term; zeros at slot 0).
     pub rewards: Vec<f64>,
+    /// Whether each belief was resampled at this step (all false at slot 0).
+    pub inner_resampled: Vec<bool>,
 }
 
 /// The nested model: a POMDP, a policy and the SMC settings.
@@ -146,6 +148,7 @@ impl<P: Pomdp, Pi: SmcPolicy> FeynmanKac for NestedModel<'_, P, Pi> {
             carries: vec![0.0; n * self.policy.carry_dim()],
             beliefs,
             rewards: vec![0.0; n],
+            inner_resampled: vec![false; n],
         })
     }
 
@@ -160,10 +163,14 @@ impl<P: Pomdp, Pi: SmcPolicy> FeynmanKac for NestedModel<'_, P, Pi> {
         // 1. Gather whole belief sets by the outer ancestors, 2. inner adaptive resampling.
         let mut beliefs = prev.beliefs.gather(ancestors);
         let resampler = self.config.belief_resampler;
-        beliefs.par_iter_mut().enumerate().for_each(|(i, mut b)| {
-            let mut rng = self.keys.stream(&[tt, tag::INNER, i as u64]);
-            b.resample_if_needed(resampler, &mut rng);
-        });
+        let inner_resampled: Vec<bool> = beliefs
+            .par_iter_mut()
+            .enumerate()
+            .map(|(i, mut b)| {
+                let mut rng = self.keys.stream(&[tt, tag::INNER, i as u64]);
+                b.resample_if_needed(resampler, &mut rng)
+            })
+            .collect();
         // 3. One batched policy call over all N rows.
         let parent_obs = gather_rows(&prev.observations, dz, ancestors);
         let mut carries = vec![0.0f32; n * cd];
@@ -242,6 +249,7 @@ impl<P: Pomdp, Pi: SmcPolicy> FeynmanKac for NestedModel<'_, P, Pi> {
             carries,
             beliefs,
             rewards,
+            inner_resampled,
         })
     }
 
@@ -332,15 +340,7 @@ impl Collector<Slot> for DiagnosticsCollector {
         let s = info.state;
         let n = s.rewards.len() as f64;
         let inner_ess: f64 = s.beliefs.iter().map(|b| b.ess()).sum::<f64>() / n;
-        let inner_resampled = if info.t == 0 {
-            0.0
-        } else {
-            s.beliefs
-                .iter()
-                .filter(|b| b.ancestors.iter().enumerate().any(|(m, &a)| a != m))
-                .count() as f64
-                / n
-        };
+        let inner_resampled = s.inner_resampled.iter().filter(|&&r| r).count() as f64 / n;
         let mut w = vec![0.0; info.log_weights.len()];
         envs::resample::normalise(info.log_weights, &mut w);
         self.slots.push(SlotDiagnostics {

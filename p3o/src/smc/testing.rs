@@ -50,11 +50,9 @@ impl SmcPolicy for LinearBeliefPolicy {
         for r in 0..rows {
             beliefs.get(r).mean(&mut mean);
             for k in 0..da {
-                let mut mu = self.b[k];
-                for i in 0..ds {
-                    mu += self.w[k * ds + i] * mean[i];
-                }
-                means[r * da + k] = mu;
+                let row = &self.w[k * ds..(k + 1) * ds];
+                means[r * da + k] =
+                    self.b[k] + row.iter().zip(&mean).map(|(w, x)| w * x).sum::<f64>();
             }
         }
     }

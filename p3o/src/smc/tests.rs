@@ -362,6 +362,7 @@ fn errors_name_slot_and_particle() {
 
 /// Naive (unbatched) backward score of candidate `c` at slot `t` for the path `path`
 /// (slots > t chosen): one policy row per replayed slot.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 fn naive_score<P: Pomdp, Pi: SmcPolicy>(
     task: &P,
     policy: &Pi,
@@ -644,4 +645,96 @@ fn config_defaults_follow_the_spec() {
     assert_eq!(ex.method.num_paths(128), 256);
     assert_eq!(ex.trans_marg_weights, TransMargWeights::Normalised);
     assert_eq!(Extraction::Tracing { resample: true }.num_paths(128), 128);
+}
+
+// ----- the generic engine on its own -------------------------------------------------------
+
+/// `x_t ~ N(0, 1)` i.i.d., `G_t(x) = exp(−x²/2)`: `Z = 2^{−T/2}`.
+struct GaussianPotential {
+    n: usize,
+    horizon: usize,
+    keys: Keys,
+}
+
+impl super::FeynmanKac for GaussianPotential {
+    type State = Vec<f64>;
+    fn num_particles(&self) -> usize {
+        self.n
+    }
+    fn horizon(&self) -> usize {
+        self.horizon
+    }
+    fn m0(&self) -> Result<Vec<f64>, SmcError> {
+        Ok(vec![0.0; self.n])
+    }
+    fn m(&self, t: usize, prev: &Vec<f64>, ancestors: &[usize]) -> Result<Vec<f64>, SmcError> {
+        use rand::RngExt;
+        let mut rng = self.keys.stream(&[t as u64, 99]);
+        Ok(ancestors
+            .iter()
+            .map(|&a| 0.0 * prev[a] + rng.sample::<f64, _>(rand_distr::StandardNormal))
+            .collect())
+    }
+    fn log_g(
+        &self,
+        _t: usize,
+        _prev: &Vec<f64>,
+        _ancestors: &[usize],
+        new: &Vec<f64>,
+        out: &mut [f64],
+    ) -> Result<(), SmcError> {
+        for (o, x) in out.iter_mut().zip(new) {
+            *o = -0.5 * x * x;
+        }
+        Ok(())
+    }
+}
+
+/// Checks the adaptive rule on every step.
+struct RuleChecker {
+    n: usize,
+    steps: usize,
+}
+
+impl super::Collector<Vec<f64>> for RuleChecker {
+    fn collect(&mut self, info: &super::StepInfo<'_, Vec<f64>>) {
+        if info.t > 0 {
+            assert_eq!(info.resampled, info.ess_before < 0.75 * self.n as f64);
+        }
+        self.steps += 1;
+    }
+}
+
+#[test]
+fn engine_normaliser_is_unbiased_and_resamples_by_the_ess_rule() {
+    for resampler in [Resampler::Systematic, Resampler::Multinomial] {
+        let runs = 4000u64;
+        let mut z = Vec::new();
+        let mut any_resampled = false;
+        for seed in 0..runs {
+            let keys = Keys {
+                seed,
+                stage: 1,
+                iteration: 0,
+            };
+            let model = GaussianPotential {
+                n: 8,
+                horizon: 4,
+                keys,
+            };
+            let mut checker = RuleChecker { n: 8, steps: 0 };
+            let run = super::engine::run(&model, resampler, &keys, &mut checker).unwrap();
+            assert_eq!(checker.steps, 5);
+            any_resampled |= run.resampled.iter().any(|&r| r);
+            let sum: f64 = run.log_z_increments.iter().sum();
+            assert!((sum - run.log_z).abs() < 1e-12);
+            z.push(run.log_z.exp());
+        }
+        assert!(any_resampled);
+        let (mean, sem) = envs::stats::mean_sem(&z);
+        assert!(
+            (mean - 0.25).abs() < 3.0 * sem,
+            "{resampler:?}: {mean} ± {sem}"
+        );
+    }
 }
