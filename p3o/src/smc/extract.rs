@@ -155,6 +155,24 @@ pub fn transition_marginal_log_prob<P: Pomdp + ?Sized>(
     a: &[f64],
     weights: TransMargWeights,
 ) -> f64 {
+    transition_marginal_bounded(pomdp, next, cur, a, weights, f64::NEG_INFINITY)
+        .unwrap_or(f64::NEG_INFINITY)
+}
+
+/// Eq. (14), stopping early with `None` once the result is certain to be below `floor`.
+///
+/// Each of the `M` summands is at most `U = LSE_k(ω_k − Σ log σ_k − d/2·log 2π)` (the
+/// Gaussian density is largest at its mean), so after `i` summands the total is at most
+/// `partial + (M − i)·U`. MH steps use this to reject hopeless proposals exactly,
+/// usually after a few summands.
+pub(crate) fn transition_marginal_bounded<P: Pomdp + ?Sized>(
+    pomdp: &P,
+    next: Belief<'_>,
+    cur: Belief<'_>,
+    a: &[f64],
+    weights: TransMargWeights,
+    floor: f64,
+) -> Option<f64> {
     let d = cur.dim;
     let m = cur.len();
     // Precompute per current particle: the transition mean, 1/σ and the constant
@@ -178,21 +196,37 @@ pub fn transition_marginal_log_prob<P: Pomdp + ?Sized>(
         }
         consts[k] = c;
     }
+    let bound = if floor > f64::NEG_INFINITY {
+        log_sum_exp(&consts)
+    } else {
+        f64::INFINITY
+    };
     let mut terms = vec![0.0; m];
     let mut total = 0.0;
-    for mp in 0..next.len() {
+    let count = next.len();
+    for mp in 0..count {
         let x = next.particle(mp);
+        let mut max = f64::NEG_INFINITY;
         for k in 0..m {
             let mut q = 0.0;
             for i in 0..d {
                 let r = (x[i] - means[k * d + i]) * inv_std[k * d + i];
                 q += r * r;
             }
-            terms[k] = consts[k] - 0.5 * q;
+            let v = consts[k] - 0.5 * q;
+            terms[k] = v;
+            max = max.max(v);
         }
-        total += log_sum_exp(&terms);
+        total += if max.is_finite() {
+            max + terms.iter().map(|&v| (v - max).exp()).sum::<f64>().ln()
+        } else {
+            log_sum_exp(&terms)
+        };
+        if total + (count - mp - 1) as f64 * bound < floor {
+            return None;
+        }
     }
-    total
+    Some(total)
 }
 
 /// Scores backward candidates of one run.
@@ -220,6 +254,22 @@ impl<P: Pomdp, Pi: SmcPolicy> Scorer<'_, P, Pi> {
             self.weights,
         );
         tm - self.eta * self.lambda * squared_distance(a, self.run.action(t, c))
+    }
+
+    /// [`Self::cheap`], or `None` as soon as it is certain to be below `floor`.
+    fn cheap_bounded(&self, t: usize, j: usize, c: usize, floor: f64) -> Option<f64> {
+        let run = &self.run.run;
+        let a = self.run.action(t + 1, j);
+        let slew = self.eta * self.lambda * squared_distance(a, self.run.action(t, c));
+        transition_marginal_bounded(
+            self.pomdp,
+            run.states[t + 1].beliefs.get(j),
+            run.states[t].beliefs.get(c),
+            a,
+            self.weights,
+            floor + slew,
+        )
+        .map(|tm| tm - slew)
     }
 
     /// `SEQ_LOGP(c, t)` for rows `(candidate, path)`, where `paths` holds the chosen
@@ -357,13 +407,22 @@ pub(crate) fn mcmc_backward<P: Pomdp, Pi: SmcPolicy>(
         let active: Vec<usize> = (0..count).filter(|&s| draws[s].0 != draws[s].1).collect();
         stats.proposals[t] = active.len();
         // The cheap factor for both candidates of every active chain.
+        // With delayed acceptance the first stage accepts iff
+        // L_cheap(prop) > L_cheap(anc) + ln u1, so the proposal's eq. (14) sum can stop
+        // as soon as it cannot reach that floor (`-inf` marks such a rejection).
         let cheap: Vec<(f64, f64)> = active
             .par_iter()
             .map(|&s| {
-                let (anc, prop, ..) = draws[s];
+                let (anc, prop, u1, _) = draws[s];
                 let la = check_nan(t, anc, s, scorer.cheap(t, next[s], anc))?;
-                let lp = check_nan(t, prop, s, scorer.cheap(t, next[s], prop))?;
-                Ok((la, lp))
+                let lp = if delayed {
+                    scorer
+                        .cheap_bounded(t, next[s], prop, la + u1.ln())
+                        .unwrap_or(f64::NEG_INFINITY)
+                } else {
+                    scorer.cheap(t, next[s], prop)
+                };
+                Ok((la, check_nan(t, prop, s, lp)?))
             })
             .collect::<Result<_, SmcError>>()?;
         // Chains that go on to the policy factor.
@@ -384,9 +443,9 @@ pub(crate) fn mcmc_backward<P: Pomdp, Pi: SmcPolicy>(
             .collect();
         stats.policy_rows += rows.len();
         let policy_scores = scorer.seq_logp(t, &rows, &paths);
-        let mut cheap_of = std::collections::HashMap::with_capacity(active.len());
+        let mut cheap_of = vec![(0.0, 0.0); count];
         for (&s, &c) in active.iter().zip(&cheap) {
-            cheap_of.insert(s, c);
+            cheap_of[s] = c;
         }
         let mut accepted = 0;
         for (i, &s) in survivors.iter().enumerate() {
@@ -396,7 +455,7 @@ pub(crate) fn mcmc_backward<P: Pomdp, Pi: SmcPolicy>(
             let accept = if delayed {
                 u2.ln() < lp - la
             } else {
-                let (ca, cp) = cheap_of[&s];
+                let (ca, cp) = cheap_of[s];
                 u1.ln() < (lp + cp) - (la + ca)
             };
             if accept {

@@ -738,3 +738,143 @@ fn engine_normaliser_is_unbiased_and_resamples_by_the_ess_rule() {
         );
     }
 }
+
+/// Wraps a belief policy and checks that every input belief passed the adaptive rule.
+struct CheckedInput(LinearBeliefPolicy);
+
+impl SmcPolicy for CheckedInput {
+    fn input_kind(&self) -> crate::policy::InputKind {
+        self.0.input_kind()
+    }
+    fn action_dim(&self) -> usize {
+        self.0.action_dim()
+    }
+    fn carry_dim(&self) -> usize {
+        0
+    }
+    fn squashed(&self) -> bool {
+        self.0.squashed()
+    }
+    fn log_std(&self) -> Vec<f64> {
+        self.0.log_std()
+    }
+    fn forward(
+        &self,
+        rows: usize,
+        carries: &[f32],
+        observations: &[f64],
+        beliefs: Option<&Beliefs>,
+        new_carries: &mut [f32],
+        means: &mut [f64],
+    ) {
+        let b = beliefs.expect("beliefs");
+        assert_eq!(b.count(), rows);
+        for v in b.iter() {
+            assert!(
+                v.ess() >= 0.75 * v.len() as f64,
+                "input belief not resampled"
+            );
+        }
+        self.0
+            .forward(rows, carries, observations, beliefs, new_carries, means)
+    }
+}
+
+#[test]
+fn belief_policies_see_resampled_beliefs_and_get_training_pairs() {
+    let reward = ToyReward {
+        state: 0.5,
+        action: 0.1,
+        constant: 0.0,
+    };
+    let mut task = ToyPomdp::new(2, 1, 1, 4, reward);
+    task.obs_std = 0.3; // sharp likelihoods: inner resampling is frequent
+    let policy = CheckedInput(LinearBeliefPolicy {
+        w: vec![-0.5, 0.0],
+        b: vec![0.0],
+        rho: vec![-1.0],
+        squashed: false,
+    });
+    let smc = config(16, 16, 0.5, 0.1);
+    let run = nested_smc(&task, &policy, &smc, 1, 0).unwrap();
+    assert!(
+        run.run.states[1..]
+            .iter()
+            .any(|s| s.inner_resampled.iter().any(|&r| r))
+    );
+    // Training pairs of §9.2 from traced paths.
+    let cfg = ExtractConfig {
+        method: Extraction::Tracing { resample: true },
+        ..ExtractConfig::default()
+    };
+    let paths = extract::extract(&task, &policy, &run, &smc, &cfg, 1, 0).unwrap();
+    let beliefs = paths.beliefs.as_ref().unwrap();
+    assert_eq!(beliefs.len(), 5);
+    let pairs = paths.belief_pairs(1, 0).unwrap();
+    assert_eq!(pairs.beliefs.count(), 4 * 16);
+    assert_eq!(pairs.actions.len(), 4 * 16);
+    let mut fresh = 0;
+    for k in 0..4 {
+        for s in 0..16 {
+            let row = k * 16 + s;
+            assert_eq!(pairs.actions[row], paths.actions[(k + 1) * 16 + s]);
+            let original = beliefs[k].get(s);
+            let prepared = pairs.beliefs.get(row);
+            assert!(prepared.ess() >= 0.75 * 16.0);
+            if !original.needs_resampling() {
+                assert_eq!(prepared.particles, original.particles);
+                assert_eq!(prepared.log_weights, original.log_weights);
+            } else {
+                assert!(prepared.log_weights.iter().all(|&x| x == 0.0));
+                fresh += 1;
+            }
+            // The path's belief at slot k is the stored belief of its particle.
+            let j = paths.indices.get(k, s);
+            assert_eq!(
+                original.particles,
+                run.run.states[k].beliefs.get(j).particles
+            );
+        }
+    }
+}
+
+#[test]
+fn bounded_transition_marginal_stops_only_below_the_floor() {
+    use rand::RngExt;
+    let task = envs::Task::from_name("light-dark-2d").unwrap();
+    let mut rng = stream(17, &[]);
+    let mut early = 0;
+    for trial in 0..200 {
+        let mut cur = Beliefs::new(1, 16, 4);
+        let mut next = Beliefs::new(1, 16, 4);
+        for b in [&mut cur, &mut next] {
+            let v = b.get_mut(0);
+            for x in v.particles.iter_mut() {
+                *x = 2.0 * rng.sample::<f64, _>(rand_distr::StandardNormal);
+            }
+            for lw in v.log_weights.iter_mut() {
+                *lw = 5.0 + rng.sample::<f64, _>(rand_distr::StandardNormal);
+            }
+        }
+        let a = [0.3, -0.2];
+        for form in [TransMargWeights::Normalised, TransMargWeights::Reference] {
+            let full = transition_marginal_log_prob(&task, next.get(0), cur.get(0), &a, form);
+            let floor = full + (trial as f64 - 100.0);
+            match extract::transition_marginal_bounded(
+                &task,
+                next.get(0),
+                cur.get(0),
+                &a,
+                form,
+                floor,
+            ) {
+                Some(v) => assert!((v - full).abs() < 1e-9 * full.abs().max(1.0)),
+                None => {
+                    assert!(full < floor, "stopped early although {full} ≥ {floor}");
+                    early += 1;
+                }
+            }
+        }
+    }
+    assert!(early > 0);
+}
