@@ -814,6 +814,7 @@ fn belief_policies_see_resampled_beliefs_and_get_training_pairs() {
     assert_eq!(pairs.beliefs.count(), 4 * 16);
     assert_eq!(pairs.actions.len(), 4 * 16);
     let mut fresh = 0;
+    #[allow(clippy::needless_range_loop)]
     for k in 0..4 {
         for s in 0..16 {
             let row = k * 16 + s;
@@ -836,6 +837,7 @@ fn belief_policies_see_resampled_beliefs_and_get_training_pairs() {
             );
         }
     }
+    assert!(fresh > 0, "no path belief needed the fresh resample");
 }
 
 #[test]
