@@ -21,7 +21,15 @@
 //! that passed the first stage.
 //!
 //! `SEQ_LOGP` is batched: at each slot, all chains and both candidates form the rows of
-//! `T − t` policy calls (one call per replayed slot, not one per chain).
+//! `T − t` policy calls (one call per replayed slot, not one per chain). For belief
+//! policies only the next action depends on the candidate, so `SEQ_LOGP` is the single
+//! term `log π(Ã[t+1] | B_t[c])`, scored on the stored (weighted) belief; during the
+//! forward pass the action was drawn from its adaptively resampled copy, which differs
+//! only when that belief was resampled (the reference extracts belief-policy paths by
+//! tracing, where this does not arise).
+//!
+//! In delayed-acceptance mode the proposal's eq. (14) sum stops early, exactly, as soon
+//! as it cannot pass the first stage (see `transition_marginal_bounded`).
 
 use super::config::{ExtractConfig, Extraction, SmcConfig, TransMargWeights};
 use super::engine::{Keys, tag};
