@@ -418,11 +418,26 @@ pub(crate) fn mcmc_backward<P: Pomdp, Pi: SmcPolicy>(
         // With delayed acceptance the first stage accepts iff
         // L_cheap(prop) > L_cheap(anc) + ln u1, so the proposal's eq. (14) sum can stop
         // as soon as it cannot reach that floor (`-inf` marks such a rejection).
+        // Chains below the same slot-(t+1) particle share their parent, so the parent's
+        // cheap factor is computed once per distinct (child, parent) pair.
+        let mut pairs: Vec<(usize, usize)> =
+            active.iter().map(|&s| (next[s], draws[s].0)).collect();
+        pairs.sort_unstable();
+        pairs.dedup();
+        let parent_scores: Vec<f64> = pairs
+            .par_iter()
+            .map(|&(j, anc)| scorer.cheap(t, j, anc))
+            .collect();
         let cheap: Vec<(f64, f64)> = active
             .par_iter()
             .map(|&s| {
                 let (anc, prop, u1, _) = draws[s];
-                let la = check_nan(t, anc, s, scorer.cheap(t, next[s], anc))?;
+                let key = (next[s], anc);
+                let la = match pairs.binary_search(&key) {
+                    Ok(i) => parent_scores[i],
+                    Err(_) => scorer.cheap(t, next[s], anc),
+                };
+                let la = check_nan(t, anc, s, la)?;
                 let lp = if delayed {
                     scorer
                         .cheap_bounded(t, next[s], prop, la + u1.ln())
