@@ -362,6 +362,7 @@ fn errors_name_slot_and_particle() {
 
 /// Naive (unbatched) backward score of candidate `c` at slot `t` for the path `path`
 /// (slots > t chosen): one policy row per replayed slot.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 fn naive_score<P: Pomdp, Pi: SmcPolicy>(
     task: &P,
     policy: &Pi,
@@ -644,4 +645,238 @@ fn config_defaults_follow_the_spec() {
     assert_eq!(ex.method.num_paths(128), 256);
     assert_eq!(ex.trans_marg_weights, TransMargWeights::Normalised);
     assert_eq!(Extraction::Tracing { resample: true }.num_paths(128), 128);
+}
+
+// ----- the generic engine on its own -------------------------------------------------------
+
+/// `x_t ~ N(0, 1)` i.i.d., `G_t(x) = exp(−x²/2)`: `Z = 2^{−T/2}`.
+struct GaussianPotential {
+    n: usize,
+    horizon: usize,
+    keys: Keys,
+}
+
+impl super::FeynmanKac for GaussianPotential {
+    type State = Vec<f64>;
+    fn num_particles(&self) -> usize {
+        self.n
+    }
+    fn horizon(&self) -> usize {
+        self.horizon
+    }
+    fn m0(&self) -> Result<Vec<f64>, SmcError> {
+        Ok(vec![0.0; self.n])
+    }
+    fn m(&self, t: usize, prev: &Vec<f64>, ancestors: &[usize]) -> Result<Vec<f64>, SmcError> {
+        use rand::RngExt;
+        let mut rng = self.keys.stream(&[t as u64, 99]);
+        Ok(ancestors
+            .iter()
+            .map(|&a| 0.0 * prev[a] + rng.sample::<f64, _>(rand_distr::StandardNormal))
+            .collect())
+    }
+    fn log_g(
+        &self,
+        _t: usize,
+        _prev: &Vec<f64>,
+        _ancestors: &[usize],
+        new: &Vec<f64>,
+        out: &mut [f64],
+    ) -> Result<(), SmcError> {
+        for (o, x) in out.iter_mut().zip(new) {
+            *o = -0.5 * x * x;
+        }
+        Ok(())
+    }
+}
+
+/// Checks the adaptive rule on every step.
+struct RuleChecker {
+    n: usize,
+    steps: usize,
+}
+
+impl super::Collector<Vec<f64>> for RuleChecker {
+    fn collect(&mut self, info: &super::StepInfo<'_, Vec<f64>>) {
+        if info.t > 0 {
+            assert_eq!(info.resampled, info.ess_before < 0.75 * self.n as f64);
+        }
+        self.steps += 1;
+    }
+}
+
+#[test]
+fn engine_normaliser_is_unbiased_and_resamples_by_the_ess_rule() {
+    for resampler in [Resampler::Systematic, Resampler::Multinomial] {
+        let runs = 4000u64;
+        let mut z = Vec::new();
+        let mut any_resampled = false;
+        for seed in 0..runs {
+            let keys = Keys {
+                seed,
+                stage: 1,
+                iteration: 0,
+            };
+            let model = GaussianPotential {
+                n: 8,
+                horizon: 4,
+                keys,
+            };
+            let mut checker = RuleChecker { n: 8, steps: 0 };
+            let run = super::engine::run(&model, resampler, &keys, &mut checker).unwrap();
+            assert_eq!(checker.steps, 5);
+            any_resampled |= run.resampled.iter().any(|&r| r);
+            let sum: f64 = run.log_z_increments.iter().sum();
+            assert!((sum - run.log_z).abs() < 1e-12);
+            z.push(run.log_z.exp());
+        }
+        assert!(any_resampled);
+        let (mean, sem) = envs::stats::mean_sem(&z);
+        assert!(
+            (mean - 0.25).abs() < 3.0 * sem,
+            "{resampler:?}: {mean} ± {sem}"
+        );
+    }
+}
+
+/// Wraps a belief policy and checks that every input belief passed the adaptive rule.
+struct CheckedInput(LinearBeliefPolicy);
+
+impl SmcPolicy for CheckedInput {
+    fn input_kind(&self) -> crate::policy::InputKind {
+        self.0.input_kind()
+    }
+    fn action_dim(&self) -> usize {
+        self.0.action_dim()
+    }
+    fn carry_dim(&self) -> usize {
+        0
+    }
+    fn squashed(&self) -> bool {
+        self.0.squashed()
+    }
+    fn log_std(&self) -> Vec<f64> {
+        self.0.log_std()
+    }
+    fn forward(
+        &self,
+        rows: usize,
+        carries: &[f32],
+        observations: &[f64],
+        beliefs: Option<&Beliefs>,
+        new_carries: &mut [f32],
+        means: &mut [f64],
+    ) {
+        let b = beliefs.expect("beliefs");
+        assert_eq!(b.count(), rows);
+        for v in b.iter() {
+            assert!(
+                v.ess() >= 0.75 * v.len() as f64,
+                "input belief not resampled"
+            );
+        }
+        self.0
+            .forward(rows, carries, observations, beliefs, new_carries, means)
+    }
+}
+
+#[test]
+fn belief_policies_see_resampled_beliefs_and_get_training_pairs() {
+    let reward = ToyReward {
+        state: 0.5,
+        action: 0.1,
+        constant: 0.0,
+    };
+    let mut task = ToyPomdp::new(2, 1, 1, 4, reward);
+    task.obs_std = 0.3; // sharp likelihoods: inner resampling is frequent
+    let policy = CheckedInput(LinearBeliefPolicy {
+        w: vec![-0.5, 0.0],
+        b: vec![0.0],
+        rho: vec![-1.0],
+        squashed: false,
+    });
+    let smc = config(16, 16, 0.5, 0.1);
+    let run = nested_smc(&task, &policy, &smc, 1, 0).unwrap();
+    assert!(
+        run.run.states[1..]
+            .iter()
+            .any(|s| s.inner_resampled.iter().any(|&r| r))
+    );
+    // Training pairs of §9.2 from traced paths.
+    let cfg = ExtractConfig {
+        method: Extraction::Tracing { resample: true },
+        ..ExtractConfig::default()
+    };
+    let paths = extract::extract(&task, &policy, &run, &smc, &cfg, 1, 0).unwrap();
+    let beliefs = paths.beliefs.as_ref().unwrap();
+    assert_eq!(beliefs.len(), 5);
+    let pairs = paths.belief_pairs(1, 0).unwrap();
+    assert_eq!(pairs.beliefs.count(), 4 * 16);
+    assert_eq!(pairs.actions.len(), 4 * 16);
+    let mut fresh = 0;
+    #[allow(clippy::needless_range_loop)]
+    for k in 0..4 {
+        for s in 0..16 {
+            let row = k * 16 + s;
+            assert_eq!(pairs.actions[row], paths.actions[(k + 1) * 16 + s]);
+            let original = beliefs[k].get(s);
+            let prepared = pairs.beliefs.get(row);
+            assert!(prepared.ess() >= 0.75 * 16.0);
+            if !original.needs_resampling() {
+                assert_eq!(prepared.particles, original.particles);
+                assert_eq!(prepared.log_weights, original.log_weights);
+            } else {
+                assert!(prepared.log_weights.iter().all(|&x| x == 0.0));
+                fresh += 1;
+            }
+            // The path's belief at slot k is the stored belief of its particle.
+            let j = paths.indices.get(k, s);
+            assert_eq!(
+                original.particles,
+                run.run.states[k].beliefs.get(j).particles
+            );
+        }
+    }
+    assert!(fresh > 0, "no path belief needed the fresh resample");
+}
+
+#[test]
+fn bounded_transition_marginal_stops_only_below_the_floor() {
+    use rand::RngExt;
+    let task = envs::Task::from_name("light-dark-2d").unwrap();
+    let mut rng = stream(17, &[]);
+    let mut early = 0;
+    for trial in 0..200 {
+        let mut cur = Beliefs::new(1, 16, 4);
+        let mut next = Beliefs::new(1, 16, 4);
+        for b in [&mut cur, &mut next] {
+            let v = b.get_mut(0);
+            for x in v.particles.iter_mut() {
+                *x = 2.0 * rng.sample::<f64, _>(rand_distr::StandardNormal);
+            }
+            for lw in v.log_weights.iter_mut() {
+                *lw = 5.0 + rng.sample::<f64, _>(rand_distr::StandardNormal);
+            }
+        }
+        let a = [0.3, -0.2];
+        for form in [TransMargWeights::Normalised, TransMargWeights::Reference] {
+            let full = transition_marginal_log_prob(&task, next.get(0), cur.get(0), &a, form);
+            let floor = full + (trial as f64 - 100.0);
+            match extract::transition_marginal_bounded(
+                &task,
+                next.get(0),
+                cur.get(0),
+                &a,
+                form,
+                floor,
+            ) {
+                Some(v) => assert!((v - full).abs() < 1e-9 * full.abs().max(1.0)),
+                None => {
+                    assert!(full < floor, "stopped early although {full} ≥ {floor}");
+                    early += 1;
+                }
+            }
+        }
+    }
+    assert!(early > 0);
 }
