@@ -1,0 +1,340 @@
+//! Configuration of the SAC baselines (BASELINES.md §7), loadable from TOML.
+//!
+//! Every struct is `#[serde(default)]`: a TOML file names only the keys it changes, and
+//! every other key keeps the spec's default. `Default` gives the reference's *config
+//! defaults* (the "config default" column of §7.1: 10⁶ steps, a 10⁶ buffer, `K = 10`);
+//! `paper()` / `preset(task)` give the settings recommended for the paper runs (the
+//! README column: 5·10⁵ steps, a 5·10⁵ buffer, `K = 5`). The reference has no
+//! per-environment baseline configs, so the preset is the same for every task; only
+//! the derived sizes (horizon, dimensions) differ, and those come from the task.
+//!
+//! # Reference quirks
+//!
+//! The reference's bugs (BASELINES.md §8.3) are **fixed by default**. Each has a named
+//! switch in [`Quirks`] that reproduces the reference, and
+//! [`Quirks::reference_compat`] turns every one of them back on at once.
+
+use envs::TaskName;
+use serde::{Deserialize, Serialize};
+
+/// Settings shared by SLAC, DVRL and DualSMC: the SAC core and the outer loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacConfig {
+    /// Loop bound on the counted steps (`T` per episode).
+    pub total_time_steps: u64,
+    /// Replay size: transitions (DVRL, DualSMC) or `⌊buffer_size / T⌋` episodes (SLAC).
+    pub buffer_size: usize,
+    /// Uniform random actions and no learning while the counter is `≤` this.
+    pub learning_starts: u64,
+    /// Belief particles `M` of the known-model filter.
+    pub num_belief_particles: usize,
+    /// Adam learning rate of the policy.
+    pub policy_lr: f64,
+    /// Adam learning rate of the critic.
+    pub critic_lr: f64,
+    /// Adam `β₁`.
+    pub adam_beta1: f64,
+    /// Adam `β₂`.
+    pub adam_beta2: f64,
+    /// Adam `ε` (1e-8 as in optax/PyTorch; burn's own default is 1e-5).
+    pub adam_epsilon: f64,
+    /// Entropy weight `α` (its initial value when `auto_alpha` is on).
+    pub alpha: f64,
+    /// Tune `α` automatically (SAC v2) instead of keeping it fixed (the reference).
+    pub auto_alpha: bool,
+    /// Target entropy for `auto_alpha`; `None` means `−d_a`.
+    pub target_entropy: Option<f64>,
+    /// Adam learning rate of `log α` for `auto_alpha`.
+    pub alpha_lr: f64,
+    /// Discount `γ`.
+    pub gamma: f64,
+    /// Polyak rate `τ` of the target critic.
+    pub tau: f64,
+    /// Hidden width of the decoder and critic MLPs (256).
+    pub hidden: usize,
+    /// Lower bound of the actor's log-std.
+    pub log_std_min: f64,
+    /// Upper bound of the actor's log-std.
+    pub log_std_max: f64,
+    /// Evaluation rollouts per evaluation.
+    pub eval_rollouts: usize,
+    /// Evaluate every this many counted episodes (at multiples of this times `T`).
+    pub eval_every_episodes: u64,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            total_time_steps: 1_000_000,
+            buffer_size: 1_000_000,
+            learning_starts: 5_000,
+            num_belief_particles: 32,
+            policy_lr: 3e-4,
+            critic_lr: 1e-3,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_epsilon: 1e-8,
+            alpha: 0.2,
+            auto_alpha: false,
+            target_entropy: None,
+            alpha_lr: 3e-4,
+            gamma: 0.99,
+            tau: 0.005,
+            hidden: 256,
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+            eval_rollouts: 1024,
+            eval_every_episodes: 20,
+        }
+    }
+}
+
+impl SacConfig {
+    /// The README settings recommended for the paper runs: 5·10⁵ steps and buffer.
+    pub fn paper() -> Self {
+        Self {
+            total_time_steps: 500_000,
+            buffer_size: 500_000,
+            ..Self::default()
+        }
+    }
+}
+
+/// The reference's bugs and quirks (BASELINES.md §8.3). Every field `false` (the
+/// default) is the fixed behaviour; each field `true` reproduces one reference quirk;
+/// `reference_compat = true` reproduces all of them regardless of the others.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Quirks {
+    /// Turn every quirk below on: the reference-faithful mode that reproduces the
+    /// paper's baseline curves.
+    pub reference_compat: bool,
+    /// Q1: DVRL's actor loss feeds the policy the *next* belief `b_{t+1}` while the
+    /// critic sees `b_t` (fixed: both see `b_t`, one time step consistently).
+    pub dvrl_actor_next_belief: bool,
+    /// Q2: DualSMC's planner starts from unnormalised weights `W⁰ = 1`, so systematic
+    /// resampling picks parent 0 for every particle and the planner returns the first
+    /// policy sample (fixed: `W⁰ = 1/P`, an advantage-weighted SMC planner).
+    pub dsmc_unnormalised_planner_init: bool,
+    /// Q3: DualSMC's losses and evaluation feed the policy the raw, unevenly weighted
+    /// particles (fixed: the same adaptive resampling the planner applies, everywhere).
+    pub dsmc_raw_policy_input: bool,
+    /// Q4: reject `P ≠ M` (the reference sizes the policy encoder from `P` but runs it
+    /// on `M` particles; fixed: the encoder is sized from `M`, any `P` works).
+    pub dsmc_require_p_equals_m: bool,
+    /// Q10: the planner started at `t = T` never sets done and plans past the horizon
+    /// (fixed: `τ ≥ T` counts as done).
+    pub dsmc_planner_past_horizon: bool,
+}
+
+impl Quirks {
+    /// All quirks on.
+    pub fn reference() -> Self {
+        Self {
+            reference_compat: true,
+            ..Self::default()
+        }
+    }
+    /// Effective Q1.
+    pub fn dvrl_actor_next_belief(&self) -> bool {
+        self.reference_compat || self.dvrl_actor_next_belief
+    }
+    /// Effective Q2.
+    pub fn dsmc_unnormalised_planner_init(&self) -> bool {
+        self.reference_compat || self.dsmc_unnormalised_planner_init
+    }
+    /// Effective Q3.
+    pub fn dsmc_raw_policy_input(&self) -> bool {
+        self.reference_compat || self.dsmc_raw_policy_input
+    }
+    /// Effective Q4.
+    pub fn dsmc_require_p_equals_m(&self) -> bool {
+        self.reference_compat || self.dsmc_require_p_equals_m
+    }
+    /// Effective Q10.
+    pub fn dsmc_planner_past_horizon(&self) -> bool {
+        self.reference_compat || self.dsmc_planner_past_horizon
+    }
+}
+
+/// SLAC (BASELINES.md §4): GRU actor on observations, twin state critics on one
+/// belief sample, whole-episode replay.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SlacConfig {
+    /// The SAC core and outer loop.
+    pub sac: SacConfig,
+    /// Episodes per batch (one gradient step per collected episode).
+    pub batch_size: usize,
+}
+
+impl Default for SlacConfig {
+    fn default() -> Self {
+        Self {
+            sac: SacConfig::default(),
+            batch_size: 16,
+        }
+    }
+}
+
+impl SlacConfig {
+    /// The paper-run preset (README column).
+    pub fn paper() -> Self {
+        Self {
+            sac: SacConfig::paper(),
+            ..Self::default()
+        }
+    }
+    /// The preset for `task` (the same for every task: the reference has none per task).
+    pub fn preset(_task: TaskName) -> Self {
+        Self::paper()
+    }
+}
+
+/// DVRL (BASELINES.md §5): linear belief encoders, twin critics sharing one encoder,
+/// transition replay.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DvrlConfig {
+    /// The SAC core and outer loop.
+    pub sac: SacConfig,
+    /// Transitions per batch.
+    pub batch_size: usize,
+    /// Gradient steps per collected episode (`G`).
+    pub num_batches: usize,
+    /// Output width of the linear belief encoders (32).
+    pub encoder_dim: usize,
+    /// Reference quirks (only Q1 applies to DVRL).
+    pub quirks: Quirks,
+}
+
+impl Default for DvrlConfig {
+    fn default() -> Self {
+        Self {
+            sac: SacConfig::default(),
+            batch_size: 256,
+            num_batches: 8,
+            encoder_dim: 32,
+            quirks: Quirks::default(),
+        }
+    }
+}
+
+impl DvrlConfig {
+    /// The paper-run preset (README column).
+    pub fn paper() -> Self {
+        Self {
+            sac: SacConfig::paper(),
+            ..Self::default()
+        }
+    }
+    /// The preset for `task` (the same for every task: the reference has none per task).
+    pub fn preset(_task: TaskName) -> Self {
+        Self::paper()
+    }
+}
+
+/// DualSMC (BASELINES.md §6): particle-set policy, single-head state critic, SMC
+/// planner for behaviour actions.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DsmcConfig {
+    /// The SAC core and outer loop.
+    pub sac: SacConfig,
+    /// Transitions per batch.
+    pub batch_size: usize,
+    /// Gradient steps per collected episode (`G`).
+    pub num_batches: usize,
+    /// Output width of the linear particle-set encoder (32).
+    pub encoder_dim: usize,
+    /// Planner particles `P`.
+    pub num_planner_particles: usize,
+    /// Planner depth `K` (10 in the config, 5 in the README).
+    pub num_planner_steps: usize,
+    /// Reference quirks (Q2, Q3, Q4 and Q10 apply to DualSMC).
+    pub quirks: Quirks,
+}
+
+impl Default for DsmcConfig {
+    fn default() -> Self {
+        Self {
+            sac: SacConfig::default(),
+            batch_size: 256,
+            num_batches: 8,
+            encoder_dim: 32,
+            num_planner_particles: 32,
+            num_planner_steps: 10,
+            quirks: Quirks::default(),
+        }
+    }
+}
+
+impl DsmcConfig {
+    /// The paper-run preset (README column, `K = 5`).
+    pub fn paper() -> Self {
+        Self {
+            sac: SacConfig::paper(),
+            num_planner_steps: 5,
+            ..Self::default()
+        }
+    }
+    /// The preset for `task` (the same for every task: the reference has none per task).
+    pub fn preset(_task: TaskName) -> Self {
+        Self::paper()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_spec_table() {
+        let c = SacConfig::default();
+        assert_eq!(c.total_time_steps, 1_000_000);
+        assert_eq!(c.buffer_size, 1_000_000);
+        assert_eq!(c.learning_starts, 5_000);
+        assert_eq!(c.num_belief_particles, 32);
+        assert_eq!(
+            (c.policy_lr, c.critic_lr, c.adam_epsilon),
+            (3e-4, 1e-3, 1e-8)
+        );
+        assert_eq!((c.alpha, c.gamma, c.tau), (0.2, 0.99, 0.005));
+        assert!(!c.auto_alpha);
+        assert_eq!((c.eval_rollouts, c.eval_every_episodes), (1024, 20));
+        assert_eq!(SlacConfig::default().batch_size, 16);
+        let d = DvrlConfig::default();
+        assert_eq!((d.batch_size, d.num_batches, d.encoder_dim), (256, 8, 32));
+        let s = DsmcConfig::default();
+        assert_eq!((s.num_planner_particles, s.num_planner_steps), (32, 10));
+        assert_eq!(DsmcConfig::paper().num_planner_steps, 5);
+        assert_eq!(
+            DsmcConfig::preset(TaskName::LightDark2d)
+                .sac
+                .total_time_steps,
+            500_000
+        );
+        assert_eq!(
+            SlacConfig::preset(TaskName::Pendulum).sac.buffer_size,
+            500_000
+        );
+    }
+
+    #[test]
+    fn quirks_are_fixed_by_default_and_one_switch_restores_them() {
+        let q = Quirks::default();
+        assert!(!q.dvrl_actor_next_belief() && !q.dsmc_unnormalised_planner_init());
+        assert!(!q.dsmc_raw_policy_input() && !q.dsmc_require_p_equals_m());
+        assert!(!q.dsmc_planner_past_horizon());
+        let r = Quirks::reference();
+        assert!(r.dvrl_actor_next_belief() && r.dsmc_unnormalised_planner_init());
+        assert!(r.dsmc_raw_policy_input() && r.dsmc_require_p_equals_m());
+        assert!(r.dsmc_planner_past_horizon());
+        let one = Quirks {
+            dsmc_unnormalised_planner_init: true,
+            ..Quirks::default()
+        };
+        assert!(one.dsmc_unnormalised_planner_init() && !one.dvrl_actor_next_belief());
+    }
+}

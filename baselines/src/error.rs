@@ -1,0 +1,38 @@
+//! Errors of the `baselines` crate.
+
+use envs::EnvError;
+use thiserror::Error;
+
+/// What can go wrong while configuring, collecting or training a SAC baseline.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum BaselineError {
+    /// The environment or its belief filter failed (degenerate belief, bad action …).
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// Inconsistent sizes or settings, with an explanation of what to change.
+    #[error("invalid baseline configuration: {0}")]
+    InvalidConfig(String),
+    /// A replay row of the wrong width was inserted.
+    #[error("replay row has {got} values but the buffer stores rows of {expected}")]
+    RowWidth {
+        /// Width of the buffer's rows.
+        expected: usize,
+        /// Width of the row offered.
+        got: usize,
+    },
+    /// A batch was requested from an empty replay buffer.
+    #[error("cannot sample a batch from an empty replay buffer")]
+    EmptyBuffer,
+    /// A network produced a non-finite value during training.
+    #[error(
+        "non-finite {what} ({value}) at gradient step {step}; lower the learning rates or check the rewards' scale"
+    )]
+    NonFinite {
+        /// Which quantity (critic loss, actor loss, action …).
+        what: &'static str,
+        /// The value.
+        value: f64,
+        /// Gradient steps taken so far.
+        step: u64,
+    },
+}
