@@ -12,11 +12,16 @@
 //! * [`config`]: serde configuration with the spec's defaults, presets and the
 //!   reference-quirk switches.
 
+pub mod belief_actor;
 pub mod collect;
 pub mod config;
+pub mod dvrl;
 pub mod error;
+pub mod features;
 pub mod replay;
+pub mod sac;
 pub mod schedule;
+pub mod train;
 
 pub use collect::{Actor, RandomActor, collect_episode};
 pub use config::{DsmcConfig, DvrlConfig, Quirks, SacConfig, SlacConfig};

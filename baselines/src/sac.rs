@@ -1,0 +1,442 @@
+//! The SAC core shared by SLAC, DVRL and DualSMC (BASELINES.md §3.3–§3.6).
+//!
+//! * [`Decoder`]: the two-head MLP decoder of the appendix's Table 2 with the
+//!   squashed-Gaussian head — a state-dependent log-std squashed into
+//!   `(log_std_min, log_std_max) = (−5, 2)` (unlike P3O's free log-std), reparameterised
+//!   samples `a = tanh(m + σ ε)` scored from the pre-squash sample itself;
+//! * [`Critic`]: `n_Q` critic heads `Dense_1(ReLU(Dense_256(ReLU(Dense_256(·)))))` on
+//!   `[input, a, t/T]`, optionally behind a linear encoder shared by the heads (DVRL);
+//! * [`SacCore`]: the two Adam optimisers (policy 3e-4, critic 1e-3, ε = 1e-8), the
+//!   entropy weight (fixed α = 0.2, or tuned), and [`SacCore::update`], which runs one
+//!   gradient step in the order of §3.5: critic step with targets from the current
+//!   policy and the target critic; actor step through the just-updated, frozen critic;
+//!   Polyak update `ψ̄ ← τψ + (1−τ)ψ̄` of every critic parameter;
+//! * the loss formulas [`soft_target`], [`critic_loss`] and [`actor_loss`].
+//!
+//! Networks are f32 burn modules on an autodiff device; all noise (`ε`, belief draws)
+//! comes from our own seeded streams.
+
+use crate::config::SacConfig;
+use crate::error::BaselineError;
+use burn::module::{ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::nn::Linear;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use burn::tensor::activation::{relu, softplus, tanh};
+use envs::Rng;
+use envs::pomdp::HALF_LN_2PI;
+use p3o::nets::init::dense;
+use p3o::nets::{Mlp, MlpConfig};
+use rand_distr::{Distribution, StandardNormal};
+use std::collections::HashMap;
+
+/// The decoder of Table 2 with the squashed-Gaussian head (§3.3).
+#[derive(Module, Debug)]
+pub struct Decoder {
+    /// `Dense_h → ReLU → Dense_h` (a ReLU follows in [`Decoder::forward`]).
+    pub trunk: Mlp,
+    /// Mean head `Dense_{d_a}`.
+    pub mean: Linear,
+    /// Log-std head `Dense_{d_a}` (pre-squash `ρ`).
+    pub log_std: Linear,
+    /// Lower log-std bound.
+    #[module(skip)]
+    pub log_std_min: f64,
+    /// Upper log-std bound.
+    #[module(skip)]
+    pub log_std_max: f64,
+}
+
+impl Decoder {
+    /// A decoder `d_input → hidden → hidden → (m, log σ) ∈ ℝ^{d_a} × ℝ^{d_a}` with
+    /// LeCun-normal kernels from `rng`.
+    pub fn new(
+        rng: &mut Rng,
+        d_input: usize,
+        hidden: usize,
+        action_dim: usize,
+        config: &SacConfig,
+        device: &Device,
+    ) -> Self {
+        let trunk = MlpConfig::new(d_input, vec![hidden], hidden).init_with(rng, device);
+        let mean = dense(rng, hidden, action_dim, true, device);
+        let log_std = dense(rng, hidden, action_dim, true, device);
+        Self {
+            trunk,
+            mean,
+            log_std,
+            log_std_min: config.log_std_min,
+            log_std_max: config.log_std_max,
+        }
+    }
+
+    /// `(m, log σ)` with `log σ = min + ½(max − min)(tanh ρ + 1) ∈ (min, max)`.
+    pub fn forward(&self, e: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let u = relu(self.trunk.forward(e));
+        let m = self.mean.forward(u.clone());
+        let rho = self.log_std.forward(u);
+        let half = 0.5 * (self.log_std_max - self.log_std_min);
+        let log_std = (tanh(rho) + 1.0) * half + self.log_std_min;
+        (m, log_std)
+    }
+}
+
+/// Reparameterised squashed-Gaussian sample and its log-density (§3.3):
+/// `x = m + exp(log σ) ⊙ ε`, `a = tanh(x)`,
+/// `log π(a) = Σ_i[−½ε_i² − log σ_i − ½ log 2π] − Σ_i 2(log 2 − x_i − softplus(−2x_i))`,
+/// computed from `x` itself (no inversion, no clipping). Returns `([B, d_a], [B])`.
+pub fn squashed_sample(
+    mean: Tensor<2>,
+    log_std: Tensor<2>,
+    eps: Tensor<2>,
+) -> (Tensor<2>, Tensor<1>) {
+    let x = mean + log_std.clone().exp() * eps.clone();
+    let base = (eps.powi_scalar(2) * (-0.5) - log_std - HALF_LN_2PI).sum_dim(1);
+    let log_det =
+        ((x.clone().neg() + std::f64::consts::LN_2) - softplus(x.clone() * (-2.0), 1.0)) * 2.0;
+    let log_prob = (base - log_det.sum_dim(1)).squeeze_dim::<1>(1);
+    (tanh(x), log_prob)
+}
+
+/// `n_Q` critic heads on `[enc(input), a, t/T]` (§3.4), with an optional linear input
+/// encoder shared by the heads (DVRL's critic encoder, §5.2).
+#[derive(Module, Debug)]
+pub struct Critic {
+    /// Linear encoder of the input (DVRL), none for state critics.
+    pub encoder: Option<Linear>,
+    /// The heads, each `Dense_1(ReLU(Dense_h(ReLU(Dense_h(·)))))`.
+    pub heads: Vec<Mlp>,
+}
+
+impl Critic {
+    /// A critic with `n_heads` heads on inputs of `d_input` features (encoded to
+    /// `encoder_dim` first if given), `d_a` actions and the normalised time.
+    pub fn new(
+        rng: &mut Rng,
+        d_input: usize,
+        encoder_dim: Option<usize>,
+        action_dim: usize,
+        hidden: usize,
+        n_heads: usize,
+        device: &Device,
+    ) -> Self {
+        let encoder = encoder_dim.map(|e| dense(rng, d_input, e, true, device));
+        let d_head = encoder_dim.unwrap_or(d_input) + action_dim + 1;
+        let heads = (0..n_heads)
+            .map(|_| MlpConfig::new(d_head, vec![hidden, hidden], 1).init_with(rng, device))
+            .collect();
+        Self { encoder, heads }
+    }
+
+    /// All heads: `input [B, d_input]`, `action [B, d_a]`, `time [B, 1]` (`t/T`) →
+    /// `[B, n_Q]`.
+    pub fn forward(&self, input: Tensor<2>, action: Tensor<2>, time: Tensor<2>) -> Tensor<2> {
+        let enc = match &self.encoder {
+            Some(e) => e.forward(input),
+            None => input,
+        };
+        let x = Tensor::cat(vec![enc, action, time], 1);
+        Tensor::cat(self.heads.iter().map(|h| h.forward(x.clone())).collect(), 1)
+    }
+
+    /// `min_j Q_j`: `[B]`.
+    pub fn min_q(&self, input: Tensor<2>, action: Tensor<2>, time: Tensor<2>) -> Tensor<1> {
+        self.forward(input, action, time)
+            .min_dim(1)
+            .squeeze_dim::<1>(1)
+    }
+
+    /// The device the parameters live on.
+    pub fn device(&self) -> Device {
+        self.heads[0].layers[0].weight.val().device()
+    }
+}
+
+/// `y = r + γ(1−d)·(q_next − α·log π(a'))`, detached (no gradient flows through the
+/// target). All inputs `[B]`.
+pub fn soft_target(
+    reward: Tensor<1>,
+    done: Tensor<1>,
+    q_next: Tensor<1>,
+    log_prob_next: Tensor<1>,
+    gamma: f64,
+    alpha: f64,
+) -> Tensor<1> {
+    let not_done = done.neg() + 1.0;
+    (reward + not_done * (q_next - log_prob_next * alpha) * gamma).detach()
+}
+
+/// `½ · mean over (batch × heads) of (Q_j − y)²`: `q [B, n_Q]`, `y [B]` → scalar `[1]`.
+pub fn critic_loss(q: Tensor<2>, y: Tensor<1>) -> Tensor<1> {
+    let y = y.unsqueeze_dim::<2>(1);
+    (q - y).powi_scalar(2).mean() * 0.5
+}
+
+/// `mean over batch of [α·log π(ã) − min_j Q_j(ã)]`: `[B]`, `[B]` → `[1]`.
+pub fn actor_loss(log_prob: Tensor<1>, q_min: Tensor<1>, alpha: f64) -> Tensor<1> {
+    (log_prob * alpha - q_min).mean()
+}
+
+/// Polyak update `target ← τ·online + (1−τ)·target` over every float parameter,
+/// matched by parameter id (the target starts as a clone of the online module and
+/// keeps its ids).
+pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
+    struct Collect(HashMap<ParamId, TensorData>);
+    impl ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            self.0.insert(p.id, p.val().into_data());
+        }
+    }
+    struct Blend(HashMap<ParamId, TensorData>, f64);
+    impl ModuleMapper for Blend {
+        fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let Some(src) = self.0.remove(&p.id) else {
+                return p;
+            };
+            let tau = self.1;
+            p.map(|t| {
+                let t = t.detach();
+                let s = Tensor::<D>::from_data(src, (&t.device(), t.dtype()));
+                t * (1.0 - tau) + s * tau
+            })
+        }
+    }
+    let mut c = Collect(HashMap::new());
+    online.visit(&mut c);
+    target.map(&mut Blend(c.0, tau))
+}
+
+/// Diagnostics of one gradient step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepStats {
+    /// Critic loss before the step.
+    pub critic_loss: f64,
+    /// Actor loss before the step.
+    pub actor_loss: f64,
+    /// `−mean log π` of the actor-loss samples (an entropy estimate).
+    pub entropy: f64,
+    /// Mean online Q of the batch's stored actions.
+    pub mean_q: f64,
+    /// The entropy weight used.
+    pub alpha: f64,
+}
+
+/// What a critic-loss closure returns: the scalar loss and the mean online Q.
+pub struct CriticLoss {
+    /// Scalar loss `[1]`.
+    pub loss: Tensor<1>,
+    /// Mean of `Q_j(input, a)` over batch and heads (diagnostic).
+    pub mean_q: f64,
+}
+
+/// What an actor-loss closure returns: the scalar loss and the samples' log-densities.
+pub struct ActorLoss {
+    /// Scalar loss `[1]`.
+    pub loss: Tensor<1>,
+    /// `log π(ã)` of the batch (`[B]`), for the entropy estimate and α tuning.
+    pub log_prob: Tensor<1>,
+}
+
+/// Optimisers and entropy weight of one SAC learner; [`SacCore::update`] is one
+/// gradient step in the order of §3.5.
+pub struct SacCore {
+    config: SacConfig,
+    actor_opt: burn::optim::ModuleOptimizer,
+    critic_opt: burn::optim::ModuleOptimizer,
+    log_alpha: f64,
+    alpha_moments: (f64, f64),
+    target_entropy: f64,
+    steps: u64,
+}
+
+impl std::fmt::Debug for SacCore {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SacCore")
+            .field("config", &self.config)
+            .field("alpha", &self.alpha())
+            .field("steps", &self.steps)
+            .finish()
+    }
+}
+
+impl SacCore {
+    /// Optimisers for a learner with `action_dim` actions. Errors on out-of-range
+    /// settings.
+    pub fn new(config: &SacConfig, action_dim: usize) -> Result<Self, BaselineError> {
+        validate(config)?;
+        let adam = || {
+            AdamConfig::new()
+                .with_beta_1(config.adam_beta1 as f32)
+                .with_beta_2(config.adam_beta2 as f32)
+                .with_epsilon(config.adam_epsilon as f32)
+                .init()
+        };
+        Ok(Self {
+            config: *config,
+            actor_opt: adam(),
+            critic_opt: adam(),
+            log_alpha: config.alpha.ln(),
+            alpha_moments: (0.0, 0.0),
+            target_entropy: config.target_entropy.unwrap_or(-(action_dim as f64)),
+            steps: 0,
+        })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &SacConfig {
+        &self.config
+    }
+    /// The current entropy weight α.
+    pub fn alpha(&self) -> f64 {
+        self.log_alpha.exp()
+    }
+    /// Gradient steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// One SAC gradient step (§3.5):
+    /// 1. `critic_loss(actor, critic, target, α)` → one Adam step on the critic only;
+    /// 2. `actor_loss(actor, updated critic, α)` → one Adam step on the actor only (the
+    ///    critic's gradients are computed but discarded: it is frozen);
+    /// 3. (with `auto_alpha`) one Adam step on `log α`;
+    /// 4. Polyak update of every target parameter.
+    pub fn update<A, C, FC, FA>(
+        &mut self,
+        actor: &mut A,
+        critic: &mut C,
+        target: &mut C,
+        critic_loss_fn: FC,
+        actor_loss_fn: FA,
+    ) -> Result<StepStats, BaselineError>
+    where
+        A: Module,
+        C: Module,
+        FC: FnOnce(&A, &C, &C, f64) -> Result<CriticLoss, BaselineError>,
+        FA: FnOnce(&A, &C, f64) -> Result<ActorLoss, BaselineError>,
+    {
+        let alpha = self.alpha();
+        let CriticLoss { loss, mean_q } = critic_loss_fn(actor, critic, target, alpha)?;
+        let critic_value = scalar(&loss);
+        self.check("critic loss", critic_value)?;
+        let grads = GradientsParams::from_grads(loss.backward(), &*critic);
+        *critic = self
+            .critic_opt
+            .step(self.config.critic_lr, critic.clone(), grads);
+
+        let ActorLoss { loss, log_prob } = actor_loss_fn(actor, critic, alpha)?;
+        let actor_value = scalar(&loss);
+        self.check("actor loss", actor_value)?;
+        let mean_log_prob = scalar(&log_prob.detach().mean());
+        let grads = GradientsParams::from_grads(loss.backward(), &*actor);
+        *actor = self
+            .actor_opt
+            .step(self.config.policy_lr, actor.clone(), grads);
+
+        if self.config.auto_alpha {
+            self.alpha_step(mean_log_prob);
+        }
+        *target = polyak(target.clone(), critic, self.config.tau);
+        self.steps += 1;
+        Ok(StepStats {
+            critic_loss: critic_value,
+            actor_loss: actor_value,
+            entropy: -mean_log_prob,
+            mean_q,
+            alpha,
+        })
+    }
+
+    /// One Adam step on `log α` with the loss `−log α · (mean log π + H̄)`.
+    fn alpha_step(&mut self, mean_log_prob: f64) {
+        let c = &self.config;
+        let grad = -(mean_log_prob + self.target_entropy);
+        let (m, v) = &mut self.alpha_moments;
+        *m = c.adam_beta1 * *m + (1.0 - c.adam_beta1) * grad;
+        *v = c.adam_beta2 * *v + (1.0 - c.adam_beta2) * grad * grad;
+        let k = (self.steps + 1) as i32;
+        let m_hat = *m / (1.0 - c.adam_beta1.powi(k));
+        let v_hat = *v / (1.0 - c.adam_beta2.powi(k));
+        self.log_alpha -= c.alpha_lr * m_hat / (v_hat.sqrt() + c.adam_epsilon);
+    }
+
+    fn check(&self, what: &'static str, value: f64) -> Result<(), BaselineError> {
+        if value.is_finite() {
+            Ok(())
+        } else {
+            Err(BaselineError::NonFinite {
+                what,
+                value,
+                step: self.steps,
+            })
+        }
+    }
+}
+
+fn validate(c: &SacConfig) -> Result<(), BaselineError> {
+    let bad = |msg: String| Err(BaselineError::InvalidConfig(msg));
+    if !(c.policy_lr > 0.0 && c.critic_lr > 0.0 && c.alpha_lr > 0.0) {
+        return bad(format!(
+            "learning rates must be positive (policy_lr = {}, critic_lr = {}, alpha_lr = {})",
+            c.policy_lr, c.critic_lr, c.alpha_lr
+        ));
+    }
+    if !(c.tau > 0.0 && c.tau <= 1.0) {
+        return bad(format!("tau must lie in (0, 1], got {}", c.tau));
+    }
+    if !(0.0..=1.0).contains(&c.gamma) {
+        return bad(format!("gamma must lie in [0, 1], got {}", c.gamma));
+    }
+    if !(c.alpha > 0.0) {
+        return bad(format!("alpha must be positive, got {}", c.alpha));
+    }
+    if !(c.log_std_min < c.log_std_max) {
+        return bad(format!(
+            "log_std_min ({}) must be below log_std_max ({})",
+            c.log_std_min, c.log_std_max
+        ));
+    }
+    if c.num_belief_particles == 0 || c.hidden == 0 || c.eval_rollouts == 0 {
+        return bad("num_belief_particles, hidden and eval_rollouts must be positive".into());
+    }
+    Ok(())
+}
+
+/// The first value of a tensor as f64.
+pub fn scalar<const D: usize>(t: &Tensor<D>) -> f64 {
+    p3o::nets::data::to_f64_vec(t.clone().detach())
+        .first()
+        .copied()
+        .unwrap_or(f64::NAN)
+}
+
+/// The values of a tensor as f64, row-major.
+pub fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
+    p3o::nets::data::to_f64_vec(t.detach())
+}
+
+/// A `[rows, cols]` f32 tensor on `device`.
+pub fn tensor2(values: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(values, [rows, cols]), device)
+}
+
+/// A `[n]` f32 tensor on `device`.
+pub fn tensor1(values: Vec<f32>, device: &Device) -> Tensor<1> {
+    let n = values.len();
+    Tensor::from_data(TensorData::new(values, [n]), device)
+}
+
+/// `rows × cols` standard normals from `rng`.
+pub fn normals(rng: &mut Rng, rows: usize, cols: usize) -> Vec<f32> {
+    (0..rows * cols)
+        .map(|_| {
+            let x: f64 = StandardNormal.sample(rng);
+            x as f32
+        })
+        .collect()
+}
+
+/// Number of float parameters of a module.
+pub fn param_count<M: Module>(m: &M) -> usize {
+    m.num_params()
+}

@@ -1,0 +1,185 @@
+//! The outer loop shared by the three baselines (BASELINES.md §3.8).
+//!
+//! [`train`] drives any [`Method`]: evaluate at step 0, insert one uniformly random
+//! seeding episode (not counted), then for each counted episode of the [`Schedule`]
+//! collect (random actions until `learning_starts`, the method's behaviour policy
+//! after), insert it, take `G` gradient steps once learning has started, and evaluate
+//! every `eval_every_episodes` episodes, reporting each evaluation through a
+//! [`Reporter`] with the diagnostics averaged over the gradient steps since the last
+//! report (critic loss, actor loss, entropy, mean Q, α; NaN before learning starts).
+//!
+//! Random streams (all under the run seed): episode `e` (0 = seeding) simulates from
+//! `[COLLECT, e, 0]` and acts from `[COLLECT, e, 1]`; gradient step `k` samples from
+//! `[LEARN, k]`; evaluation `i` is `envs::rollout::evaluate(seed, i)`.
+
+use crate::config::SacConfig;
+use crate::error::BaselineError;
+use crate::replay::Episode;
+use crate::sac::StepStats;
+use crate::schedule::Schedule;
+use envs::rollout::Evaluation;
+use envs::{Report, Reporter, Rng, stream};
+use std::time::Instant;
+
+/// Stream tag of episode collection.
+pub const COLLECT: u64 = 0x43_4f_4c_4c; // "COLL"
+/// Stream tag of gradient steps.
+pub const LEARN: u64 = 0x4c_45_41_52; // "LEAR"
+
+/// A SAC baseline as the outer loop sees it.
+pub trait Method {
+    /// Method name (`"slac"`, `"dvrl"`, `"dsmc"`).
+    fn name(&self) -> &'static str;
+    /// The shared SAC settings.
+    fn sac_config(&self) -> &SacConfig;
+    /// Horizon `T` of the task.
+    fn horizon(&self) -> usize;
+    /// Gradient steps per learning episode (`G`).
+    fn gradient_steps_per_episode(&self) -> usize;
+    /// Collect one episode, with uniform random actions or the learned behaviour policy.
+    fn collect(
+        &mut self,
+        learned: bool,
+        env_rng: &mut Rng,
+        act_rng: &mut Rng,
+    ) -> Result<Episode, BaselineError>;
+    /// Insert an episode into the replay buffer.
+    fn store(&mut self, episode: &Episode) -> Result<(), BaselineError>;
+    /// One gradient step on a fresh batch drawn with `rng`.
+    fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError>;
+    /// Evaluation number `index` of the run with `seed` (deterministic `tanh(mean)`).
+    fn evaluate(&self, seed: u64, index: u64) -> Result<Evaluation, BaselineError>;
+}
+
+/// What a finished run returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainSummary {
+    /// Every report, in order.
+    pub reports: Vec<Report>,
+    /// Counted episodes run.
+    pub episodes: u64,
+    /// Gradient steps taken.
+    pub gradient_steps: u64,
+}
+
+/// Train `method` with `seed`, calling `reporter` after every evaluation.
+pub fn train<M: Method + ?Sized>(
+    method: &mut M,
+    seed: u64,
+    reporter: &mut Reporter<'_>,
+) -> Result<TrainSummary, BaselineError> {
+    let cfg = *method.sac_config();
+    let schedule = Schedule {
+        horizon: method.horizon() as u64,
+        total_time_steps: cfg.total_time_steps,
+        learning_starts: cfg.learning_starts,
+        eval_every_episodes: cfg.eval_every_episodes,
+        gradient_steps_per_episode: method.gradient_steps_per_episode() as u64,
+    };
+    let start = Instant::now();
+    let mut reports = Vec::new();
+    let mut acc = Accumulator::default();
+    let mut eval_index = 0u64;
+    let mut report = |method: &M,
+                      step: u64,
+                      iteration: u64,
+                      acc: &mut Accumulator,
+                      eval_index: &mut u64|
+     -> Result<(), BaselineError> {
+        let ev = method.evaluate(seed, *eval_index)?;
+        *eval_index += 1;
+        let r = Report {
+            step,
+            iteration,
+            wall_time_s: start.elapsed().as_secs_f64(),
+            average_return: ev.average_return,
+            return_sem: ev.return_sem,
+            diagnostics: acc.take(),
+        };
+        reporter(&r);
+        reports.push(r);
+        Ok(())
+    };
+
+    report(method, 0, 0, &mut acc, &mut eval_index)?;
+    let seeding = method.collect(
+        false,
+        &mut stream(seed, &[COLLECT, 0, 0]),
+        &mut stream(seed, &[COLLECT, 0, 1]),
+    )?;
+    method.store(&seeding)?;
+    let mut grad_steps = 0u64;
+    let mut episodes = 0u64;
+    for plan in schedule.episodes() {
+        let e = plan.episode;
+        let ep = method.collect(
+            plan.learn,
+            &mut stream(seed, &[COLLECT, e, 0]),
+            &mut stream(seed, &[COLLECT, e, 1]),
+        )?;
+        acc.episode_returns.push(ep.episode_return);
+        method.store(&ep)?;
+        if plan.learn {
+            for _ in 0..method.gradient_steps_per_episode() {
+                let stats = method.gradient_step(&mut stream(seed, &[LEARN, grad_steps]))?;
+                acc.add(&stats);
+                grad_steps += 1;
+            }
+        }
+        episodes = e;
+        if plan.evaluate {
+            report(method, plan.global_step, e, &mut acc, &mut eval_index)?;
+        }
+    }
+    Ok(TrainSummary {
+        reports,
+        episodes,
+        gradient_steps: grad_steps,
+    })
+}
+
+/// Running means of the step diagnostics between two reports.
+#[derive(Debug, Default)]
+struct Accumulator {
+    n: usize,
+    sums: [f64; 5],
+    episode_returns: Vec<f64>,
+}
+
+impl Accumulator {
+    fn add(&mut self, s: &StepStats) {
+        self.n += 1;
+        for (a, v) in self
+            .sums
+            .iter_mut()
+            .zip([s.critic_loss, s.actor_loss, s.entropy, s.mean_q, s.alpha])
+        {
+            *a += v;
+        }
+    }
+    fn take(&mut self) -> Vec<(&'static str, f64)> {
+        let mean = |s: f64| {
+            if self.n == 0 {
+                f64::NAN
+            } else {
+                s / self.n as f64
+            }
+        };
+        let train_return = if self.episode_returns.is_empty() {
+            f64::NAN
+        } else {
+            self.episode_returns.iter().sum::<f64>() / self.episode_returns.len() as f64
+        };
+        let out = vec![
+            ("critic_loss", mean(self.sums[0])),
+            ("actor_loss", mean(self.sums[1])),
+            ("entropy", mean(self.sums[2])),
+            ("mean_q", mean(self.sums[3])),
+            ("alpha", mean(self.sums[4])),
+            ("gradient_steps", self.n as f64),
+            ("train_return", train_return),
+        ];
+        *self = Self::default();
+        out
+    }
+}
