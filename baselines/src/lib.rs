@@ -15,6 +15,7 @@
 pub mod belief_actor;
 pub mod collect;
 pub mod config;
+pub mod dsmc;
 pub mod dvrl;
 pub mod error;
 pub mod features;

@@ -1,0 +1,498 @@
+//! DualSMC as the reference builds it (BASELINES.md §6): a SAC policy on belief
+//! particles plus their mean, a single-head state critic, and an SMC planner that
+//! chooses the behaviour actions.
+//!
+//! * policy `DECODER(Dense_32([φ(X[0]); …; φ(X[M−1]); φ(x̄)]))`, no weights;
+//! * critic: **one** head on `[φ(s), a, t/T]`, `s ~ b`;
+//! * losses (§6.2) with independent draws `s ~ b_t`, `s' ~ b_{t+1}` and a fresh `s ~ b_t`
+//!   for the actor;
+//! * behaviour actions from [`plan`] (§6.3), evaluation `tanh(m(X_t))` without the
+//!   planner.
+//!
+//! Fixed by default (each reproducible through [`crate::Quirks`]): the planner starts
+//! from normalised weights `W⁰ = 1/P`, so it really plans (Q2: the reference's `W⁰ = 1`
+//! collapses it to the first policy sample); the policy sees the same adaptively
+//! resampled particles in the losses and evaluation as in the planner (Q3); the encoder
+//! is sized from `M`, so any `P` works (Q4); planner times `τ ≥ T` count as done (Q10).
+
+use crate::belief_actor::{BeliefActor, BeliefEval, BeliefFeatures};
+use crate::collect::{Actor, RandomActor, collect_episode};
+use crate::config::{DsmcConfig, SacConfig};
+use crate::error::BaselineError;
+use crate::features::{dsmc_features, resample_stored, sampled_state_features, time_column};
+use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
+use crate::sac::{
+    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, normals,
+    scalar, soft_target, squashed_sample, tensor1, tensor2, values,
+};
+use crate::train::Method;
+use burn::prelude::*;
+use envs::pomdp::MAX_DIM;
+use envs::resample::{normalise, systematic_with};
+use envs::rollout::{EvalConfig, Evaluation, RewardConvention, evaluate};
+use envs::{Belief, Beliefs, Pomdp, Resampler, Rng, stream};
+use p3o::nets::init::NETS;
+use rand::RngExt;
+
+/// Stream tag of DualSMC's network initialisation.
+pub const DSMC: u64 = 0x44_53_4d_43; // "DSMC"
+
+/// The networks the planner queries.
+pub trait PlannerNets {
+    /// One reparameterised policy sample per cloud: `clouds` is `n × M × d_s` (unweighted
+    /// particle sets); returns actions `n × d_a` and their log-densities `n`.
+    fn sample(&self, clouds: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>);
+    /// `Q(s, a, τ)` of the online critic (or the target if `target`) for `n` states
+    /// (`n × d_s`), actions (`n × d_a`) and normalised times `τ/T` (`n`).
+    fn q(&self, states: &[f64], actions: &[f64], times: &[f64], target: bool) -> Vec<f64>;
+}
+
+/// Settings of one planner call.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannerConfig {
+    /// Planner particles `P`.
+    pub particles: usize,
+    /// Depth `K`.
+    pub steps: usize,
+    /// Discount `γ`.
+    pub gamma: f64,
+    /// Entropy weight `α`.
+    pub alpha: f64,
+    /// Q2 quirk: start from unnormalised weights `W⁰ = 1` (collapses to `A⁰_0`).
+    pub unnormalised_init: bool,
+    /// Q10 quirk: only `τ == T` is done (plans past the horizon from `t = T`).
+    pub past_horizon: bool,
+}
+
+/// What [`plan`] returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanOutcome {
+    /// The executed action (`d_a`).
+    pub action: Vec<f64>,
+    /// The depth-0 policy samples `A⁰` (`P × d_a`).
+    pub first_samples: Vec<f64>,
+    /// Index `i` of the returned depth-0 sample.
+    pub chosen: usize,
+}
+
+/// The SMC planner of §6.3 from belief `b_t` at time `t`.
+pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
+    task: &P,
+    belief: Belief<'_>,
+    t: usize,
+    nets: &N,
+    cfg: &PlannerConfig,
+    rng: &mut Rng,
+) -> PlanOutcome {
+    let (ds, da, horizon) = (task.state_dim(), task.action_dim(), task.horizon());
+    let (np, m) = (cfg.particles.max(1), belief.len());
+    let cloud_len = m * ds;
+    // Depth 0: the adaptively resampled belief, copied into P clouds.
+    let mut tilde = Beliefs::new(1, m, ds);
+    tilde.get_mut(0).copy_from(belief);
+    tilde
+        .get_mut(0)
+        .resample_if_needed(Resampler::Systematic, rng);
+    let mut clouds: Vec<f64> = (0..np)
+        .flat_map(|_| tilde.get(0).particles.iter().copied())
+        .collect();
+    let (mut actions, _) = nets.sample(&clouds, np, rng);
+    let first_samples = actions.clone();
+    let mut tau = vec![t; np];
+    let mut done = vec![false; np];
+    let mut weights = if cfg.unnormalised_init {
+        vec![1.0; np]
+    } else {
+        vec![1.0 / np as f64; np]
+    };
+    let mut ancestors: Vec<Vec<usize>> = Vec::with_capacity(cfg.steps);
+    let mut parents = vec![0usize; np];
+    let mut next = [0.0; MAX_DIM];
+    for _k in 0..cfg.steps {
+        if done.iter().any(|&d| d) {
+            ancestors.push((0..np).collect());
+            continue;
+        }
+        systematic_with(&weights, rng, &mut parents);
+        let bar_clouds: Vec<f64> = parents
+            .iter()
+            .flat_map(|&i| clouds[i * cloud_len..(i + 1) * cloud_len].iter().copied())
+            .collect();
+        let bar_actions: Vec<f64> = parents
+            .iter()
+            .flat_map(|&i| actions[i * da..(i + 1) * da].iter().copied())
+            .collect();
+        let bar_tau: Vec<usize> = parents.iter().map(|&i| tau[i]).collect();
+        // Open-loop propagation and rewards.
+        let mut rewards = vec![0.0; np * m];
+        let mut new_clouds = vec![0.0; np * cloud_len];
+        for i in 0..np {
+            let a = &bar_actions[i * da..(i + 1) * da];
+            for j in 0..m {
+                let s = &bar_clouds[(i * m + j) * ds..(i * m + j + 1) * ds];
+                rewards[i * m + j] = task.reward(s, a, bar_tau[i]);
+                task.sample_trans(s, a, rng, &mut next[..ds]);
+                new_clouds[(i * m + j) * ds..(i * m + j + 1) * ds].copy_from_slice(&next[..ds]);
+            }
+        }
+        for i in 0..np {
+            tau[i] = bar_tau[i] + 1;
+            done[i] = if cfg.past_horizon {
+                tau[i] == horizon
+            } else {
+                tau[i] >= horizon
+            };
+        }
+        let (new_actions, new_log_probs) = nets.sample(&new_clouds, np, rng);
+        // Advantages over every (planner particle, cloud particle) pair.
+        let rep = |v: &[f64], w: usize| -> Vec<f64> {
+            (0..np)
+                .flat_map(|i| (0..m).flat_map(move |_| v[i * w..(i + 1) * w].iter().copied()))
+                .collect()
+        };
+        let times_next: Vec<f64> = (0..np * m)
+            .map(|r| tau[r / m] as f64 / horizon as f64)
+            .collect();
+        let times_bar: Vec<f64> = (0..np * m)
+            .map(|r| bar_tau[r / m] as f64 / horizon as f64)
+            .collect();
+        let q_next = nets.q(&new_clouds, &rep(&new_actions, da), &times_next, true);
+        let q_bar = nets.q(&bar_clouds, &rep(&bar_actions, da), &times_bar, false);
+        let mut log_w = vec![0.0; np];
+        for i in 0..np {
+            let not_done = if done[i] { 0.0 } else { 1.0 };
+            let mut acc = 0.0;
+            for j in 0..m {
+                let r = i * m + j;
+                acc += rewards[r] + cfg.gamma * not_done * (q_next[r] - cfg.alpha * new_log_probs[i])
+                    - q_bar[r];
+            }
+            log_w[i] = acc / m as f64;
+        }
+        normalise(&log_w, &mut weights);
+        clouds = new_clouds;
+        actions = new_actions;
+        ancestors.push(parents.clone());
+    }
+    // Trace the lineage back to depth 0.
+    let mut lineage = vec![0usize; np];
+    systematic_with(&weights, rng, &mut lineage);
+    for anc in ancestors.iter().rev() {
+        for j in lineage.iter_mut() {
+            *j = anc[*j];
+        }
+    }
+    let c = rng.random_range(0..np);
+    let chosen = lineage[c];
+    PlanOutcome {
+        action: first_samples[chosen * da..(chosen + 1) * da].to_vec(),
+        first_samples,
+        chosen,
+    }
+}
+
+/// DualSMC's networks as the planner sees them (inference copies).
+pub struct DsmcNets<'a, P: Pomdp + ?Sized> {
+    /// The task (feature map).
+    pub task: &'a P,
+    /// The policy.
+    pub actor: BeliefActor,
+    /// The online critic.
+    pub critic: Critic,
+    /// The target critic.
+    pub target: Critic,
+    /// Belief particles per cloud `M`.
+    pub m: usize,
+}
+
+impl<P: Pomdp + ?Sized> PlannerNets for DsmcNets<'_, P> {
+    fn sample(&self, clouds: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
+        let x: Vec<f32> = clouds.iter().map(|&v| v as f32).collect();
+        let f = dsmc_features(self.task, &x, self.m);
+        let dev = self.actor.device();
+        let da = self.task.action_dim();
+        let eps = tensor2(normals(rng, n, da), n, da, &dev);
+        let (a, lp) = self.actor.sample(tensor2(f.clone(), n, f.len() / n, &dev), eps);
+        (values(a), values(lp))
+    }
+    fn q(&self, states: &[f64], actions: &[f64], times: &[f64], target: bool) -> Vec<f64> {
+        let n = times.len();
+        let (ds, df, da) = (
+            self.task.state_dim(),
+            self.task.feature_dim(),
+            self.task.action_dim(),
+        );
+        let mut feats = Vec::with_capacity(n * df);
+        let mut f = [0.0; MAX_DIM];
+        for s in states.chunks_exact(ds) {
+            self.task.features(s, &mut f[..df]);
+            feats.extend(f[..df].iter().map(|&v| v as f32));
+        }
+        let dev = self.critic.device();
+        let net = if target { &self.target } else { &self.critic };
+        let q = net.forward(
+            tensor2(feats, n, df, &dev),
+            tensor2(actions.iter().map(|&v| v as f32).collect(), n, da, &dev),
+            tensor2(times.iter().map(|&v| v as f32).collect(), n, 1, &dev),
+        );
+        values(q)
+    }
+}
+
+/// The collection actor of DualSMC: every action comes from the planner.
+pub struct PlannerActor<'a, P: Pomdp + ?Sized> {
+    /// The networks.
+    pub nets: DsmcNets<'a, P>,
+    /// Planner settings.
+    pub config: PlannerConfig,
+}
+
+impl<P: Pomdp + ?Sized> Actor for PlannerActor<'_, P> {
+    fn reset(&mut self) {}
+    fn act(
+        &mut self,
+        t: usize,
+        _obs: &[f64],
+        belief: Belief<'_>,
+        rng: &mut Rng,
+        action: &mut [f64],
+    ) -> Result<(), BaselineError> {
+        let out = plan(self.nets.task, belief, t, &self.nets, &self.config, rng);
+        action.copy_from_slice(&out.action);
+        Ok(())
+    }
+}
+
+/// A DualSMC learner on task `P`.
+pub struct Dsmc<P: Pomdp> {
+    task: P,
+    config: DsmcConfig,
+    /// The policy network (autodiff).
+    pub actor: BeliefActor,
+    /// The single-head state critic (autodiff).
+    pub critic: Critic,
+    /// The target critic.
+    pub target: Critic,
+    core: SacCore,
+    buffer: TransitionBuffer,
+    device: Device,
+}
+
+impl<P: Pomdp> Dsmc<P> {
+    /// A fresh learner; networks from `stream(seed, [NETS, DSMC])`.
+    pub fn new(
+        task: P,
+        config: DsmcConfig,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self, BaselineError> {
+        let sac = &config.sac;
+        let m = sac.num_belief_particles;
+        if config.quirks.dsmc_require_p_equals_m() && config.num_planner_particles != m {
+            return Err(BaselineError::InvalidConfig(format!(
+                "reference DualSMC needs num_planner_particles = num_belief_particles (got P = {}, M = {m}); turn off dsmc_require_p_equals_m / reference_compat to size the encoder from M",
+                config.num_planner_particles
+            )));
+        }
+        if config.batch_size == 0 || config.encoder_dim == 0 || config.num_planner_particles == 0
+        {
+            return Err(BaselineError::InvalidConfig(
+                "DualSMC needs batch_size, encoder_dim and num_planner_particles > 0".into(),
+            ));
+        }
+        let da = task.action_dim();
+        let width = BeliefFeatures::Dsmc.width(&task, m);
+        let mut rng = stream(seed, &[NETS, DSMC]);
+        let actor = BeliefActor::new(&mut rng, width, config.encoder_dim, da, sac, device);
+        let critic = Critic::new(&mut rng, task.feature_dim(), None, da, sac.hidden, 1, device);
+        let target = critic.clone();
+        let core = SacCore::new(sac, da)?;
+        let buffer = TransitionBuffer::new(Layout::for_task(&task, m), sac.buffer_size)?;
+        Ok(Self {
+            task,
+            config,
+            actor,
+            critic,
+            target,
+            core,
+            buffer,
+            device: device.clone(),
+        })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &DsmcConfig {
+        &self.config
+    }
+    /// The task.
+    pub fn task(&self) -> &P {
+        &self.task
+    }
+    /// The SAC optimiser state.
+    pub fn core(&self) -> &SacCore {
+        &self.core
+    }
+    /// The planner settings in force.
+    pub fn planner_config(&self) -> PlannerConfig {
+        PlannerConfig {
+            particles: self.config.num_planner_particles,
+            steps: self.config.num_planner_steps,
+            gamma: self.config.sac.gamma,
+            alpha: self.core.alpha(),
+            unnormalised_init: self.config.quirks.dsmc_unnormalised_planner_init(),
+            past_horizon: self.config.quirks.dsmc_planner_past_horizon(),
+        }
+    }
+    /// Inference copies of the networks for the planner.
+    pub fn planner_nets(&self) -> DsmcNets<'_, P> {
+        DsmcNets {
+            task: &self.task,
+            actor: self.actor.valid(),
+            critic: self.critic.valid(),
+            target: self.target.valid(),
+            m: self.config.sac.num_belief_particles,
+        }
+    }
+
+    /// One gradient step on `batch` (§6.2), with policy noise and belief draws from `rng`.
+    pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<StepStats, BaselineError> {
+        let task = &self.task;
+        let (n, m, ds, da, df) = (
+            batch.rows,
+            batch.layout.particles,
+            task.state_dim(),
+            task.action_dim(),
+            task.feature_dim(),
+        );
+        let resample = !self.config.quirks.dsmc_raw_policy_input();
+        let policy_features = |x: &[f32], w: &[f32], rng: &mut Rng| {
+            if resample {
+                let (x, _) = resample_stored(x, w, m, ds, rng);
+                dsmc_features(task, &x, m)
+            } else {
+                dsmc_features(task, x, m)
+            }
+        };
+        let dev = self.device.clone();
+        let width = BeliefFeatures::Dsmc.width(task, m);
+        let f_next = tensor2(
+            policy_features(&batch.next_particles, &batch.next_weights, rng),
+            n,
+            width,
+            &dev,
+        );
+        let f_now = tensor2(
+            policy_features(&batch.particles, &batch.weights, rng),
+            n,
+            width,
+            &dev,
+        );
+        let s_next = tensor2(
+            sampled_state_features(task, &batch.next_particles, &batch.next_weights, m, rng),
+            n,
+            df,
+            &dev,
+        );
+        let s_now = tensor2(
+            sampled_state_features(task, &batch.particles, &batch.weights, m, rng),
+            n,
+            df,
+            &dev,
+        );
+        let s_actor = tensor2(
+            sampled_state_features(task, &batch.particles, &batch.weights, m, rng),
+            n,
+            df,
+            &dev,
+        );
+        let eps_next = tensor2(normals(rng, n, da), n, da, &dev);
+        let eps_actor = tensor2(normals(rng, n, da), n, da, &dev);
+        let horizon = task.horizon();
+        let time = tensor2(time_column(&batch.t, 0, horizon), n, 1, &dev);
+        let time_actor = time.clone();
+        let next_time = tensor2(time_column(&batch.t, 1, horizon), n, 1, &dev);
+        let action = tensor2(batch.action.clone(), n, da, &dev);
+        let reward = tensor1(batch.reward.clone(), &dev);
+        let done = tensor1(batch.done.clone(), &dev);
+        let gamma = self.config.sac.gamma;
+        self.core.update(
+            &mut self.actor,
+            &mut self.critic,
+            &mut self.target,
+            |actor, critic, target, alpha| {
+                let (a_next, logp_next) = actor.sample(f_next, eps_next);
+                let q_next = target.min_q(s_next, a_next.detach(), next_time);
+                let y = soft_target(reward, done, q_next.detach(), logp_next.detach(), gamma, alpha);
+                let q = critic.forward(s_now, action, time);
+                let mean_q = scalar(&q.clone().mean());
+                Ok(CriticLoss {
+                    loss: critic_loss(q, y),
+                    mean_q,
+                })
+            },
+            |actor, critic, alpha| {
+                let (m_, log_std) = actor.forward(f_now);
+                let (a, logp) = squashed_sample(m_, log_std, eps_actor);
+                let q = critic.min_q(s_actor, a, time_actor);
+                Ok(ActorLoss {
+                    loss: actor_loss(logp.clone(), q, alpha),
+                    log_prob: logp,
+                })
+            },
+        )
+    }
+}
+
+impl<P: Pomdp> Method for Dsmc<P> {
+    fn name(&self) -> &'static str {
+        "dsmc"
+    }
+    fn sac_config(&self) -> &SacConfig {
+        &self.config.sac
+    }
+    fn horizon(&self) -> usize {
+        self.task.horizon()
+    }
+    fn gradient_steps_per_episode(&self) -> usize {
+        self.config.num_batches
+    }
+    fn collect(
+        &mut self,
+        learned: bool,
+        env_rng: &mut Rng,
+        act_rng: &mut Rng,
+    ) -> Result<Episode, BaselineError> {
+        let m = self.config.sac.num_belief_particles;
+        if learned {
+            let mut actor = PlannerActor {
+                nets: self.planner_nets(),
+                config: self.planner_config(),
+            };
+            collect_episode(&self.task, m, &mut actor, env_rng, act_rng)
+        } else {
+            collect_episode(&self.task, m, &mut RandomActor, env_rng, act_rng)
+        }
+    }
+    fn store(&mut self, episode: &Episode) -> Result<(), BaselineError> {
+        self.buffer.push_episode(episode)
+    }
+    fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError> {
+        let batch = self.buffer.sample(rng, self.config.batch_size)?;
+        self.update(&batch, rng)
+    }
+    fn evaluate(&self, seed: u64, index: u64) -> Result<Evaluation, BaselineError> {
+        let policy = BeliefEval {
+            task: &self.task,
+            actor: self.actor.valid(),
+            features: BeliefFeatures::Dsmc,
+            resample: !self.config.quirks.dsmc_raw_policy_input(),
+        };
+        let cfg = EvalConfig {
+            rollouts: self.config.sac.eval_rollouts,
+            particles: self.config.sac.num_belief_particles,
+            convention: RewardConvention::Baseline,
+            ..EvalConfig::default()
+        };
+        Ok(evaluate(&self.task, &policy, &cfg, seed, index)?)
+    }
+}
