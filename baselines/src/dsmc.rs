@@ -496,3 +496,121 @@ impl<P: Pomdp> Method for Dsmc<P> {
         Ok(evaluate(&self.task, &policy, &cfg, seed, index)?)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use envs::Task;
+    use rand_distr::{Distribution, StandardNormal};
+
+    /// A policy `a = tanh(0.5 ε)` and a critic `Q = 20·a₀` that ignores the state: the
+    /// advantage then strongly prefers particles whose depth-0 action is small.
+    struct Fake {
+        da: usize,
+    }
+    impl PlannerNets for Fake {
+        fn sample(&self, _clouds: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
+            let mut a = Vec::with_capacity(n * self.da);
+            let mut lp = Vec::with_capacity(n);
+            for _ in 0..n {
+                let mut l = 0.0;
+                for _ in 0..self.da {
+                    let e: f64 = StandardNormal.sample(rng);
+                    let x = 0.5 * e;
+                    a.push(x.tanh());
+                    l += -0.5 * e * e - 0.5f64.ln() - envs::pomdp::HALF_LN_2PI
+                        - p3o::head::tanh_log_det(x);
+                }
+                lp.push(l);
+            }
+            (a, lp)
+        }
+        fn q(&self, _s: &[f64], actions: &[f64], _t: &[f64], _target: bool) -> Vec<f64> {
+            actions.chunks_exact(self.da).map(|a| 20.0 * a[0]).collect()
+        }
+    }
+
+    fn fixed_belief(task: &Task, m: usize) -> Beliefs {
+        let mut b = Beliefs::new(1, m, task.state_dim());
+        let mut rng = stream(5, &[]);
+        let mut z = vec![0.0; task.obs_dim()];
+        let mut s = vec![0.0; task.state_dim()];
+        task.sample_init(&mut rng, &mut s);
+        task.sample_obs(&s, &mut rng, &mut z);
+        b.get_mut(0).init(task, &z, &mut rng).unwrap();
+        b
+    }
+
+    fn run(unnormalised: bool, trials: u64) -> (Vec<f64>, Vec<f64>, usize) {
+        let task = Task::from_name("light-dark-2d").unwrap();
+        let b = fixed_belief(&task, 8);
+        let cfg = PlannerConfig {
+            particles: 32,
+            steps: 3,
+            gamma: 0.99,
+            alpha: 0.2,
+            unnormalised_init: unnormalised,
+            past_horizon: unnormalised,
+        };
+        let nets = Fake { da: 2 };
+        let (mut planned, mut bare, mut first_chosen) = (Vec::new(), Vec::new(), 0);
+        for k in 0..trials {
+            let mut rng = stream(7, &[k]);
+            let out = plan(&task, b.get(0), 3, &nets, &cfg, &mut rng);
+            planned.push(out.action[0]);
+            // A bare policy sample: the first depth-0 sample, independent of the weights.
+            bare.push(out.first_samples[0]);
+            if out.chosen == 0 && out.action == out.first_samples[..2] {
+                first_chosen += 1;
+            }
+        }
+        (planned, bare, first_chosen)
+    }
+
+    fn mean_se(x: &[f64]) -> (f64, f64) {
+        let n = x.len() as f64;
+        let m = x.iter().sum::<f64>() / n;
+        let v = x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0);
+        (m, (v / n).sqrt())
+    }
+
+    #[test]
+    fn planner_changes_the_action_distribution_when_on() {
+        let (planned, bare, _) = run(false, 300);
+        let (mp, sp) = mean_se(&planned);
+        let (mb, sb) = mean_se(&bare);
+        // Q = 20·a₀ makes the advantage −20·Ā₀ + noise: the planner picks small actions.
+        let z = (mb - mp) / (sp * sp + sb * sb).sqrt();
+        assert!(z > 6.0, "planned mean {mp} vs policy mean {mb} (z = {z})");
+    }
+
+    #[test]
+    fn reference_planner_returns_the_first_policy_sample() {
+        // BASELINES.md §6.4 / §9.6: with W⁰ = 1 every trial returns A⁰_0 exactly.
+        let (planned, bare, first) = run(true, 100);
+        assert_eq!(first, 100);
+        assert_eq!(planned, bare);
+    }
+
+    #[test]
+    fn reference_planner_with_real_networks_collapses_too() {
+        let task = Task::from_name("pendulum").unwrap();
+        let mut config = DsmcConfig::paper();
+        config.quirks.reference_compat = true;
+        let dev = Device::flex().autodiff();
+        let d = Dsmc::new(task.clone(), config, 1, &dev).unwrap();
+        let b = fixed_belief(&task, 32);
+        let nets = d.planner_nets();
+        let cfg = d.planner_config();
+        for k in 0..5 {
+            let out = plan(&task, b.get(0), 10, &nets, &cfg, &mut stream(11, &[k]));
+            assert_eq!(out.chosen, 0);
+            assert_eq!(out.action, out.first_samples[..1]);
+        }
+        // P ≠ M is rejected in reference mode and accepted otherwise.
+        config.num_planner_particles = 16;
+        assert!(Dsmc::new(task.clone(), config, 1, &dev).is_err());
+        config.quirks = Default::default();
+        assert!(Dsmc::new(task, config, 1, &dev).is_ok());
+    }
+}

@@ -10,7 +10,27 @@
 //! * [`collect`]: episode collection through the belief filter;
 //! * [`schedule`]: the outer loop's step accounting;
 //! * [`config`]: serde configuration with the spec's defaults, presets and the
-//!   reference-quirk switches.
+//!   reference-quirk switches ([`Quirks`]: every bug of §8.3 fixed by default, each
+//!   reproducible by name, all at once with `reference_compat`);
+//! * [`sac`]: the SAC core — squashed-Gaussian [`sac::Decoder`], [`sac::Critic`],
+//!   Polyak targets, the loss formulas and [`sac::SacCore::update`] (the step order
+//!   of §3.5);
+//! * [`features`], [`belief_actor`]: network inputs built from stored beliefs and the
+//!   belief-input actor of DVRL and DualSMC;
+//! * [`slac`], [`dvrl`], [`dsmc`]: the three methods, each a [`train::Method`];
+//! * [`train`]: the outer loop, reporting through [`envs::Reporter`].
+//!
+//! ```no_run
+//! use baselines::{DvrlConfig, dvrl::Dvrl, train::train};
+//! use burn::prelude::*;
+//! let task = envs::Task::from_name("light-dark-2d").unwrap();
+//! let mut method = Dvrl::new(task, DvrlConfig::paper(), 0, &Device::flex().autodiff()).unwrap();
+//! let summary = train(&mut method, 0, &mut |r: &envs::Report| {
+//!     eprintln!("{} {}", r.step, r.average_return)
+//! })
+//! .unwrap();
+//! # let _ = summary;
+//! ```
 
 pub mod belief_actor;
 pub mod collect;
@@ -22,10 +42,15 @@ pub mod features;
 pub mod replay;
 pub mod sac;
 pub mod schedule;
+pub mod slac;
 pub mod train;
 
 pub use collect::{Actor, RandomActor, collect_episode};
 pub use config::{DsmcConfig, DvrlConfig, Quirks, SacConfig, SlacConfig};
+pub use dsmc::Dsmc;
+pub use dvrl::Dvrl;
+pub use slac::Slac;
+pub use train::{Method, TrainSummary, train};
 pub use error::BaselineError;
 pub use replay::{Batch, Episode, EpisodeBuffer, Layout, Record, Ring, TransitionBuffer};
 pub use schedule::{EpisodePlan, Schedule, ScheduleSummary};

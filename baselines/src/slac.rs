@@ -1,0 +1,425 @@
+//! SLAC as the reference builds it (BASELINES.md §4): a recurrent actor on the
+//! observation history with a belief-sampled state critic; no latent model.
+//!
+//! * actor: the GRU history encoder of P3O (`p3o::nets::GruEncoder`, reference layout,
+//!   observations only) followed by the squashed-Gaussian [`Decoder`];
+//! * critic: two heads on `[φ(s), a, t/T]`, `s` one particle drawn from the stored belief;
+//! * batches: 16 whole episodes aligned at `t = 0`; the GRU is re-run from zeros with
+//!   the current parameters inside each loss; both losses are **sums over time** of
+//!   per-time batch means:
+//!   `L_Q = Σ_t ½ mean_{b,j}(Q_j([φ(s_t), a_t, t/T]) − y_t)²` with
+//!   `y_t = r_t + γ(1−d_t)(min_j Q̄_j([φ(s'_{t+1}), a'_{t+1}, (t+1)/T]) − α log π(a'_{t+1}|z_{0:t+1}))`,
+//!   `L_π = Σ_t mean_b(α log π(ã_t|z_{0:t}) − min_j Q_j([φ(s_t), ã_t, t/T]))`.
+
+use crate::collect::{Actor, RandomActor, collect_episode};
+use crate::config::{SacConfig, SlacConfig};
+use crate::error::BaselineError;
+use crate::features::sampled_state_features;
+use crate::replay::{Batch, Episode, EpisodeBuffer, Layout};
+use crate::sac::{
+    ActorLoss, Critic, CriticLoss, Decoder, SacCore, StepStats, actor_loss, critic_loss,
+    normals, scalar, soft_target, squashed_sample, tensor1, tensor2, values,
+};
+use crate::train::Method;
+use burn::prelude::*;
+use burn::tensor::activation::tanh;
+use envs::rollout::{
+    ActContext, ActionMode, EvalConfig, Evaluation, Policy, PolicyInput, RewardConvention,
+    evaluate,
+};
+use envs::{Belief, Pomdp, Rng, stream};
+use p3o::nets::init::NETS;
+use p3o::nets::{GruEncoder, GruEncoderConfig};
+
+/// Stream tag of SLAC's network initialisation.
+pub const SLAC: u64 = 0x53_4c_41_43; // "SLAC"
+
+/// The SLAC actor: GRU history encoder and squashed-Gaussian decoder.
+#[derive(Module, Debug)]
+pub struct RecurrentActor {
+    /// The GRU encoder (Table 1 as the code builds it).
+    pub encoder: GruEncoder,
+    /// The decoder on the encoder output.
+    pub decoder: Decoder,
+}
+
+impl RecurrentActor {
+    /// Build from `rng`: encoder for `d_z` observations, decoder to `d_a` actions.
+    pub fn new(
+        rng: &mut Rng,
+        obs_dim: usize,
+        action_dim: usize,
+        config: &SacConfig,
+        device: &Device,
+    ) -> Self {
+        let encoder = GruEncoderConfig::new(obs_dim, action_dim).init_with(rng, device);
+        let decoder = Decoder::new(
+            rng,
+            encoder.output_dim(),
+            config.hidden,
+            action_dim,
+            config,
+            device,
+        );
+        Self { encoder, decoder }
+    }
+    /// The device of the parameters.
+    pub fn device(&self) -> Device {
+        self.decoder.mean.weight.val().device()
+    }
+    /// `(m, log σ)` over whole sequences `obs [B, L, d_z]` from the zero carry:
+    /// `[B·L, d_a]` each, row `b·L + k` having seen `z_0..z_k`.
+    pub fn forward_sequence(&self, obs: Tensor<3>) -> (Tensor<2>, Tensor<2>) {
+        let [b, l, _] = obs.shape().dims();
+        let (e, _) = self.encoder.forward_sequence(obs, None);
+        let d = e.shape().dims::<3>()[2];
+        self.decoder.forward(e.reshape([b * l, d]))
+    }
+}
+
+/// A SLAC learner on task `P`.
+pub struct Slac<P: Pomdp> {
+    task: P,
+    config: SlacConfig,
+    /// The recurrent policy (autodiff).
+    pub actor: RecurrentActor,
+    /// The twin state critic (autodiff).
+    pub critic: Critic,
+    /// The target critic.
+    pub target: Critic,
+    core: SacCore,
+    buffer: EpisodeBuffer,
+    device: Device,
+}
+
+/// SLAC's batch tensors, batch-major (`row = b·(T+1) + t`).
+struct SlacInputs {
+    /// `[z_0, …, z_T]`: `[B, T+1, d_z]`.
+    obs: Tensor<3>,
+    /// `[z_0, …, z_{T+1}]`: `[B, T+2, d_z]`.
+    obs_ext: Tensor<3>,
+    action: Tensor<2>,
+    time: Tensor<2>,
+    next_time: Tensor<2>,
+    reward: Tensor<1>,
+    done: Tensor<1>,
+    state: Tensor<2>,
+    next_state: Tensor<2>,
+    actor_state: Tensor<2>,
+    eps_next: Tensor<2>,
+    eps_actor: Tensor<2>,
+    steps: usize,
+    batch: usize,
+}
+
+impl<P: Pomdp> Slac<P> {
+    /// A fresh learner; networks from `stream(seed, [NETS, SLAC])`.
+    pub fn new(
+        task: P,
+        config: SlacConfig,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self, BaselineError> {
+        let sac = &config.sac;
+        if config.batch_size == 0 {
+            return Err(BaselineError::InvalidConfig("SLAC needs batch_size > 0".into()));
+        }
+        let da = task.action_dim();
+        let mut rng = stream(seed, &[NETS, SLAC]);
+        let actor = RecurrentActor::new(&mut rng, task.obs_dim(), da, sac, device);
+        let critic = Critic::new(&mut rng, task.feature_dim(), None, da, sac.hidden, 2, device);
+        let target = critic.clone();
+        let core = SacCore::new(sac, da)?;
+        let horizon = task.horizon();
+        let buffer = EpisodeBuffer::new(
+            Layout::for_task(&task, sac.num_belief_particles),
+            horizon + 1,
+            EpisodeBuffer::capacity_for(sac.buffer_size, horizon).max(1),
+        )?;
+        Ok(Self {
+            task,
+            config,
+            actor,
+            critic,
+            target,
+            core,
+            buffer,
+            device: device.clone(),
+        })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &SlacConfig {
+        &self.config
+    }
+    /// The task.
+    pub fn task(&self) -> &P {
+        &self.task
+    }
+    /// The replay buffer.
+    pub fn buffer(&self) -> &EpisodeBuffer {
+        &self.buffer
+    }
+    /// The SAC optimiser state.
+    pub fn core(&self) -> &SacCore {
+        &self.core
+    }
+
+    fn inputs(&self, batch: &Batch, rng: &mut Rng) -> SlacInputs {
+        let task = &self.task;
+        let (nb, steps) = (batch.batch, batch.rows / batch.batch.max(1));
+        let (da, dz, df, m) = (
+            task.action_dim(),
+            task.obs_dim(),
+            task.feature_dim(),
+            batch.layout.particles,
+        );
+        let horizon = task.horizon() as f32;
+        let dev = &self.device;
+        // Batch-major order of the time-major batch rows.
+        let order: Vec<usize> = (0..nb)
+            .flat_map(|b| (0..steps).map(move |t| t * nb + b))
+            .collect();
+        let n = order.len();
+        let pick = |src: &[f32], w: usize| -> Vec<f32> {
+            order
+                .iter()
+                .flat_map(|&r| src[r * w..(r + 1) * w].iter().copied())
+                .collect()
+        };
+        let mut obs_ext = Vec::with_capacity(nb * (steps + 1) * dz);
+        for b in 0..nb {
+            for t in 0..steps {
+                obs_ext.extend_from_slice(batch.record(t * nb + b).obs);
+            }
+            obs_ext.extend_from_slice(batch.record((steps - 1) * nb + b).next_obs);
+        }
+        let (x, w) = (pick(&batch.particles, m * task.state_dim()), pick(&batch.weights, m));
+        let (xn, wn) = (
+            pick(&batch.next_particles, m * task.state_dim()),
+            pick(&batch.next_weights, m),
+        );
+        let t: Vec<f32> = order.iter().map(|&r| batch.t[r] as f32 / horizon).collect();
+        let tn: Vec<f32> = order
+            .iter()
+            .map(|&r| (batch.t[r] + 1) as f32 / horizon)
+            .collect();
+        let state = sampled_state_features(task, &x, &w, m, rng);
+        let next_state = sampled_state_features(task, &xn, &wn, m, rng);
+        let actor_state = sampled_state_features(task, &x, &w, m, rng);
+        SlacInputs {
+            obs: Tensor::<1>::from_data(
+                TensorData::new(pick(&batch.obs, dz), [n * dz]),
+                dev,
+            )
+            .reshape([nb, steps, dz]),
+            obs_ext: Tensor::<1>::from_data(
+                TensorData::new(obs_ext, [nb * (steps + 1) * dz]),
+                dev,
+            )
+            .reshape([nb, steps + 1, dz]),
+            action: tensor2(pick(&batch.action, da), n, da, dev),
+            time: tensor2(t, n, 1, dev),
+            next_time: tensor2(tn, n, 1, dev),
+            reward: tensor1(pick(&batch.reward, 1), dev),
+            done: tensor1(pick(&batch.done, 1), dev),
+            state: tensor2(state, n, df, dev),
+            next_state: tensor2(next_state, n, df, dev),
+            actor_state: tensor2(actor_state, n, df, dev),
+            eps_next: tensor2(normals(rng, n, da), n, da, dev),
+            eps_actor: tensor2(normals(rng, n, da), n, da, dev),
+            steps,
+            batch: nb,
+        }
+    }
+
+    /// One gradient step on an episode batch (time-major, from [`EpisodeBuffer`]).
+    pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<StepStats, BaselineError> {
+        let inp = self.inputs(batch, rng);
+        let gamma = self.config.sac.gamma;
+        let (steps, nb) = (inp.steps, inp.batch);
+        let SlacInputs {
+            obs,
+            obs_ext,
+            action,
+            time,
+            next_time,
+            reward,
+            done,
+            state,
+            next_state,
+            actor_state,
+            eps_next,
+            eps_actor,
+            ..
+        } = inp;
+        let time_actor = time.clone();
+        self.core.update(
+            &mut self.actor,
+            &mut self.critic,
+            &mut self.target,
+            |actor, critic, target, alpha| {
+                // a'_{t+1} ~ π(·|z_{0:t+1}): encoder outputs at slots 1..=T+1.
+                let (mu, log_std) = actor.forward_sequence(obs_ext);
+                let da = mu.shape().dims::<2>()[1];
+                let keep = |x: Tensor<2>| {
+                    x.reshape([nb, steps + 1, da])
+                        .narrow(1, 1, steps)
+                        .reshape([nb * steps, da])
+                };
+                let (a_next, logp_next) = squashed_sample(keep(mu), keep(log_std), eps_next);
+                let q_next = target.min_q(next_state, a_next.detach(), next_time);
+                let y = soft_target(reward, done, q_next.detach(), logp_next.detach(), gamma, alpha);
+                let q = critic.forward(state, action, time);
+                let mean_q = scalar(&q.clone().mean());
+                // Σ_t of per-time means = (T+1) × the mean over all rows.
+                Ok(CriticLoss {
+                    loss: critic_loss(q, y) * steps as f64,
+                    mean_q,
+                })
+            },
+            |actor, critic, alpha| {
+                let (mu, log_std) = actor.forward_sequence(obs);
+                let (a, logp) = squashed_sample(mu, log_std, eps_actor);
+                let q = critic.min_q(actor_state, a, time_actor);
+                Ok(ActorLoss {
+                    loss: actor_loss(logp.clone(), q, alpha) * steps as f64,
+                    log_prob: logp,
+                })
+            },
+        )
+    }
+}
+
+/// SLAC's collection actor: carries the GRU state through the episode.
+pub struct RecurrentBehaviour {
+    /// An inference copy of the actor.
+    pub actor: RecurrentActor,
+    carry: Option<Vec<Tensor<2>>>,
+}
+
+impl RecurrentBehaviour {
+    /// Wrap an inference copy of the actor.
+    pub fn new(actor: RecurrentActor) -> Self {
+        Self { actor, carry: None }
+    }
+}
+
+impl Actor for RecurrentBehaviour {
+    fn reset(&mut self) {
+        self.carry = None;
+    }
+    fn act(
+        &mut self,
+        _t: usize,
+        obs: &[f64],
+        _belief: Belief<'_>,
+        rng: &mut Rng,
+        action: &mut [f64],
+    ) -> Result<(), BaselineError> {
+        let dev = self.actor.device();
+        let z = tensor2(obs.iter().map(|&v| v as f32).collect(), 1, obs.len(), &dev);
+        let carry = match self.carry.take() {
+            Some(c) => c,
+            None => self.actor.encoder.zero_carry(1, &z),
+        };
+        let (carry, e) = self.actor.encoder.step(z, None, &carry);
+        self.carry = Some(carry);
+        let (m, log_std) = self.actor.decoder.forward(e);
+        let da = action.len();
+        let eps = tensor2(normals(rng, 1, da), 1, da, &dev);
+        action.copy_from_slice(&values(squashed_sample(m, log_std, eps).0));
+        Ok(())
+    }
+}
+
+/// SLAC's evaluation adapter: the same recursion with `tanh(m)`, batched over rollouts.
+pub struct RecurrentEval {
+    /// An inference copy of the actor.
+    pub actor: RecurrentActor,
+}
+
+impl Policy for RecurrentEval {
+    type State = Option<Vec<Tensor<2>>>;
+    fn input(&self) -> PolicyInput {
+        PolicyInput::History
+    }
+    fn start(&self, _batch: usize) -> Self::State {
+        None
+    }
+    fn act(&self, state: &mut Self::State, ctx: &ActContext<'_>, actions: &mut [f64]) {
+        let dev = self.actor.device();
+        let rows = ctx.beliefs.count();
+        let dz = ctx.observations.len() / rows;
+        let z = tensor2(
+            ctx.observations.iter().map(|&v| v as f32).collect(),
+            rows,
+            dz,
+            &dev,
+        );
+        let carry = match state.take() {
+            Some(c) => c,
+            None => self.actor.encoder.zero_carry(rows, &z),
+        };
+        let (carry, e) = self.actor.encoder.step(z, None, &carry);
+        *state = Some(carry);
+        let (m, log_std) = self.actor.decoder.forward(e);
+        let a = match (ctx.mode, ctx.noise) {
+            (ActionMode::Stochastic, Some(noise)) => {
+                let da = actions.len() / rows;
+                let eps = tensor2(noise.iter().map(|&v| v as f32).collect(), rows, da, &dev);
+                squashed_sample(m, log_std, eps).0
+            }
+            _ => tanh(m),
+        };
+        actions.copy_from_slice(&values(a));
+    }
+}
+
+impl<P: Pomdp> Method for Slac<P> {
+    fn name(&self) -> &'static str {
+        "slac"
+    }
+    fn sac_config(&self) -> &SacConfig {
+        &self.config.sac
+    }
+    fn horizon(&self) -> usize {
+        self.task.horizon()
+    }
+    fn gradient_steps_per_episode(&self) -> usize {
+        1
+    }
+    fn collect(
+        &mut self,
+        learned: bool,
+        env_rng: &mut Rng,
+        act_rng: &mut Rng,
+    ) -> Result<Episode, BaselineError> {
+        let m = self.config.sac.num_belief_particles;
+        if learned {
+            let mut actor = RecurrentBehaviour::new(self.actor.valid());
+            collect_episode(&self.task, m, &mut actor, env_rng, act_rng)
+        } else {
+            collect_episode(&self.task, m, &mut RandomActor, env_rng, act_rng)
+        }
+    }
+    fn store(&mut self, episode: &Episode) -> Result<(), BaselineError> {
+        self.buffer.push_episode(episode)
+    }
+    fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError> {
+        let batch = self.buffer.sample(rng, self.config.batch_size)?;
+        self.update(&batch, rng)
+    }
+    fn evaluate(&self, seed: u64, index: u64) -> Result<Evaluation, BaselineError> {
+        let policy = RecurrentEval {
+            actor: self.actor.valid(),
+        };
+        let cfg = EvalConfig {
+            rollouts: self.config.sac.eval_rollouts,
+            particles: self.config.sac.num_belief_particles,
+            convention: RewardConvention::Baseline,
+            ..EvalConfig::default()
+        };
+        Ok(evaluate(&self.task, &policy, &cfg, seed, index)?)
+    }
+}
