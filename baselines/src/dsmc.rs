@@ -22,8 +22,8 @@ use crate::error::BaselineError;
 use crate::features::{dsmc_features, resample_stored, sampled_state_features, time_column};
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, normals,
-    scalar, soft_target, squashed_sample, tensor1, tensor2, values,
+    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, normals, scalar,
+    soft_target, squashed_sample, tensor1, tensor2, values,
 };
 use crate::train::Method;
 use burn::prelude::*;
@@ -164,7 +164,8 @@ pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
             let mut acc = 0.0;
             for j in 0..m {
                 let r = i * m + j;
-                acc += rewards[r] + cfg.gamma * not_done * (q_next[r] - cfg.alpha * new_log_probs[i])
+                acc += rewards[r]
+                    + cfg.gamma * not_done * (q_next[r] - cfg.alpha * new_log_probs[i])
                     - q_bar[r];
             }
             log_w[i] = acc / m as f64;
@@ -212,7 +213,9 @@ impl<P: Pomdp + ?Sized> PlannerNets for DsmcNets<'_, P> {
         let dev = self.actor.device();
         let da = self.task.action_dim();
         let eps = tensor2(normals(rng, n, da), n, da, &dev);
-        let (a, lp) = self.actor.sample(tensor2(f.clone(), n, f.len() / n, &dev), eps);
+        let (a, lp) = self
+            .actor
+            .sample(tensor2(f.clone(), n, f.len() / n, &dev), eps);
         (values(a), values(lp))
     }
     fn q(&self, states: &[f64], actions: &[f64], times: &[f64], target: bool) -> Vec<f64> {
@@ -294,8 +297,7 @@ impl<P: Pomdp> Dsmc<P> {
                 config.num_planner_particles
             )));
         }
-        if config.batch_size == 0 || config.encoder_dim == 0 || config.num_planner_particles == 0
-        {
+        if config.batch_size == 0 || config.encoder_dim == 0 || config.num_planner_particles == 0 {
             return Err(BaselineError::InvalidConfig(
                 "DualSMC needs batch_size, encoder_dim and num_planner_particles > 0".into(),
             ));
@@ -304,7 +306,15 @@ impl<P: Pomdp> Dsmc<P> {
         let width = BeliefFeatures::Dsmc.width(&task, m);
         let mut rng = stream(seed, &[NETS, DSMC]);
         let actor = BeliefActor::new(&mut rng, width, config.encoder_dim, da, sac, device);
-        let critic = Critic::new(&mut rng, task.feature_dim(), None, da, sac.hidden, 1, device);
+        let critic = Critic::new(
+            &mut rng,
+            task.feature_dim(),
+            None,
+            da,
+            sac.hidden,
+            1,
+            device,
+        );
         let target = critic.clone();
         let core = SacCore::new(sac, da)?;
         let buffer = TransitionBuffer::new(Layout::for_task(&task, m), sac.buffer_size)?;
@@ -422,7 +432,14 @@ impl<P: Pomdp> Dsmc<P> {
             |actor, critic, target, alpha| {
                 let (a_next, logp_next) = actor.sample(f_next, eps_next);
                 let q_next = target.min_q(s_next, a_next.detach(), next_time);
-                let y = soft_target(reward, done, q_next.detach(), logp_next.detach(), gamma, alpha);
+                let y = soft_target(
+                    reward,
+                    done,
+                    q_next.detach(),
+                    logp_next.detach(),
+                    gamma,
+                    alpha,
+                );
                 let q = critic.forward(s_now, action, time);
                 let mean_q = scalar(&q.clone().mean());
                 Ok(CriticLoss {
@@ -518,7 +535,9 @@ mod tests {
                     let e: f64 = StandardNormal.sample(rng);
                     let x = 0.5 * e;
                     a.push(x.tanh());
-                    l += -0.5 * e * e - 0.5f64.ln() - envs::pomdp::HALF_LN_2PI
+                    l += -0.5 * e * e
+                        - 0.5f64.ln()
+                        - envs::pomdp::HALF_LN_2PI
                         - p3o::head::tanh_log_det(x);
                 }
                 lp.push(l);

@@ -19,8 +19,8 @@ use crate::error::BaselineError;
 use crate::features::time_column;
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, normals,
-    scalar, soft_target, tensor1, tensor2,
+    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, normals, scalar,
+    soft_target, tensor1, tensor2,
 };
 use crate::train::Method;
 use burn::prelude::*;
@@ -129,11 +129,15 @@ impl<P: Pomdp> Dvrl<P> {
             &mut self.target,
             |actor, critic, target, alpha| {
                 let eps = tensor2(noise.next.clone(), n, da, &dev);
-                Ok(dvrl_critic_loss(&inputs, actor, critic, target, eps, gamma, alpha))
+                Ok(dvrl_critic_loss(
+                    &inputs, actor, critic, target, eps, gamma, alpha,
+                ))
             },
             |actor, critic, alpha| {
                 let eps = tensor2(noise.actor.clone(), n, da, &dev);
-                Ok(dvrl_actor_loss(&inputs, actor, critic, eps, alpha, next_actor))
+                Ok(dvrl_actor_loss(
+                    &inputs, actor, critic, eps, alpha, next_actor,
+                ))
             },
         )
     }

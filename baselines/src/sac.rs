@@ -387,10 +387,10 @@ fn validate(c: &SacConfig) -> Result<(), BaselineError> {
     if !(0.0..=1.0).contains(&c.gamma) {
         return bad(format!("gamma must lie in [0, 1], got {}", c.gamma));
     }
-    if !(c.alpha > 0.0) {
+    if c.alpha.is_nan() || c.alpha <= 0.0 {
         return bad(format!("alpha must be positive, got {}", c.alpha));
     }
-    if !(c.log_std_min < c.log_std_max) {
+    if c.log_std_min.partial_cmp(&c.log_std_max) != Some(std::cmp::Ordering::Less) {
         return bad(format!(
             "log_std_min ({}) must be below log_std_max ({})",
             c.log_std_min, c.log_std_max

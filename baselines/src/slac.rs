@@ -17,15 +17,14 @@ use crate::error::BaselineError;
 use crate::features::sampled_state_features;
 use crate::replay::{Batch, Episode, EpisodeBuffer, Layout};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, Decoder, SacCore, StepStats, actor_loss, critic_loss,
-    normals, scalar, soft_target, squashed_sample, tensor1, tensor2, values,
+    ActorLoss, Critic, CriticLoss, Decoder, SacCore, StepStats, actor_loss, critic_loss, normals,
+    scalar, soft_target, squashed_sample, tensor1, tensor2, values,
 };
 use crate::train::Method;
 use burn::prelude::*;
 use burn::tensor::activation::tanh;
 use envs::rollout::{
-    ActContext, ActionMode, EvalConfig, Evaluation, Policy, PolicyInput, RewardConvention,
-    evaluate,
+    ActContext, ActionMode, EvalConfig, Evaluation, Policy, PolicyInput, RewardConvention, evaluate,
 };
 use envs::{Belief, Pomdp, Rng, stream};
 use p3o::nets::init::NETS;
@@ -122,12 +121,22 @@ impl<P: Pomdp> Slac<P> {
     ) -> Result<Self, BaselineError> {
         let sac = &config.sac;
         if config.batch_size == 0 {
-            return Err(BaselineError::InvalidConfig("SLAC needs batch_size > 0".into()));
+            return Err(BaselineError::InvalidConfig(
+                "SLAC needs batch_size > 0".into(),
+            ));
         }
         let da = task.action_dim();
         let mut rng = stream(seed, &[NETS, SLAC]);
         let actor = RecurrentActor::new(&mut rng, task.obs_dim(), da, sac, device);
-        let critic = Critic::new(&mut rng, task.feature_dim(), None, da, sac.hidden, 2, device);
+        let critic = Critic::new(
+            &mut rng,
+            task.feature_dim(),
+            None,
+            da,
+            sac.hidden,
+            2,
+            device,
+        );
         let target = critic.clone();
         let core = SacCore::new(sac, da)?;
         let horizon = task.horizon();
@@ -194,7 +203,10 @@ impl<P: Pomdp> Slac<P> {
             }
             obs_ext.extend_from_slice(batch.record((steps - 1) * nb + b).next_obs);
         }
-        let (x, w) = (pick(&batch.particles, m * task.state_dim()), pick(&batch.weights, m));
+        let (x, w) = (
+            pick(&batch.particles, m * task.state_dim()),
+            pick(&batch.weights, m),
+        );
         let (xn, wn) = (
             pick(&batch.next_particles, m * task.state_dim()),
             pick(&batch.next_weights, m),
@@ -208,16 +220,10 @@ impl<P: Pomdp> Slac<P> {
         let next_state = sampled_state_features(task, &xn, &wn, m, rng);
         let actor_state = sampled_state_features(task, &x, &w, m, rng);
         SlacInputs {
-            obs: Tensor::<1>::from_data(
-                TensorData::new(pick(&batch.obs, dz), [n * dz]),
-                dev,
-            )
-            .reshape([nb, steps, dz]),
-            obs_ext: Tensor::<1>::from_data(
-                TensorData::new(obs_ext, [nb * (steps + 1) * dz]),
-                dev,
-            )
-            .reshape([nb, steps + 1, dz]),
+            obs: Tensor::<1>::from_data(TensorData::new(pick(&batch.obs, dz), [n * dz]), dev)
+                .reshape([nb, steps, dz]),
+            obs_ext: Tensor::<1>::from_data(TensorData::new(obs_ext, [nb * (steps + 1) * dz]), dev)
+                .reshape([nb, steps + 1, dz]),
             action: tensor2(pick(&batch.action, da), n, da, dev),
             time: tensor2(t, n, 1, dev),
             next_time: tensor2(tn, n, 1, dev),
@@ -269,7 +275,14 @@ impl<P: Pomdp> Slac<P> {
                 };
                 let (a_next, logp_next) = squashed_sample(keep(mu), keep(log_std), eps_next);
                 let q_next = target.min_q(next_state, a_next.detach(), next_time);
-                let y = soft_target(reward, done, q_next.detach(), logp_next.detach(), gamma, alpha);
+                let y = soft_target(
+                    reward,
+                    done,
+                    q_next.detach(),
+                    logp_next.detach(),
+                    gamma,
+                    alpha,
+                );
                 let q = critic.forward(state, action, time);
                 let mean_q = scalar(&q.clone().mean());
                 // Σ_t of per-time means = (T+1) × the mean over all rows.

@@ -149,10 +149,10 @@ struct Accumulator {
 impl Accumulator {
     fn add(&mut self, s: &StepStats) {
         self.n += 1;
-        for (a, v) in self
-            .sums
-            .iter_mut()
-            .zip([s.critic_loss, s.actor_loss, s.entropy, s.mean_q, s.alpha])
+        for (a, v) in
+            self.sums
+                .iter_mut()
+                .zip([s.critic_loss, s.actor_loss, s.entropy, s.mean_q, s.alpha])
         {
             *a += v;
         }

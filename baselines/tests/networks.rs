@@ -1,0 +1,308 @@
+//! Network-level checks of the SAC baselines: parameter counts (BASELINES.md §7.3), the
+//! squashed-Gaussian head (§3.3, §9.4), hand-computed SAC losses on a two-transition
+//! batch, and the Polyak update.
+
+use baselines::belief_actor::BeliefFeatures;
+use baselines::collect::{RandomActor, collect_episode};
+use baselines::dvrl::{DvrlInputs, DvrlNoise, dvrl_actor_loss, dvrl_critic_loss};
+use baselines::replay::Batch;
+use baselines::sac::{Decoder, scalar, squashed_sample, tensor2, values};
+use baselines::{Dsmc, DsmcConfig, Dvrl, DvrlConfig, SacConfig, Slac, SlacConfig};
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::prelude::*;
+use envs::{Pomdp, Task, stream};
+
+fn dev() -> Device {
+    Device::flex().autodiff()
+}
+
+#[test]
+fn parameter_counts_match_section_7_3() {
+    // (env, SLAC actor, SLAC critic, DVRL actor, DVRL critic, DSMC actor, DSMC critic)
+    let table = [
+        (
+            "pendulum", 397_698, 135_170, 78_882, 154_146, 77_954, 67_585,
+        ),
+        (
+            "cartpole", 397_954, 136_194, 80_930, 156_194, 80_066, 68_097,
+        ),
+        (
+            "triangulation",
+            397_442,
+            135_682,
+            79_906,
+            155_170,
+            79_010,
+            67_841,
+        ),
+        (
+            "light-dark-2d",
+            398_212,
+            136_194,
+            80_420,
+            155_682,
+            79_524,
+            68_097,
+        ),
+        (
+            "linear-2d",
+            397_442,
+            134_658,
+            77_858,
+            153_122,
+            76_898,
+            67_329,
+        ),
+    ];
+    let d = dev();
+    for (name, sa, sc, da, dc, ma, mc) in table {
+        let task = Task::from_name(name).unwrap();
+        let slac = Slac::new(task.clone(), SlacConfig::default(), 0, &d).unwrap();
+        assert_eq!(slac.actor.num_params(), sa, "{name} SLAC actor");
+        assert_eq!(slac.critic.num_params(), sc, "{name} SLAC critic");
+        assert_eq!(slac.target.num_params(), sc, "{name} SLAC target");
+        let dvrl = Dvrl::new(task.clone(), DvrlConfig::default(), 0, &d).unwrap();
+        assert_eq!(dvrl.actor.num_params(), da, "{name} DVRL actor");
+        assert_eq!(dvrl.critic.num_params(), dc, "{name} DVRL critic");
+        let dsmc = Dsmc::new(task, DsmcConfig::default(), 0, &d).unwrap();
+        assert_eq!(dsmc.actor.num_params(), ma, "{name} DSMC actor");
+        assert_eq!(dsmc.critic.num_params(), mc, "{name} DSMC critic");
+    }
+}
+
+const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
+
+#[test]
+fn squashed_head_bounds_and_change_of_variables() {
+    let d = Device::flex();
+    let cfg = SacConfig::default();
+    let mut rng = stream(1, &[]);
+    let dec = Decoder::new(&mut rng, 3, 16, 1, &cfg, &d);
+    // log σ ∈ (−5, 2) for any input, however large.
+    let e = tensor2(
+        vec![1e4, -1e4, 3.0, -1e4, 1e4, -7.0, 0.0, 0.0, 0.0],
+        3,
+        3,
+        &d,
+    );
+    let (_, log_std) = dec.forward(e);
+    for v in values(log_std) {
+        assert!(v > -5.0 - 1e-6 && v < 2.0 + 1e-6, "log σ = {v}");
+    }
+    // Zero weights on the log-std head: ρ = 0 gives log σ = −1.5 exactly.
+    let mut zeroed = dec.clone();
+    zeroed.log_std.weight = Param::from_data(TensorData::new(vec![0.0f32; 16], [16, 1]), &d);
+    let (_, ls) = zeroed.forward(tensor2(vec![0.3, -0.2, 0.9], 1, 3, &d));
+    assert!((values(ls)[0] + 1.5).abs() < 1e-6);
+
+    // log π(a) is the density of tanh(N(m, σ²)): pointwise against the closed form and
+    // integrating to one over a ∈ (−1, 1).
+    let (m, s) = (0.4f64, 0.7f64);
+    let n = 4001;
+    let eps: Vec<f32> = (0..n)
+        .map(|i| -8.0 + 16.0 * i as f32 / (n - 1) as f32)
+        .collect();
+    let (a, lp) = squashed_sample(
+        tensor2(vec![m as f32; n], n, 1, &d),
+        tensor2(vec![s.ln() as f32; n], n, 1, &d),
+        tensor2(eps.clone(), n, 1, &d),
+    );
+    let (a, lp) = (values(a), values(lp));
+    for i in (0..n).step_by(50) {
+        let x = m + s * eps[i] as f64;
+        let want =
+            -0.5 * (eps[i] as f64).powi(2) - s.ln() - HALF_LN_2PI - (1.0 - x.tanh().powi(2)).ln();
+        if x.abs() < 4.0 {
+            assert!((lp[i] - want).abs() < 1e-4, "x = {x}: {} vs {want}", lp[i]);
+        }
+    }
+    let mut integral = 0.0;
+    for i in 1..n {
+        integral += 0.5 * (lp[i].exp() + lp[i - 1].exp()) * (a[i] - a[i - 1]);
+    }
+    assert!((integral - 1.0).abs() < 2e-3, "∫ π(a) da = {integral}");
+}
+
+fn two_transition_batch(task: &Task, m: usize) -> Batch {
+    let ep = collect_episode(
+        task,
+        m,
+        &mut RandomActor,
+        &mut stream(3, &[0]),
+        &mut stream(3, &[1]),
+    )
+    .unwrap();
+    let horizon = task.horizon();
+    Batch::from_records(ep.layout, &[ep.record(4), ep.record(horizon)])
+}
+
+/// Flat parameter values in visit order.
+fn flat<M: Module>(m: &M) -> Vec<f64> {
+    struct V(Vec<f64>);
+    impl ModuleVisitor for V {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            self.0.extend(values(p.val()));
+        }
+    }
+    let mut v = V(Vec::new());
+    m.visit(&mut v);
+    v.0
+}
+
+#[test]
+fn hand_computed_sac_losses_and_polyak_on_two_transitions() {
+    let task = Task::from_name("pendulum").unwrap();
+    let d = dev();
+    let mut config = DvrlConfig::default();
+    config.sac.alpha = 0.3;
+    let mut dvrl = Dvrl::new(task.clone(), config, 2, &d).unwrap();
+    // Make the target differ from the critic so the target term is really exercised.
+    dvrl.target = dvrl.target.clone().map(&mut Scale(0.9));
+    let m = config.sac.num_belief_particles;
+    let batch = two_transition_batch(&task, m);
+    assert_eq!(batch.done, vec![0.0, 1.0]);
+    let mut rng = stream(4, &[]);
+    let noise = DvrlNoise::draw(&batch, 1, &mut rng);
+    let (alpha, gamma, horizon) = (0.3, 0.99, task.horizon() as f64);
+
+    // By hand, one row at a time, in f64 from the networks' row outputs.
+    let row_features = |b: usize, next: bool| {
+        let r = batch.record(b);
+        let (x, w) = if next {
+            (r.next_particles, r.next_weights)
+        } else {
+            (r.particles, r.weights)
+        };
+        let f = BeliefFeatures::Dvrl.build(&task, x, w, m);
+        tensor2(f.clone(), 1, f.len(), &d)
+    };
+    let sample = |f: Tensor<2>, e: f32| {
+        let (mu, ls) = dvrl.actor.forward(f);
+        let (mu, ls) = (values(mu)[0], values(ls)[0]);
+        let x = mu + ls.exp() * e as f64;
+        let lp = -0.5 * (e as f64).powi(2)
+            - ls
+            - HALF_LN_2PI
+            - 2.0 * (std::f64::consts::LN_2 - x - softplus(-2.0 * x));
+        (x.tanh(), lp)
+    };
+    let q_all = |net: &baselines::sac::Critic, f: Tensor<2>, a: f64, t: f64| {
+        values(net.forward(
+            f,
+            tensor2(vec![a as f32], 1, 1, &d),
+            tensor2(vec![t as f32], 1, 1, &d),
+        ))
+    };
+    let mut lq = 0.0;
+    let mut lpi = 0.0;
+    for b in 0..2 {
+        let r = batch.record(b);
+        let (a_next, lp_next) = sample(row_features(b, true), noise.next[b]);
+        let qn = q_all(
+            &dvrl.target,
+            row_features(b, true),
+            a_next,
+            (r.t + 1) as f64 / horizon,
+        );
+        let y =
+            r.reward as f64 + gamma * (1.0 - r.done as f64) * (qn[0].min(qn[1]) - alpha * lp_next);
+        let q = q_all(
+            &dvrl.critic,
+            row_features(b, false),
+            r.action[0] as f64,
+            r.t as f64 / horizon,
+        );
+        lq += q.iter().map(|q| 0.5 * (q - y).powi(2)).sum::<f64>() / 4.0;
+        let (a, lp) = sample(row_features(b, false), noise.actor[b]);
+        let qa = q_all(
+            &dvrl.critic,
+            row_features(b, false),
+            a,
+            r.t as f64 / horizon,
+        );
+        lpi += (alpha * lp - qa[0].min(qa[1])) / 2.0;
+    }
+
+    let inputs = DvrlInputs::new(&task, &batch, &d);
+    let eps = |v: &Vec<f32>| tensor2(v.clone(), 2, 1, &d);
+    let got_q = dvrl_critic_loss(
+        &inputs,
+        &dvrl.actor,
+        &dvrl.critic,
+        &dvrl.target,
+        eps(&noise.next),
+        gamma,
+        alpha,
+    );
+    let got_pi = dvrl_actor_loss(
+        &inputs,
+        &dvrl.actor,
+        &dvrl.critic,
+        eps(&noise.actor),
+        alpha,
+        false,
+    );
+    let (gq, gp) = (scalar(&got_q.loss), scalar(&got_pi.loss));
+    assert!(
+        (gq - lq).abs() < 1e-6 * lq.abs().max(1.0),
+        "critic loss {gq} vs {lq}"
+    );
+    assert!(
+        (gp - lpi).abs() < 1e-6 * lpi.abs().max(1.0),
+        "actor loss {gp} vs {lpi}"
+    );
+
+    // One full step: the target moves by exactly τ towards the *updated* critic.
+    let target_before = flat(&dvrl.target);
+    let actor_before = flat(&dvrl.actor);
+    let stats = dvrl.update_with(&batch, &noise).unwrap();
+    assert!((stats.critic_loss - lq).abs() < 1e-6 * lq.abs().max(1.0));
+    // The actor loss of the step used the just-updated critic (step order of §3.5), so
+    // it differs from the loss under the critic before the step.
+    assert!(stats.actor_loss.is_finite());
+    assert_ne!(stats.actor_loss, gp);
+    let critic_after = flat(&dvrl.critic);
+    let target_after = flat(&dvrl.target);
+    let tau = config.sac.tau;
+    for i in 0..target_after.len() {
+        let want = tau * critic_after[i] + (1.0 - tau) * target_before[i];
+        assert!(
+            (target_after[i] - want).abs() < 1e-6,
+            "param {i}: {} vs {want}",
+            target_after[i]
+        );
+    }
+    assert_ne!(flat(&dvrl.actor), actor_before, "the actor took a step");
+    assert_eq!(dvrl.core().steps(), 1);
+}
+
+fn softplus(x: f64) -> f64 {
+    if x > 0.0 {
+        x + (-x).exp().ln_1p()
+    } else {
+        x.exp().ln_1p()
+    }
+}
+
+struct Scale(f64);
+impl burn::module::ModuleMapper for Scale {
+    fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let s = self.0;
+        p.map(|t| t * s)
+    }
+}
+
+#[test]
+fn actor_loss_belief_quirk_switches_the_policy_input() {
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let d = dev();
+    let dvrl = Dvrl::new(task.clone(), DvrlConfig::default(), 5, &d).unwrap();
+    let batch = two_transition_batch(&task, 32);
+    let noise = DvrlNoise::draw(&batch, task.action_dim(), &mut stream(6, &[]));
+    let inputs = DvrlInputs::new(&task, &batch, &d);
+    let eps = tensor2(noise.actor.clone(), 2, 2, &d);
+    let fixed = dvrl_actor_loss(&inputs, &dvrl.actor, &dvrl.critic, eps.clone(), 0.2, false);
+    let quirk = dvrl_actor_loss(&inputs, &dvrl.actor, &dvrl.critic, eps, 0.2, true);
+    // Different policy inputs (b_t vs b_{t+1}) give different samples and losses.
+    assert_ne!(values(fixed.log_prob), values(quirk.log_prob));
+}

@@ -1,0 +1,89 @@
+//! End-to-end runs of the outer loop on tiny budgets: the report schedule, finite
+//! diagnostics once learning starts, and bit-reproducibility for a seed.
+
+use baselines::{Dsmc, DsmcConfig, Dvrl, DvrlConfig, Method, SacConfig, Slac, SlacConfig, train};
+use burn::prelude::*;
+use envs::{Report, Task};
+
+fn tiny(sac: &mut SacConfig, horizon: u64) {
+    sac.total_time_steps = 7 * horizon; // 6 counted episodes
+    sac.learning_starts = 2 * horizon; // learning from episode 3
+    sac.eval_every_episodes = 2;
+    sac.eval_rollouts = 8;
+    sac.buffer_size = 100;
+}
+
+fn run<M: Method>(method: &mut M, seed: u64) -> Vec<Report> {
+    let mut seen = Vec::new();
+    let summary = train(method, seed, &mut |r: &Report| seen.push(r.clone())).unwrap();
+    // Reports hold NaN diagnostics before learning: compare their printed form.
+    assert_eq!(format!("{:?}", summary.reports), format!("{seen:?}"));
+    assert_eq!(summary.episodes, 6);
+    seen
+}
+
+fn check(reports: &[Report], horizon: u64, grads_per_episode: f64) {
+    let steps: Vec<u64> = reports.iter().map(|r| r.step).collect();
+    assert_eq!(steps, vec![0, 2 * horizon, 4 * horizon, 6 * horizon]);
+    for r in reports {
+        assert!(r.average_return.is_finite());
+        let diag = |k: &str| r.diagnostics.iter().find(|(n, _)| *n == k).unwrap().1;
+        if r.step <= 2 * horizon {
+            assert!(
+                diag("critic_loss").is_nan(),
+                "no learning before learning_starts"
+            );
+        } else {
+            // Episodes 3,4 (resp. 5,6) learn: two episodes of G steps between reports.
+            assert_eq!(diag("gradient_steps"), 2.0 * grads_per_episode);
+            for k in ["critic_loss", "actor_loss", "entropy", "mean_q", "alpha"] {
+                assert!(diag(k).is_finite(), "{k} at step {}", r.step);
+            }
+        }
+    }
+}
+
+fn strip(mut r: Vec<Report>) -> Vec<Report> {
+    for x in &mut r {
+        x.wall_time_s = 0.0;
+    }
+    r
+}
+
+#[test]
+fn dvrl_runs_and_is_reproducible() {
+    let task = Task::from_name("triangulation").unwrap();
+    let mut config = DvrlConfig::default();
+    tiny(&mut config.sac, 30);
+    config.batch_size = 16;
+    config.num_batches = 2;
+    let d = Device::flex().autodiff();
+    let a = run(&mut Dvrl::new(task.clone(), config, 3, &d).unwrap(), 3);
+    check(&a, 30, 2.0);
+    let b = run(&mut Dvrl::new(task, config, 3, &d).unwrap(), 3);
+    assert_eq!(format!("{:?}", strip(a)), format!("{:?}", strip(b)));
+}
+
+#[test]
+fn dsmc_runs_with_the_planner() {
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let mut config = DsmcConfig::paper();
+    tiny(&mut config.sac, 30);
+    config.batch_size = 16;
+    config.num_batches = 2;
+    config.num_planner_steps = 2;
+    let d = Device::flex().autodiff();
+    let a = run(&mut Dsmc::new(task, config, 4, &d).unwrap(), 4);
+    check(&a, 30, 2.0);
+}
+
+#[test]
+fn slac_runs_on_whole_episodes() {
+    let task = Task::from_name("triangulation").unwrap();
+    let mut config = SlacConfig::default();
+    tiny(&mut config.sac, 30);
+    config.batch_size = 2;
+    let d = Device::flex().autodiff();
+    let a = run(&mut Slac::new(task, config, 5, &d).unwrap(), 5);
+    check(&a, 30, 1.0);
+}
