@@ -594,6 +594,17 @@ mod tests {
     }
 
     #[test]
+    fn systematic_resampling_vectors_of_section_3_1() {
+        // The planner relies on these: unnormalised ones give parent 0 everywhere (Q2).
+        let mut idx = [0usize; 4];
+        envs::resample::systematic(&[0.1, 0.2, 0.3, 0.4], 0.5, &mut idx);
+        assert_eq!(idx, [1, 2, 3, 3]);
+        let mut idx = [9usize; 8];
+        envs::resample::systematic(&[1.0; 8], 0.7, &mut idx);
+        assert_eq!(idx, [0; 8]);
+    }
+
+    #[test]
     fn planner_changes_the_action_distribution_when_on() {
         let (planned, bare, _) = run(false, 300);
         let (mp, sp) = mean_se(&planned);
@@ -626,6 +637,18 @@ mod tests {
             assert_eq!(out.chosen, 0);
             assert_eq!(out.action, out.first_samples[..1]);
         }
+        // With the fix, the planner's weights decide: over a few calls some lineage other
+        // than particle 0 is returned.
+        let mut fixed = config;
+        fixed.quirks = Default::default();
+        let d2 = Dsmc::new(task.clone(), fixed, 1, &dev).unwrap();
+        let (nets2, cfg2) = (d2.planner_nets(), d2.planner_config());
+        let others = (0..8)
+            .filter(|&k| {
+                plan(&task, b.get(0), 10, &nets2, &cfg2, &mut stream(12, &[k])).chosen != 0
+            })
+            .count();
+        assert!(others > 0);
         // P ≠ M is rejected in reference mode and accepted otherwise.
         config.num_planner_particles = 16;
         assert!(Dsmc::new(task.clone(), config, 1, &dev).is_err());

@@ -440,3 +440,87 @@ pub fn normals(rng: &mut Rng, rows: usize, cols: usize) -> Vec<f32> {
 pub fn param_count<M: Module>(m: &M) -> usize {
     m.num_params()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn soft_target_and_losses_on_numbers() {
+        let d = Device::flex();
+        let y = soft_target(
+            tensor1(vec![1.0, -2.0], &d),
+            tensor1(vec![0.0, 1.0], &d),
+            tensor1(vec![3.0, 100.0], &d),
+            tensor1(vec![-0.5, 7.0], &d),
+            0.9,
+            0.2,
+        );
+        // 1 + 0.9·(3 + 0.1) = 3.79; the done row keeps only its reward.
+        let y = values(y);
+        assert!((y[0] - 3.79).abs() < 1e-6 && (y[1] + 2.0).abs() < 1e-6);
+        let q = tensor2(vec![3.0, 4.0, -2.0, 0.0], 2, 2, &d);
+        let l = scalar(&critic_loss(q, tensor1(vec![3.79, -2.0], &d)));
+        let want = 0.5 * (0.79f64.powi(2) + 0.21f64.powi(2) + 0.0 + 4.0) / 4.0;
+        assert!((l - want).abs() < 1e-6);
+        let a = scalar(&actor_loss(
+            tensor1(vec![-1.0, 2.0], &d),
+            tensor1(vec![0.5, -0.5], &d),
+            0.2,
+        ));
+        assert!((a - ((-0.2 - 0.5) + (0.4 + 0.5)) / 2.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn auto_alpha_moves_towards_the_target_entropy() {
+        let config = SacConfig {
+            auto_alpha: true,
+            ..SacConfig::default()
+        };
+        let mut core = SacCore::new(&config, 1).unwrap();
+        let a0 = core.alpha();
+        // Entropy −5 below the target −1: α must grow; by about alpha_lr per step.
+        core.alpha_step(5.0);
+        assert!(core.alpha() > a0);
+        assert!(((core.alpha() / a0).ln() - config.alpha_lr).abs() < 1e-6);
+        core.steps += 1;
+        // Entropy above target: α shrinks.
+        let a1 = core.alpha();
+        for _ in 0..10 {
+            core.alpha_step(-3.0);
+            core.steps += 1;
+        }
+        assert!(core.alpha() < a1);
+    }
+
+    #[test]
+    fn invalid_settings_are_rejected() {
+        for bad in [
+            SacConfig {
+                tau: 0.0,
+                ..SacConfig::default()
+            },
+            SacConfig {
+                gamma: 1.5,
+                ..SacConfig::default()
+            },
+            SacConfig {
+                alpha: f64::NAN,
+                ..SacConfig::default()
+            },
+            SacConfig {
+                log_std_min: 3.0,
+                ..SacConfig::default()
+            },
+            SacConfig {
+                critic_lr: 0.0,
+                ..SacConfig::default()
+            },
+        ] {
+            assert!(matches!(
+                SacCore::new(&bad, 1),
+                Err(BaselineError::InvalidConfig(_))
+            ));
+        }
+    }
+}
