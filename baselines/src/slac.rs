@@ -91,8 +91,27 @@ pub struct Slac<P: Pomdp> {
     device: Device,
 }
 
+/// The standard normals of one SLAC step, batch-major (`row = b·(T+1) + t`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SlacNoise {
+    /// `a'_{t+1}` noise, `B·(T+1) × d_a`.
+    pub next: Vec<f32>,
+    /// `ã_t` noise, `B·(T+1) × d_a`.
+    pub actor: Vec<f32>,
+}
+
+impl SlacNoise {
+    /// Draw the noise for `batch`.
+    pub fn draw(batch: &Batch, action_dim: usize, rng: &mut Rng) -> Self {
+        Self {
+            next: normals(rng, batch.rows, action_dim),
+            actor: normals(rng, batch.rows, action_dim),
+        }
+    }
+}
+
 /// SLAC's batch tensors, batch-major (`row = b·(T+1) + t`).
-struct SlacInputs {
+pub struct SlacInputs {
     /// `[z_0, …, z_T]`: `[B, T+1, d_z]`.
     obs: Tensor<3>,
     /// `[z_0, …, z_{T+1}]`: `[B, T+2, d_z]`.
@@ -174,7 +193,9 @@ impl<P: Pomdp> Slac<P> {
         &self.core
     }
 
-    fn inputs(&self, batch: &Batch, rng: &mut Rng) -> SlacInputs {
+    /// The tensors of an episode batch; the three belief draws (`s_t`, `s'_{t+1}` and
+    /// the actor's fresh `s_t`) come from `rng`, the policy noise from `noise`.
+    pub fn inputs(&self, batch: &Batch, noise: &SlacNoise, rng: &mut Rng) -> SlacInputs {
         let task = &self.task;
         let (nb, steps) = (batch.batch, batch.rows / batch.batch.max(1));
         let (da, dz, df, m) = (
@@ -232,8 +253,8 @@ impl<P: Pomdp> Slac<P> {
             state: tensor2(state, n, df, dev),
             next_state: tensor2(next_state, n, df, dev),
             actor_state: tensor2(actor_state, n, df, dev),
-            eps_next: tensor2(normals(rng, n, da), n, da, dev),
-            eps_actor: tensor2(normals(rng, n, da), n, da, dev),
+            eps_next: tensor2(noise.next.clone(), n, da, dev),
+            eps_actor: tensor2(noise.actor.clone(), n, da, dev),
             steps,
             batch: nb,
         }
@@ -241,66 +262,77 @@ impl<P: Pomdp> Slac<P> {
 
     /// One gradient step on an episode batch (time-major, from [`EpisodeBuffer`]).
     pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<StepStats, BaselineError> {
-        let inp = self.inputs(batch, rng);
+        let noise = SlacNoise::draw(batch, self.task.action_dim(), rng);
+        let inp = self.inputs(batch, &noise, rng);
         let gamma = self.config.sac.gamma;
-        let (steps, nb) = (inp.steps, inp.batch);
-        let SlacInputs {
-            obs,
-            obs_ext,
-            action,
-            time,
-            next_time,
-            reward,
-            done,
-            state,
-            next_state,
-            actor_state,
-            eps_next,
-            eps_actor,
-            ..
-        } = inp;
-        let time_actor = time.clone();
         self.core.update(
             &mut self.actor,
             &mut self.critic,
             &mut self.target,
             |actor, critic, target, alpha| {
-                // a'_{t+1} ~ π(·|z_{0:t+1}): encoder outputs at slots 1..=T+1.
-                let (mu, log_std) = actor.forward_sequence(obs_ext);
-                let da = mu.shape().dims::<2>()[1];
-                let keep = |x: Tensor<2>| {
-                    x.reshape([nb, steps + 1, da])
-                        .narrow(1, 1, steps)
-                        .reshape([nb * steps, da])
-                };
-                let (a_next, logp_next) = squashed_sample(keep(mu), keep(log_std), eps_next);
-                let q_next = target.min_q(next_state, a_next.detach(), next_time);
-                let y = soft_target(
-                    reward,
-                    done,
-                    q_next.detach(),
-                    logp_next.detach(),
-                    gamma,
-                    alpha,
-                );
-                let q = critic.forward(state, action, time);
-                let mean_q = scalar(&q.clone().mean());
-                // Σ_t of per-time means = (T+1) × the mean over all rows.
-                Ok(CriticLoss {
-                    loss: critic_loss(q, y) * steps as f64,
-                    mean_q,
-                })
+                Ok(slac_critic_loss(&inp, actor, critic, target, gamma, alpha))
             },
-            |actor, critic, alpha| {
-                let (mu, log_std) = actor.forward_sequence(obs);
-                let (a, logp) = squashed_sample(mu, log_std, eps_actor);
-                let q = critic.min_q(actor_state, a, time_actor);
-                Ok(ActorLoss {
-                    loss: actor_loss(logp.clone(), q, alpha) * steps as f64,
-                    log_prob: logp,
-                })
-            },
+            |actor, critic, alpha| Ok(slac_actor_loss(&inp, actor, critic, alpha)),
         )
+    }
+}
+
+/// SLAC's critic loss (§4.3): `Σ_t ½ mean_{b,j}(Q_j − y_t)²`, the GRU re-run from zeros
+/// over `z_0..z_{T+1}` so that `a'_{t+1} ~ π(·|z_{0:t+1})`.
+pub fn slac_critic_loss(
+    inp: &SlacInputs,
+    actor: &RecurrentActor,
+    critic: &Critic,
+    target: &Critic,
+    gamma: f64,
+    alpha: f64,
+) -> CriticLoss {
+    let (steps, nb) = (inp.steps, inp.batch);
+    // Encoder outputs at slots 1..=T+1.
+    let (mu, log_std) = actor.forward_sequence(inp.obs_ext.clone());
+    let da = mu.shape().dims::<2>()[1];
+    let keep = |x: Tensor<2>| {
+        x.reshape([nb, steps + 1, da])
+            .narrow(1, 1, steps)
+            .reshape([nb * steps, da])
+    };
+    let (a_next, logp_next) = squashed_sample(keep(mu), keep(log_std), inp.eps_next.clone());
+    let q_next = target.min_q(
+        inp.next_state.clone(),
+        a_next.detach(),
+        inp.next_time.clone(),
+    );
+    let y = soft_target(
+        inp.reward.clone(),
+        inp.done.clone(),
+        q_next.detach(),
+        logp_next.detach(),
+        gamma,
+        alpha,
+    );
+    let q = critic.forward(inp.state.clone(), inp.action.clone(), inp.time.clone());
+    let mean_q = scalar(&q.clone().mean());
+    // Every time step has B rows, so Σ_t of per-time means = (T+1) × the overall mean.
+    CriticLoss {
+        loss: critic_loss(q, y) * steps as f64,
+        mean_q,
+    }
+}
+
+/// SLAC's actor loss (§4.4): `Σ_t mean_b(α log π(ã_t|z_{0:t}) − min_j Q_j)`,
+/// back-propagated through time over `T+1` steps.
+pub fn slac_actor_loss(
+    inp: &SlacInputs,
+    actor: &RecurrentActor,
+    critic: &Critic,
+    alpha: f64,
+) -> ActorLoss {
+    let (mu, log_std) = actor.forward_sequence(inp.obs.clone());
+    let (a, logp) = squashed_sample(mu, log_std, inp.eps_actor.clone());
+    let q = critic.min_q(inp.actor_state.clone(), a, inp.time.clone());
+    ActorLoss {
+        loss: actor_loss(logp.clone(), q, alpha) * inp.steps as f64,
+        log_prob: logp,
     }
 }
 

@@ -306,3 +306,127 @@ fn actor_loss_belief_quirk_switches_the_policy_input() {
     // Different policy inputs (b_t vs b_{t+1}) give different samples and losses.
     assert_ne!(values(fixed.log_prob), values(quirk.log_prob));
 }
+
+#[test]
+fn slac_losses_are_sums_over_time_with_shifted_target_actions() {
+    use baselines::replay::{EpisodeBuffer, Record};
+    use baselines::slac::{SlacNoise, slac_actor_loss, slac_critic_loss};
+    let task = Task::from_name("triangulation").unwrap();
+    let d = dev();
+    let m = 8;
+    let mut config = SlacConfig::default();
+    config.sac.num_belief_particles = m;
+    let mut slac = Slac::new(task.clone(), config, 7, &d).unwrap();
+    slac.target = slac.target.clone().map(&mut Scale(1.1));
+    // One episode whose stored beliefs are one-hot on particle 0, so every belief draw
+    // is that particle.
+    let ep = collect_episode(
+        &task,
+        m,
+        &mut RandomActor,
+        &mut stream(8, &[0]),
+        &mut stream(8, &[1]),
+    )
+    .unwrap();
+    let one_hot: Vec<f32> = (0..m).map(|j| if j == 0 { 1.0 } else { 0.0 }).collect();
+    let mut data = ep.data.clone();
+    let w = ep.layout.width();
+    for t in 0..ep.len() {
+        let r = ep.record(t);
+        let rec = Record {
+            weights: &one_hot,
+            next_weights: &one_hot,
+            ..r
+        };
+        let mut row = vec![0.0; w];
+        ep.layout.write(&rec, &mut row);
+        data[t * w..(t + 1) * w].copy_from_slice(&row);
+    }
+    let ep = baselines::Episode { data, ..ep };
+    let steps = task.horizon() + 1;
+    let mut buf = EpisodeBuffer::new(ep.layout, steps, 4).unwrap();
+    buf.push_episode(&ep).unwrap();
+    let mut rng = stream(9, &[]);
+    let batch = buf.sample(&mut rng, 2).unwrap();
+    let noise = SlacNoise::draw(&batch, 1, &mut rng);
+    let inputs = slac.inputs(&batch, &noise, &mut rng);
+    let (alpha, gamma) = (0.2, 0.99);
+    let got_q = scalar(
+        &slac_critic_loss(
+            &inputs,
+            &slac.actor,
+            &slac.critic,
+            &slac.target,
+            gamma,
+            alpha,
+        )
+        .loss,
+    );
+    let got_pi = scalar(&slac_actor_loss(&inputs, &slac.actor, &slac.critic, alpha).loss);
+
+    // By hand: the GRU over z_0..z_{T+1} once (it is causal, so slot k has seen z_0..z_k).
+    let mut z: Vec<f32> = (0..steps).map(|t| ep.record(t).obs[0]).collect();
+    z.push(ep.record(steps - 1).next_obs[0]);
+    let obs =
+        Tensor::<1>::from_data(TensorData::new(z, [steps + 1]), &d).reshape([1, steps + 1, 1]);
+    let (mu, ls) = slac.actor.forward_sequence(obs);
+    let (mu, ls) = (values(mu), values(ls));
+    let ds = task.state_dim();
+    let q_of = |net: &baselines::sac::Critic, s: &[f32], a: f64, t: f64| {
+        values(net.forward(
+            tensor2(s.to_vec(), 1, ds, &d),
+            tensor2(vec![a as f32], 1, 1, &d),
+            tensor2(vec![t as f32], 1, 1, &d),
+        ))
+    };
+    let sample = |k: usize, e: f32| {
+        let x = mu[k] + ls[k].exp() * e as f64;
+        let lp = -0.5 * (e as f64).powi(2)
+            - ls[k]
+            - HALF_LN_2PI
+            - 2.0 * (std::f64::consts::LN_2 - x - softplus(-2.0 * x));
+        (x.tanh(), lp)
+    };
+    let horizon = task.horizon() as f64;
+    let (mut lq, mut lpi) = (0.0, 0.0);
+    let mut per_step = Vec::new();
+    for t in 0..steps {
+        let r = ep.record(t);
+        let mut step_loss = 0.0;
+        for b in 0..2 {
+            let row = b * steps + t;
+            let (a_next, lp_next) = sample(t + 1, noise.next[row]);
+            let qn = q_of(
+                &slac.target,
+                &r.next_particles[..ds],
+                a_next,
+                (t + 1) as f64 / horizon,
+            );
+            let y = r.reward as f64
+                + gamma * (1.0 - r.done as f64) * (qn[0].min(qn[1]) - alpha * lp_next);
+            let q = q_of(
+                &slac.critic,
+                &r.particles[..ds],
+                r.action[0] as f64,
+                t as f64 / horizon,
+            );
+            step_loss += q.iter().map(|q| 0.5 * (q - y).powi(2)).sum::<f64>() / 4.0;
+            let (a, lp) = sample(t, noise.actor[row]);
+            let qa = q_of(&slac.critic, &r.particles[..ds], a, t as f64 / horizon);
+            lpi += (alpha * lp - qa[0].min(qa[1])) / 2.0;
+        }
+        per_step.push(step_loss);
+        lq += step_loss;
+    }
+    // §9.5: the loss of identical episodes is (T+1) × the mean per-step loss.
+    let mean_step = per_step.iter().sum::<f64>() / steps as f64;
+    assert!((lq - steps as f64 * mean_step).abs() < 1e-9 * lq);
+    assert!(
+        (got_q - lq).abs() < 1e-5 * lq.abs().max(1.0),
+        "critic {got_q} vs {lq}"
+    );
+    assert!(
+        (got_pi - lpi).abs() < 1e-5 * lpi.abs().max(1.0),
+        "actor {got_pi} vs {lpi}"
+    );
+}
