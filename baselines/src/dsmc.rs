@@ -38,7 +38,7 @@ use rand::RngExt;
 pub const DSMC: u64 = 0x44_53_4d_43; // "DSMC"
 
 /// The networks the planner queries.
-pub trait PlannerNets {
+pub trait PlannerNets: Sync {
     /// One reparameterised policy sample per cloud: `clouds` is `n × M × d_s` (unweighted
     /// particle sets); returns actions `n × d_a` and their log-densities `n`.
     fn sample(&self, clouds: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>);
@@ -156,8 +156,12 @@ pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
         let times_bar: Vec<f64> = (0..np * m)
             .map(|r| bar_tau[r / m] as f64 / horizon as f64)
             .collect();
-        let q_next = nets.q(&new_clouds, &rep(&new_actions, da), &times_next, true);
-        let q_bar = nets.q(&bar_clouds, &rep(&bar_actions, da), &times_bar, false);
+        // The two critic passes dominate the cost: run them on two threads.
+        let (next_rep, bar_rep) = (rep(&new_actions, da), rep(&bar_actions, da));
+        let (q_next, q_bar) = rayon::join(
+            || nets.q(&new_clouds, &next_rep, &times_next, true),
+            || nets.q(&bar_clouds, &bar_rep, &times_bar, false),
+        );
         let mut log_w = vec![0.0; np];
         for i in 0..np {
             let not_done = if done[i] { 0.0 } else { 1.0 };

@@ -87,3 +87,60 @@ fn slac_runs_on_whole_episodes() {
     let a = run(&mut Slac::new(task, config, 5, &d).unwrap(), 5);
     check(&a, 30, 1.0);
 }
+
+#[test]
+fn repeated_steps_on_one_batch_fit_the_critic_and_improve_the_actor() {
+    use baselines::collect::{RandomActor, collect_episode};
+    use baselines::dvrl::{DvrlInputs, DvrlNoise, dvrl_actor_loss, dvrl_critic_loss};
+    use baselines::replay::TransitionBuffer;
+    use baselines::sac::{scalar, tensor2};
+    use envs::stream;
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let d = Device::flex().autodiff();
+    let config = DvrlConfig::default();
+    let mut dvrl = Dvrl::new(task.clone(), config, 11, &d).unwrap();
+    let ep = collect_episode(
+        &task,
+        32,
+        &mut RandomActor,
+        &mut stream(12, &[0]),
+        &mut stream(12, &[1]),
+    )
+    .unwrap();
+    let mut buf = TransitionBuffer::new(ep.layout, 100).unwrap();
+    buf.push_episode(&ep).unwrap();
+    let batch = buf.sample(&mut stream(13, &[]), 32).unwrap();
+    let noise = DvrlNoise::draw(&batch, 2, &mut stream(14, &[]));
+    let inputs = DvrlInputs::new(&task, &batch, &d);
+    let losses = |dv: &Dvrl<Task>| {
+        let e = |v: &Vec<f32>| tensor2(v.clone(), 32, 2, &d);
+        let q = dvrl_critic_loss(
+            &inputs,
+            &dv.actor,
+            &dv.critic,
+            &dv.target,
+            e(&noise.next),
+            0.99,
+            0.2,
+        );
+        let a = dvrl_actor_loss(&inputs, &dv.actor, &dv.critic, e(&noise.actor), 0.2, false);
+        (scalar(&q.loss), scalar(&a.loss))
+    };
+    let (q0, _) = losses(&dvrl);
+    let initial_actor = dvrl.actor.clone();
+    for _ in 0..150 {
+        dvrl.update_with(&batch, &noise).unwrap();
+    }
+    let (q1, _) = losses(&dvrl);
+    assert!(q1 < 0.2 * q0, "critic loss {q0} → {q1}");
+    // Under the final critic, the trained actor beats the initial one.
+    let actor_loss_of = |actor: &baselines::belief_actor::BeliefActor| {
+        let e = tensor2(noise.actor.clone(), 32, 2, &d);
+        scalar(&dvrl_actor_loss(&inputs, actor, &dvrl.critic, e, 0.2, false).loss)
+    };
+    let (before, after) = (actor_loss_of(&initial_actor), actor_loss_of(&dvrl.actor));
+    assert!(
+        after < before,
+        "actor loss under the final critic: {before} → {after}"
+    );
+}
