@@ -32,6 +32,9 @@ pub enum NetError {
     /// A batch needs at least one row (and paths at least one step).
     #[error("{0} must not be empty")]
     Empty(&'static str),
+    /// The policy is not on an autodiff device, so it cannot be trained.
+    #[error("the policy is not on an autodiff device (build it on `Device::flex().autodiff()`)")]
+    NotTrainable,
 }
 
 fn check(what: &'static str, expected: usize, got: usize) -> Result<(), NetError> {

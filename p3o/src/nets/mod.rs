@@ -24,7 +24,7 @@ pub use policies::{
     AttentionPolicy, AttentionPolicyConfig, LinearPolicy, LinearPolicyConfig, RecurrentPolicy,
     RecurrentPolicyConfig,
 };
-pub use train::{Fit, Trainer, TrainerConfig};
+pub use train::{Batchable, Fit, Trainer, TrainerConfig, minibatches};
 
 #[cfg(test)]
 mod tests;

@@ -539,3 +539,85 @@ fn split_batches_give_the_same_means() {
     SmcPolicy::forward(&att, 10, &[], &[], Some(&first), &mut [], &mut part);
     assert!(max_abs_diff(&part, &all[..10]) < 1e-6);
 }
+
+#[test]
+fn minibatches_are_a_partial_permutation() {
+    let mut rng = envs::stream(3, &[7]);
+    let batches = train::minibatches(37, 8, &mut rng);
+    assert_eq!(batches.len(), 4);
+    let mut seen: Vec<usize> = batches.iter().flatten().copied().collect();
+    assert!(batches.iter().all(|b| b.len() == 8));
+    seen.sort_unstable();
+    seen.dedup();
+    assert_eq!(seen.len(), 32);
+    assert!(seen.iter().all(|&i| i < 37));
+    // A pure function of the stream.
+    assert_eq!(
+        batches,
+        train::minibatches(37, 8, &mut envs::stream(3, &[7]))
+    );
+}
+
+#[test]
+fn belief_policies_train_and_plain_policies_refuse() {
+    let ad = dev().autodiff();
+    let beliefs = random_beliefs(11, 24, 8, 2);
+    let mut rng = envs::stream(12, &[1]);
+    let actions = uniform(&mut rng, 24, -0.8, 0.8);
+    let pairs = BeliefPairs::from_beliefs(&beliefs, &actions, 1).expect("shapes");
+    let task = Task::from_name("pendulum").expect("pendulum exists");
+    let att = AttentionPolicyConfig::for_task(&task)
+        .with_seed(3)
+        .init(&task, &ad);
+    let mut trainer = Trainer::new(att, &TrainerConfig::new().with_learning_rate(1e-3));
+    let before = trainer.step(&pairs).expect("trainable");
+    let after = to_f64_vec(trainer.inference().loss(&pairs).expect("shapes"))[0];
+    assert!(after < before, "attention: {before} → {after}");
+    let lin = LinearPolicyConfig::new(2, 1).with_seed(4).init(&ad);
+    let mut trainer = Trainer::new(lin, &TrainerConfig::new().with_learning_rate(1e-2));
+    let losses = trainer
+        .epoch(&pairs, 8, &mut envs::stream(1, &[2]))
+        .expect("trainable");
+    assert_eq!((losses.len(), trainer.steps()), (3, 3));
+    let after = to_f64_vec(trainer.inference().loss(&pairs).expect("shapes"))[0];
+    let start = to_f64_vec(
+        LinearPolicyConfig::new(2, 1)
+            .with_seed(4)
+            .init(&dev())
+            .loss(&pairs)
+            .expect("shapes"),
+    )[0];
+    assert!(after < start, "linear: {start} → {after}");
+    // A policy on a plain device cannot be trained.
+    let plain = LinearPolicyConfig::new(2, 1).init(&dev());
+    let mut trainer = Trainer::new(plain, &TrainerConfig::new());
+    assert_eq!(trainer.step(&pairs), Err(NetError::NotTrainable));
+}
+
+#[test]
+fn appendix_layout_steps_match_the_pathwise_computation() {
+    let policy = RecurrentPolicyConfig::new(
+        GruEncoderConfig::new(2, 1).with_layout(EncoderLayout::Appendix),
+    )
+    .with_seed(5)
+    .init(&dev());
+    assert_eq!(policy.encoder.output_dim(), 128);
+    let (b, slots) = (2, 6);
+    let paths = random_paths(6, b, slots, 2, 1);
+    let t = slots - 1;
+    let path_means = to_f64_vec(policy.pathwise_means(&paths));
+    let mut carries = vec![0.0f32; b * 256];
+    for k in 0..t {
+        let obs = &paths.observations[k * b * 2..(k + 1) * b * 2];
+        let prev = &paths.actions[k * b..(k + 1) * b];
+        let (mut next, mut means) = (vec![0.0f32; b * 256], vec![0.0; b]);
+        policy.forward_rows(b, &carries, obs, Some(prev), &mut next, &mut means);
+        carries = next;
+        for row in 0..b {
+            assert!(
+                (means[row] - path_means[row * t + k]).abs() < 1e-5,
+                "k={k} row={row}"
+            );
+        }
+    }
+}

@@ -14,6 +14,7 @@ use super::policies::{AttentionPolicy, LinearPolicy, RecurrentPolicy};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
+use rand::seq::SliceRandom;
 
 /// A policy that can be fitted: a module with a scalar loss on a batch.
 pub trait Fit: Module {
@@ -42,6 +43,47 @@ impl Fit for LinearPolicy {
     fn loss(&self, batch: &BeliefPairs) -> Result<Tensor<1>, NetError> {
         Ok(self.log_likelihood(batch)?.mean().neg())
     }
+}
+
+/// Training data that can be cut into minibatches.
+pub trait Batchable: Sized {
+    /// Number of items (trajectories or pairs).
+    fn items(&self) -> usize;
+    /// The items at `indices`, in that order.
+    fn select(&self, indices: &[usize]) -> Self;
+}
+
+impl Batchable for Paths {
+    fn items(&self) -> usize {
+        self.count
+    }
+    fn select(&self, indices: &[usize]) -> Self {
+        self.subset(indices)
+    }
+}
+
+impl Batchable for BeliefPairs {
+    fn items(&self) -> usize {
+        self.count
+    }
+    fn select(&self, indices: &[usize]) -> Self {
+        self.subset(indices)
+    }
+}
+
+/// The minibatches of one pass (P3O.md §9.3 `batch_data`): a random permutation of
+/// `0..items` cut into `⌊items / batch_size⌋` batches of `batch_size`; the incomplete
+/// remainder is dropped.
+pub fn minibatches(items: usize, batch_size: usize, rng: &mut envs::Rng) -> Vec<Vec<usize>> {
+    if batch_size == 0 {
+        return Vec::new();
+    }
+    let mut order: Vec<usize> = (0..items).collect();
+    order.shuffle(rng);
+    order
+        .chunks_exact(batch_size)
+        .map(<[usize]>::to_vec)
+        .collect()
 }
 
 /// Adam settings of the policy fit (P3O.md §9.4).
@@ -86,8 +128,15 @@ impl<P: Fit> Trainer<P> {
     }
 
     /// One Adam step on `batch`; returns the loss before the step.
+    ///
+    /// # Errors
+    /// [`NetError::NotTrainable`] if the policy is not on an autodiff device; shape errors
+    /// of the batch.
     pub fn step(&mut self, batch: &P::Batch) -> Result<f64, NetError> {
         let loss = self.policy.loss(batch)?;
+        if !loss.is_autodiff() {
+            return Err(NetError::NotTrainable);
+        }
         let value = super::data::to_f64_vec(loss.clone().detach())[0];
         let grads = GradientsParams::from_grads(loss.backward(), &self.policy);
         self.policy = self
@@ -95,6 +144,23 @@ impl<P: Fit> Trainer<P> {
             .step(self.learning_rate, self.policy.clone(), grads);
         self.steps += 1;
         Ok(value)
+    }
+
+    /// One pass over `data` in minibatches of `batch_size` (see [`minibatches`]), one
+    /// Adam step per batch; returns the loss of each step.
+    pub fn epoch(
+        &mut self,
+        data: &P::Batch,
+        batch_size: usize,
+        rng: &mut envs::Rng,
+    ) -> Result<Vec<f64>, NetError>
+    where
+        P::Batch: Batchable,
+    {
+        minibatches(data.items(), batch_size, rng)
+            .iter()
+            .map(|idx| self.step(&data.select(idx)))
+            .collect()
     }
 
     /// The policy being trained (autodiff).
