@@ -5,6 +5,11 @@
 //! particles), trajectory extraction from the smoothing distribution, the policies
 //! (recurrent GRU, attention belief-set, linear belief-mean) and the training loop.
 //! The specification is `shared/spec/P3O.md`.
+//!
+//! * [`head`]: the Gaussian action head in f64 (sampling and scoring);
+//! * [`policy`]: the [`SmcPolicy`] interface the SMC and evaluation call;
+//! * [`nets`]: the burn networks — reusable blocks (MLP, flax GRU cell, GRU encoder,
+//!   attention belief-set encoder), the three policies, their losses and the Adam trainer.
 
 pub mod head;
 pub mod nets;

@@ -621,3 +621,24 @@ fn appendix_layout_steps_match_the_pathwise_computation() {
         }
     }
 }
+
+#[test]
+fn layer_norm_is_the_flax_one() {
+    // (x − mean) / sqrt(var + 1e-6) with the biased variance; small-variance rows make
+    // the 1e-6 visible.
+    let ln = init::layer_norm(4, &dev());
+    for row in [[0.3, -1.2, 2.0, 0.7], [1e-3, 2e-3, -1e-3, 0.0]] {
+        let like = Tensor::<1>::zeros([1], &dev());
+        let got = to_f64_vec(ln.forward(tensor_like(&row, [1, 4], &like)));
+        let mean = row.iter().sum::<f64>() / 4.0;
+        let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 4.0;
+        for i in 0..4 {
+            let want = (row[i] - mean) / (var + 1e-6).sqrt();
+            assert!(
+                (got[i] - want).abs() < 1e-5 * want.abs().max(1.0),
+                "{row:?}[{i}]: {} vs {want}",
+                got[i]
+            );
+        }
+    }
+}
