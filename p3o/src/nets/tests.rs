@@ -265,103 +265,130 @@ impl ModuleMapper for ToF64 {
     }
 }
 
-/// Reads and overwrites entry `idx` of one of a few chosen parameters.
-fn probe(policy: &mut RecurrentPolicy, which: usize, idx: usize, delta: Option<f64>) -> f64 {
-    fn touch<const D: usize>(p: &mut Param<Tensor<D>>, idx: usize, delta: Option<f64>) -> f64 {
-        let t = p.val();
-        let shape = t.dims();
-        let device = t.device();
-        let mut v = to_f64_vec(t);
-        let old = v[idx];
-        if let Some(d) = delta {
-            v[idx] += d;
-            *p = Param::initialized(
-                p.id,
-                Tensor::from_data(TensorData::new(v, shape), (&device, DType::F64)),
-            );
+/// Adds `delta` to entry `idx` of the `target`-th float parameter (in visiting order).
+struct Perturb {
+    target: usize,
+    idx: usize,
+    delta: f64,
+    seen: usize,
+}
+
+impl ModuleMapper for Perturb {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let here = self.seen;
+        self.seen += 1;
+        if here != self.target {
+            return param;
         }
-        old
-    }
-    match which {
-        0 => touch(&mut policy.encoder.dense[0].weight, idx, delta),
-        1 => touch(&mut policy.encoder.cells[0].hidden_gates.weight, idx, delta),
-        2 => touch(
-            policy.encoder.cells[1]
-                .hidden_candidate
-                .bias
-                .as_mut()
-                .expect("bias"),
-            idx,
-            delta,
-        ),
-        3 => touch(&mut policy.encoder.norms[1].gamma, idx, delta),
-        4 => touch(&mut policy.decoder.layers[2].weight, idx, delta),
-        _ => touch(&mut policy.log_std, idx, delta),
+        let (idx, delta) = (self.idx, self.delta);
+        param.map(move |t| {
+            let (shape, device, dtype) = (t.dims(), t.device(), t.dtype());
+            let mut v = to_f64_vec(t);
+            v[idx] += delta;
+            Tensor::from_data(TensorData::new(v, shape), (&device, dtype))
+        })
     }
 }
 
-fn probe_grad(policy: &RecurrentPolicy, which: usize, grads: &burn::tensor::Gradients) -> Vec<f64> {
-    let g = |t: Option<Tensor<2>>| to_f64_vec(t.expect("gradient"));
-    let g1 = |t: Option<Tensor<1>>| to_f64_vec(t.expect("gradient"));
-    match which {
-        0 => g(policy.encoder.dense[0].weight.val().grad(grads)),
-        1 => g(policy.encoder.cells[0]
-            .hidden_gates
-            .weight
+/// The gradient of every float parameter (in visiting order), flattened.
+struct CollectGrads<'a> {
+    grads: &'a burn::tensor::Gradients,
+    out: Vec<Vec<f64>>,
+}
+
+impl burn::module::ModuleVisitor for CollectGrads<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let g = param
             .val()
-            .grad(grads)),
-        2 => g1(policy.encoder.cells[1]
-            .hidden_candidate
-            .bias
-            .as_ref()
-            .expect("bias")
-            .val()
-            .grad(grads)),
-        3 => g1(policy.encoder.norms[1].gamma.val().grad(grads)),
-        4 => g(policy.decoder.layers[2].weight.val().grad(grads)),
-        _ => g1(policy.log_std.val().grad(grads)),
+            .grad(self.grads)
+            .expect("every parameter gets a gradient");
+        self.out.push(to_f64_vec(g));
+    }
+}
+
+/// Checks autodiff gradients of `loss` against central differences for every parameter
+/// tensor of `plain` (a policy on the plain device): the entry with the largest gradient
+/// (so a zero gradient cannot pass vacuously) and one pseudo-random entry. Parameters and
+/// inputs are f64: with h = 1e-5 the truncation error is O(h²) and the rounding error
+/// O(1e-16/h), far below the 1e-6 relative tolerance. The tensors listed in `zero` must
+/// have an exactly vanishing gradient (and the differences must agree).
+fn check_gradients<P: train::Fit>(plain: P, batch: &P::Batch, zero: &[usize]) {
+    let ad = dev().autodiff();
+    let policy = plain.clone().map(&mut ToF64(ad));
+    let f64_plain = plain.map(&mut ToF64(dev()));
+    let loss = policy.loss(batch).expect("shapes");
+    assert_eq!(loss.dtype(), DType::F64);
+    let grads = loss.backward();
+    let mut collect = CollectGrads {
+        grads: &grads,
+        out: Vec::new(),
+    };
+    policy.visit(&mut collect);
+    let h = 1e-5;
+    let eval = |target, idx, delta| {
+        let p = f64_plain.clone().map(&mut Perturb {
+            target,
+            idx,
+            delta,
+            seen: 0,
+        });
+        to_f64_vec(p.loss(batch).expect("shapes"))[0]
+    };
+    let mut rng = envs::stream(17, &[3]);
+    for (target, g) in collect.out.iter().enumerate() {
+        let largest = (0..g.len())
+            .max_by(|&i, &j| g[i].abs().total_cmp(&g[j].abs()))
+            .expect("non-empty parameter");
+        if zero.contains(&target) {
+            assert!(
+                g[largest].abs() < 1e-12,
+                "parameter {target}: gradient should vanish"
+            );
+        } else {
+            assert!(
+                g[largest].abs() > 1e-7,
+                "parameter {target}: gradient vanishes"
+            );
+        }
+        for idx in [largest, rng.random_range(0..g.len())] {
+            let fd = (eval(target, idx, h) - eval(target, idx, -h)) / (2.0 * h);
+            let err = (fd - g[idx]).abs();
+            assert!(
+                err <= 1e-6 * fd.abs().max(g[idx].abs()) + 1e-9,
+                "parameter {target}[{idx}]: autodiff {} vs fd {fd}",
+                g[idx]
+            );
+        }
     }
 }
 
 #[test]
 fn sequence_log_likelihood_gradient_matches_finite_differences() {
-    // f64 parameters and inputs: central differences with h = 1e-5 have truncation error
-    // O(h²) and rounding error O(1e-16/h), far below the 1e-6 relative tolerance.
-    let ad = dev().autodiff();
-    let plain = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1))
-        .with_seed(21)
-        .with_init_std(0.7)
-        .init(&dev());
-    let policy = plain.clone().map(&mut ToF64(ad.clone()));
-    assert_eq!(policy.log_std.val().dtype(), DType::F64);
     let paths = random_paths(8, 3, 6, 2, 1);
-    let loss = policy.loss(&paths).expect("shapes");
-    let grads = loss.backward();
-    let h = 1e-5;
-    let eval = |p: &RecurrentPolicy| to_f64_vec(p.valid().loss(&paths).expect("shapes"))[0];
-    let f64_plain = plain.map(&mut ToF64(dev()));
-    for (which, fixed) in [(0, 300), (1, 20_000), (2, 100), (3, 7), (4, 250), (5, 0)] {
-        let g = probe_grad(&policy, which, &grads);
-        // The entry with the largest gradient (so a zero gradient cannot pass vacuously)
-        // and a fixed one.
-        let largest = (0..g.len())
-            .max_by(|&i, &j| g[i].abs().total_cmp(&g[j].abs()))
-            .expect("non-empty parameter");
-        assert!(g[largest].abs() > 1e-4, "param {which}: gradient vanishes");
-        for idx in [largest, fixed] {
-            let mut plus = f64_plain.clone();
-            probe(&mut plus, which, idx, Some(h));
-            let mut minus = f64_plain.clone();
-            probe(&mut minus, which, idx, Some(-h));
-            let fd = (eval(&plus) - eval(&minus)) / (2.0 * h);
-            let err = (fd - g[idx]).abs();
-            assert!(
-                err <= 1e-6 * fd.abs().max(g[idx].abs()) + 1e-9,
-                "param {which}[{idx}]: autodiff {} vs fd {fd}",
-                g[idx]
-            );
-        }
+    for layout in [EncoderLayout::Reference, EncoderLayout::Appendix] {
+        let plain = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1).with_layout(layout))
+            .with_seed(21)
+            .with_init_std(0.7)
+            .init(&dev());
+        check_gradients(plain, &paths, &[]);
     }
+}
+
+#[test]
+fn belief_log_likelihood_gradients_match_finite_differences() {
+    let beliefs = random_beliefs(13, 4, 5, 2);
+    let mut rng = envs::stream(14, &[1]);
+    let pairs =
+        BeliefPairs::from_beliefs(&beliefs, &uniform(&mut rng, 4, -0.9, 0.9), 1).expect("shapes");
+    let task = Task::from_name("pendulum").expect("pendulum exists");
+    let cfg = AttentionPolicyConfig::for_task(&task)
+        .with_seed(6)
+        .with_init_std(0.8);
+    // Tensor 3 is the key bias: it shifts every score of a query by the same q·b_k, which
+    // the softmax cancels, so its gradient is exactly zero.
+    check_gradients(cfg.init(&task, &dev()), &pairs, &[3]);
+    let linear = LinearPolicyConfig::new(2, 1).with_seed(7).init(&dev());
+    check_gradients(linear, &pairs, &[]);
 }
 
 #[test]
