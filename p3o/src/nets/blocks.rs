@@ -268,6 +268,12 @@ pub struct GruEncoder {
     /// Layer layout.
     #[module(skip)]
     pub layout: EncoderLayout,
+    /// Observation dimension `d_z`.
+    #[module(skip)]
+    pub d_obs: usize,
+    /// Action dimension `d_a`.
+    #[module(skip)]
+    pub d_action: usize,
 }
 
 impl GruEncoderConfig {
@@ -302,6 +308,8 @@ impl GruEncoderConfig {
             cells,
             output,
             layout: self.layout,
+            d_obs: self.d_obs,
+            d_action: self.d_action,
         }
     }
 }
@@ -338,8 +346,7 @@ impl GruEncoder {
             (EncoderLayout::Appendix, None) => {
                 // No previous action given: the zero action of slot 0.
                 let mut dims = obs.shape().dims::<D>();
-                let d_a = self.dense[0].weight.val().dims()[0] - dims[D - 1];
-                dims[D - 1] = d_a;
+                dims[D - 1] = self.d_action;
                 let zeros = Tensor::zeros(dims, (&obs.device(), obs.dtype()));
                 Tensor::cat(vec![obs, zeros], D - 1)
             }

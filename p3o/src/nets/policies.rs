@@ -203,7 +203,7 @@ impl RecurrentPolicy {
         let like = self.log_std.val();
         let device = like.device();
         let cd = self.encoder.carry_dim();
-        let d_z = observations.len() / rows.max(1);
+        let d_z = self.encoder.d_obs;
         let carry = Tensor::<2>::from_data(
             TensorData::new(carries[..rows * cd].to_vec(), [rows, cd]),
             (&device, like.dtype()),
@@ -214,8 +214,9 @@ impl RecurrentPolicy {
             parts.push(carry.clone().narrow(1, start, h));
             start += h;
         }
-        let obs = tensor_like(observations, [rows, d_z], &like);
-        let a_prev = prev_actions.map(|a| tensor_like(a, [rows, self.action_dim()], &like));
+        let obs = tensor_like(&observations[..rows * d_z], [rows, d_z], &like);
+        let da = self.action_dim();
+        let a_prev = prev_actions.map(|a| tensor_like(&a[..rows * da], [rows, da], &like));
         let (next, mean) = self.step(obs, a_prev, &parts);
         let next = to_f64_vec(Tensor::cat(next, 1));
         for (o, v) in new_carries[..rows * cd].iter_mut().zip(next) {
@@ -258,7 +259,7 @@ impl SmcPolicy for RecurrentPolicy {
             "the Appendix encoder layout needs previous actions: use RecurrentPolicy::forward_rows"
         );
         let (cd, da) = (self.encoder.carry_dim(), RecurrentPolicy::action_dim(self));
-        let dz = observations.len() / rows.max(1);
+        let dz = self.encoder.d_obs;
         split_rows(
             self.split_rows,
             rows,

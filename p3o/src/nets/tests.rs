@@ -669,3 +669,46 @@ fn layer_norm_is_the_flax_one() {
         }
     }
 }
+
+#[test]
+fn policies_run_through_the_evaluator() {
+    use envs::rollout::{EvalConfig, evaluate};
+    let config = EvalConfig {
+        rollouts: 6,
+        particles: 8,
+        ..EvalConfig::default()
+    };
+    let pendulum = Task::from_name("pendulum").expect("pendulum exists");
+    let rec = RecurrentPolicyConfig::for_task(&pendulum)
+        .with_seed(1)
+        .init(&dev());
+    let att = AttentionPolicyConfig::for_task(&pendulum)
+        .with_seed(1)
+        .init(&pendulum, &dev());
+    let linear2d = Task::from_name("linear-2d").expect("linear-2d exists");
+    let lin = LinearPolicyConfig::new(
+        envs::Pomdp::state_dim(&linear2d),
+        envs::Pomdp::action_dim(&linear2d),
+    )
+    .init(&dev());
+    let run = |task: &Task, p: &dyn Fn(u64) -> f64| {
+        let (a, b) = (p(3), p(3));
+        assert!(a.is_finite(), "{}: {a}", envs::Pomdp::name(task));
+        assert_eq!(a, b, "evaluation is a pure function of the seed");
+    };
+    run(&pendulum, &|s| {
+        evaluate(&pendulum, &crate::Evaluated(&rec), &config, s, 0)
+            .expect("valid config")
+            .average_return
+    });
+    run(&pendulum, &|s| {
+        evaluate(&pendulum, &crate::Evaluated(&att), &config, s, 0)
+            .expect("valid config")
+            .average_return
+    });
+    run(&linear2d, &|s| {
+        evaluate(&linear2d, &crate::Evaluated(&lin), &config, s, 0)
+            .expect("valid config")
+            .average_return
+    });
+}
