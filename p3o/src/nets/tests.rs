@@ -265,103 +265,130 @@ impl ModuleMapper for ToF64 {
     }
 }
 
-/// Reads and overwrites entry `idx` of one of a few chosen parameters.
-fn probe(policy: &mut RecurrentPolicy, which: usize, idx: usize, delta: Option<f64>) -> f64 {
-    fn touch<const D: usize>(p: &mut Param<Tensor<D>>, idx: usize, delta: Option<f64>) -> f64 {
-        let t = p.val();
-        let shape = t.dims();
-        let device = t.device();
-        let mut v = to_f64_vec(t);
-        let old = v[idx];
-        if let Some(d) = delta {
-            v[idx] += d;
-            *p = Param::initialized(
-                p.id,
-                Tensor::from_data(TensorData::new(v, shape), (&device, DType::F64)),
-            );
+/// Adds `delta` to entry `idx` of the `target`-th float parameter (in visiting order).
+struct Perturb {
+    target: usize,
+    idx: usize,
+    delta: f64,
+    seen: usize,
+}
+
+impl ModuleMapper for Perturb {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let here = self.seen;
+        self.seen += 1;
+        if here != self.target {
+            return param;
         }
-        old
-    }
-    match which {
-        0 => touch(&mut policy.encoder.dense[0].weight, idx, delta),
-        1 => touch(&mut policy.encoder.cells[0].hidden_gates.weight, idx, delta),
-        2 => touch(
-            policy.encoder.cells[1]
-                .hidden_candidate
-                .bias
-                .as_mut()
-                .expect("bias"),
-            idx,
-            delta,
-        ),
-        3 => touch(&mut policy.encoder.norms[1].gamma, idx, delta),
-        4 => touch(&mut policy.decoder.layers[2].weight, idx, delta),
-        _ => touch(&mut policy.log_std, idx, delta),
+        let (idx, delta) = (self.idx, self.delta);
+        param.map(move |t| {
+            let (shape, device, dtype) = (t.dims(), t.device(), t.dtype());
+            let mut v = to_f64_vec(t);
+            v[idx] += delta;
+            Tensor::from_data(TensorData::new(v, shape), (&device, dtype))
+        })
     }
 }
 
-fn probe_grad(policy: &RecurrentPolicy, which: usize, grads: &burn::tensor::Gradients) -> Vec<f64> {
-    let g = |t: Option<Tensor<2>>| to_f64_vec(t.expect("gradient"));
-    let g1 = |t: Option<Tensor<1>>| to_f64_vec(t.expect("gradient"));
-    match which {
-        0 => g(policy.encoder.dense[0].weight.val().grad(grads)),
-        1 => g(policy.encoder.cells[0]
-            .hidden_gates
-            .weight
+/// The gradient of every float parameter (in visiting order), flattened.
+struct CollectGrads<'a> {
+    grads: &'a burn::tensor::Gradients,
+    out: Vec<Vec<f64>>,
+}
+
+impl burn::module::ModuleVisitor for CollectGrads<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let g = param
             .val()
-            .grad(grads)),
-        2 => g1(policy.encoder.cells[1]
-            .hidden_candidate
-            .bias
-            .as_ref()
-            .expect("bias")
-            .val()
-            .grad(grads)),
-        3 => g1(policy.encoder.norms[1].gamma.val().grad(grads)),
-        4 => g(policy.decoder.layers[2].weight.val().grad(grads)),
-        _ => g1(policy.log_std.val().grad(grads)),
+            .grad(self.grads)
+            .expect("every parameter gets a gradient");
+        self.out.push(to_f64_vec(g));
+    }
+}
+
+/// Checks autodiff gradients of `loss` against central differences for every parameter
+/// tensor of `plain` (a policy on the plain device): the entry with the largest gradient
+/// (so a zero gradient cannot pass vacuously) and one pseudo-random entry. Parameters and
+/// inputs are f64: with h = 1e-5 the truncation error is O(h²) and the rounding error
+/// O(1e-16/h), far below the 1e-6 relative tolerance. The tensors listed in `zero` must
+/// have an exactly vanishing gradient (and the differences must agree).
+fn check_gradients<P: train::Fit>(plain: P, batch: &P::Batch, zero: &[usize]) {
+    let ad = dev().autodiff();
+    let policy = plain.clone().map(&mut ToF64(ad));
+    let f64_plain = plain.map(&mut ToF64(dev()));
+    let loss = policy.loss(batch).expect("shapes");
+    assert_eq!(loss.dtype(), DType::F64);
+    let grads = loss.backward();
+    let mut collect = CollectGrads {
+        grads: &grads,
+        out: Vec::new(),
+    };
+    policy.visit(&mut collect);
+    let h = 1e-5;
+    let eval = |target, idx, delta| {
+        let p = f64_plain.clone().map(&mut Perturb {
+            target,
+            idx,
+            delta,
+            seen: 0,
+        });
+        to_f64_vec(p.loss(batch).expect("shapes"))[0]
+    };
+    let mut rng = envs::stream(17, &[3]);
+    for (target, g) in collect.out.iter().enumerate() {
+        let largest = (0..g.len())
+            .max_by(|&i, &j| g[i].abs().total_cmp(&g[j].abs()))
+            .expect("non-empty parameter");
+        if zero.contains(&target) {
+            assert!(
+                g[largest].abs() < 1e-12,
+                "parameter {target}: gradient should vanish"
+            );
+        } else {
+            assert!(
+                g[largest].abs() > 1e-7,
+                "parameter {target}: gradient vanishes"
+            );
+        }
+        for idx in [largest, rng.random_range(0..g.len())] {
+            let fd = (eval(target, idx, h) - eval(target, idx, -h)) / (2.0 * h);
+            let err = (fd - g[idx]).abs();
+            assert!(
+                err <= 1e-6 * fd.abs().max(g[idx].abs()) + 1e-9,
+                "parameter {target}[{idx}]: autodiff {} vs fd {fd}",
+                g[idx]
+            );
+        }
     }
 }
 
 #[test]
 fn sequence_log_likelihood_gradient_matches_finite_differences() {
-    // f64 parameters and inputs: central differences with h = 1e-5 have truncation error
-    // O(h²) and rounding error O(1e-16/h), far below the 1e-6 relative tolerance.
-    let ad = dev().autodiff();
-    let plain = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1))
-        .with_seed(21)
-        .with_init_std(0.7)
-        .init(&dev());
-    let policy = plain.clone().map(&mut ToF64(ad.clone()));
-    assert_eq!(policy.log_std.val().dtype(), DType::F64);
     let paths = random_paths(8, 3, 6, 2, 1);
-    let loss = policy.loss(&paths).expect("shapes");
-    let grads = loss.backward();
-    let h = 1e-5;
-    let eval = |p: &RecurrentPolicy| to_f64_vec(p.valid().loss(&paths).expect("shapes"))[0];
-    let f64_plain = plain.map(&mut ToF64(dev()));
-    for (which, fixed) in [(0, 300), (1, 20_000), (2, 100), (3, 7), (4, 250), (5, 0)] {
-        let g = probe_grad(&policy, which, &grads);
-        // The entry with the largest gradient (so a zero gradient cannot pass vacuously)
-        // and a fixed one.
-        let largest = (0..g.len())
-            .max_by(|&i, &j| g[i].abs().total_cmp(&g[j].abs()))
-            .expect("non-empty parameter");
-        assert!(g[largest].abs() > 1e-4, "param {which}: gradient vanishes");
-        for idx in [largest, fixed] {
-            let mut plus = f64_plain.clone();
-            probe(&mut plus, which, idx, Some(h));
-            let mut minus = f64_plain.clone();
-            probe(&mut minus, which, idx, Some(-h));
-            let fd = (eval(&plus) - eval(&minus)) / (2.0 * h);
-            let err = (fd - g[idx]).abs();
-            assert!(
-                err <= 1e-6 * fd.abs().max(g[idx].abs()) + 1e-9,
-                "param {which}[{idx}]: autodiff {} vs fd {fd}",
-                g[idx]
-            );
-        }
+    for layout in [EncoderLayout::Reference, EncoderLayout::Appendix] {
+        let plain = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1).with_layout(layout))
+            .with_seed(21)
+            .with_init_std(0.7)
+            .init(&dev());
+        check_gradients(plain, &paths, &[]);
     }
+}
+
+#[test]
+fn belief_log_likelihood_gradients_match_finite_differences() {
+    let beliefs = random_beliefs(13, 4, 5, 2);
+    let mut rng = envs::stream(14, &[1]);
+    let pairs =
+        BeliefPairs::from_beliefs(&beliefs, &uniform(&mut rng, 4, -0.9, 0.9), 1).expect("shapes");
+    let task = Task::from_name("pendulum").expect("pendulum exists");
+    let cfg = AttentionPolicyConfig::for_task(&task)
+        .with_seed(6)
+        .with_init_std(0.8);
+    // Tensor 3 is the key bias: it shifts every score of a query by the same q·b_k, which
+    // the softmax cancels, so its gradient is exactly zero.
+    check_gradients(cfg.init(&task, &dev()), &pairs, &[3]);
+    let linear = LinearPolicyConfig::new(2, 1).with_seed(7).init(&dev());
+    check_gradients(linear, &pairs, &[]);
 }
 
 #[test]
@@ -472,4 +499,216 @@ fn data_constructors_check_shapes() {
     assert_eq!(&s.observations[2..4], &p.observations[0..2]);
     let beliefs = random_beliefs(1, 2, 3, 2);
     assert!(BeliefPairs::from_beliefs(&beliefs, &[0.0; 3], 1).is_err());
+}
+
+#[test]
+fn fast_activations_match_their_definitions() {
+    let xs: Vec<f64> = (-80..=80).map(|i| i as f64 * 0.1).collect();
+    let like = Tensor::<1>::zeros([1], (&dev(), DType::F64));
+    let x = tensor_like(&xs, [xs.len()], &like);
+    let gelu = to_f64_vec(blocks::gelu_tanh(x.clone()));
+    let tanh = to_f64_vec(blocks::tanh_via_sigmoid(x));
+    let c = (2.0 / std::f64::consts::PI).sqrt();
+    for (i, &v) in xs.iter().enumerate() {
+        let want = 0.5 * v * (1.0 + (c * (v + 0.044715 * v * v * v)).tanh());
+        assert!((gelu[i] - want).abs() < 1e-12, "gelu({v})");
+        assert!((tanh[i] - v.tanh()).abs() < 1e-12, "tanh({v})");
+    }
+}
+
+#[test]
+fn split_batches_give_the_same_means() {
+    // 200 rows ≥ split_rows: evaluated as two halves; compare with row blocks of 50
+    // evaluated separately below the threshold.
+    let rows = 200;
+    let mut policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1))
+        .with_seed(1)
+        .init(&dev());
+    assert_eq!(policy.split_rows, policies::NO_SPLIT);
+    policy.split_rows = 100;
+    let mut rng = envs::stream(9, &[1]);
+    let carries: Vec<f32> = uniform(&mut rng, rows * 256, -0.5, 0.5)
+        .iter()
+        .map(|&v| v as f32)
+        .collect();
+    let obs = uniform(&mut rng, rows * 2, -1.0, 1.0);
+    let (mut nc, mut means) = (vec![0.0f32; rows * 256], vec![0.0; rows]);
+    SmcPolicy::forward(&policy, rows, &carries, &obs, None, &mut nc, &mut means);
+    for r0 in (0..rows).step_by(50) {
+        let (mut nc1, mut m1) = (vec![0.0f32; 50 * 256], vec![0.0; 50]);
+        let c = &carries[r0 * 256..(r0 + 50) * 256];
+        SmcPolicy::forward(
+            &policy,
+            50,
+            c,
+            &obs[r0 * 2..(r0 + 50) * 2],
+            None,
+            &mut nc1,
+            &mut m1,
+        );
+        assert!(max_abs_diff(&m1, &means[r0..r0 + 50]) < 1e-6);
+        let d = nc1
+            .iter()
+            .zip(&nc[r0 * 256..(r0 + 50) * 256])
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(d < 1e-6);
+    }
+    let task = Task::from_name("pendulum").expect("pendulum exists");
+    let att = AttentionPolicyConfig::for_task(&task)
+        .with_seed(2)
+        .init(&task, &dev());
+    let beliefs = random_beliefs(2, 130, 4, 2);
+    let mut all = vec![0.0; 130];
+    SmcPolicy::forward(&att, 130, &[], &[], Some(&beliefs), &mut [], &mut all);
+    let first = beliefs.gather(&(0..10).collect::<Vec<_>>());
+    let mut part = vec![0.0; 10];
+    SmcPolicy::forward(&att, 10, &[], &[], Some(&first), &mut [], &mut part);
+    assert!(max_abs_diff(&part, &all[..10]) < 1e-6);
+}
+
+#[test]
+fn minibatches_are_a_partial_permutation() {
+    let mut rng = envs::stream(3, &[7]);
+    let batches = train::minibatches(37, 8, &mut rng);
+    assert_eq!(batches.len(), 4);
+    let mut seen: Vec<usize> = batches.iter().flatten().copied().collect();
+    assert!(batches.iter().all(|b| b.len() == 8));
+    seen.sort_unstable();
+    seen.dedup();
+    assert_eq!(seen.len(), 32);
+    assert!(seen.iter().all(|&i| i < 37));
+    // A pure function of the stream.
+    assert_eq!(
+        batches,
+        train::minibatches(37, 8, &mut envs::stream(3, &[7]))
+    );
+}
+
+#[test]
+fn belief_policies_train_and_plain_policies_refuse() {
+    let ad = dev().autodiff();
+    let beliefs = random_beliefs(11, 24, 8, 2);
+    let mut rng = envs::stream(12, &[1]);
+    let actions = uniform(&mut rng, 24, -0.8, 0.8);
+    let pairs = BeliefPairs::from_beliefs(&beliefs, &actions, 1).expect("shapes");
+    let task = Task::from_name("pendulum").expect("pendulum exists");
+    let att = AttentionPolicyConfig::for_task(&task)
+        .with_seed(3)
+        .init(&task, &ad);
+    let mut trainer = Trainer::new(att, &TrainerConfig::new().with_learning_rate(1e-3));
+    let before = trainer.step(&pairs).expect("trainable");
+    let after = to_f64_vec(trainer.inference().loss(&pairs).expect("shapes"))[0];
+    assert!(after < before, "attention: {before} → {after}");
+    let lin = LinearPolicyConfig::new(2, 1).with_seed(4).init(&ad);
+    let mut trainer = Trainer::new(lin, &TrainerConfig::new().with_learning_rate(1e-2));
+    let losses = trainer
+        .epoch(&pairs, 8, &mut envs::stream(1, &[2]))
+        .expect("trainable");
+    assert_eq!((losses.len(), trainer.steps()), (3, 3));
+    let after = to_f64_vec(trainer.inference().loss(&pairs).expect("shapes"))[0];
+    let start = to_f64_vec(
+        LinearPolicyConfig::new(2, 1)
+            .with_seed(4)
+            .init(&dev())
+            .loss(&pairs)
+            .expect("shapes"),
+    )[0];
+    assert!(after < start, "linear: {start} → {after}");
+    // A policy on a plain device cannot be trained.
+    let plain = LinearPolicyConfig::new(2, 1).init(&dev());
+    let mut trainer = Trainer::new(plain, &TrainerConfig::new());
+    assert_eq!(trainer.step(&pairs), Err(NetError::NotTrainable));
+}
+
+#[test]
+fn appendix_layout_steps_match_the_pathwise_computation() {
+    let policy = RecurrentPolicyConfig::new(
+        GruEncoderConfig::new(2, 1).with_layout(EncoderLayout::Appendix),
+    )
+    .with_seed(5)
+    .init(&dev());
+    assert_eq!(policy.encoder.output_dim(), 128);
+    let (b, slots) = (2, 6);
+    let paths = random_paths(6, b, slots, 2, 1);
+    let t = slots - 1;
+    let path_means = to_f64_vec(policy.pathwise_means(&paths));
+    let mut carries = vec![0.0f32; b * 256];
+    for k in 0..t {
+        let obs = &paths.observations[k * b * 2..(k + 1) * b * 2];
+        let prev = &paths.actions[k * b..(k + 1) * b];
+        let (mut next, mut means) = (vec![0.0f32; b * 256], vec![0.0; b]);
+        policy.forward_rows(b, &carries, obs, Some(prev), &mut next, &mut means);
+        carries = next;
+        for row in 0..b {
+            assert!(
+                (means[row] - path_means[row * t + k]).abs() < 1e-5,
+                "k={k} row={row}"
+            );
+        }
+    }
+}
+
+#[test]
+fn layer_norm_is_the_flax_one() {
+    // (x − mean) / sqrt(var + 1e-6) with the biased variance; small-variance rows make
+    // the 1e-6 visible.
+    let ln = init::layer_norm(4, &dev());
+    for row in [[0.3, -1.2, 2.0, 0.7], [1e-3, 2e-3, -1e-3, 0.0]] {
+        let like = Tensor::<1>::zeros([1], &dev());
+        let got = to_f64_vec(ln.forward(tensor_like(&row, [1, 4], &like)));
+        let mean = row.iter().sum::<f64>() / 4.0;
+        let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 4.0;
+        for i in 0..4 {
+            let want = (row[i] - mean) / (var + 1e-6).sqrt();
+            assert!(
+                (got[i] - want).abs() < 1e-5 * want.abs().max(1.0),
+                "{row:?}[{i}]: {} vs {want}",
+                got[i]
+            );
+        }
+    }
+}
+
+#[test]
+fn policies_run_through_the_evaluator() {
+    use envs::rollout::{EvalConfig, evaluate};
+    let config = EvalConfig {
+        rollouts: 6,
+        particles: 8,
+        ..EvalConfig::default()
+    };
+    let pendulum = Task::from_name("pendulum").expect("pendulum exists");
+    let rec = RecurrentPolicyConfig::for_task(&pendulum)
+        .with_seed(1)
+        .init(&dev());
+    let att = AttentionPolicyConfig::for_task(&pendulum)
+        .with_seed(1)
+        .init(&pendulum, &dev());
+    let linear2d = Task::from_name("linear-2d").expect("linear-2d exists");
+    let lin = LinearPolicyConfig::new(
+        envs::Pomdp::state_dim(&linear2d),
+        envs::Pomdp::action_dim(&linear2d),
+    )
+    .init(&dev());
+    let run = |task: &Task, p: &dyn Fn(u64) -> f64| {
+        let (a, b) = (p(3), p(3));
+        assert!(a.is_finite(), "{}: {a}", envs::Pomdp::name(task));
+        assert_eq!(a, b, "evaluation is a pure function of the seed");
+    };
+    run(&pendulum, &|s| {
+        evaluate(&pendulum, &crate::Evaluated(&rec), &config, s, 0)
+            .expect("valid config")
+            .average_return
+    });
+    run(&pendulum, &|s| {
+        evaluate(&pendulum, &crate::Evaluated(&att), &config, s, 0)
+            .expect("valid config")
+            .average_return
+    });
+    run(&linear2d, &|s| {
+        evaluate(&linear2d, &crate::Evaluated(&lin), &config, s, 0)
+            .expect("valid config")
+            .average_return
+    });
 }
