@@ -254,6 +254,10 @@ pub struct DsmcConfig {
     pub num_planner_steps: usize,
     /// Reference quirks (Q2, Q3, Q4 and Q10 apply to DualSMC).
     pub quirks: Quirks,
+    /// When the Q2 quirk is on, skip the planner's simulations, whose result is known
+    /// (the first policy sample): same actions, a fraction of the time. Off by default,
+    /// so reference mode also matches the reference's wall-clock cost.
+    pub skip_collapsed_planner: bool,
 }
 
 impl Default for DsmcConfig {
@@ -266,6 +270,7 @@ impl Default for DsmcConfig {
             num_planner_particles: 32,
             num_planner_steps: 10,
             quirks: Quirks::default(),
+            skip_collapsed_planner: false,
         }
     }
 }

@@ -62,6 +62,10 @@ pub struct PlannerConfig {
     pub unnormalised_init: bool,
     /// Q10 quirk: only `τ == T` is done (plans past the horizon from `t = T`).
     pub past_horizon: bool,
+    /// With `unnormalised_init`, skip the simulations whose outcome is known (the
+    /// collapsed planner always returns `A⁰_0`, drawn before any simulation): the same
+    /// action for the same stream, at the cost of one policy call (§6.4).
+    pub skip_collapsed: bool,
 }
 
 /// What [`plan`] returns.
@@ -98,6 +102,13 @@ pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
         .collect();
     let (mut actions, _) = nets.sample(&clouds, np, rng);
     let first_samples = actions.clone();
+    if cfg.unnormalised_init && cfg.skip_collapsed {
+        return PlanOutcome {
+            action: first_samples[..da].to_vec(),
+            first_samples,
+            chosen: 0,
+        };
+    }
     let mut tau = vec![t; np];
     let mut done = vec![false; np];
     let mut weights = if cfg.unnormalised_init {
@@ -355,6 +366,7 @@ impl<P: Pomdp> Dsmc<P> {
             alpha: self.core.alpha(),
             unnormalised_init: self.config.quirks.dsmc_unnormalised_planner_init(),
             past_horizon: self.config.quirks.dsmc_planner_past_horizon(),
+            skip_collapsed: self.config.skip_collapsed_planner,
         }
     }
     /// Inference copies of the networks for the planner.
@@ -574,6 +586,7 @@ mod tests {
             alpha: 0.2,
             unnormalised_init: unnormalised,
             past_horizon: unnormalised,
+            skip_collapsed: false,
         };
         let nets = Fake { da: 2 };
         let (mut planned, mut bare, mut first_chosen) = (Vec::new(), Vec::new(), 0);
@@ -595,6 +608,68 @@ mod tests {
         let m = x.iter().sum::<f64>() / n;
         let v = x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0);
         (m, (v / n).sqrt())
+    }
+
+    /// Counts critic calls, to see how many planner depths ran.
+    struct Counting(std::sync::atomic::AtomicUsize, Fake);
+    impl PlannerNets for Counting {
+        fn sample(&self, c: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
+            self.1.sample(c, n, rng)
+        }
+        fn q(&self, s: &[f64], a: &[f64], t: &[f64], target: bool) -> Vec<f64> {
+            self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            self.1.q(s, a, t, target)
+        }
+    }
+
+    #[test]
+    fn planner_stops_at_the_horizon_unless_the_quirk_is_on() {
+        let task = Task::from_name("light-dark-2d").unwrap();
+        let b = fixed_belief(&task, 4);
+        let horizon = task.horizon();
+        for (quirk, t, depths) in [
+            (false, horizon, 1),     // depth 1 reaches τ = T+1 ≥ T: done, then frozen
+            (true, horizon, 4),      // Q10: τ == T never fires from t = T
+            (false, horizon - 2, 2), // τ = T at depth 2
+            (true, horizon - 2, 2),
+        ] {
+            let nets = Counting(Default::default(), Fake { da: 2 });
+            let cfg = PlannerConfig {
+                particles: 8,
+                steps: 4,
+                gamma: 0.99,
+                alpha: 0.2,
+                unnormalised_init: false,
+                past_horizon: quirk,
+                skip_collapsed: false,
+            };
+            plan(&task, b.get(0), t, &nets, &cfg, &mut stream(1, &[]));
+            let calls = nets.0.load(std::sync::atomic::Ordering::Relaxed);
+            assert_eq!(calls, 2 * depths, "quirk {quirk}, t = {t}");
+        }
+    }
+
+    #[test]
+    fn skipping_the_collapsed_planner_returns_the_same_action() {
+        let task = Task::from_name("light-dark-2d").unwrap();
+        let b = fixed_belief(&task, 8);
+        let mut cfg = PlannerConfig {
+            particles: 16,
+            steps: 5,
+            gamma: 0.99,
+            alpha: 0.2,
+            unnormalised_init: true,
+            past_horizon: true,
+            skip_collapsed: false,
+        };
+        let nets = Fake { da: 2 };
+        for k in 0..10 {
+            let full = plan(&task, b.get(0), 2, &nets, &cfg, &mut stream(3, &[k]));
+            cfg.skip_collapsed = true;
+            let fast = plan(&task, b.get(0), 2, &nets, &cfg, &mut stream(3, &[k]));
+            cfg.skip_collapsed = false;
+            assert_eq!(full, fast);
+        }
     }
 
     #[test]
