@@ -446,13 +446,15 @@ impl<P: Pomdp> Dsmc<P> {
             &mut self.critic,
             &mut self.target,
             |actor, critic, target, alpha| {
-                let (a_next, logp_next) = actor.sample(f_next, eps_next);
-                let q_next = target.min_q(s_next, a_next.detach(), next_time);
+                // No gradient through the target: inference copies, no autodiff graph.
+                let (actor_v, target_v) = (actor.valid(), target.valid());
+                let (a_next, logp_next) = actor_v.sample(f_next.inner(), eps_next.inner());
+                let q_next = target_v.min_q(s_next.inner(), a_next, next_time.inner());
                 let y = soft_target(
-                    reward,
-                    done,
-                    q_next.detach(),
-                    logp_next.detach(),
+                    reward.inner(),
+                    done.inner(),
+                    q_next,
+                    logp_next,
                     gamma,
                     alpha,
                 );

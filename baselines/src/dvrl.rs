@@ -209,17 +209,16 @@ pub fn dvrl_critic_loss(
     gamma: f64,
     alpha: f64,
 ) -> CriticLoss {
-    let (a_next, logp_next) = actor.sample(inp.next_features.clone(), eps);
-    let q_next = target.min_q(
-        inp.next_features.clone(),
-        a_next.detach(),
-        inp.next_time.clone(),
-    );
+    // The target needs no gradient: evaluate it on inference copies (no autodiff graph).
+    let (actor_v, target_v) = (actor.valid(), target.valid());
+    let next_features = inp.next_features.clone().inner();
+    let (a_next, logp_next) = actor_v.sample(next_features.clone(), eps.inner());
+    let q_next = target_v.min_q(next_features, a_next, inp.next_time.clone().inner());
     let y = soft_target(
-        inp.reward.clone(),
-        inp.done.clone(),
-        q_next.detach(),
-        logp_next.detach(),
+        inp.reward.clone().inner(),
+        inp.done.clone().inner(),
+        q_next,
+        logp_next,
         gamma,
         alpha,
     );

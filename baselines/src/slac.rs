@@ -288,25 +288,28 @@ pub fn slac_critic_loss(
     alpha: f64,
 ) -> CriticLoss {
     let (steps, nb) = (inp.steps, inp.batch);
+    // The target needs no gradient: evaluate it on inference copies (no autodiff graph).
+    let (actor_v, target_v) = (actor.valid(), target.valid());
     // Encoder outputs at slots 1..=T+1.
-    let (mu, log_std) = actor.forward_sequence(inp.obs_ext.clone());
+    let (mu, log_std) = actor_v.forward_sequence(inp.obs_ext.clone().inner());
     let da = mu.shape().dims::<2>()[1];
     let keep = |x: Tensor<2>| {
         x.reshape([nb, steps + 1, da])
             .narrow(1, 1, steps)
             .reshape([nb * steps, da])
     };
-    let (a_next, logp_next) = squashed_sample(keep(mu), keep(log_std), inp.eps_next.clone());
-    let q_next = target.min_q(
-        inp.next_state.clone(),
-        a_next.detach(),
-        inp.next_time.clone(),
+    let (a_next, logp_next) =
+        squashed_sample(keep(mu), keep(log_std), inp.eps_next.clone().inner());
+    let q_next = target_v.min_q(
+        inp.next_state.clone().inner(),
+        a_next,
+        inp.next_time.clone().inner(),
     );
     let y = soft_target(
-        inp.reward.clone(),
-        inp.done.clone(),
-        q_next.detach(),
-        logp_next.detach(),
+        inp.reward.clone().inner(),
+        inp.done.clone().inner(),
+        q_next,
+        logp_next,
         gamma,
         alpha,
     );
