@@ -32,6 +32,8 @@
 //! # let _ = summary;
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod belief_actor;
 pub mod collect;
 pub mod config;
