@@ -436,11 +436,6 @@ pub fn normals(rng: &mut Rng, rows: usize, cols: usize) -> Vec<f32> {
         .collect()
 }
 
-/// Number of float parameters of a module.
-pub fn param_count<M: Module>(m: &M) -> usize {
-    m.num_params()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
