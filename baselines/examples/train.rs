@@ -7,7 +7,7 @@
 //! Arguments (all optional): method (`slac`, `dvrl`, `dsmc`; default `dvrl`), task
 //! (default `light-dark-2d`), total counted steps (default 3000, learning from 1000),
 //! seed (default 0). Add `reference` as a fifth argument to turn on every reference
-//! quirk. Evaluations use 128 rollouts and run every 10 episodes.
+//! quirk (for DualSMC also skipping the collapsed planner's simulations). Evaluations use 128 rollouts and run every 10 episodes.
 
 use baselines::{Dsmc, DsmcConfig, Dvrl, DvrlConfig, Method, SacConfig, Slac, SlacConfig, train};
 use burn::prelude::*;
@@ -60,6 +60,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let mut c = DsmcConfig::paper();
             shrink(&mut c.sac, steps);
             c.quirks.reference_compat = reference;
+            // The collapsed reference planner returns the first policy sample: skip
+            // its simulations (same actions).
+            c.skip_collapsed_planner = reference;
             Box::new(Dsmc::new(task, c, seed, &device)?)
         }
         other => return Err(format!("unknown method `{other}`; use slac, dvrl or dsmc").into()),
