@@ -1,0 +1,739 @@
+//! DualSMC as the reference builds it (BASELINES.md §6): a SAC policy on belief
+//! particles plus their mean, a single-head state critic, and an SMC planner that
+//! chooses the behaviour actions.
+//!
+//! * policy `DECODER(Dense_32([φ(X[0]); …; φ(X[M−1]); φ(x̄)]))`, no weights;
+//! * critic: **one** head on `[φ(s), a, t/T]`, `s ~ b`;
+//! * losses (§6.2) with independent draws `s ~ b_t`, `s' ~ b_{t+1}` and a fresh `s ~ b_t`
+//!   for the actor;
+//! * behaviour actions from [`plan`] (§6.3), evaluation `tanh(m(X_t))` without the
+//!   planner.
+//!
+//! Fixed by default (each reproducible through [`crate::Quirks`]): the planner starts
+//! from normalised weights `W⁰ = 1/P`, so it really plans (Q2: the reference's `W⁰ = 1`
+//! collapses it to the first policy sample); the policy sees the same adaptively
+//! resampled particles in the losses and evaluation as in the planner (Q3); the encoder
+//! is sized from `M`, so any `P` works (Q4); planner times `τ ≥ T` count as done (Q10).
+
+use crate::belief_actor::{BeliefActor, BeliefEval, BeliefFeatures};
+use crate::collect::{Actor, RandomActor, collect_episode};
+use crate::config::{DsmcConfig, SacConfig};
+use crate::error::BaselineError;
+use crate::features::{dsmc_features, resample_stored, sampled_state_features, time_column};
+use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
+use crate::sac::{
+    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, normals, scalar,
+    soft_target, squashed_sample, tensor1, tensor2, values,
+};
+use crate::train::Method;
+use burn::prelude::*;
+use envs::pomdp::MAX_DIM;
+use envs::resample::{normalise, systematic_with};
+use envs::rollout::{EvalConfig, Evaluation, RewardConvention, evaluate};
+use envs::{Belief, Beliefs, Pomdp, Resampler, Rng, stream};
+use p3o::nets::init::NETS;
+use rand::RngExt;
+
+/// Stream tag of DualSMC's network initialisation.
+pub const DSMC: u64 = 0x44_53_4d_43; // "DSMC"
+
+/// The networks the planner queries.
+pub trait PlannerNets: Sync {
+    /// One reparameterised policy sample per cloud: `clouds` is `n × M × d_s` (unweighted
+    /// particle sets); returns actions `n × d_a` and their log-densities `n`.
+    fn sample(&self, clouds: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>);
+    /// `Q(s, a, τ)` of the online critic (or the target if `target`) for `n` states
+    /// (`n × d_s`), actions (`n × d_a`) and normalised times `τ/T` (`n`).
+    fn q(&self, states: &[f64], actions: &[f64], times: &[f64], target: bool) -> Vec<f64>;
+}
+
+/// Settings of one planner call.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannerConfig {
+    /// Planner particles `P`.
+    pub particles: usize,
+    /// Depth `K`.
+    pub steps: usize,
+    /// Discount `γ`.
+    pub gamma: f64,
+    /// Entropy weight `α`.
+    pub alpha: f64,
+    /// Q2 quirk: start from unnormalised weights `W⁰ = 1` (collapses to `A⁰_0`).
+    pub unnormalised_init: bool,
+    /// Q10 quirk: only `τ == T` is done (plans past the horizon from `t = T`).
+    pub past_horizon: bool,
+    /// With `unnormalised_init`, skip the simulations whose outcome is known (the
+    /// collapsed planner always returns `A⁰_0`, drawn before any simulation): the same
+    /// action for the same stream, at the cost of one policy call (§6.4).
+    pub skip_collapsed: bool,
+}
+
+/// What [`plan`] returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanOutcome {
+    /// The executed action (`d_a`).
+    pub action: Vec<f64>,
+    /// The depth-0 policy samples `A⁰` (`P × d_a`).
+    pub first_samples: Vec<f64>,
+    /// Index `i` of the returned depth-0 sample.
+    pub chosen: usize,
+}
+
+/// The SMC planner of §6.3 from belief `b_t` at time `t`.
+pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
+    task: &P,
+    belief: Belief<'_>,
+    t: usize,
+    nets: &N,
+    cfg: &PlannerConfig,
+    rng: &mut Rng,
+) -> PlanOutcome {
+    let (ds, da, horizon) = (task.state_dim(), task.action_dim(), task.horizon());
+    let (np, m) = (cfg.particles.max(1), belief.len());
+    let cloud_len = m * ds;
+    // Depth 0: the adaptively resampled belief, copied into P clouds.
+    let mut tilde = Beliefs::new(1, m, ds);
+    tilde.get_mut(0).copy_from(belief);
+    tilde
+        .get_mut(0)
+        .resample_if_needed(Resampler::Systematic, rng);
+    let mut clouds: Vec<f64> = (0..np)
+        .flat_map(|_| tilde.get(0).particles.iter().copied())
+        .collect();
+    let (mut actions, _) = nets.sample(&clouds, np, rng);
+    let first_samples = actions.clone();
+    if cfg.unnormalised_init && cfg.skip_collapsed {
+        return PlanOutcome {
+            action: first_samples[..da].to_vec(),
+            first_samples,
+            chosen: 0,
+        };
+    }
+    let mut tau = vec![t; np];
+    let mut done = vec![false; np];
+    let mut weights = if cfg.unnormalised_init {
+        vec![1.0; np]
+    } else {
+        vec![1.0 / np as f64; np]
+    };
+    let mut ancestors: Vec<Vec<usize>> = Vec::with_capacity(cfg.steps);
+    let mut parents = vec![0usize; np];
+    let mut next = [0.0; MAX_DIM];
+    for _k in 0..cfg.steps {
+        if done.iter().any(|&d| d) {
+            ancestors.push((0..np).collect());
+            continue;
+        }
+        systematic_with(&weights, rng, &mut parents);
+        let bar_clouds: Vec<f64> = parents
+            .iter()
+            .flat_map(|&i| clouds[i * cloud_len..(i + 1) * cloud_len].iter().copied())
+            .collect();
+        let bar_actions: Vec<f64> = parents
+            .iter()
+            .flat_map(|&i| actions[i * da..(i + 1) * da].iter().copied())
+            .collect();
+        let bar_tau: Vec<usize> = parents.iter().map(|&i| tau[i]).collect();
+        // Open-loop propagation and rewards.
+        let mut rewards = vec![0.0; np * m];
+        let mut new_clouds = vec![0.0; np * cloud_len];
+        for i in 0..np {
+            let a = &bar_actions[i * da..(i + 1) * da];
+            for j in 0..m {
+                let s = &bar_clouds[(i * m + j) * ds..(i * m + j + 1) * ds];
+                rewards[i * m + j] = task.reward(s, a, bar_tau[i]);
+                task.sample_trans(s, a, rng, &mut next[..ds]);
+                new_clouds[(i * m + j) * ds..(i * m + j + 1) * ds].copy_from_slice(&next[..ds]);
+            }
+        }
+        for i in 0..np {
+            tau[i] = bar_tau[i] + 1;
+            done[i] = if cfg.past_horizon {
+                tau[i] == horizon
+            } else {
+                tau[i] >= horizon
+            };
+        }
+        let (new_actions, new_log_probs) = nets.sample(&new_clouds, np, rng);
+        // Advantages over every (planner particle, cloud particle) pair.
+        let rep = |v: &[f64], w: usize| -> Vec<f64> {
+            (0..np)
+                .flat_map(|i| (0..m).flat_map(move |_| v[i * w..(i + 1) * w].iter().copied()))
+                .collect()
+        };
+        let times_next: Vec<f64> = (0..np * m)
+            .map(|r| tau[r / m] as f64 / horizon as f64)
+            .collect();
+        let times_bar: Vec<f64> = (0..np * m)
+            .map(|r| bar_tau[r / m] as f64 / horizon as f64)
+            .collect();
+        // The two critic passes dominate the cost: run them on two threads.
+        let (next_rep, bar_rep) = (rep(&new_actions, da), rep(&bar_actions, da));
+        let (q_next, q_bar) = rayon::join(
+            || nets.q(&new_clouds, &next_rep, &times_next, true),
+            || nets.q(&bar_clouds, &bar_rep, &times_bar, false),
+        );
+        let mut log_w = vec![0.0; np];
+        for i in 0..np {
+            let not_done = if done[i] { 0.0 } else { 1.0 };
+            let mut acc = 0.0;
+            for j in 0..m {
+                let r = i * m + j;
+                acc += rewards[r]
+                    + cfg.gamma * not_done * (q_next[r] - cfg.alpha * new_log_probs[i])
+                    - q_bar[r];
+            }
+            log_w[i] = acc / m as f64;
+        }
+        normalise(&log_w, &mut weights);
+        clouds = new_clouds;
+        actions = new_actions;
+        ancestors.push(parents.clone());
+    }
+    // Trace the lineage back to depth 0.
+    let mut lineage = vec![0usize; np];
+    systematic_with(&weights, rng, &mut lineage);
+    for anc in ancestors.iter().rev() {
+        for j in lineage.iter_mut() {
+            *j = anc[*j];
+        }
+    }
+    let c = rng.random_range(0..np);
+    let chosen = lineage[c];
+    PlanOutcome {
+        action: first_samples[chosen * da..(chosen + 1) * da].to_vec(),
+        first_samples,
+        chosen,
+    }
+}
+
+/// DualSMC's networks as the planner sees them (inference copies).
+pub struct DsmcNets<'a, P: Pomdp + ?Sized> {
+    /// The task (feature map).
+    pub task: &'a P,
+    /// The policy.
+    pub actor: BeliefActor,
+    /// The online critic.
+    pub critic: Critic,
+    /// The target critic.
+    pub target: Critic,
+    /// Belief particles per cloud `M`.
+    pub m: usize,
+}
+
+impl<P: Pomdp + ?Sized> PlannerNets for DsmcNets<'_, P> {
+    fn sample(&self, clouds: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
+        let x: Vec<f32> = clouds.iter().map(|&v| v as f32).collect();
+        let f = dsmc_features(self.task, &x, self.m);
+        let dev = self.actor.device();
+        let da = self.task.action_dim();
+        let eps = tensor2(normals(rng, n, da), n, da, &dev);
+        let (a, lp) = self
+            .actor
+            .sample(tensor2(f.clone(), n, f.len() / n, &dev), eps);
+        (values(a), values(lp))
+    }
+    fn q(&self, states: &[f64], actions: &[f64], times: &[f64], target: bool) -> Vec<f64> {
+        let n = times.len();
+        let (ds, df, da) = (
+            self.task.state_dim(),
+            self.task.feature_dim(),
+            self.task.action_dim(),
+        );
+        let mut feats = Vec::with_capacity(n * df);
+        let mut f = [0.0; MAX_DIM];
+        for s in states.chunks_exact(ds) {
+            self.task.features(s, &mut f[..df]);
+            feats.extend(f[..df].iter().map(|&v| v as f32));
+        }
+        let dev = self.critic.device();
+        let net = if target { &self.target } else { &self.critic };
+        let q = net.forward(
+            tensor2(feats, n, df, &dev),
+            tensor2(actions.iter().map(|&v| v as f32).collect(), n, da, &dev),
+            tensor2(times.iter().map(|&v| v as f32).collect(), n, 1, &dev),
+        );
+        values(q)
+    }
+}
+
+/// The collection actor of DualSMC: every action comes from the planner.
+pub struct PlannerActor<'a, P: Pomdp + ?Sized> {
+    /// The networks.
+    pub nets: DsmcNets<'a, P>,
+    /// Planner settings.
+    pub config: PlannerConfig,
+}
+
+impl<P: Pomdp + ?Sized> Actor for PlannerActor<'_, P> {
+    fn reset(&mut self) {}
+    fn act(
+        &mut self,
+        t: usize,
+        _obs: &[f64],
+        belief: Belief<'_>,
+        rng: &mut Rng,
+        action: &mut [f64],
+    ) -> Result<(), BaselineError> {
+        let out = plan(self.nets.task, belief, t, &self.nets, &self.config, rng);
+        action.copy_from_slice(&out.action);
+        Ok(())
+    }
+}
+
+/// A DualSMC learner on task `P`.
+pub struct Dsmc<P: Pomdp> {
+    task: P,
+    config: DsmcConfig,
+    /// The policy network (autodiff).
+    pub actor: BeliefActor,
+    /// The single-head state critic (autodiff).
+    pub critic: Critic,
+    /// The target critic.
+    pub target: Critic,
+    core: SacCore,
+    buffer: TransitionBuffer,
+    device: Device,
+}
+
+impl<P: Pomdp> Dsmc<P> {
+    /// A fresh learner; networks from `stream(seed, [NETS, DSMC])`.
+    pub fn new(
+        task: P,
+        config: DsmcConfig,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self, BaselineError> {
+        let sac = &config.sac;
+        let m = sac.num_belief_particles;
+        if config.quirks.dsmc_require_p_equals_m() && config.num_planner_particles != m {
+            return Err(BaselineError::InvalidConfig(format!(
+                "reference DualSMC needs num_planner_particles = num_belief_particles (got P = {}, M = {m}); turn off dsmc_require_p_equals_m / reference_compat to size the encoder from M",
+                config.num_planner_particles
+            )));
+        }
+        if config.batch_size == 0 || config.encoder_dim == 0 || config.num_planner_particles == 0 {
+            return Err(BaselineError::InvalidConfig(
+                "DualSMC needs batch_size, encoder_dim and num_planner_particles > 0".into(),
+            ));
+        }
+        let da = task.action_dim();
+        let width = BeliefFeatures::Dsmc.width(&task, m);
+        let mut rng = stream(seed, &[NETS, DSMC]);
+        let actor = BeliefActor::new(&mut rng, width, config.encoder_dim, da, sac, device);
+        let critic = Critic::new(
+            &mut rng,
+            task.feature_dim(),
+            None,
+            da,
+            sac.hidden,
+            1,
+            device,
+        );
+        let target = critic.clone();
+        let core = SacCore::new(sac, da)?;
+        let buffer = TransitionBuffer::new(Layout::for_task(&task, m), sac.buffer_size)?;
+        Ok(Self {
+            task,
+            config,
+            actor,
+            critic,
+            target,
+            core,
+            buffer,
+            device: device.clone(),
+        })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &DsmcConfig {
+        &self.config
+    }
+    /// The task.
+    pub fn task(&self) -> &P {
+        &self.task
+    }
+    /// The SAC optimiser state.
+    pub fn core(&self) -> &SacCore {
+        &self.core
+    }
+    /// The planner settings in force.
+    pub fn planner_config(&self) -> PlannerConfig {
+        PlannerConfig {
+            particles: self.config.num_planner_particles,
+            steps: self.config.num_planner_steps,
+            gamma: self.config.sac.gamma,
+            alpha: self.core.alpha(),
+            unnormalised_init: self.config.quirks.dsmc_unnormalised_planner_init(),
+            past_horizon: self.config.quirks.dsmc_planner_past_horizon(),
+            skip_collapsed: self.config.skip_collapsed_planner,
+        }
+    }
+    /// Inference copies of the networks for the planner.
+    pub fn planner_nets(&self) -> DsmcNets<'_, P> {
+        DsmcNets {
+            task: &self.task,
+            actor: self.actor.valid(),
+            critic: self.critic.valid(),
+            target: self.target.valid(),
+            m: self.config.sac.num_belief_particles,
+        }
+    }
+
+    /// One gradient step on `batch` (§6.2), with policy noise and belief draws from `rng`.
+    pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<StepStats, BaselineError> {
+        let task = &self.task;
+        let (n, m, ds, da, df) = (
+            batch.rows,
+            batch.layout.particles,
+            task.state_dim(),
+            task.action_dim(),
+            task.feature_dim(),
+        );
+        let resample = !self.config.quirks.dsmc_raw_policy_input();
+        let policy_features = |x: &[f32], w: &[f32], rng: &mut Rng| {
+            if resample {
+                let (x, _) = resample_stored(x, w, m, ds, rng);
+                dsmc_features(task, &x, m)
+            } else {
+                dsmc_features(task, x, m)
+            }
+        };
+        let dev = self.device.clone();
+        let width = BeliefFeatures::Dsmc.width(task, m);
+        let f_next = tensor2(
+            policy_features(&batch.next_particles, &batch.next_weights, rng),
+            n,
+            width,
+            &dev,
+        );
+        let f_now = tensor2(
+            policy_features(&batch.particles, &batch.weights, rng),
+            n,
+            width,
+            &dev,
+        );
+        let s_next = tensor2(
+            sampled_state_features(task, &batch.next_particles, &batch.next_weights, m, rng),
+            n,
+            df,
+            &dev,
+        );
+        let s_now = tensor2(
+            sampled_state_features(task, &batch.particles, &batch.weights, m, rng),
+            n,
+            df,
+            &dev,
+        );
+        let s_actor = tensor2(
+            sampled_state_features(task, &batch.particles, &batch.weights, m, rng),
+            n,
+            df,
+            &dev,
+        );
+        let eps_next = tensor2(normals(rng, n, da), n, da, &dev);
+        let eps_actor = tensor2(normals(rng, n, da), n, da, &dev);
+        let horizon = task.horizon();
+        let time = tensor2(time_column(&batch.t, 0, horizon), n, 1, &dev);
+        let time_actor = time.clone();
+        let next_time = tensor2(time_column(&batch.t, 1, horizon), n, 1, &dev);
+        let action = tensor2(batch.action.clone(), n, da, &dev);
+        let reward = tensor1(batch.reward.clone(), &dev);
+        let done = tensor1(batch.done.clone(), &dev);
+        let gamma = self.config.sac.gamma;
+        self.core.update(
+            &mut self.actor,
+            &mut self.critic,
+            &mut self.target,
+            |actor, critic, target, alpha| {
+                // No gradient through the target: inference copies, no autodiff graph.
+                let (actor_v, target_v) = (actor.valid(), target.valid());
+                let (a_next, logp_next) = actor_v.sample(f_next.inner(), eps_next.inner());
+                let q_next = target_v.min_q(s_next.inner(), a_next, next_time.inner());
+                let y = soft_target(
+                    reward.inner(),
+                    done.inner(),
+                    q_next,
+                    logp_next,
+                    gamma,
+                    alpha,
+                );
+                let q = critic.forward(s_now, action, time);
+                let mean_q = scalar(&q.clone().mean());
+                Ok(CriticLoss {
+                    loss: critic_loss(q, y),
+                    mean_q,
+                })
+            },
+            |actor, critic, alpha| {
+                let (m_, log_std) = actor.forward(f_now);
+                let (a, logp) = squashed_sample(m_, log_std, eps_actor);
+                let q = critic.min_q(s_actor, a, time_actor);
+                Ok(ActorLoss {
+                    loss: actor_loss(logp.clone(), q, alpha),
+                    log_prob: logp,
+                })
+            },
+        )
+    }
+}
+
+impl<P: Pomdp> Method for Dsmc<P> {
+    fn name(&self) -> &'static str {
+        "dsmc"
+    }
+    fn sac_config(&self) -> &SacConfig {
+        &self.config.sac
+    }
+    fn horizon(&self) -> usize {
+        self.task.horizon()
+    }
+    fn gradient_steps_per_episode(&self) -> usize {
+        self.config.num_batches
+    }
+    fn collect(
+        &mut self,
+        learned: bool,
+        env_rng: &mut Rng,
+        act_rng: &mut Rng,
+    ) -> Result<Episode, BaselineError> {
+        let m = self.config.sac.num_belief_particles;
+        if learned {
+            let mut actor = PlannerActor {
+                nets: self.planner_nets(),
+                config: self.planner_config(),
+            };
+            collect_episode(&self.task, m, &mut actor, env_rng, act_rng)
+        } else {
+            collect_episode(&self.task, m, &mut RandomActor, env_rng, act_rng)
+        }
+    }
+    fn store(&mut self, episode: &Episode) -> Result<(), BaselineError> {
+        self.buffer.push_episode(episode)
+    }
+    fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError> {
+        let batch = self.buffer.sample(rng, self.config.batch_size)?;
+        self.update(&batch, rng)
+    }
+    fn evaluate(&self, seed: u64, index: u64) -> Result<Evaluation, BaselineError> {
+        let policy = BeliefEval {
+            task: &self.task,
+            actor: self.actor.valid(),
+            features: BeliefFeatures::Dsmc,
+            resample: !self.config.quirks.dsmc_raw_policy_input(),
+        };
+        let cfg = EvalConfig {
+            rollouts: self.config.sac.eval_rollouts,
+            particles: self.config.sac.num_belief_particles,
+            convention: RewardConvention::Baseline,
+            ..EvalConfig::default()
+        };
+        Ok(evaluate(&self.task, &policy, &cfg, seed, index)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use envs::Task;
+    use rand_distr::{Distribution, StandardNormal};
+
+    /// A policy `a = tanh(0.5 ε)` and a critic `Q = 20·a₀` that ignores the state: the
+    /// advantage then strongly prefers particles whose depth-0 action is small.
+    struct Fake {
+        da: usize,
+    }
+    impl PlannerNets for Fake {
+        fn sample(&self, _clouds: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
+            let mut a = Vec::with_capacity(n * self.da);
+            let mut lp = Vec::with_capacity(n);
+            for _ in 0..n {
+                let mut l = 0.0;
+                for _ in 0..self.da {
+                    let e: f64 = StandardNormal.sample(rng);
+                    let x = 0.5 * e;
+                    a.push(x.tanh());
+                    l += -0.5 * e * e
+                        - 0.5f64.ln()
+                        - envs::pomdp::HALF_LN_2PI
+                        - p3o::head::tanh_log_det(x);
+                }
+                lp.push(l);
+            }
+            (a, lp)
+        }
+        fn q(&self, _s: &[f64], actions: &[f64], _t: &[f64], _target: bool) -> Vec<f64> {
+            actions.chunks_exact(self.da).map(|a| 20.0 * a[0]).collect()
+        }
+    }
+
+    fn fixed_belief(task: &Task, m: usize) -> Beliefs {
+        let mut b = Beliefs::new(1, m, task.state_dim());
+        let mut rng = stream(5, &[]);
+        let mut z = vec![0.0; task.obs_dim()];
+        let mut s = vec![0.0; task.state_dim()];
+        task.sample_init(&mut rng, &mut s);
+        task.sample_obs(&s, &mut rng, &mut z);
+        b.get_mut(0).init(task, &z, &mut rng).unwrap();
+        b
+    }
+
+    fn run(unnormalised: bool, trials: u64) -> (Vec<f64>, Vec<f64>, usize) {
+        let task = Task::from_name("light-dark-2d").unwrap();
+        let b = fixed_belief(&task, 8);
+        let cfg = PlannerConfig {
+            particles: 32,
+            steps: 3,
+            gamma: 0.99,
+            alpha: 0.2,
+            unnormalised_init: unnormalised,
+            past_horizon: unnormalised,
+            skip_collapsed: false,
+        };
+        let nets = Fake { da: 2 };
+        let (mut planned, mut bare, mut first_chosen) = (Vec::new(), Vec::new(), 0);
+        for k in 0..trials {
+            let mut rng = stream(7, &[k]);
+            let out = plan(&task, b.get(0), 3, &nets, &cfg, &mut rng);
+            planned.push(out.action[0]);
+            // A bare policy sample: the first depth-0 sample, independent of the weights.
+            bare.push(out.first_samples[0]);
+            if out.chosen == 0 && out.action == out.first_samples[..2] {
+                first_chosen += 1;
+            }
+        }
+        (planned, bare, first_chosen)
+    }
+
+    fn mean_se(x: &[f64]) -> (f64, f64) {
+        let n = x.len() as f64;
+        let m = x.iter().sum::<f64>() / n;
+        let v = x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0);
+        (m, (v / n).sqrt())
+    }
+
+    /// Counts critic calls, to see how many planner depths ran.
+    struct Counting(std::sync::atomic::AtomicUsize, Fake);
+    impl PlannerNets for Counting {
+        fn sample(&self, c: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
+            self.1.sample(c, n, rng)
+        }
+        fn q(&self, s: &[f64], a: &[f64], t: &[f64], target: bool) -> Vec<f64> {
+            self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            self.1.q(s, a, t, target)
+        }
+    }
+
+    #[test]
+    fn planner_stops_at_the_horizon_unless_the_quirk_is_on() {
+        let task = Task::from_name("light-dark-2d").unwrap();
+        let b = fixed_belief(&task, 4);
+        let horizon = task.horizon();
+        for (quirk, t, depths) in [
+            (false, horizon, 1),     // depth 1 reaches τ = T+1 ≥ T: done, then frozen
+            (true, horizon, 4),      // Q10: τ == T never fires from t = T
+            (false, horizon - 2, 2), // τ = T at depth 2
+            (true, horizon - 2, 2),
+        ] {
+            let nets = Counting(Default::default(), Fake { da: 2 });
+            let cfg = PlannerConfig {
+                particles: 8,
+                steps: 4,
+                gamma: 0.99,
+                alpha: 0.2,
+                unnormalised_init: false,
+                past_horizon: quirk,
+                skip_collapsed: false,
+            };
+            plan(&task, b.get(0), t, &nets, &cfg, &mut stream(1, &[]));
+            let calls = nets.0.load(std::sync::atomic::Ordering::Relaxed);
+            assert_eq!(calls, 2 * depths, "quirk {quirk}, t = {t}");
+        }
+    }
+
+    #[test]
+    fn skipping_the_collapsed_planner_returns_the_same_action() {
+        let task = Task::from_name("light-dark-2d").unwrap();
+        let b = fixed_belief(&task, 8);
+        let mut cfg = PlannerConfig {
+            particles: 16,
+            steps: 5,
+            gamma: 0.99,
+            alpha: 0.2,
+            unnormalised_init: true,
+            past_horizon: true,
+            skip_collapsed: false,
+        };
+        let nets = Fake { da: 2 };
+        for k in 0..10 {
+            let full = plan(&task, b.get(0), 2, &nets, &cfg, &mut stream(3, &[k]));
+            cfg.skip_collapsed = true;
+            let fast = plan(&task, b.get(0), 2, &nets, &cfg, &mut stream(3, &[k]));
+            cfg.skip_collapsed = false;
+            assert_eq!(full, fast);
+        }
+    }
+
+    #[test]
+    fn systematic_resampling_vectors_of_section_3_1() {
+        // The planner relies on these: unnormalised ones give parent 0 everywhere (Q2).
+        let mut idx = [0usize; 4];
+        envs::resample::systematic(&[0.1, 0.2, 0.3, 0.4], 0.5, &mut idx);
+        assert_eq!(idx, [1, 2, 3, 3]);
+        let mut idx = [9usize; 8];
+        envs::resample::systematic(&[1.0; 8], 0.7, &mut idx);
+        assert_eq!(idx, [0; 8]);
+    }
+
+    #[test]
+    fn planner_changes_the_action_distribution_when_on() {
+        let (planned, bare, _) = run(false, 300);
+        let (mp, sp) = mean_se(&planned);
+        let (mb, sb) = mean_se(&bare);
+        // Q = 20·a₀ makes the advantage −20·Ā₀ + noise: the planner picks small actions.
+        let z = (mb - mp) / (sp * sp + sb * sb).sqrt();
+        assert!(z > 6.0, "planned mean {mp} vs policy mean {mb} (z = {z})");
+    }
+
+    #[test]
+    fn reference_planner_returns_the_first_policy_sample() {
+        // BASELINES.md §6.4 / §9.6: with W⁰ = 1 every trial returns A⁰_0 exactly.
+        let (planned, bare, first) = run(true, 100);
+        assert_eq!(first, 100);
+        assert_eq!(planned, bare);
+    }
+
+    #[test]
+    fn reference_planner_with_real_networks_collapses_too() {
+        let task = Task::from_name("pendulum").unwrap();
+        let mut config = DsmcConfig::paper();
+        config.quirks.reference_compat = true;
+        let dev = Device::flex().autodiff();
+        let d = Dsmc::new(task.clone(), config, 1, &dev).unwrap();
+        let b = fixed_belief(&task, 32);
+        let nets = d.planner_nets();
+        let cfg = d.planner_config();
+        for k in 0..5 {
+            let out = plan(&task, b.get(0), 10, &nets, &cfg, &mut stream(11, &[k]));
+            assert_eq!(out.chosen, 0);
+            assert_eq!(out.action, out.first_samples[..1]);
+        }
+        // With the fix, the planner's weights decide: over a few calls some lineage other
+        // than particle 0 is returned.
+        let mut fixed = config;
+        fixed.quirks = Default::default();
+        let d2 = Dsmc::new(task.clone(), fixed, 1, &dev).unwrap();
+        let (nets2, cfg2) = (d2.planner_nets(), d2.planner_config());
+        let others = (0..8)
+            .filter(|&k| {
+                plan(&task, b.get(0), 10, &nets2, &cfg2, &mut stream(12, &[k])).chosen != 0
+            })
+            .count();
+        assert!(others > 0);
+        // P ≠ M is rejected in reference mode and accepted otherwise.
+        config.num_planner_particles = 16;
+        assert!(Dsmc::new(task.clone(), config, 1, &dev).is_err());
+        config.quirks = Default::default();
+        assert!(Dsmc::new(task, config, 1, &dev).is_ok());
+    }
+}
