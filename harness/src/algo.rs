@@ -276,8 +276,9 @@ impl Registry for BuiltIn {
         match algorithm {
             Algorithm::P3o => Ok(Arc::new(TypedRunner::<crate::learners::P3oRecurrent>::new(algorithm))),
             Algorithm::P3oAttention => Ok(Arc::new(TypedRunner::<crate::learners::P3oAttention>::new(algorithm))),
-            // Not merged yet: the SAC baselines (crate `baselines`).
-            Algorithm::Slac | Algorithm::Dvrl | Algorithm::Dualsmc => Err(HarnessError::NotBuilt(algorithm.to_string())),
+            Algorithm::Slac => Ok(Arc::new(TypedRunner::<crate::learners::Slac>::new(algorithm))),
+            Algorithm::Dvrl => Ok(Arc::new(TypedRunner::<crate::learners::Dvrl>::new(algorithm))),
+            Algorithm::Dualsmc => Ok(Arc::new(TypedRunner::<crate::learners::DualSmc>::new(algorithm))),
         }
     }
 }

@@ -48,3 +48,38 @@ impl Learner for P3oAttention {
         p3o_train(spec, config, reporter)
     }
 }
+
+/// SLAC (`slac`).
+pub struct Slac;
+
+/// DVRL (`dvrl`).
+pub struct Dvrl;
+
+/// DualSMC (`dualsmc`).
+pub struct DualSmc;
+
+macro_rules! baseline_learner {
+    ($learner:ty, $config:ty, $method:ty) => {
+        impl Learner for $learner {
+            type Config = $config;
+            fn preset(source: PresetSource, _task: TaskName) -> $config {
+                match source {
+                    PresetSource::ConfigDefaults => <$config>::default(),
+                    PresetSource::LightDarkReadme => <$config>::paper(),
+                }
+            }
+            fn train(spec: &RunSpec, config: &$config, reporter: &mut Reporter<'_>) -> Result<(), LearnerError> {
+                let mut config = config.clone();
+                config.sac.total_time_steps = spec.budget;
+                let device = burn::prelude::Device::flex().autodiff();
+                let mut method = <$method>::new(spec.task.clone(), config, spec.seed, &device)?;
+                baselines::train(&mut method, spec.seed, reporter)?;
+                Ok(())
+            }
+        }
+    };
+}
+
+baseline_learner!(Slac, baselines::SlacConfig, baselines::Slac<envs::Task>);
+baseline_learner!(Dvrl, baselines::DvrlConfig, baselines::Dvrl<envs::Task>);
+baseline_learner!(DualSmc, baselines::DsmcConfig, baselines::Dsmc<envs::Task>);
