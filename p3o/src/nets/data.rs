@@ -74,7 +74,15 @@ pub fn to_f64_vec<const D: usize>(t: Tensor<D>) -> Vec<f64> {
     t.into_data()
         .convert::<f64>()
         .try_into_vec::<f64>()
-        .unwrap_or_default()
+        .expect("data converted to f64 reads back as f64")
+}
+
+/// The values of a float tensor as f32, row-major.
+pub fn to_f32_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("data converted to f32 reads back as f32")
 }
 
 // ----- action targets ----------------------------------------------------------------------

@@ -7,7 +7,9 @@
 use super::blocks::{
     AttentionEncoder, AttentionEncoderConfig, GruEncoder, GruEncoderConfig, Mlp, MlpConfig,
 };
-use super::data::{ActionTargets, BeliefPairs, Paths, guarded_means, tensor_like, to_f64_vec};
+use super::data::{
+    ActionTargets, BeliefPairs, Paths, guarded_means, tensor_like, to_f32_vec, to_f64_vec,
+};
 use super::init::{NETS, dense, param};
 use crate::policy::{InputKind, SmcPolicy};
 use burn::module::Param;
@@ -218,10 +220,7 @@ impl RecurrentPolicy {
         let da = self.action_dim();
         let a_prev = prev_actions.map(|a| tensor_like(&a[..rows * da], [rows, da], &like));
         let (next, mean) = self.step(obs, a_prev, &parts);
-        let next = to_f64_vec(Tensor::cat(next, 1));
-        for (o, v) in new_carries[..rows * cd].iter_mut().zip(next) {
-            *o = v as f32;
-        }
+        new_carries[..rows * cd].copy_from_slice(&to_f32_vec(Tensor::cat(next, 1)));
         copy_means(mean, means);
     }
 }

@@ -712,3 +712,20 @@ fn policies_run_through_the_evaluator() {
             .average_return
     });
 }
+
+#[test]
+fn adam_uses_the_papers_epsilon() {
+    // Zero linear policy, ρ = 0, every action 3e-6: the loss −mean log N(a; b, 1) has
+    // ∂/∂b = −3e-6. Adam's first step is lr·g/(|g| + ε) per entry: 0.99668·lr with the
+    // paper's ε = 1e-8, but only 0.23·lr with burn's default ε = 1e-5.
+    let ad = dev().autodiff();
+    let policy = LinearPolicyConfig::new(2, 1).with_zero_init(true).init(&ad);
+    let beliefs = random_beliefs(1, 8, 4, 2);
+    let pairs = BeliefPairs::from_beliefs(&beliefs, &[3e-6; 8], 1).expect("shapes");
+    let lr = 1e-3;
+    let mut trainer = Trainer::new(policy, &TrainerConfig::new().with_learning_rate(lr));
+    trainer.step(&pairs).expect("trainable");
+    let bias = to_f64_vec(trainer.inference().linear.bias.expect("bias").val())[0];
+    let want = lr * 3e-6 / (3e-6 + 1e-8);
+    assert!((bias - want).abs() < 2e-3 * want, "b = {bias}, want {want}");
+}
