@@ -202,6 +202,9 @@ impl RecurrentPolicy {
         new_carries: &mut [f32],
         means: &mut [f64],
     ) {
+        if rows == 0 {
+            return;
+        }
         let like = self.log_std.val();
         let device = like.device();
         let cd = self.encoder.carry_dim();
@@ -425,6 +428,9 @@ impl SmcPolicy for AttentionPolicy {
         _new_carries: &mut [f32],
         means: &mut [f64],
     ) {
+        if rows == 0 {
+            return;
+        }
         let beliefs = beliefs.expect("a belief policy needs beliefs");
         assert!(beliefs.count() >= rows, "fewer beliefs than rows");
         let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
@@ -554,6 +560,9 @@ impl SmcPolicy for LinearPolicy {
         _new_carries: &mut [f32],
         means: &mut [f64],
     ) {
+        if rows == 0 {
+            return;
+        }
         let beliefs = beliefs.expect("a belief policy needs beliefs");
         assert!(beliefs.count() >= rows, "fewer beliefs than rows");
         let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());

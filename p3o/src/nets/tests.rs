@@ -729,3 +729,11 @@ fn adam_uses_the_papers_epsilon() {
     let want = lr * 3e-6 / (3e-6 + 1e-8);
     assert!((bias - want).abs() < 2e-3 * want, "b = {bias}, want {want}");
 }
+
+#[test]
+fn empty_batches_are_a_no_op() {
+    let rec = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&dev());
+    SmcPolicy::forward(&rec, 0, &[], &[], None, &mut [], &mut []);
+    let lin = LinearPolicyConfig::new(2, 1).init(&dev());
+    SmcPolicy::forward(&lin, 0, &[], &[], None, &mut [], &mut []);
+}
