@@ -7,7 +7,9 @@
 use super::blocks::{
     AttentionEncoder, AttentionEncoderConfig, GruEncoder, GruEncoderConfig, Mlp, MlpConfig,
 };
-use super::data::{ActionTargets, BeliefPairs, Paths, guarded_means, tensor_like, to_f64_vec};
+use super::data::{
+    ActionTargets, BeliefPairs, Paths, guarded_means, tensor_like, to_f32_vec, to_f64_vec,
+};
 use super::init::{NETS, dense, param};
 use crate::policy::{InputKind, SmcPolicy};
 use burn::module::Param;
@@ -200,6 +202,9 @@ impl RecurrentPolicy {
         new_carries: &mut [f32],
         means: &mut [f64],
     ) {
+        if rows == 0 {
+            return;
+        }
         let like = self.log_std.val();
         let device = like.device();
         let cd = self.encoder.carry_dim();
@@ -218,10 +223,7 @@ impl RecurrentPolicy {
         let da = self.action_dim();
         let a_prev = prev_actions.map(|a| tensor_like(&a[..rows * da], [rows, da], &like));
         let (next, mean) = self.step(obs, a_prev, &parts);
-        let next = to_f64_vec(Tensor::cat(next, 1));
-        for (o, v) in new_carries[..rows * cd].iter_mut().zip(next) {
-            *o = v as f32;
-        }
+        new_carries[..rows * cd].copy_from_slice(&to_f32_vec(Tensor::cat(next, 1)));
         copy_means(mean, means);
     }
 }
@@ -426,6 +428,9 @@ impl SmcPolicy for AttentionPolicy {
         _new_carries: &mut [f32],
         means: &mut [f64],
     ) {
+        if rows == 0 {
+            return;
+        }
         let beliefs = beliefs.expect("a belief policy needs beliefs");
         assert!(beliefs.count() >= rows, "fewer beliefs than rows");
         let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
@@ -555,6 +560,9 @@ impl SmcPolicy for LinearPolicy {
         _new_carries: &mut [f32],
         means: &mut [f64],
     ) {
+        if rows == 0 {
+            return;
+        }
         let beliefs = beliefs.expect("a belief policy needs beliefs");
         assert!(beliefs.count() >= rows, "fewer beliefs than rows");
         let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
