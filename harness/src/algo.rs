@@ -274,11 +274,21 @@ pub struct BuiltIn;
 impl Registry for BuiltIn {
     fn runner(&self, algorithm: Algorithm) -> Result<Arc<dyn Runner>, HarnessError> {
         match algorithm {
-            Algorithm::P3o => Ok(Arc::new(TypedRunner::<crate::learners::P3oRecurrent>::new(algorithm))),
-            Algorithm::P3oAttention => Ok(Arc::new(TypedRunner::<crate::learners::P3oAttention>::new(algorithm))),
-            Algorithm::Slac => Ok(Arc::new(TypedRunner::<crate::learners::Slac>::new(algorithm))),
-            Algorithm::Dvrl => Ok(Arc::new(TypedRunner::<crate::learners::Dvrl>::new(algorithm))),
-            Algorithm::Dualsmc => Ok(Arc::new(TypedRunner::<crate::learners::DualSmc>::new(algorithm))),
+            Algorithm::P3o => Ok(Arc::new(TypedRunner::<crate::learners::P3oRecurrent>::new(
+                algorithm,
+            ))),
+            Algorithm::P3oAttention => Ok(Arc::new(
+                TypedRunner::<crate::learners::P3oAttention>::new(algorithm),
+            )),
+            Algorithm::Slac => Ok(Arc::new(TypedRunner::<crate::learners::Slac>::new(
+                algorithm,
+            ))),
+            Algorithm::Dvrl => Ok(Arc::new(TypedRunner::<crate::learners::Dvrl>::new(
+                algorithm,
+            ))),
+            Algorithm::Dualsmc => Ok(Arc::new(TypedRunner::<crate::learners::DualSmc>::new(
+                algorithm,
+            ))),
         }
     }
 }

@@ -23,8 +23,15 @@ fn p3o_preset(source: PresetSource, policy: PolicyKind) -> P3oConfig {
     P3oConfig::preset(name).expect("the harness maps only to registered P3O presets")
 }
 
-fn p3o_train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> Result<(), LearnerError> {
-    let config = P3oConfig { total_time_steps: spec.budget, ..config.clone() };
+fn p3o_train(
+    spec: &RunSpec,
+    config: &P3oConfig,
+    reporter: &mut Reporter<'_>,
+) -> Result<(), LearnerError> {
+    let config = P3oConfig {
+        total_time_steps: spec.budget,
+        ..config.clone()
+    };
     p3o::train(&spec.task, &config, spec.seed, reporter)?;
     Ok(())
 }
@@ -34,7 +41,11 @@ impl Learner for P3oRecurrent {
     fn preset(source: PresetSource, _task: TaskName) -> P3oConfig {
         p3o_preset(source, PolicyKind::Recurrent)
     }
-    fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> Result<(), LearnerError> {
+    fn train(
+        spec: &RunSpec,
+        config: &P3oConfig,
+        reporter: &mut Reporter<'_>,
+    ) -> Result<(), LearnerError> {
         p3o_train(spec, config, reporter)
     }
 }
@@ -44,7 +55,11 @@ impl Learner for P3oAttention {
     fn preset(source: PresetSource, _task: TaskName) -> P3oConfig {
         p3o_preset(source, PolicyKind::Attention)
     }
-    fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> Result<(), LearnerError> {
+    fn train(
+        spec: &RunSpec,
+        config: &P3oConfig,
+        reporter: &mut Reporter<'_>,
+    ) -> Result<(), LearnerError> {
         p3o_train(spec, config, reporter)
     }
 }
@@ -68,7 +83,11 @@ macro_rules! baseline_learner {
                     PresetSource::LightDarkReadme => <$config>::paper(),
                 }
             }
-            fn train(spec: &RunSpec, config: &$config, reporter: &mut Reporter<'_>) -> Result<(), LearnerError> {
+            fn train(
+                spec: &RunSpec,
+                config: &$config,
+                reporter: &mut Reporter<'_>,
+            ) -> Result<(), LearnerError> {
                 let mut config = config.clone();
                 config.sac.total_time_steps = spec.budget;
                 let device = burn::prelude::Device::flex().autodiff();

@@ -226,21 +226,7 @@ fn directory_with_results_of_another_config_is_refused() {
 }
 
 #[test]
-fn algorithms_not_merged_yet_say_so() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().to_str().unwrap();
-    assert_usage_error(
-        &[
-            "run",
-            "--algo",
-            "dvrl",
-            "--env",
-            "light-dark-2d",
-            "--out",
-            out,
-        ],
-        &["algorithm `dvrl` is not built into this harness yet"],
-    );
+fn list_names_every_task_algorithm_and_preset() {
     let (code, stdout, _) = harness(&["list"]);
     assert_eq!(code, 0);
     for name in [

@@ -18,27 +18,57 @@ use std::process::ExitCode;
 fn run() -> Result<(), String> {
     let mut args = std::env::args().skip(1);
     let mut positional = Vec::new();
-    let (mut preset, mut budget, mut iterations, mut seed, mut csv, mut eta) = (None, None, None, 0u64, None, None);
+    let (mut preset, mut budget, mut iterations, mut seed, mut csv, mut eta) =
+        (None, None, None, 0u64, None, None);
     while let Some(a) = args.next() {
         let mut value = |flag: &str| args.next().ok_or_else(|| format!("{flag} needs a value"));
         match a.as_str() {
             "--preset" => preset = Some(value("--preset")?),
-            "--budget" => budget = Some(value("--budget")?.parse::<u64>().map_err(|e| format!("--budget: {e}"))?),
-            "--iterations" => {
-                iterations = Some(value("--iterations")?.parse::<u64>().map_err(|e| format!("--iterations: {e}"))?)
+            "--budget" => {
+                budget = Some(
+                    value("--budget")?
+                        .parse::<u64>()
+                        .map_err(|e| format!("--budget: {e}"))?,
+                )
             }
-            "--seed" => seed = value("--seed")?.parse().map_err(|e| format!("--seed: {e}"))?,
+            "--iterations" => {
+                iterations = Some(
+                    value("--iterations")?
+                        .parse::<u64>()
+                        .map_err(|e| format!("--iterations: {e}"))?,
+                )
+            }
+            "--seed" => {
+                seed = value("--seed")?
+                    .parse()
+                    .map_err(|e| format!("--seed: {e}"))?
+            }
             "--csv" => csv = Some(value("--csv")?),
-            "--set-eta" => eta = Some(value("--set-eta")?.parse::<f64>().map_err(|e| format!("--set-eta: {e}"))?),
+            "--set-eta" => {
+                eta = Some(
+                    value("--set-eta")?
+                        .parse::<f64>()
+                        .map_err(|e| format!("--set-eta: {e}"))?,
+                )
+            }
             _ => positional.push(a),
         }
     }
-    let name: TaskName = positional.first().map(String::as_str).unwrap_or("linear-2d").parse().map_err(|e: envs::EnvError| e.to_string())?;
+    let name: TaskName = positional
+        .first()
+        .map(String::as_str)
+        .unwrap_or("linear-2d")
+        .parse()
+        .map_err(|e: envs::EnvError| e.to_string())?;
     let policy = match positional.get(1).map(String::as_str) {
         None | Some("recurrent") => PolicyKind::Recurrent,
         Some("attention") => PolicyKind::Attention,
         Some("linear") => PolicyKind::Linear,
-        Some(other) => return Err(format!("unknown policy `{other}`; valid: recurrent, attention, linear")),
+        Some(other) => {
+            return Err(format!(
+                "unknown policy `{other}`; valid: recurrent, attention, linear"
+            ));
+        }
     };
     let task = Task::new(name, &Default::default());
     let mut config = match preset {
@@ -52,17 +82,28 @@ fn run() -> Result<(), String> {
         config.total_time_steps = b;
     }
     if let Some(k) = iterations {
-        config.total_time_steps = budget_for_iterations(k, config.smc.num_history_particles, task.horizon()).max(1);
+        config.total_time_steps =
+            budget_for_iterations(k, config.smc.num_history_particles, task.horizon()).max(1);
     }
     let mut out: Option<std::fs::File> = match &csv {
         Some(path) => Some(std::fs::File::create(path).map_err(|e| format!("{path}: {e}"))?),
         None => None,
     };
-    println!("# P3O {:?} on {name}, seed {seed}: {config:?}", config.policy);
-    println!("step,iteration,wall_time_s,average_return,return_sem,log_z,loss,entropy,bs_move_rate,smc_s,extract_s,fit_s,eval_s");
+    println!(
+        "# P3O {:?} on {name}, seed {seed}: {config:?}",
+        config.policy
+    );
+    println!(
+        "step,iteration,wall_time_s,average_return,return_sem,log_z,loss,entropy,bs_move_rate,smc_s,extract_s,fit_s,eval_s"
+    );
     let mut write_err = None;
     let summary = train(&task, &config, seed, &mut |r| {
-        let d = |k: &str| r.diagnostics.iter().find(|(n, _)| *n == k).map_or(f64::NAN, |(_, v)| *v);
+        let d = |k: &str| {
+            r.diagnostics
+                .iter()
+                .find(|(n, _)| *n == k)
+                .map_or(f64::NAN, |(_, v)| *v)
+        };
         let line = format!(
             "{},{},{:.2},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.3},{:.3},{:.3},{:.3}",
             r.step,

@@ -59,7 +59,10 @@ pub struct EvalSettings {
 
 impl Default for EvalSettings {
     fn default() -> Self {
-        Self { rollouts: 1024, mode: ActionMode::Deterministic }
+        Self {
+            rollouts: 1024,
+            mode: ActionMode::Deterministic,
+        }
     }
 }
 
@@ -122,17 +125,61 @@ pub struct Preset {
 
 /// All presets, in EVALUATION.md's order.
 pub const PRESETS: [Preset; 11] = [
-    Preset { name: "default", task: None, source: "experiment drivers' defaults (EVALUATION.md §4.1)" },
-    Preset { name: "attention-default", task: None, source: "attention driver's defaults (§4.1)" },
-    Preset { name: "light-dark-readme", task: Some(TaskName::LightDark2d), source: "experiments/README.md light-dark command (§4.2)" },
-    Preset { name: "pendulum-recurrent", task: Some(TaskName::Pendulum), source: "examples/ pendulum recurrent (§4.3)" },
-    Preset { name: "pendulum-attention", task: Some(TaskName::Pendulum), source: "examples/ pendulum attention (§4.3)" },
-    Preset { name: "cartpole-recurrent", task: Some(TaskName::Cartpole), source: "examples/ cartpole recurrent (§4.3)" },
-    Preset { name: "cartpole-attention", task: Some(TaskName::Cartpole), source: "examples/ cartpole attention (§4.3)" },
-    Preset { name: "light-dark-recurrent", task: Some(TaskName::LightDark2d), source: "examples/ light-dark recurrent (§4.3)" },
-    Preset { name: "light-dark-attention", task: Some(TaskName::LightDark2d), source: "examples/ light-dark attention (§4.3)" },
-    Preset { name: "triangulation-recurrent", task: Some(TaskName::Triangulation), source: "examples/ triangulation recurrent (§4.3)" },
-    Preset { name: "linear-2d-lqg", task: Some(TaskName::Linear2d), source: "examples/ linear-2d linear-Gaussian policy (§4.3)" },
+    Preset {
+        name: "default",
+        task: None,
+        source: "experiment drivers' defaults (EVALUATION.md §4.1)",
+    },
+    Preset {
+        name: "attention-default",
+        task: None,
+        source: "attention driver's defaults (§4.1)",
+    },
+    Preset {
+        name: "light-dark-readme",
+        task: Some(TaskName::LightDark2d),
+        source: "experiments/README.md light-dark command (§4.2)",
+    },
+    Preset {
+        name: "pendulum-recurrent",
+        task: Some(TaskName::Pendulum),
+        source: "examples/ pendulum recurrent (§4.3)",
+    },
+    Preset {
+        name: "pendulum-attention",
+        task: Some(TaskName::Pendulum),
+        source: "examples/ pendulum attention (§4.3)",
+    },
+    Preset {
+        name: "cartpole-recurrent",
+        task: Some(TaskName::Cartpole),
+        source: "examples/ cartpole recurrent (§4.3)",
+    },
+    Preset {
+        name: "cartpole-attention",
+        task: Some(TaskName::Cartpole),
+        source: "examples/ cartpole attention (§4.3)",
+    },
+    Preset {
+        name: "light-dark-recurrent",
+        task: Some(TaskName::LightDark2d),
+        source: "examples/ light-dark recurrent (§4.3)",
+    },
+    Preset {
+        name: "light-dark-attention",
+        task: Some(TaskName::LightDark2d),
+        source: "examples/ light-dark attention (§4.3)",
+    },
+    Preset {
+        name: "triangulation-recurrent",
+        task: Some(TaskName::Triangulation),
+        source: "examples/ triangulation recurrent (§4.3)",
+    },
+    Preset {
+        name: "linear-2d-lqg",
+        task: Some(TaskName::Linear2d),
+        source: "examples/ linear-2d linear-Gaussian policy (§4.3)",
+    },
 ];
 
 /// Counted steps of `iterations` P3O iterations on a task with horizon `t`, minus one
@@ -184,7 +231,10 @@ impl P3oConfig {
         Ok(match name {
             "default" => P3oConfig::default(),
             "attention-default" => {
-                let mut c = P3oConfig { policy: PolicyKind::Attention, ..P3oConfig::default() };
+                let mut c = P3oConfig {
+                    policy: PolicyKind::Attention,
+                    ..P3oConfig::default()
+                };
                 c.smc.belief_resampler = Resampler::Systematic;
                 c.extraction.method = Extraction::Tracing { resample: true };
                 c
@@ -195,17 +245,65 @@ impl P3oConfig {
                 c
             }
             "pendulum-recurrent" => recurrent(128, 32, 0.05, 0.5, 2.0, 3e-4, 16, 50, 100),
-            "pendulum-attention" => belief(PolicyKind::Attention, 128, 32, 0.05, 0.5, 3e-4, 256, 100, 4, 100),
+            "pendulum-attention" => belief(
+                PolicyKind::Attention,
+                128,
+                32,
+                0.05,
+                0.5,
+                3e-4,
+                256,
+                100,
+                4,
+                100,
+            ),
             "cartpole-recurrent" => recurrent(128, 32, 0.05, 0.5, 2.0, 3e-4, 16, 100, 100),
-            "cartpole-attention" => belief(PolicyKind::Attention, 128, 32, 0.05, 0.5, 3e-4, 256, 100, 4, 100),
+            "cartpole-attention" => belief(
+                PolicyKind::Attention,
+                128,
+                32,
+                0.05,
+                0.5,
+                3e-4,
+                256,
+                100,
+                4,
+                100,
+            ),
             "light-dark-recurrent" => recurrent(256, 32, 0.0, 0.2, 2.0, 3e-4, 64, 250, 30),
-            "light-dark-attention" => belief(PolicyKind::Attention, 256, 32, 0.001, 0.25, 3e-4, 256, 500, 8, 30),
+            "light-dark-attention" => belief(
+                PolicyKind::Attention,
+                256,
+                32,
+                0.001,
+                0.25,
+                3e-4,
+                256,
+                500,
+                8,
+                30,
+            ),
             "triangulation-recurrent" => recurrent(128, 32, 0.05, 0.1, 4.0, 1e-3, 128, 250, 30),
-            "linear-2d-lqg" => belief(PolicyKind::Linear, 256, 256, 0.001, 1.0, 1e-3, 64, 100, 8, 50),
+            "linear-2d-lqg" => belief(
+                PolicyKind::Linear,
+                256,
+                256,
+                0.001,
+                1.0,
+                1e-3,
+                64,
+                100,
+                8,
+                50,
+            ),
             _ => {
                 return Err(P3oError::InvalidConfig(format!(
                     "unknown P3O preset `{name}`; valid presets are: {}",
-                    PRESETS.iter().map(|p| p.name).collect::<Vec<_>>().join(", ")
+                    PRESETS
+                        .iter()
+                        .map(|p| p.name)
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 )));
             }
         })
@@ -316,7 +414,12 @@ pub const DIAGNOSTICS: [&str; 13] = [
 ];
 
 /// Train P3O on `task` with `config` and `seed`, reporting after every evaluation.
-pub fn train(task: &Task, config: &P3oConfig, seed: u64, reporter: &mut Reporter<'_>) -> Result<TrainSummary, P3oError> {
+pub fn train(
+    task: &Task,
+    config: &P3oConfig,
+    seed: u64,
+    reporter: &mut Reporter<'_>,
+) -> Result<TrainSummary, P3oError> {
     config.validate()?;
     let device = Device::flex().autodiff();
     let trainer_config = TrainerConfig::new().with_learning_rate(config.learning_rate);
@@ -329,15 +432,38 @@ pub fn train(task: &Task, config: &P3oConfig, seed: u64, reporter: &mut Reporter
                 .with_init_std(config.init_std)
                 .with_seed(seed)
                 .init(&device);
-            run_loop(task, config, seed, Trainer::new(policy, &trainer_config), reporter, |paths, _| {
-                nets::Paths::new(paths.count(), task.horizon() + 1, task.obs_dim(), task.action_dim(), paths.observations, paths.actions)
-            })
+            run_loop(
+                task,
+                config,
+                seed,
+                Trainer::new(policy, &trainer_config),
+                reporter,
+                |paths, _| {
+                    nets::Paths::new(
+                        paths.count(),
+                        task.horizon() + 1,
+                        task.obs_dim(),
+                        task.action_dim(),
+                        paths.observations,
+                        paths.actions,
+                    )
+                },
+            )
         }
         PolicyKind::Attention => {
-            let mut cfg = AttentionPolicyConfig::for_task(task).with_init_std(config.init_std).with_seed(seed);
+            let mut cfg = AttentionPolicyConfig::for_task(task)
+                .with_init_std(config.init_std)
+                .with_seed(seed);
             cfg.encoder.n_heads = config.attention_heads;
             let policy = cfg.init(task, &device);
-            run_loop(task, config, seed, Trainer::new(policy, &trainer_config), reporter, belief_pairs(task))
+            run_loop(
+                task,
+                config,
+                seed,
+                Trainer::new(policy, &trainer_config),
+                reporter,
+                belief_pairs(task),
+            )
         }
         PolicyKind::Linear => {
             let policy = LinearPolicyConfig::new(task.state_dim(), task.action_dim())
@@ -345,15 +471,26 @@ pub fn train(task: &Task, config: &P3oConfig, seed: u64, reporter: &mut Reporter
                 .with_init_std(config.init_std)
                 .with_seed(seed)
                 .init(&device);
-            run_loop(task, config, seed, Trainer::new(policy, &trainer_config), reporter, belief_pairs(task))
+            run_loop(
+                task,
+                config,
+                seed,
+                Trainer::new(policy, &trainer_config),
+                reporter,
+                belief_pairs(task),
+            )
         }
     }
 }
 
 /// Per-step (belief, action) training pairs of a belief policy (§9.2).
-fn belief_pairs(task: &Task) -> impl Fn(smc::Paths, (u64, u64)) -> Result<nets::BeliefPairs, NetError> + '_ {
+fn belief_pairs(
+    task: &Task,
+) -> impl Fn(smc::Paths, (u64, u64)) -> Result<nets::BeliefPairs, NetError> + '_ {
     move |paths, (seed, iteration)| {
-        let pairs = paths.belief_pairs(seed, iteration).ok_or(NetError::Empty("beliefs along the paths"))?;
+        let pairs = paths
+            .belief_pairs(seed, iteration)
+            .ok_or(NetError::Empty("beliefs along the paths"))?;
         nets::BeliefPairs::from_beliefs(&pairs.beliefs, &pairs.actions, task.action_dim())
     }
 }
@@ -427,7 +564,8 @@ where
     // Evaluation before training, logged at step 0.
     let policy = trainer.inference();
     let clock = Instant::now();
-    let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, 0).map_err(|source| P3oError::Eval { index: 0, source })?;
+    let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, 0)
+        .map_err(|source| P3oError::Eval { index: 0, source })?;
     let eval_time = clock.elapsed().as_secs_f64();
     let entropy = head::base_entropy(&policy.log_std());
     emit(
@@ -437,7 +575,9 @@ where
             wall_time_s: start.elapsed().as_secs_f64(),
             average_return: ev.average_return,
             return_sem: ev.return_sem,
-            diagnostics: diagnostics([nan, nan, nan, nan, nan, entropy, nan, nan, nan, nan, nan, nan, eval_time]),
+            diagnostics: diagnostics([
+                nan, nan, nan, nan, nan, entropy, nan, nan, nan, nan, nan, nan, eval_time,
+            ]),
         },
         &mut reports,
     );
@@ -452,10 +592,19 @@ where
         steps += per_iteration;
         let smc_time = clock.elapsed().as_secs_f64();
         let clock = Instant::now();
-        let paths = smc::extract(task, &policy, &run, &config.smc, &extraction, seed, iteration)
-            .map_err(|source| P3oError::Smc { iteration, source })?;
+        let paths = smc::extract(
+            task,
+            &policy,
+            &run,
+            &config.smc,
+            &extraction,
+            seed,
+            iteration,
+        )
+        .map_err(|source| P3oError::Smc { iteration, source })?;
         let stats = paths.stats.clone();
-        let data = make_batch(paths, (seed, iteration)).map_err(|source| P3oError::Fit { iteration, source })?;
+        let data = make_batch(paths, (seed, iteration))
+            .map_err(|source| P3oError::Fit { iteration, source })?;
         let extract_time = clock.elapsed().as_secs_f64();
         let clock = Instant::now();
 
@@ -472,19 +621,29 @@ where
         }
         let mut loss_sum = 0.0;
         for chunk in order.chunks_exact(config.batch_size) {
-            loss_sum += trainer.step(&data.subset(chunk)).map_err(|source| P3oError::Fit { iteration, source })?;
+            loss_sum += trainer
+                .step(&data.subset(chunk))
+                .map_err(|source| P3oError::Fit { iteration, source })?;
         }
         iteration += 1;
         let fit_time = clock.elapsed().as_secs_f64();
 
         let policy = trainer.inference();
         let clock = Instant::now();
-        let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, iteration)
-            .map_err(|source| P3oError::Eval { index: iteration, source })?;
+        let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, iteration).map_err(
+            |source| P3oError::Eval {
+                index: iteration,
+                source,
+            },
+        )?;
         let eval_time = clock.elapsed().as_secs_f64();
         let slots = run.diagnostics.len().max(1) as f64;
-        let mean = |f: fn(&smc::SlotDiagnostics) -> f64| run.diagnostics.iter().map(f).sum::<f64>() / slots;
-        let (move_rate, s1, s2) = stats.map_or((nan, nan, nan), |s| (s.move_rate(), s.stage1_rate(), s.stage2_rate()));
+        let mean = |f: fn(&smc::SlotDiagnostics) -> f64| {
+            run.diagnostics.iter().map(f).sum::<f64>() / slots
+        };
+        let (move_rate, s1, s2) = stats.map_or((nan, nan, nan), |s| {
+            (s.move_rate(), s.stage1_rate(), s.stage2_rate())
+        });
         emit(
             Report {
                 step: steps,
@@ -511,7 +670,12 @@ where
             &mut reports,
         );
     }
-    let last: Vec<f64> = reports.iter().rev().take(5).map(|r| r.average_return).collect();
+    let last: Vec<f64> = reports
+        .iter()
+        .rev()
+        .take(5)
+        .map(|r| r.average_return)
+        .collect();
     Ok(TrainSummary {
         final_return: last.iter().sum::<f64>() / last.len() as f64,
         wall_time_s: start.elapsed().as_secs_f64(),

@@ -270,7 +270,8 @@ mod tests {
     #[test]
     fn serde_names_are_the_registry_names() {
         for name in TaskName::ALL {
-            let parsed = TaskName::deserialize(StrDeserializer::<Error>::new(name.as_str())).unwrap();
+            let parsed =
+                TaskName::deserialize(StrDeserializer::<Error>::new(name.as_str())).unwrap();
             assert_eq!(parsed, name);
             assert_eq!(name.as_str().parse::<TaskName>().unwrap(), name);
         }
