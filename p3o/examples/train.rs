@@ -121,10 +121,8 @@ fn run() -> Result<(), String> {
             d("eval_time_s")
         );
         println!("{line}");
-        if let Some(f) = out.as_mut() {
-            if let Err(e) = writeln!(f, "{line}") {
-                write_err.get_or_insert(e.to_string());
-            }
+        if let Some(Err(e)) = out.as_mut().map(|f| writeln!(f, "{line}")) {
+            write_err.get_or_insert(e.to_string());
         }
     })
     .map_err(|e| e.to_string())?;

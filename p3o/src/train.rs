@@ -342,7 +342,11 @@ impl P3oConfig {
         if self.batch_size == 0 {
             return bad("batch_size must be positive".into());
         }
-        if !(self.learning_rate > 0.0) || !(self.init_std > 0.0) {
+        if self.learning_rate.is_nan()
+            || self.learning_rate <= 0.0
+            || self.init_std.is_nan()
+            || self.init_std <= 0.0
+        {
             return bad("learning_rate and init_std must be positive".into());
         }
         if self.eval.rollouts == 0 {
