@@ -3,6 +3,7 @@
 //! ```text
 //! cargo run --release -p p3o --example train -- TASK [POLICY] [--preset NAME]
 //!     [--budget STEPS] [--iterations K] [--seed S] [--set-eta X] [--csv FILE]
+//!     [--trajectory FILE]   # final evaluation's rollout-averaged belief mean/cov per slot
 //! ```
 //!
 //! POLICY is `recurrent` (default), `attention` or `linear`; without `--preset` the task's
@@ -18,6 +19,7 @@ use std::process::ExitCode;
 fn run() -> Result<(), String> {
     let mut args = std::env::args().skip(1);
     let mut positional = Vec::new();
+    let mut trajectory: Option<String> = None;
     let (mut preset, mut budget, mut iterations, mut seed, mut csv, mut eta) =
         (None, None, None, 0u64, None, None);
     while let Some(a) = args.next() {
@@ -44,6 +46,7 @@ fn run() -> Result<(), String> {
                     .map_err(|e| format!("--seed: {e}"))?
             }
             "--csv" => csv = Some(value("--csv")?),
+            "--trajectory" => trajectory = Some(value("--trajectory")?),
             "--set-eta" => {
                 eta = Some(
                     value("--set-eta")?
@@ -128,6 +131,34 @@ fn run() -> Result<(), String> {
     .map_err(|e| e.to_string())?;
     if let Some(e) = write_err {
         return Err(format!("writing the CSV: {e}"));
+    }
+    if let Some(path) = trajectory {
+        // The final evaluation's belief mean and covariance, averaged over rollouts, per slot.
+        let ev = &summary.final_evaluation;
+        let d = ev.state_dim;
+        let mut text = String::from("t");
+        for i in 0..d {
+            text += &format!(",mean_{i}");
+        }
+        for i in 0..d {
+            for j in 0..d {
+                text += &format!(",cov_{i}{j}");
+            }
+        }
+        text.push('\n');
+        for (t, (mu, cov)) in ev
+            .belief_mean
+            .chunks(d)
+            .zip(ev.belief_cov.chunks(d * d))
+            .enumerate()
+        {
+            text += &t.to_string();
+            for v in mu.iter().chain(cov) {
+                text += &format!(",{v}");
+            }
+            text.push('\n');
+        }
+        std::fs::write(&path, text).map_err(|e| format!("{path}: {e}"))?;
     }
     println!(
         "# final return (mean of the last 5 evaluations): {:.4}; wall time {:.1} s",

@@ -24,7 +24,7 @@ use crate::nets::{
 use crate::policy::{Evaluated, InputKind, SmcPolicy};
 use crate::smc::{self, ExtractConfig, Extraction, SmcConfig, SmcError};
 use burn::prelude::*;
-use envs::rollout::{ActionMode, EvalConfig, evaluate};
+use envs::rollout::{ActionMode, EvalConfig, Evaluation, evaluate};
 use envs::{EnvError, Pomdp, Report, Reporter, Resampler, Task, TaskName};
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
@@ -398,6 +398,9 @@ pub struct TrainSummary {
     pub final_return: f64,
     /// Total wall time in seconds.
     pub wall_time_s: f64,
+    /// The last evaluation (after the final iteration): per-rollout returns and the
+    /// rollout-averaged belief mean and covariance path, for trajectory figures.
+    pub final_evaluation: Evaluation,
 }
 
 /// The diagnostics columns a P3O report carries, in order.
@@ -586,6 +589,7 @@ where
         &mut reports,
     );
 
+    let mut last_eval: Evaluation = ev;
     let mut steps: u64 = 0;
     let mut iteration: u64 = 0;
     while steps <= config.total_time_steps {
@@ -673,6 +677,7 @@ where
             },
             &mut reports,
         );
+        last_eval = ev;
     }
     let last: Vec<f64> = reports
         .iter()
@@ -684,6 +689,7 @@ where
         final_return: last.iter().sum::<f64>() / last.len() as f64,
         wall_time_s: start.elapsed().as_secs_f64(),
         reports,
+        final_evaluation: last_eval,
     })
 }
 
