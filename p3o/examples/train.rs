@@ -96,9 +96,11 @@ fn run() -> Result<(), String> {
         "# P3O {:?} on {name}, seed {seed}: {config:?}",
         config.policy
     );
-    println!(
-        "step,iteration,wall_time_s,average_return,return_sem,log_z,loss,entropy,bs_move_rate,smc_s,extract_s,fit_s,eval_s"
-    );
+    let header = "step,iteration,wall_time_s,average_return,return_sem,log_z,loss,entropy,bs_move_rate,smc_s,extract_s,fit_s,eval_s";
+    println!("{header}");
+    if let Some(Err(e)) = out.as_mut().map(|f| writeln!(f, "{header}")) {
+        return Err(format!("writing the CSV: {e}"));
+    }
     let mut write_err = None;
     let summary = train(&task, &config, seed, &mut |r| {
         let d = |k: &str| {
