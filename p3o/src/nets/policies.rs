@@ -382,13 +382,6 @@ impl AttentionPolicy {
         let w = tensor_like(weights, [count, m], &like);
         self.decoder.forward(self.encoder.forward(feats, w))
     }
-
-    /// `log π(a | belief)` for each pair (`[count]`).
-    pub fn log_likelihood(&self, pairs: &BeliefPairs) -> Result<Tensor<1>, super::data::NetError> {
-        let targets = ActionTargets::new(&pairs.actions, pairs.action_dim, self.squashed)?;
-        let mean = self.means(&pairs.particles, &pairs.weights, pairs.particles_per_belief);
-        Ok(targets.log_prob(mean, self.log_std.val()))
-    }
 }
 
 /// Normalised weights of every belief, `count × M`.
@@ -401,55 +394,76 @@ fn normalised_weights(beliefs: &Beliefs) -> Vec<f64> {
     w
 }
 
-impl SmcPolicy for AttentionPolicy {
-    fn input_kind(&self) -> InputKind {
-        InputKind::Belief
-    }
-    fn action_dim(&self) -> usize {
-        self.log_std.val().dims()[0]
-    }
-    fn carry_dim(&self) -> usize {
-        0
-    }
-    fn squashed(&self) -> bool {
-        self.squashed
-    }
-    fn log_std(&self) -> Vec<f64> {
-        to_f64_vec(self.log_std.val())
-    }
-    /// # Panics
-    /// If `beliefs` is `None` or holds fewer than `rows` beliefs.
-    fn forward(
-        &self,
-        rows: usize,
-        _carries: &[f32],
-        _observations: &[f64],
-        beliefs: Option<&Beliefs>,
-        _new_carries: &mut [f32],
-        means: &mut [f64],
-    ) {
-        if rows == 0 {
-            return;
+/// The shared pieces of the two belief policies: the per-pair log-likelihood and the
+/// batched [`SmcPolicy`] inference (both only need `means`, `log_std`, `squashed` and
+/// `split_rows`).
+macro_rules! belief_policy_impls {
+    ($policy:ty) => {
+        impl $policy {
+            /// `log π(a | belief)` for each pair (`[count]`).
+            pub fn log_likelihood(
+                &self,
+                pairs: &BeliefPairs,
+            ) -> Result<Tensor<1>, super::data::NetError> {
+                let targets = ActionTargets::new(&pairs.actions, pairs.action_dim, self.squashed)?;
+                let mean = self.means(&pairs.particles, &pairs.weights, pairs.particles_per_belief);
+                Ok(targets.log_prob(mean, self.log_std.val()))
+            }
         }
-        let beliefs = beliefs.expect("a belief policy needs beliefs");
-        assert!(beliefs.count() >= rows, "fewer beliefs than rows");
-        let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
-        let w = normalised_weights(beliefs);
-        let da = self.log_std.val().dims()[0];
-        split_rows(
-            self.split_rows,
-            rows,
-            0,
-            da,
-            &mut [],
-            means,
-            &|r0, n, _, out| {
-                let p = &beliefs.particles()[r0 * m * d..(r0 + n) * m * d];
-                copy_means(self.means(p, &w[r0 * m..(r0 + n) * m], m), out)
-            },
-        );
-    }
+
+        impl SmcPolicy for $policy {
+            fn input_kind(&self) -> InputKind {
+                InputKind::Belief
+            }
+            fn action_dim(&self) -> usize {
+                self.log_std.val().dims()[0]
+            }
+            fn carry_dim(&self) -> usize {
+                0
+            }
+            fn squashed(&self) -> bool {
+                self.squashed
+            }
+            fn log_std(&self) -> Vec<f64> {
+                to_f64_vec(self.log_std.val())
+            }
+            /// # Panics
+            /// If `beliefs` is `None` or holds fewer than `rows` beliefs.
+            fn forward(
+                &self,
+                rows: usize,
+                _carries: &[f32],
+                _observations: &[f64],
+                beliefs: Option<&Beliefs>,
+                _new_carries: &mut [f32],
+                means: &mut [f64],
+            ) {
+                if rows == 0 {
+                    return;
+                }
+                let beliefs = beliefs.expect("a belief policy needs beliefs");
+                assert!(beliefs.count() >= rows, "fewer beliefs than rows");
+                let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
+                let w = normalised_weights(beliefs);
+                let da = self.log_std.val().dims()[0];
+                split_rows(
+                    self.split_rows,
+                    rows,
+                    0,
+                    da,
+                    &mut [],
+                    means,
+                    &|r0, n, _, out| {
+                        let p = &beliefs.particles()[r0 * m * d..(r0 + n) * m * d];
+                        copy_means(self.means(p, &w[r0 * m..(r0 + n) * m], m), out)
+                    },
+                );
+            }
+        }
+    };
 }
+
+belief_policy_impls!(AttentionPolicy);
 
 // ----- linear ------------------------------------------------------------------------------
 
@@ -524,61 +538,6 @@ impl LinearPolicy {
         self.linear
             .forward(tensor_like(&xbar, [count, d], &self.log_std.val()))
     }
-
-    /// `log π(a | belief)` for each pair (`[count]`).
-    pub fn log_likelihood(&self, pairs: &BeliefPairs) -> Result<Tensor<1>, super::data::NetError> {
-        let targets = ActionTargets::new(&pairs.actions, pairs.action_dim, self.squashed)?;
-        let mean = self.means(&pairs.particles, &pairs.weights, pairs.particles_per_belief);
-        Ok(targets.log_prob(mean, self.log_std.val()))
-    }
 }
 
-impl SmcPolicy for LinearPolicy {
-    fn input_kind(&self) -> InputKind {
-        InputKind::Belief
-    }
-    fn action_dim(&self) -> usize {
-        self.log_std.val().dims()[0]
-    }
-    fn carry_dim(&self) -> usize {
-        0
-    }
-    fn squashed(&self) -> bool {
-        self.squashed
-    }
-    fn log_std(&self) -> Vec<f64> {
-        to_f64_vec(self.log_std.val())
-    }
-    /// # Panics
-    /// If `beliefs` is `None` or holds fewer than `rows` beliefs.
-    fn forward(
-        &self,
-        rows: usize,
-        _carries: &[f32],
-        _observations: &[f64],
-        beliefs: Option<&Beliefs>,
-        _new_carries: &mut [f32],
-        means: &mut [f64],
-    ) {
-        if rows == 0 {
-            return;
-        }
-        let beliefs = beliefs.expect("a belief policy needs beliefs");
-        assert!(beliefs.count() >= rows, "fewer beliefs than rows");
-        let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
-        let w = normalised_weights(beliefs);
-        let da = self.log_std.val().dims()[0];
-        split_rows(
-            self.split_rows,
-            rows,
-            0,
-            da,
-            &mut [],
-            means,
-            &|r0, n, _, out| {
-                let p = &beliefs.particles()[r0 * m * d..(r0 + n) * m * d];
-                copy_means(self.means(p, &w[r0 * m..(r0 + n) * m], m), out)
-            },
-        );
-    }
-}
+belief_policy_impls!(LinearPolicy);
