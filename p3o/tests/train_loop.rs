@@ -1,0 +1,117 @@
+//! The P3O training loop: step accounting (P3O.md §14.2, EVALUATION.md §3.1), determinism,
+//! presets and configuration errors.
+
+use envs::{Report, Task, TaskName};
+use p3o::train::{
+    P3oConfig, PRESETS, PolicyKind, budget_for_iterations, iterations_for_budget, train,
+};
+
+/// A small but complete configuration: the linear policy on linear-2d.
+fn small(total: u64) -> P3oConfig {
+    let mut c = P3oConfig::preset("linear-2d-lqg").unwrap();
+    c.smc.num_history_particles = 8;
+    c.smc.num_belief_particles = 8;
+    c.batch_size = 16;
+    c.eval.rollouts = 16;
+    c.total_time_steps = total;
+    c
+}
+
+fn run(config: &P3oConfig, seed: u64) -> Vec<Report> {
+    let task = Task::from_name("linear-2d").unwrap();
+    let mut reports = Vec::new();
+    let summary = train(&task, config, seed, &mut |r| reports.push(r.clone())).unwrap();
+    // Debug strings compare the NaN diagnostics (undefined at step 0) as equal.
+    assert_eq!(
+        format!("{:?}", summary.reports),
+        format!("{reports:?}"),
+        "the summary holds exactly the reported rows"
+    );
+    assert_eq!(summary.final_evaluation.returns.len(), config.eval.rollouts);
+    reports
+}
+
+#[test]
+fn step_accounting_follows_the_reference_loop() {
+    // N = 8, T = 50: one iteration adds N·(T+1) = 408 steps; the loop runs while
+    // steps ≤ total, i.e. ⌊total/408⌋ + 1 iterations.
+    let per = 8 * 51;
+    for total in [1u64, 407, 408, 409, 1000] {
+        let reports = run(&small(total), 0);
+        let iterations = iterations_for_budget(total, 8, 50);
+        assert_eq!(iterations, total / per + 1);
+        let steps: Vec<u64> = reports.iter().map(|r| r.step).collect();
+        let expected: Vec<u64> = (0..=iterations).map(|i| i * per).collect();
+        assert_eq!(steps, expected, "budget {total}");
+        assert!(reports.iter().all(|r| r.average_return.is_finite()));
+        assert_eq!(reports.last().unwrap().iteration, iterations);
+    }
+    for k in 1..5 {
+        assert_eq!(
+            iterations_for_budget(budget_for_iterations(k, 256, 30), 256, 30),
+            k
+        );
+    }
+}
+
+#[test]
+fn same_seed_gives_identical_reports_apart_from_timings() {
+    let strip = |rs: Vec<Report>| -> Vec<(u64, u64, u64, u64, Vec<(&'static str, u64)>)> {
+        rs.into_iter()
+            .map(|r| {
+                let d = r
+                    .diagnostics
+                    .iter()
+                    .filter(|(k, _)| !k.ends_with("_time_s"))
+                    .map(|(k, v)| (*k, v.to_bits()))
+                    .collect();
+                (
+                    r.step,
+                    r.iteration,
+                    r.average_return.to_bits(),
+                    r.return_sem.to_bits(),
+                    d,
+                )
+            })
+            .collect()
+    };
+    let config = small(900);
+    let a = strip(run(&config, 3));
+    let b = strip(run(&config, 3));
+    let c = strip(run(&config, 4));
+    assert_eq!(a, b);
+    assert_ne!(a, c);
+}
+
+#[test]
+fn presets_and_errors() {
+    for p in PRESETS {
+        let c = P3oConfig::preset(p.name).unwrap();
+        c.validate().unwrap();
+    }
+    let err = P3oConfig::preset("nope").unwrap_err().to_string();
+    assert!(
+        err.contains("unknown P3O preset `nope`") && err.contains("light-dark-readme"),
+        "{err}"
+    );
+    let readme = P3oConfig::preset("light-dark-readme").unwrap();
+    assert_eq!(readme.total_time_steps, 500_000);
+    assert_eq!(readme.smc.num_history_particles, 256);
+    assert_eq!(iterations_for_budget(readme.total_time_steps, 256, 30), 64);
+    let lin = P3oConfig::for_task(TaskName::Linear2d, PolicyKind::Recurrent);
+    assert_eq!(lin.policy, PolicyKind::Linear);
+    assert_eq!(iterations_for_budget(lin.total_time_steps, 256, 50), 100);
+
+    let task = Task::from_name("linear-2d").unwrap();
+    let mut bad = small(100);
+    bad.batch_size = 0;
+    let err = train(&task, &bad, 0, &mut |_| {}).unwrap_err().to_string();
+    assert!(err.contains("batch_size must be positive"), "{err}");
+    let mut big = small(100);
+    big.batch_size = 100_000;
+    let err = train(&task, &big, 0, &mut |_| {}).unwrap_err().to_string();
+    assert!(err.contains("exceeds the"), "{err}");
+    let mut zero = small(0);
+    zero.total_time_steps = 0;
+    assert!(train(&task, &zero, 0, &mut |_| {}).is_err());
+}
