@@ -56,7 +56,8 @@ fn step_accounting_follows_the_reference_loop() {
 
 #[test]
 fn same_seed_gives_identical_reports_apart_from_timings() {
-    let strip = |rs: Vec<Report>| -> Vec<(u64, u64, u64, u64, Vec<(&'static str, u64)>)> {
+    type Row = (u64, u64, u64, u64, Vec<(&'static str, u64)>);
+    let strip = |rs: Vec<Report>| -> Vec<Row> {
         rs.into_iter()
             .map(|r| {
                 let d = r
