@@ -51,7 +51,7 @@ pub struct CommonArgs {
     /// or a `config.toml` written by the harness.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Override one value: `--set p3o.eta=0.3`, `--set task.light_dark.dynamics=trapezoidal`.
+    /// Override one value: `--set p3o.smc.tempering=0.3`, `--set task.light_dark.dynamics=trapezoidal`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Output root: runs go to `<out>/<task>/<algorithm>/seed-<k>.csv`.

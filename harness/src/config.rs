@@ -5,7 +5,7 @@
 //! then the `--config` TOML file, then each `--set` in command-line order. Override keys
 //! are dotted paths whose first component says what they configure: `task.…` (or
 //! `task_options.…`) for the task options ([`envs::TaskOptions`]), or an algorithm name
-//! (`p3o.eta=0.3`, `slac.alpha=0.1`) for that algorithm's configuration. A config file
+//! (`p3o.smc.tempering=0.3`, `slac.sac.alpha=0.1`) for that algorithm's configuration. A config file
 //! has the same layout: a `[task_options]` table and one table per algorithm name. A
 //! resolved `config.toml` written by the harness is accepted as a config file too: its
 //! `[algorithm]` table applies to the algorithm named in its `[run]` table.

@@ -39,7 +39,7 @@ pub enum HarnessError {
     },
     /// A `--set key=value` argument that cannot be parsed.
     #[error(
-        "malformed --set `{arg}`: {reason}; expected KEY=VALUE with a TOML value, e.g. `p3o.eta=0.3`, `task.light_dark.dynamics=trapezoidal`"
+        "malformed --set `{arg}`: {reason}; expected KEY=VALUE with a TOML value, e.g. `p3o.smc.tempering=0.3`, `task.light_dark.dynamics=trapezoidal`"
     )]
     BadSet {
         /// The argument as given.
