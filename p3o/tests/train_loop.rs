@@ -112,8 +112,10 @@ fn presets_and_errors() {
     big.batch_size = 100_000;
     let err = train(&task, &big, 0, &mut |_| {}).unwrap_err().to_string();
     assert!(err.contains("exceeds the"), "{err}");
-    let mut appendix = P3oConfig::default();
-    appendix.encoder_layout = p3o::nets::EncoderLayout::Appendix;
+    let appendix = P3oConfig {
+        encoder_layout: p3o::nets::EncoderLayout::Appendix,
+        ..P3oConfig::default()
+    };
     let err = appendix.validate().unwrap_err().to_string();
     assert!(err.contains("Appendix"), "{err}");
     let mut zero = small(0);
