@@ -196,20 +196,24 @@ pub fn iterations_for_budget(total: u64, n: usize, t: usize) -> u64 {
 impl P3oConfig {
     /// The preset called `name`; an unknown name is an error listing the valid ones.
     pub fn preset(name: &str) -> Result<Self, P3oError> {
+        // The SMC settings both families of presets set, with the budget for `epochs`.
+        let smc = |mut c: P3oConfig, n, m, lambda, eta, epochs, t| {
+            c.smc.num_history_particles = n;
+            c.smc.num_belief_particles = m;
+            c.smc.slew_rate_penalty = lambda;
+            c.smc.tempering = eta;
+            c.total_time_steps = budget_for_iterations(epochs, n, t);
+            c
+        };
         let recurrent = |n, m, lambda, eta, mult, lr, batch, epochs, t| {
             let mut c = P3oConfig {
                 learning_rate: lr,
                 batch_size: batch,
                 ..P3oConfig::default()
             };
-            c.smc.num_history_particles = n;
-            c.smc.num_belief_particles = m;
-            c.smc.slew_rate_penalty = lambda;
-            c.smc.tempering = eta;
             c.smc.belief_resampler = Resampler::Multinomial;
             c.extraction.method = Extraction::Mcmc { mult };
-            c.total_time_steps = budget_for_iterations(epochs, n, t);
-            c
+            smc(c, n, m, lambda, eta, epochs, t)
         };
         let belief = |policy, n, m, lambda, eta, lr, batch, epochs, heads, t| {
             let mut c = P3oConfig {
@@ -219,14 +223,9 @@ impl P3oConfig {
                 attention_heads: heads,
                 ..P3oConfig::default()
             };
-            c.smc.num_history_particles = n;
-            c.smc.num_belief_particles = m;
-            c.smc.slew_rate_penalty = lambda;
-            c.smc.tempering = eta;
             c.smc.belief_resampler = Resampler::Systematic;
             c.extraction.method = Extraction::Tracing { resample: true };
-            c.total_time_steps = budget_for_iterations(epochs, n, t);
-            c
+            smc(c, n, m, lambda, eta, epochs, t)
         };
         Ok(match name {
             "default" => P3oConfig::default(),
@@ -245,7 +244,8 @@ impl P3oConfig {
                 c
             }
             "pendulum-recurrent" => recurrent(128, 32, 0.05, 0.5, 2.0, 3e-4, 16, 50, 100),
-            "pendulum-attention" => belief(
+            // The two swing-up attention examples use the same settings.
+            "pendulum-attention" | "cartpole-attention" => belief(
                 PolicyKind::Attention,
                 128,
                 32,
@@ -258,18 +258,6 @@ impl P3oConfig {
                 100,
             ),
             "cartpole-recurrent" => recurrent(128, 32, 0.05, 0.5, 2.0, 3e-4, 16, 100, 100),
-            "cartpole-attention" => belief(
-                PolicyKind::Attention,
-                128,
-                32,
-                0.05,
-                0.5,
-                3e-4,
-                256,
-                100,
-                4,
-                100,
-            ),
             "light-dark-recurrent" => recurrent(256, 32, 0.0, 0.2, 2.0, 3e-4, 64, 250, 30),
             "light-dark-attention" => belief(
                 PolicyKind::Attention,
