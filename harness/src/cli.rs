@@ -36,14 +36,86 @@ pub enum Command {
     /// Draw learning curves and the summary table from a results directory, plus the
     /// special figures for any of their CSVs found below it.
     Figures(FigureArgs),
+    /// The runs behind the special figures: `lqg` (P3O linear policy vs the LQG
+    /// optimum), `eta` (gradient variance vs temperature), `trajectory` (belief path).
+    #[command(subcommand)]
+    Study(StudyCommand),
+    /// Time every algorithm on short real runs: P3O's per-iteration phases and the
+    /// baselines' wall time per 1000 steps; print a table and write `bench.csv`.
+    Bench(BenchArgs),
+}
+
+/// `harness study …`.
+#[derive(Debug, Subcommand)]
+pub enum StudyCommand {
+    /// Train P3O's linear belief-mean policy on linear-2d (preset `linear-2d-lqg`) per
+    /// seed; write `smc_policy_training.csv`, `lqg_optimal_baseline.csv` and
+    /// `lqg_tempered_objective.csv` (learned vs LQR gains under P3O's objective).
+    Lqg {
+        /// Training seeds: `0..3`, `0..=2`, `1,4` or `3`.
+        #[arg(long, default_value = "0..3")]
+        seeds: String,
+        /// SMC iterations per run (default: the preset's 100).
+        #[arg(long)]
+        iterations: Option<u64>,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// No per-iteration lines.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// The linear-2d gradient-variance study (EVALUATION.md §5.1): write
+    /// `tempering_covariance_trace.csv`, `tempering_log_marginal.csv` and the per-seed values.
+    Eta {
+        /// Temperatures η, comma-separated (default: the reference's nine).
+        #[arg(long, value_delimiter = ',')]
+        temperatures: Vec<f64>,
+        /// SMC seeds (the reference's 10..20).
+        #[arg(long, default_value = "10..20")]
+        seeds: String,
+        /// History particles N.
+        #[arg(long, default_value_t = 128)]
+        particles: usize,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// No per-temperature lines.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// One P3O run on light-dark-2d or triangulation; write the final evaluation's mean
+    /// belief path (`light_dark_belief.csv` / `triangulation_belief.csv`) and its curve.
+    Trajectory {
+        /// `light-dark-2d` or `triangulation`.
+        #[arg(long)]
+        env: String,
+        /// P3O preset (default `light-dark-recurrent` / `triangulation-recurrent`; see
+        /// `cargo run -p p3o --example train -- --help` for the list).
+        #[arg(long)]
+        preset: Option<String>,
+        /// SMC iterations (default: the preset's).
+        #[arg(long)]
+        iterations: Option<u64>,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// No per-iteration lines.
+        #[arg(long, short)]
+        quiet: bool,
+    },
 }
 
 /// Options shared by `run` and `sweep`.
 #[derive(Debug, Args)]
 pub struct CommonArgs {
-    /// Hyperparameter preset (see `harness list`).
-    #[arg(long, default_value = "default")]
-    pub preset: String,
+    /// Hyperparameter preset (see `harness list`; `run` defaults to `default`, `sweep`
+    /// to `quick`).
+    #[arg(long)]
+    pub preset: Option<String>,
     /// Budget in counted environment steps (default: the preset's, per task).
     #[arg(long)]
     pub budget: Option<u64>,
@@ -54,9 +126,10 @@ pub struct CommonArgs {
     /// Override one value: `--set p3o.smc.tempering=0.3`, `--set task.light_dark.dynamics=trapezoidal`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Output root: runs go to `<out>/<task>/<algorithm>/seed-<k>.csv`.
+    /// Output root: runs go to `<out>/<task>/<algorithm>/seed-<k>.csv` (default
+    /// `results/runs` for `run`, `results/<preset>` for `sweep`).
     #[arg(long)]
-    pub out: PathBuf,
+    pub out: Option<PathBuf>,
     /// Plain log lines instead of progress bars.
     #[arg(long, short)]
     pub quiet: bool,
@@ -85,24 +158,74 @@ pub struct RunArgs {
 /// `harness sweep`.
 #[derive(Debug, Args)]
 pub struct SweepArgs {
-    /// Algorithms, comma-separated, or `all`.
-    #[arg(long, value_delimiter = ',', required = true)]
+    /// Algorithms, comma-separated, or `all` (default: all).
+    #[arg(long, value_delimiter = ',')]
     pub algos: Vec<String>,
-    /// Tasks, comma-separated, or `all`.
-    #[arg(long, value_delimiter = ',', required = true)]
+    /// Tasks, comma-separated, or `all` (default: light-dark-2d with the `quick`
+    /// preset, else the four paper tasks pendulum, cartpole, light-dark-2d, triangulation).
+    #[arg(long, value_delimiter = ',')]
     pub envs: Vec<String>,
-    /// Seeds: `0..10` (end exclusive), `0..=9`, `1,4,7` or `3`.
-    #[arg(long, default_value = "0..10")]
-    pub seeds: String,
-    /// Runs in parallel.
-    #[arg(long, default_value_t = 1)]
-    pub jobs: usize,
+    /// Seeds: `0..10` (end exclusive), `0..=9`, `1,4,7` or `3` (default: `0..2` with
+    /// the `quick` preset, else `0..10`).
+    #[arg(long)]
+    pub seeds: Option<String>,
+    /// Runs in parallel (default: the number of CPU cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Do not draw the figures when the sweep is done.
+    #[arg(long)]
+    pub no_figures: bool,
     /// Do only shard I of N (`I/N`, 0-based): grid positions ≡ I mod N.
     #[arg(long)]
     pub shard: Option<String>,
     /// Shared options.
     #[command(flatten)]
     pub common: CommonArgs,
+}
+
+/// The four tasks of the paper's benchmark grid (linear-2d is P3O's LQG check only).
+pub const PAPER_TASKS: [TaskName; 4] = [
+    TaskName::Pendulum,
+    TaskName::Cartpole,
+    TaskName::LightDark2d,
+    TaskName::Triangulation,
+];
+
+/// `harness bench`.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Algorithms, comma-separated, or `all`.
+    #[arg(long, value_delimiter = ',', default_value = "all")]
+    pub algos: Vec<String>,
+    /// Tasks, comma-separated, or `all`.
+    #[arg(long, value_delimiter = ',', default_value = "light-dark-2d")]
+    pub envs: Vec<String>,
+    /// Preset (`paper`: the light-dark README settings on light-dark-2d, the config
+    /// defaults elsewhere).
+    #[arg(long, default_value = "paper")]
+    pub preset: String,
+    /// P3O iterations to time.
+    #[arg(long, default_value_t = 3)]
+    pub iterations: u64,
+    /// Counted steps the baselines learn for after `learning_starts`.
+    #[arg(long, default_value_t = 6000)]
+    pub learning_steps: u64,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// TOML overrides file, as for `run`.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override one value, as for `run` (e.g. `--set dvrl.sac.buffer_size=500000`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Output directory: `bench.csv` and the timed runs under `runs/` (finished runs
+    /// there are reused; delete it to measure again).
+    #[arg(long, default_value = "results/bench")]
+    pub out: PathBuf,
+    /// Plain log lines instead of progress bars.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 /// `harness lqg`.
@@ -187,6 +310,7 @@ fn sweep_request(
     seeds: Vec<u64>,
     shard: Shard,
     common: &CommonArgs,
+    default_preset: Preset,
 ) -> Result<SweepRequest, HarnessError> {
     if algorithms.is_empty() {
         return Err(HarnessError::UnknownAlgorithm {
@@ -201,7 +325,7 @@ fn sweep_request(
         }
         .into());
     }
-    let preset: Preset = common.preset.parse()?;
+    let preset: Preset = preset_or(common, default_preset)?;
     if common.budget == Some(0) {
         return Err(HarnessError::ZeroBudget(0));
     }
@@ -213,7 +337,26 @@ fn sweep_request(
         budget: common.budget,
         overrides: overrides(common)?,
         shard,
-        out: common.out.clone(),
+        out: out_or(common, preset, default_preset),
+    })
+}
+
+fn preset_or(common: &CommonArgs, default: Preset) -> Result<Preset, HarnessError> {
+    match &common.preset {
+        Some(p) => p.trim().parse(),
+        None => Ok(default),
+    }
+}
+
+/// `--out`, or `results/runs` for `run` (default preset `default`) and
+/// `results/<preset>` for `sweep`.
+fn out_or(common: &CommonArgs, preset: Preset, default_preset: Preset) -> PathBuf {
+    common.out.clone().unwrap_or_else(|| {
+        if default_preset == Preset::Default {
+            PathBuf::from("results/runs")
+        } else {
+            PathBuf::from("results").join(preset.as_str())
+        }
     })
 }
 
@@ -307,26 +450,11 @@ fn parse_enum<T: serde::de::DeserializeOwned>(
 }
 
 fn lqg(a: &LqgArgs) -> Result<(), HarnessError> {
-    use envs::lqg::{GainSchedule, KalmanInit, LqgController};
+    use envs::lqg::{GainSchedule, KalmanInit};
     let init: KalmanInit = parse_enum("--init", &a.init, "oracle, prior-mean")?;
     let schedule: GainSchedule =
         parse_enum("--schedule", &a.schedule, "stationary, finite-horizon")?;
-    if a.trajectories < 2 {
-        return Err(HarnessError::BadConfig {
-            what: "--trajectories".into(),
-            reason: "needs at least 2 trajectories for a standard error".into(),
-        });
-    }
-    let ctrl = LqgController::linear_2d(init, schedule).map_err(|e| HarnessError::BadConfig {
-        what: "LQG controller".into(),
-        reason: e.to_string(),
-    })?;
-    let (mean, sem) =
-        ctrl.expected_return(a.trajectories, a.seed)
-            .map_err(|e| HarnessError::RunFailed {
-                run: "lqg".into(),
-                reason: e.to_string(),
-            })?;
+    let (mean, sem) = crate::study::lqg_optimum(a.trajectories, a.seed, init, schedule)?;
     let path = a.out.join("lqg_optimal_baseline.csv");
     crate::output::atomic_write(
         &path,
@@ -341,6 +469,91 @@ fn lqg(a: &LqgArgs) -> Result<(), HarnessError> {
         1.96 * sem,
         path.display()
     );
+    Ok(())
+}
+
+fn study(c: StudyCommand) -> Result<(), HarnessError> {
+    use crate::study;
+    let written = match c {
+        StudyCommand::Lqg {
+            seeds,
+            iterations,
+            out,
+            quiet,
+        } => study::lqg(&parse_seeds(&seeds)?, iterations, &out, quiet)?,
+        StudyCommand::Eta {
+            temperatures,
+            seeds,
+            particles,
+            out,
+            quiet,
+        } => {
+            let mut s = p3o::study::GradientStudy::default();
+            if !temperatures.is_empty() {
+                s.temperatures = temperatures;
+            }
+            s.seeds = parse_seeds(&seeds)?;
+            if particles < 2 {
+                return Err(HarnessError::BadConfig {
+                    what: "--particles".into(),
+                    reason: "needs at least 2 history particles for a covariance".into(),
+                });
+            }
+            s.smc.num_history_particles = particles;
+            study::eta(&s, &out, quiet)?
+        }
+        StudyCommand::Trajectory {
+            env,
+            preset,
+            iterations,
+            seed,
+            out,
+            quiet,
+        } => {
+            let task: TaskName = env.trim().parse()?;
+            let (written, max_x) =
+                study::trajectory(task, preset.as_deref(), iterations, seed, &out, quiet)?;
+            if task == TaskName::LightDark2d {
+                println!(
+                    "mean belief reaches x = {max_x:.3}: {} the light (x >= 4)",
+                    if max_x >= 4.0 {
+                        "detours to"
+                    } else {
+                        "does not reach"
+                    }
+                );
+            }
+            written
+        }
+    };
+    for p in written {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+fn bench_command(a: &BenchArgs, registry: &dyn Registry) -> Result<(), HarnessError> {
+    let mut o = Overrides::default();
+    if let Some(path) = &a.config {
+        o.add_file(path)?;
+    }
+    for s in &a.set {
+        o.add_set(s)?;
+    }
+    let req = crate::bench::BenchRequest {
+        algorithms: parse_list(&a.algos, &Algorithm::ALL)?,
+        tasks: parse_list::<TaskName, envs::EnvError>(&a.envs, &TaskName::ALL)?,
+        preset: a.preset.trim().parse()?,
+        overrides: o,
+        iterations: a.iterations,
+        learning_steps: a.learning_steps,
+        seed: a.seed,
+        out: a.out.clone(),
+    };
+    let progress = Progress::new(req.algorithms.len() * req.tasks.len(), a.quiet);
+    let (rows, path) = crate::bench::bench(&req, registry, &progress)?;
+    print!("{}", crate::bench::bench_table(&rows));
+    println!("wrote {}", path.display());
     Ok(())
 }
 
@@ -365,27 +578,62 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
                 vec![a.seed],
                 Shard::default(),
                 &a.common,
+                Preset::Default,
             )?;
             run_sweep(&req, 1, &a.common, registry)
         }
         Command::Sweep(a) => {
-            let algorithms = parse_list(&a.algos, &Algorithm::ALL)?;
-            let tasks = parse_list::<TaskName, envs::EnvError>(&a.envs, &TaskName::ALL)?;
-            let seeds = parse_seeds(&a.seeds)?;
+            let preset = preset_or(&a.common, Preset::Quick)?;
+            let algos = if a.algos.is_empty() {
+                vec!["all".to_string()]
+            } else {
+                a.algos.clone()
+            };
+            let algorithms = parse_list(&algos, &Algorithm::ALL)?;
+            let tasks = if a.envs.is_empty() {
+                if preset == Preset::Quick {
+                    vec![TaskName::LightDark2d]
+                } else {
+                    PAPER_TASKS.to_vec()
+                }
+            } else {
+                parse_list::<TaskName, envs::EnvError>(&a.envs, &TaskName::ALL)?
+            };
+            let default_seeds = if preset == Preset::Quick {
+                "0..2"
+            } else {
+                "0..10"
+            };
+            let seeds = parse_seeds(a.seeds.as_deref().unwrap_or(default_seeds))?;
             let shard = match &a.shard {
                 Some(s) => s.parse()?,
                 None => Shard::default(),
             };
-            if a.jobs == 0 {
+            let jobs = a.jobs.unwrap_or_else(|| {
+                std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+            });
+            if jobs == 0 {
                 return Err(HarnessError::BadConfig {
                     what: "--jobs".into(),
                     reason: "must be at least 1".into(),
                 });
             }
-            let req = sweep_request(algorithms, tasks, seeds, shard, &a.common)?;
-            run_sweep(&req, a.jobs, &a.common, registry)
+            let req = sweep_request(algorithms, tasks, seeds, shard, &a.common, Preset::Quick)?;
+            run_sweep(&req, jobs, &a.common, registry)?;
+            if !a.common.dry_run && !a.no_figures {
+                let out = req.out.join("figures");
+                let written = render_all(&req.out, &out, &FigureOptions::default())?;
+                println!(
+                    "figures ({} files) and summary.md in {}",
+                    written.len(),
+                    out.display()
+                );
+            }
+            Ok(())
         }
+        Command::Bench(a) => bench_command(&a, registry),
         Command::Lqg(a) => lqg(&a),
+        Command::Study(c) => study(c),
         Command::Figures(a) => {
             let smoothing: Smoothing = a.smooth.parse()?;
             let out = a.out.clone().unwrap_or_else(|| a.dir.join("figures"));

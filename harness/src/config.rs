@@ -40,6 +40,11 @@ pub enum Preset {
     /// What `scripts/reproduce-paper.sh` runs: `readme` on light-dark-2d, `default` on
     /// every other task.
     Paper,
+    /// A few-minute demonstration on 2 cores: the config-class defaults at a budget of
+    /// 10 000 steps; `harness sweep` without a grid runs all algorithms on light-dark-2d
+    /// with seeds 0 and 1 under it. Nothing learns much in 10 000 steps: it shows the
+    /// tool working end to end, not the paper's results.
+    Quick,
 }
 
 /// The source of an algorithm's configuration that a [`Preset`] selects for one task:
@@ -54,7 +59,15 @@ pub enum PresetSource {
 
 impl Preset {
     /// Every preset.
-    pub const ALL: [Preset; 3] = [Preset::Default, Preset::Readme, Preset::Paper];
+    pub const ALL: [Preset; 4] = [
+        Preset::Default,
+        Preset::Readme,
+        Preset::Paper,
+        Preset::Quick,
+    ];
+
+    /// The budget of [`Preset::Quick`] on every task.
+    pub const QUICK_BUDGET: u64 = 10_000;
 
     /// The registry name.
     pub fn as_str(self) -> &'static str {
@@ -62,6 +75,7 @@ impl Preset {
             Preset::Default => "default",
             Preset::Readme => "readme",
             Preset::Paper => "paper",
+            Preset::Quick => "quick",
         }
     }
 
@@ -71,6 +85,9 @@ impl Preset {
             Preset::Default => "config-class defaults of EVALUATION.md §4.1, every task",
             Preset::Readme => "light-dark command lines of EVALUATION.md §4.2 (light-dark-2d only)",
             Preset::Paper => "readme on light-dark-2d, default elsewhere (reproduce-paper.sh)",
+            Preset::Quick => {
+                "defaults at 10 000 steps: the few-minute demo grid of `harness sweep`"
+            }
         }
     }
 
@@ -86,7 +103,7 @@ impl Preset {
     /// The tasks this preset defines.
     pub fn tasks(self) -> Vec<TaskName> {
         match self {
-            Preset::Default | Preset::Paper => TaskName::ALL.to_vec(),
+            Preset::Default | Preset::Paper | Preset::Quick => TaskName::ALL.to_vec(),
             Preset::Readme => vec![TaskName::LightDark2d],
         }
     }
@@ -95,6 +112,7 @@ impl Preset {
     pub fn resolve(self, task: TaskName) -> Result<(PresetSource, u64), HarnessError> {
         match (self, task) {
             (Preset::Default, _) => Ok((PresetSource::ConfigDefaults, 1_000_000)),
+            (Preset::Quick, _) => Ok((PresetSource::ConfigDefaults, Self::QUICK_BUDGET)),
             (Preset::Readme | Preset::Paper, TaskName::LightDark2d) => {
                 Ok((PresetSource::LightDarkReadme, 500_000))
             }

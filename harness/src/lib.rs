@@ -10,6 +10,7 @@
 
 pub mod algo;
 pub mod analysis;
+pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod error;
@@ -17,6 +18,7 @@ pub mod figures;
 pub mod learners;
 pub mod output;
 pub mod progress;
+pub mod study;
 pub mod sweep;
 
 pub use algo::{Algorithm, BuiltIn, Learner, Registry, RunSpec, Runner, TypedRunner};

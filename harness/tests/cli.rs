@@ -195,8 +195,8 @@ fn directory_with_results_of_another_config_is_refused() {
     let out = dir.path().to_str().unwrap();
     assert_usage_error(
         &[
-            "sweep", "--algos", "slac", "--envs", "pendulum", "--seeds", "0..2", "--budget",
-            "6000", "--out", out,
+            "sweep", "--preset", "default", "--algos", "slac", "--envs", "pendulum", "--seeds",
+            "0..2", "--budget", "6000", "--out", out,
         ],
         &[
             "already holds results of a different configuration",

@@ -15,7 +15,8 @@ pub mod head;
 pub mod nets;
 pub mod policy;
 pub mod smc;
+pub mod study;
 pub mod train;
 
 pub use policy::{Evaluated, InputKind, SmcPolicy};
-pub use train::{P3oConfig, P3oError, PolicyKind, TrainSummary, train};
+pub use train::{P3oConfig, P3oError, PolicyKind, TrainSummary, train, train_linear};

@@ -18,7 +18,7 @@
 
 use crate::head;
 use crate::nets::{
-    self, AttentionPolicyConfig, EncoderLayout, Fit, LinearPolicyConfig, NetError,
+    self, AttentionPolicyConfig, EncoderLayout, Fit, LinearPolicy, LinearPolicyConfig, NetError,
     RecurrentPolicyConfig, Trainer, TrainerConfig,
 };
 use crate::policy::{Evaluated, InputKind, SmcPolicy};
@@ -436,7 +436,7 @@ pub fn train(
                 task,
                 config,
                 seed,
-                Trainer::new(policy, &trainer_config),
+                &mut Trainer::new(policy, &trainer_config),
                 reporter,
                 |paths, _| {
                     nets::Paths::new(
@@ -460,27 +460,46 @@ pub fn train(
                 task,
                 config,
                 seed,
-                Trainer::new(policy, &trainer_config),
+                &mut Trainer::new(policy, &trainer_config),
                 reporter,
                 belief_pairs(task),
             )
         }
-        PolicyKind::Linear => {
-            let policy = LinearPolicyConfig::new(task.state_dim(), task.action_dim())
-                .with_squashed(task.squashed_actions())
-                .with_init_std(config.init_std)
-                .with_seed(seed)
-                .init(&device);
-            run_loop(
-                task,
-                config,
-                seed,
-                Trainer::new(policy, &trainer_config),
-                reporter,
-                belief_pairs(task),
-            )
-        }
+        PolicyKind::Linear => train_linear(task, config, seed, reporter).map(|(s, _)| s),
     }
+}
+
+/// [`train`] for the linear belief-mean policy ([`PolicyKind::Linear`], whatever
+/// `config.policy` says), also returning the trained policy (on the plain device), e.g.
+/// to compare its gains with the LQR gains or to score it with other objectives.
+pub fn train_linear(
+    task: &Task,
+    config: &P3oConfig,
+    seed: u64,
+    reporter: &mut Reporter<'_>,
+) -> Result<(TrainSummary, LinearPolicy), P3oError> {
+    let config = P3oConfig {
+        policy: PolicyKind::Linear,
+        ..config.clone()
+    };
+    config.validate()?;
+    let device = Device::flex().autodiff();
+    let trainer_config = TrainerConfig::new().with_learning_rate(config.learning_rate);
+    let policy = LinearPolicyConfig::new(task.state_dim(), task.action_dim())
+        .with_squashed(task.squashed_actions())
+        .with_init_std(config.init_std)
+        .with_seed(seed)
+        .init(&device);
+    let mut trainer = Trainer::new(policy, &trainer_config);
+    let summary = run_loop(
+        task,
+        &config,
+        seed,
+        &mut trainer,
+        reporter,
+        belief_pairs(task),
+    )?;
+    Ok((summary, trainer.inference()))
 }
 
 /// Per-step (belief, action) training pairs of a belief policy (§9.2).
@@ -529,7 +548,7 @@ fn run_loop<Pol, F>(
     task: &Task,
     config: &P3oConfig,
     seed: u64,
-    mut trainer: Trainer<Pol>,
+    trainer: &mut Trainer<Pol>,
     reporter: &mut Reporter<'_>,
     make_batch: F,
 ) -> Result<TrainSummary, P3oError>

@@ -1,0 +1,315 @@
+//! `harness bench`: whole-run timings of every algorithm, from short real runs.
+//!
+//! Each (task, algorithm) pair is trained once through the same runner as `run` (same
+//! presets, `--config` and `--set` overrides) for a short budget, and the timings are
+//! read off its reports:
+//!
+//! * P3O: the mean over the trained iterations of the per-phase times its reports carry
+//!   (`smc_time_s`: the nested SMC forward pass, `extract_time_s`: trajectory
+//!   extraction / backward sampling, `fit_time_s`: the training epoch, `eval_time_s`:
+//!   the 1024-rollout evaluation) and of the whole iteration (wall time between
+//!   consecutive reports);
+//! * the SAC baselines: the wall time per 1000 counted environment steps over the
+//!   learning phase (from the first evaluation after `learning_starts` to the last),
+//!   which includes collection, the DualSMC planner, the gradient steps and the
+//!   evaluations every 20 episodes, as the reference's own timing does.
+//!
+//! Every number is printed as a table and written to `bench.csv`.
+
+use crate::algo::{Algorithm, Registry};
+use crate::config::{Overrides, Preset};
+use crate::error::HarnessError;
+use crate::output::{NumericTable, atomic_write, run_csv, run_dir};
+use crate::progress::Progress;
+use crate::sweep::{Shard, SweepRequest, execute, plan};
+use envs::{Pomdp, Task, TaskName};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// What to benchmark.
+#[derive(Debug, Clone)]
+pub struct BenchRequest {
+    /// Algorithms.
+    pub algorithms: Vec<Algorithm>,
+    /// Tasks.
+    pub tasks: Vec<TaskName>,
+    /// Preset.
+    pub preset: Preset,
+    /// Overrides.
+    pub overrides: Overrides,
+    /// P3O iterations to train (after the step-0 evaluation).
+    pub iterations: u64,
+    /// Counted steps the baselines learn for, after `learning_starts`.
+    pub learning_steps: u64,
+    /// Seed.
+    pub seed: u64,
+    /// Where the runs and `bench.csv` go.
+    pub out: PathBuf,
+}
+
+/// One measured (task, algorithm).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchRow {
+    /// Task.
+    pub task: TaskName,
+    /// Algorithm.
+    pub algorithm: Algorithm,
+    /// Counted steps of the measured span.
+    pub steps: f64,
+    /// Wall seconds of the measured span.
+    pub wall_s: f64,
+    /// Wall seconds per 1000 counted steps over the span.
+    pub per_1000_steps_s: f64,
+    /// P3O: mean seconds per iteration (NaN for the baselines).
+    pub iteration_s: f64,
+    /// P3O: mean nested-SMC forward time.
+    pub smc_s: f64,
+    /// P3O: mean extraction (backward sampling) time.
+    pub extract_s: f64,
+    /// P3O: mean training-epoch time.
+    pub fit_s: f64,
+    /// P3O: mean evaluation time.
+    pub eval_s: f64,
+}
+
+fn toml_int(t: &toml::Table, path: &[&str]) -> Option<i64> {
+    let mut cur = t;
+    for (i, k) in path.iter().enumerate() {
+        let v = cur.get(*k)?;
+        if i + 1 == path.len() {
+            return v.as_integer();
+        }
+        cur = v.as_table()?;
+    }
+    None
+}
+
+/// The budget of the short run: `iterations` P3O iterations (the `≤` loop needs
+/// `(iterations − 1)·N(T+1)`), or `learning_starts + learning_steps` for a baseline.
+fn bench_budget(
+    req: &BenchRequest,
+    algorithm: Algorithm,
+    task: TaskName,
+    registry: &dyn Registry,
+) -> Result<u64, HarnessError> {
+    let (source, _) = req.preset.resolve(task)?;
+    let resolved =
+        registry
+            .runner(algorithm)?
+            .resolve(source, task, &req.overrides.algorithm(algorithm))?;
+    let horizon = Task::from_name(task.as_str())?.horizon();
+    if let Some(n) = toml_int(&resolved, &["smc", "num_history_particles"]) {
+        return Ok(p3o::train::budget_for_iterations(
+            req.iterations.max(1),
+            n as usize,
+            horizon,
+        ));
+    }
+    let starts = toml_int(&resolved, &["sac", "learning_starts"]).ok_or_else(|| {
+        HarnessError::BadConfig {
+            what: format!("bench {algorithm}"),
+            reason:
+                "the configuration has neither smc.num_history_particles nor sac.learning_starts"
+                    .into(),
+        }
+    })?;
+    Ok(starts as u64 + req.learning_steps.max(1))
+}
+
+fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+/// The timings of one finished run's CSV.
+pub fn timings(
+    csv: &Path,
+    task: TaskName,
+    algorithm: Algorithm,
+    learning_starts: f64,
+) -> Result<BenchRow, HarnessError> {
+    let t = NumericTable::read(csv)?;
+    let (step, wall) = (t.column("step")?, t.column("wall_time_s")?);
+    let nan = f64::NAN;
+    let mut row = BenchRow {
+        task,
+        algorithm,
+        steps: nan,
+        wall_s: nan,
+        per_1000_steps_s: nan,
+        iteration_s: nan,
+        smc_s: nan,
+        extract_s: nan,
+        fit_s: nan,
+        eval_s: nan,
+    };
+    if t.has("smc_time_s") {
+        // Rows 1.. are trained iterations.
+        let col = |name: &str| -> Result<f64, HarnessError> { Ok(mean(&t.column(name)?[1..])) };
+        let iters: Vec<f64> = wall.windows(2).map(|w| w[1] - w[0]).collect();
+        row.iteration_s = mean(&iters);
+        row.smc_s = col("smc_time_s")?;
+        row.extract_s = col("extract_time_s")?;
+        row.fit_s = col("fit_time_s")?;
+        row.eval_s = col("eval_time_s")?;
+        let first = 0;
+        let last = step.len() - 1;
+        row.steps = step[last] - step[first];
+        row.wall_s = wall[last] - wall[first];
+    } else {
+        let first = step
+            .iter()
+            .position(|&s| s > learning_starts)
+            .unwrap_or(step.len() - 1);
+        let last = step.len() - 1;
+        row.steps = step[last] - step[first];
+        row.wall_s = wall[last] - wall[first];
+    }
+    row.per_1000_steps_s = row.wall_s / row.steps * 1000.0;
+    Ok(row)
+}
+
+/// Run the benchmark: one short run per (task, algorithm) under `req.out/runs`, then the
+/// table. Runs already finished there are reused (delete the directory to remeasure).
+pub fn bench(
+    req: &BenchRequest,
+    registry: &dyn Registry,
+    progress: &Progress,
+) -> Result<(Vec<BenchRow>, PathBuf), HarnessError> {
+    let runs_out = req.out.join("runs");
+    let mut rows = Vec::new();
+    for &task in &req.tasks {
+        for &algorithm in &req.algorithms {
+            let budget = bench_budget(req, algorithm, task, registry)?;
+            let sweep = SweepRequest {
+                algorithms: vec![algorithm],
+                tasks: vec![task],
+                seeds: vec![req.seed],
+                preset: req.preset,
+                budget: Some(budget),
+                overrides: req.overrides.clone(),
+                shard: Shard::default(),
+                out: runs_out.clone(),
+            };
+            let p = plan(&sweep, registry)?;
+            let outcome = execute(&p, 1, progress);
+            if let Some((key, e)) = outcome.failed.into_iter().next() {
+                return Err(HarnessError::RunFailed {
+                    run: key.to_string(),
+                    reason: e.to_string(),
+                });
+            }
+            let starts = budget.saturating_sub(req.learning_steps.max(1)) as f64;
+            let csv = run_csv(&run_dir(&runs_out, task, algorithm), req.seed);
+            rows.push(timings(&csv, task, algorithm, starts)?);
+        }
+    }
+    let path = req.out.join("bench.csv");
+    atomic_write(&path, bench_csv(&rows).as_bytes())?;
+    Ok((rows, path))
+}
+
+/// The `bench.csv` text.
+pub fn bench_csv(rows: &[BenchRow]) -> String {
+    let mut s = String::from(
+        "task,algorithm,steps,wall_s,per_1000_steps_s,iteration_s,smc_s,extract_s,fit_s,eval_s\n",
+    );
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{},{},{},{}",
+            r.task.as_str(),
+            r.algorithm.as_str(),
+            r.steps,
+            r.wall_s,
+            r.per_1000_steps_s,
+            r.iteration_s,
+            r.smc_s,
+            r.extract_s,
+            r.fit_s,
+            r.eval_s
+        );
+    }
+    s
+}
+
+/// The table printed by `harness bench`.
+pub fn bench_table(rows: &[BenchRow]) -> String {
+    let f = |v: f64| {
+        if v.is_nan() {
+            "-".to_string()
+        } else {
+            format!("{v:.3}")
+        }
+    };
+    let mut s = format!(
+        "{:<14} {:<14} {:>9} {:>9} {:>10} {:>9} {:>8} {:>9} {:>8} {:>8}\n",
+        "task",
+        "algorithm",
+        "steps",
+        "wall s",
+        "s/1000 st",
+        "iter s",
+        "smc s",
+        "extract s",
+        "fit s",
+        "eval s"
+    );
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{:<14} {:<14} {:>9} {:>9.2} {:>10.3} {:>9} {:>8} {:>9} {:>8} {:>8}",
+            r.task.as_str(),
+            r.algorithm.as_str(),
+            r.steps,
+            r.wall_s,
+            r.per_1000_steps_s,
+            f(r.iteration_s),
+            f(r.smc_s),
+            f(r.extract_s),
+            f(r.fit_s),
+            f(r.eval_s)
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timings_of_a_p3o_and_a_baseline_csv() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let p = dir.path().join("p.csv");
+        std::fs::write(
+            &p,
+            "step,iteration,wall_time_s,average_return,return_sem,smc_time_s,extract_time_s,fit_time_s,eval_time_s\n\
+             0,0,1.0,-5,0.1,NaN,NaN,NaN,0.5\n\
+             100,1,4.0,-4,0.1,1.0,0.5,1.0,0.5\n\
+             200,2,8.0,-3,0.1,2.0,0.5,1.0,0.5\n",
+        )
+        .expect("write");
+        let r = timings(&p, TaskName::LightDark2d, Algorithm::P3o, 0.0).expect("p3o");
+        assert_eq!((r.steps, r.wall_s), (200.0, 7.0));
+        assert!((r.iteration_s - 3.5).abs() < 1e-12 && (r.smc_s - 1.5).abs() < 1e-12);
+        assert!((r.per_1000_steps_s - 35.0).abs() < 1e-9);
+        let b = dir.path().join("b.csv");
+        std::fs::write(
+            &b,
+            "step,iteration,wall_time_s,average_return,return_sem\n\
+             0,0,0.5,-5,0.1\n600,20,1.0,-5,0.1\n1200,40,5.0,-4,0.1\n1800,60,9.0,-3,0.1\n",
+        )
+        .expect("write");
+        // learning starts after step 600: the span is 1200 → 1800.
+        let r = timings(&b, TaskName::LightDark2d, Algorithm::Dvrl, 600.0).expect("dvrl");
+        assert_eq!((r.steps, r.wall_s), (600.0, 4.0));
+        assert!(r.iteration_s.is_nan());
+        assert!((r.per_1000_steps_s - 4.0 / 0.6).abs() < 1e-9);
+        assert!(bench_table(std::slice::from_ref(&r)).contains("dvrl"));
+        assert_eq!(bench_csv(&[r]).lines().count(), 2);
+    }
+}

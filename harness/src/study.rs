@@ -1,0 +1,295 @@
+//! `harness study lqg | eta | trajectory`: the runs behind the special figures of
+//! EVALUATION.md §5.1 and §6, each writing the CSV schema that `harness figures` draws
+//! (see [`crate::figures`]).
+//!
+//! * `lqg`: P3O's linear belief-mean policy on linear-2d at the example settings
+//!   (`linear-2d-lqg`), one run per seed → `smc_policy_training.csv` (mean over seeds per
+//!   iteration, SEM across seeds), `lqg_optimal_baseline.csv`, and
+//!   `lqg_tempered_objective.csv`: the learned gains against `−K_∞`, and the tempered
+//!   objective `log Ẑ_η` and the return of the learned policy and of the LQR-gain policy
+//!   with the learned spread, on common random numbers — whether the LQG gains also
+//!   maximise P3O's objective;
+//! * `eta`: the gradient-variance study → `tempering_covariance_trace.csv`,
+//!   `tempering_log_marginal.csv` and the per-seed values;
+//! * `trajectory`: one P3O run on light-dark-2d or triangulation →
+//!   `light_dark_belief.csv` / `triangulation_belief.csv` from the final evaluation's
+//!   rollout-averaged belief, plus the run's learning curve.
+
+use crate::error::HarnessError;
+use crate::figures::special::{BeliefTrajectory, lqg_baseline_csv};
+use crate::output::{atomic_write, csv_text};
+use envs::lqg::{GainSchedule, KalmanInit, LqgController};
+use envs::rollout::{EvalConfig, evaluate};
+use envs::stats::mean_sem;
+use envs::{Pomdp, Report, Task, TaskName};
+use p3o::study::{
+    GradientStudy, gradient_variance, linear_gains, log_z_per_seed, lqg_gain_policy, mean_sem_ddof0,
+};
+use p3o::train::{P3oConfig, budget_for_iterations};
+use p3o::{Evaluated, SmcPolicy};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+fn failed(run: &str) -> impl Fn(p3o::P3oError) -> HarnessError + '_ {
+    move |e| HarnessError::RunFailed {
+        run: run.into(),
+        reason: e.to_string(),
+    }
+}
+
+fn print_report(label: &str, quiet: bool) -> impl FnMut(&Report) + '_ {
+    move |r: &Report| {
+        if !quiet {
+            println!(
+                "{label}: iteration {} step {} return {:.4} ± {:.4}",
+                r.iteration, r.step, r.average_return, r.return_sem
+            );
+        }
+    }
+}
+
+fn p3o_preset(name: &str) -> Result<P3oConfig, HarnessError> {
+    P3oConfig::preset(name).map_err(|e| HarnessError::BadConfig {
+        what: "--preset".into(),
+        reason: e.to_string(),
+    })
+}
+
+fn with_iterations(mut c: P3oConfig, iterations: Option<u64>, task: &Task) -> P3oConfig {
+    if let Some(k) = iterations {
+        c.total_time_steps =
+            budget_for_iterations(k.max(1), c.smc.num_history_particles, task.horizon());
+    }
+    c
+}
+
+/// The LQG optimum of linear-2d (EVALUATION.md §6): mean and SEM over `trajectories`.
+pub fn lqg_optimum(
+    trajectories: usize,
+    seed: u64,
+    init: KalmanInit,
+    schedule: GainSchedule,
+) -> Result<(f64, f64), HarnessError> {
+    if trajectories < 2 {
+        return Err(HarnessError::BadConfig {
+            what: "--trajectories".into(),
+            reason: "needs at least 2 trajectories for a standard error".into(),
+        });
+    }
+    let ctrl = LqgController::linear_2d(init, schedule).map_err(|e| HarnessError::BadConfig {
+        what: "LQG controller".into(),
+        reason: e.to_string(),
+    })?;
+    ctrl.expected_return(trajectories, seed)
+        .map_err(|e| HarnessError::RunFailed {
+            run: "lqg".into(),
+            reason: e.to_string(),
+        })
+}
+
+/// Seeds of the tempered-objective comparison's SMC runs (common to both policies).
+pub const OBJECTIVE_SEEDS: std::ops::Range<u64> = 1000..1016;
+
+/// `study lqg`: train the linear policy for each seed and compare it with the LQG
+/// controller, writing the three CSVs into `out`. Returns the files written.
+pub fn lqg(
+    seeds: &[u64],
+    iterations: Option<u64>,
+    out: &Path,
+    quiet: bool,
+) -> Result<Vec<PathBuf>, HarnessError> {
+    let task = Task::from_name("linear-2d")?;
+    let config = with_iterations(p3o_preset("linear-2d-lqg")?, iterations, &task);
+    let objective_seeds: Vec<u64> = OBJECTIVE_SEEDS.collect();
+    let eval_config = EvalConfig {
+        rollouts: config.eval.rollouts,
+        particles: config.smc.num_belief_particles,
+        mode: config.eval.mode,
+        ..EvalConfig::default()
+    };
+    let mut curves: Vec<Vec<Report>> = Vec::new();
+    let mut objective = String::from(
+        "seed,policy,w_position,w_velocity,bias,log_std,log_z_mean,log_z_sem,average_return,return_sem\n",
+    );
+    let mut written = Vec::new();
+    for &seed in seeds {
+        let label = format!("linear-2d/p3o-linear/seed-{seed}");
+        let (summary, learned) =
+            p3o::train_linear(&task, &config, seed, &mut print_report(&label, quiet))
+                .map_err(failed(&label))?;
+        let per_seed = out.join(format!("training-seed-{seed}.csv"));
+        atomic_write(&per_seed, csv_text(&summary.reports).as_bytes())?;
+        written.push(per_seed);
+        let gains = lqg_gain_policy(&learned).map_err(failed(&label))?;
+        for (name, policy) in [("learned", &learned), ("lqr-gain", &gains)] {
+            let log_z = log_z_per_seed(&task, policy, &config.smc, &objective_seeds, 0)
+                .map_err(failed(&label))?;
+            let (lz, lz_sem) = mean_sem(&log_z);
+            let ev =
+                evaluate(&task, &Evaluated(policy), &eval_config, seed, 1 << 32).map_err(|e| {
+                    HarnessError::RunFailed {
+                        run: label.clone(),
+                        reason: e.to_string(),
+                    }
+                })?;
+            let (w, b) = linear_gains(policy);
+            let _ = writeln!(
+                objective,
+                "{seed},{name},{},{},{b},{},{lz},{lz_sem},{},{}",
+                w[0],
+                w[1],
+                policy.log_std()[0],
+                ev.average_return,
+                ev.return_sem
+            );
+            if !quiet {
+                println!(
+                    "{label}: {name:<8} gains ({:+.3}, {:+.3}) bias {b:+.3} log Ẑ {lz:.3} ± {lz_sem:.3}, return {:.4} ± {:.4}",
+                    w[0], w[1], ev.average_return, ev.return_sem
+                );
+            }
+        }
+        curves.push(summary.reports);
+    }
+    // Mean over seeds per iteration; SEM across seeds (the evaluation's SEM for one seed).
+    let mut training = String::from("Iteration,Reward,Sem\n");
+    let rows = curves.iter().map(Vec::len).min().unwrap_or(0);
+    for i in 0..rows {
+        let values: Vec<f64> = curves.iter().map(|c| c[i].average_return).collect();
+        let (mean, sem) = if values.len() > 1 {
+            mean_sem(&values)
+        } else {
+            (values[0], curves[0][i].return_sem)
+        };
+        let _ = writeln!(training, "{},{mean},{sem}", curves[0][i].iteration);
+    }
+    let (mean, sem) = lqg_optimum(1024, 42, KalmanInit::Oracle, GainSchedule::Stationary)?;
+    for (name, text) in [
+        ("smc_policy_training.csv", training),
+        (
+            "lqg_optimal_baseline.csv",
+            lqg_baseline_csv(mean, sem, rows.max(1)),
+        ),
+        ("lqg_tempered_objective.csv", objective),
+    ] {
+        let p = out.join(name);
+        atomic_write(&p, text.as_bytes())?;
+        written.push(p);
+    }
+    Ok(written)
+}
+
+/// `study eta`: the gradient-variance study; writes the trace and log-marginal CSVs and
+/// the per-seed values into `out`.
+pub fn eta(study: &GradientStudy, out: &Path, quiet: bool) -> Result<Vec<PathBuf>, HarnessError> {
+    if study.temperatures.is_empty() || study.seeds.is_empty() {
+        return Err(HarnessError::BadConfig {
+            what: "study eta".into(),
+            reason: "needs at least one temperature and one seed".into(),
+        });
+    }
+    if let Some(bad) = study
+        .temperatures
+        .iter()
+        .find(|t| !t.is_finite() || **t < 0.0)
+    {
+        return Err(HarnessError::BadConfig {
+            what: "--temperatures".into(),
+            reason: format!("{bad} is not a finite non-negative temperature"),
+        });
+    }
+    let task = Task::from_name("linear-2d")?;
+    let points = gradient_variance(&task, study).map_err(failed("study eta"))?;
+    let (mut trace, mut marginal) = (
+        String::from("Temperature,Mean,SEM\n"),
+        String::from("Temperature,Mean,SEM\n"),
+    );
+    let mut per_seed = String::from("temperature,seed,covariance_trace,log_z\n");
+    for p in &points {
+        let (tm, ts) = mean_sem_ddof0(&p.trace);
+        let (lm, ls) = mean_sem_ddof0(&p.log_z);
+        let _ = writeln!(trace, "{},{tm},{ts}", p.temperature);
+        let _ = writeln!(marginal, "{},{lm},{ls}", p.temperature);
+        for (i, seed) in study.seeds.iter().enumerate() {
+            let _ = writeln!(
+                per_seed,
+                "{},{seed},{},{}",
+                p.temperature, p.trace[i], p.log_z[i]
+            );
+        }
+        if !quiet {
+            println!(
+                "eta {:<7} covariance trace {tm:.4e} ± {ts:.2e}   log Ẑ {lm:.3} ± {ls:.3}",
+                p.temperature
+            );
+        }
+    }
+    let mut written = Vec::new();
+    for (name, text) in [
+        ("tempering_covariance_trace.csv", trace),
+        ("tempering_log_marginal.csv", marginal),
+        ("tempering_per_seed.csv", per_seed),
+    ] {
+        let p = out.join(name);
+        atomic_write(&p, text.as_bytes())?;
+        written.push(p);
+    }
+    Ok(written)
+}
+
+/// The default P3O preset of `study trajectory` per task.
+pub fn trajectory_preset(task: TaskName) -> Result<&'static str, HarnessError> {
+    match task {
+        TaskName::LightDark2d => Ok("light-dark-recurrent"),
+        TaskName::Triangulation => Ok("triangulation-recurrent"),
+        other => Err(HarnessError::BadConfig {
+            what: "study trajectory --env".into(),
+            reason: format!(
+                "`{}` has no belief-trajectory figure; valid tasks are: light-dark-2d, triangulation",
+                other.as_str()
+            ),
+        }),
+    }
+}
+
+/// `study trajectory`: one P3O run; writes the belief CSV of its final evaluation and
+/// its learning curve into `out`. Returns the files written and the largest mean-belief
+/// `x` along the path (light-dark: whether it reaches the light at `x ≥ 4`).
+pub fn trajectory(
+    task_name: TaskName,
+    preset: Option<&str>,
+    iterations: Option<u64>,
+    seed: u64,
+    out: &Path,
+    quiet: bool,
+) -> Result<(Vec<PathBuf>, f64), HarnessError> {
+    let preset = match preset {
+        Some(p) => p,
+        None => trajectory_preset(task_name)?,
+    };
+    let file = match task_name {
+        TaskName::LightDark2d => "light_dark_belief.csv",
+        _ => "triangulation_belief.csv",
+    };
+    trajectory_preset(task_name)?;
+    let task = Task::from_name(task_name.as_str())?;
+    let config = with_iterations(p3o_preset(preset)?, iterations, &task);
+    let label = format!("{}/p3o/seed-{seed}", task_name.as_str());
+    let summary = p3o::train(&task, &config, seed, &mut print_report(&label, quiet))
+        .map_err(failed(&label))?;
+    let (x, y) = match task_name {
+        TaskName::LightDark2d => (0, 1),
+        _ => (0, 2),
+    };
+    let path = BeliefTrajectory::from_evaluation(&summary.final_evaluation, x, y)?;
+    let max_x = path
+        .mean_x
+        .iter()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    let belief = out.join(file);
+    atomic_write(&belief, path.to_csv().as_bytes())?;
+    let curve = out.join(format!("training-seed-{seed}.csv"));
+    atomic_write(&curve, csv_text(&summary.reports).as_bytes())?;
+    Ok((vec![belief, curve], max_x))
+}
