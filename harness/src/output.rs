@@ -202,15 +202,23 @@ impl RunRecorder {
     }
 }
 
-/// Whether `dir` holds any CSV (finished or partial).
-fn holds_csvs(dir: &Path) -> Result<bool, HarnessError> {
-    match fs::read_dir(dir) {
-        Ok(entries) => Ok(entries
-            .filter_map(Result::ok)
-            .any(|e| e.file_name().to_string_lossy().ends_with(".csv"))),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
-        Err(e) => Err(HarnessError::io("reading", dir, e)),
+/// The CSV files in `dir`: `(finished, partial)`.
+fn csv_files(dir: &Path) -> Result<(Vec<PathBuf>, Vec<PathBuf>), HarnessError> {
+    let entries = match fs::read_dir(dir) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((vec![], vec![])),
+        Err(e) => return Err(HarnessError::io("reading", dir, e)),
+    };
+    let (mut finished, mut partial) = (Vec::new(), Vec::new());
+    for e in entries.filter_map(Result::ok) {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.ends_with(".partial.csv") {
+            partial.push(e.path());
+        } else if name.ends_with(".csv") {
+            finished.push(e.path());
+        }
     }
+    Ok((finished, partial))
 }
 
 /// The first difference between two configurations, ignoring provenance and, unless
@@ -275,9 +283,10 @@ fn table_difference(a: &toml::Table, b: &toml::Table, prefix: &str) -> Option<St
 ///
 /// * no `config.toml` and no CSV: write it;
 /// * an equal `config.toml` (provenance aside): keep the existing file;
-/// * a different one (or CSVs without any `config.toml`): if the directory holds any
-///   CSV, [`HarnessError::ConfigConflict`]; otherwise no results are at stake and the
-///   file is replaced.
+/// * a different one (or CSVs without any `config.toml`): if the directory holds a
+///   finished CSV, [`HarnessError::ConfigConflict`]; otherwise no results are at stake:
+///   the file is replaced and the interrupted runs' partial CSVs of the old
+///   configuration are removed (they would be redone from the start anyway).
 ///
 /// With `with_algorithm = false` only the learner-independent part is compared and
 /// nothing is written (the check the harness runs before it needs the learner).
@@ -298,14 +307,25 @@ pub fn prepare_run_dir(
         None => Some("it has CSVs but no config.toml".to_string()),
     };
     if let Some(detail) = conflict {
-        if holds_csvs(dir)? {
+        let (finished, partial) = csv_files(dir)?;
+        if !finished.is_empty() {
             return Err(HarnessError::ConfigConflict {
                 dir: dir.to_path_buf(),
                 detail,
             });
         }
         if with_algorithm {
+            for p in &partial {
+                fs::remove_file(p).map_err(|e| HarnessError::io("removing", p, e))?;
+            }
             atomic_write(&path, config.to_toml()?.as_bytes())?;
+            if !partial.is_empty() {
+                return Ok(Some(format!(
+                    "{}: the configuration changed ({detail}); removed {} partial CSV(s) of interrupted runs",
+                    dir.display(),
+                    partial.len()
+                )));
+            }
         }
         return Ok(None);
     }

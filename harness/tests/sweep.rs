@@ -94,6 +94,8 @@ impl Learner for Count {
 
 /// Fails seed 1 at its third evaluation while `FAIL` is set.
 static FAIL: AtomicBool = AtomicBool::new(true);
+/// Held by every test that toggles `FAIL`, so they do not race.
+static FLAKY_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
 struct Flaky;
 impl Learner for Flaky {
     type Config = CountConfig;
@@ -198,6 +200,7 @@ fn sweep_writes_csvs_and_configs_then_skips_finished_runs() {
 
 #[test]
 fn interrupted_sweep_leaves_no_complete_looking_file_and_resumes() {
+    let _serial = FLAKY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let mut req = request(dir.path(), vec![Algorithm::Dvrl], 450);
     req.tasks = vec![TaskName::Cartpole];
@@ -275,6 +278,39 @@ fn parallel_jobs_give_the_same_csvs() {
             std::fs::read(b.path().join(rel)).unwrap()
         );
     }
+}
+
+#[test]
+fn a_directory_with_only_partial_results_accepts_a_new_config() {
+    let _serial = FLAKY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let mut req = request(dir.path(), vec![Algorithm::Dvrl], 450);
+    req.tasks = vec![TaskName::Cartpole];
+    req.seeds = vec![1];
+    FAIL.store(true, Ordering::SeqCst);
+    let p = plan(&req, &Test).unwrap();
+    assert_eq!(execute(&p, 1, &quiet()).failed.len(), 1);
+    FAIL.store(false, Ordering::SeqCst);
+    let run_dir = dir.path().join("cartpole/dvrl");
+    assert!(run_dir.join("seed-1.partial.csv").exists());
+    // Only an interrupted run is there: a changed budget is no conflict; the stale
+    // partial file goes, the new config is written and the run is due.
+    let mut changed = req.clone();
+    changed.budget = Some(300);
+    let p = plan(&changed, &Test).expect("nothing finished is at stake");
+    assert!(!run_dir.join("seed-1.partial.csv").exists());
+    assert!(
+        p.notes.iter().any(|n| n.contains("removed 1 partial CSV")),
+        "{:?}",
+        p.notes
+    );
+    let cfg = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
+    assert!(cfg.contains("budget = 300"), "{cfg}");
+    assert_eq!(p.runs.len(), 1);
+    assert!(execute(&p, 1, &quiet()).failed.is_empty());
+    // Now a finished CSV is there: the next change is refused.
+    let e = plan(&req, &Test).err().expect("conflict");
+    assert!(e.to_string().contains("budget 300 there, 450 now"), "{e}");
 }
 
 #[test]
