@@ -36,6 +36,15 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), HarnessError> {
     tmp.write_all(bytes)
         .and_then(|_| tmp.as_file().sync_all())
         .map_err(|e| HarnessError::io("writing", tmp.path().to_path_buf(), e))?;
+    // Temporary files are created private (0600); results are for sharing (a cluster
+    // array writes one directory that everybody reads), so make them 0644 first.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(fs::Permissions::from_mode(0o644))
+            .map_err(|e| HarnessError::io("setting permissions of", tmp.path().to_path_buf(), e))?;
+    }
     tmp.persist(path)
         .map_err(|e| HarnessError::io("renaming a temporary file to", path, e.error))?;
     Ok(())
@@ -522,6 +531,12 @@ mod tests {
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
         assert_eq!(names, vec!["a.txt".to_string()]);
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = fs::metadata(&p).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode, 0o644, "results are readable by others");
+        }
     }
 
     #[test]

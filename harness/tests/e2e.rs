@@ -1,0 +1,189 @@
+//! End to end through the binary with the real learners (P3O and DVRL, shrunk by `--set`
+//! so a run takes about a second): a sweep killed mid-way and rerun finishes without
+//! redoing finished runs, its CSVs equal an uninterrupted sweep's apart from the
+//! wall-clock columns, and `figures` turns them into SVGs with one line per algorithm.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const TINY: &[&str] = &[
+    "sweep",
+    "--algos",
+    "p3o,dvrl",
+    "--envs",
+    "light-dark-2d",
+    "--seeds",
+    "0..2",
+    "--budget",
+    "600",
+    "--jobs",
+    "1",
+    "--quiet",
+    "--no-figures",
+    "--set",
+    "p3o.smc.num_history_particles=16",
+    "--set",
+    "p3o.smc.num_belief_particles=8",
+    "--set",
+    "p3o.eval.rollouts=32",
+    "--set",
+    "dvrl.sac.learning_starts=150",
+    "--set",
+    "dvrl.sac.eval_rollouts=32",
+    "--set",
+    "dvrl.sac.eval_every_episodes=5",
+];
+
+fn sweep(out: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_harness"));
+    c.args(TINY).arg("--out").arg(out);
+    c
+}
+
+fn finished_csvs(out: &Path) -> Vec<PathBuf> {
+    let mut v = Vec::new();
+    for algo in ["p3o", "dvrl"] {
+        for seed in 0..2 {
+            let p = out.join(format!("light-dark-2d/{algo}/seed-{seed}.csv"));
+            if p.exists() {
+                v.push(p);
+            }
+        }
+    }
+    v
+}
+
+/// The CSV without its wall-clock columns (`wall_time_s` and the `*_time_s` phase
+/// timings): what must be identical for the same seed.
+fn without_timings(path: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| !header[i].ends_with("time_s"))
+        .collect();
+    std::iter::once(header.join(","))
+        .chain(lines.map(str::to_string))
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| cells[i].to_string()).collect()
+        })
+        .collect()
+}
+
+#[test]
+fn killed_sweep_resumes_to_the_uninterrupted_result_and_draws_its_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let (killed, whole) = (dir.path().join("killed"), dir.path().join("whole"));
+
+    // Uninterrupted reference sweep.
+    let status = sweep(&whole).stdout(Stdio::null()).status().unwrap();
+    assert!(status.success());
+    assert_eq!(finished_csvs(&whole).len(), 4);
+
+    // Kill as soon as the first run has finished.
+    let mut child = sweep(&killed)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while finished_csvs(&killed).is_empty() {
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "no run finished"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let done: BTreeMap<PathBuf, Vec<u8>> = finished_csvs(&killed)
+        .into_iter()
+        .map(|p| {
+            let bytes = std::fs::read(&p).unwrap();
+            (p, bytes)
+        })
+        .collect();
+    assert!(done.len() < 4, "the sweep was killed mid-way");
+    // No finished CSV is half-written: each parses with complete rows.
+    for p in done.keys() {
+        assert_eq!(
+            without_timings(p),
+            without_timings(&whole.join(p.strip_prefix(&killed).unwrap()))
+        );
+    }
+
+    // Resume: the finished runs are skipped and left as they were.
+    let out = sweep(&killed).output().unwrap();
+    assert!(out.status.success());
+    let log =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    assert!(
+        log.contains(&format!("{} already finished", done.len())),
+        "{log}"
+    );
+    for (p, bytes) in &done {
+        assert_eq!(
+            &std::fs::read(p).unwrap(),
+            bytes,
+            "{} was redone",
+            p.display()
+        );
+    }
+    let all = finished_csvs(&killed);
+    assert_eq!(all.len(), 4);
+    for p in &all {
+        let twin = whole.join(p.strip_prefix(&killed).unwrap());
+        assert_eq!(
+            without_timings(p),
+            without_timings(&twin),
+            "{}",
+            p.display()
+        );
+    }
+    // No partial or temporary files remain.
+    for algo in ["p3o", "dvrl"] {
+        for e in std::fs::read_dir(killed.join("light-dark-2d").join(algo)).unwrap() {
+            let name = e.unwrap().file_name().to_string_lossy().into_owned();
+            assert!(
+                name == "config.toml" || (name.starts_with("seed-") && !name.contains("partial")),
+                "left over: {name}"
+            );
+        }
+    }
+
+    // Figures from the CSVs alone.
+    let out = Command::new(env!("CARGO_BIN_EXE_harness"))
+        .arg("figures")
+        .arg(&killed)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let svg_path = killed.join("figures/learning-curves.svg");
+    let svg = std::fs::read_to_string(&svg_path).unwrap();
+    let doc = roxmltree::Document::parse(&svg).expect("the figure is XML");
+    for algo in ["p3o", "dvrl"] {
+        let color = harness::figures::series_color(algo, 0);
+        let hex = format!("#{:02X}{:02X}{:02X}", color.0, color.1, color.2);
+        let lines = doc
+            .descendants()
+            .filter(|n| n.has_tag_name("polyline"))
+            .filter(|n| {
+                n.attribute("stroke")
+                    .is_some_and(|s| s.eq_ignore_ascii_case(&hex))
+            })
+            .filter(|n| {
+                n.attribute("points")
+                    .is_some_and(|p| p.split_whitespace().count() >= 2)
+            })
+            .count();
+        assert!(lines >= 1, "no line for {algo} in {}", svg_path.display());
+    }
+    assert!(killed.join("figures/summary.md").exists());
+}
