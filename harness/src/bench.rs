@@ -212,67 +212,80 @@ pub fn bench(
     Ok((rows, path))
 }
 
+impl BenchRow {
+    /// The numeric columns in [`BENCH_COLUMNS`] order (after task and algorithm).
+    pub fn numbers(&self) -> [f64; 8] {
+        [
+            self.steps,
+            self.wall_s,
+            self.per_1000_steps_s,
+            self.iteration_s,
+            self.smc_s,
+            self.extract_s,
+            self.fit_s,
+            self.eval_s,
+        ]
+    }
+}
+
+/// The columns of `bench.csv`.
+pub const BENCH_COLUMNS: [&str; 10] = [
+    "task",
+    "algorithm",
+    "steps",
+    "wall_s",
+    "per_1000_steps_s",
+    "iteration_s",
+    "smc_s",
+    "extract_s",
+    "fit_s",
+    "eval_s",
+];
+
 /// The `bench.csv` text.
 pub fn bench_csv(rows: &[BenchRow]) -> String {
-    let mut s = String::from(
-        "task,algorithm,steps,wall_s,per_1000_steps_s,iteration_s,smc_s,extract_s,fit_s,eval_s\n",
-    );
+    let mut s = BENCH_COLUMNS.join(",") + "\n";
     for r in rows {
+        let numbers: Vec<String> = r.numbers().iter().map(f64::to_string).collect();
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{}",
             r.task.as_str(),
             r.algorithm.as_str(),
-            r.steps,
-            r.wall_s,
-            r.per_1000_steps_s,
-            r.iteration_s,
-            r.smc_s,
-            r.extract_s,
-            r.fit_s,
-            r.eval_s
+            numbers.join(",")
         );
     }
     s
 }
 
-/// The table printed by `harness bench`.
+/// The table printed by `harness bench` (seconds; `-` where a column does not apply).
 pub fn bench_table(rows: &[BenchRow]) -> String {
-    let f = |v: f64| {
-        if v.is_nan() {
-            "-".to_string()
+    let widths = [14usize, 14, 8, 9, 16, 11, 8, 9, 8, 8];
+    let cell = |i: usize, text: &str| {
+        if i < 2 {
+            format!("{text:<w$} ", w = widths[i])
         } else {
-            format!("{v:.3}")
+            format!("{text:>w$} ", w = widths[i])
         }
     };
-    let mut s = format!(
-        "{:<14} {:<14} {:>9} {:>9} {:>10} {:>9} {:>8} {:>9} {:>8} {:>8}\n",
-        "task",
-        "algorithm",
-        "steps",
-        "wall s",
-        "s/1000 st",
-        "iter s",
-        "smc s",
-        "extract s",
-        "fit s",
-        "eval s"
-    );
+    let mut s: String = BENCH_COLUMNS
+        .iter()
+        .enumerate()
+        .map(|(i, c)| cell(i, c))
+        .collect();
+    s = s.trim_end().to_string() + "\n";
     for r in rows {
-        let _ = writeln!(
-            s,
-            "{:<14} {:<14} {:>9} {:>9.2} {:>10.3} {:>9} {:>8} {:>9} {:>8} {:>8}",
-            r.task.as_str(),
-            r.algorithm.as_str(),
-            r.steps,
-            r.wall_s,
-            r.per_1000_steps_s,
-            f(r.iteration_s),
-            f(r.smc_s),
-            f(r.extract_s),
-            f(r.fit_s),
-            f(r.eval_s)
-        );
+        let mut line = cell(0, r.task.as_str()) + &cell(1, r.algorithm.as_str());
+        for (j, v) in r.numbers().iter().enumerate() {
+            let text = match (j, v.is_nan()) {
+                (_, true) => "-".to_string(),
+                (0, _) => format!("{v:.0}"),
+                _ => format!("{v:.3}"),
+            };
+            line += &cell(j + 2, &text);
+        }
+        s += line.trim_end();
+        s.push('\n');
     }
     s
 }

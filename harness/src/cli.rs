@@ -269,6 +269,10 @@ pub struct FigureArgs {
     /// Where to write the figures (default `<dir>/figures`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// y-range of the light-dark belief figure, `LOW,HIGH` (the examples use `-1.5,2.5`
+    /// for the attention policy and `-1,2.5` for the recurrent one).
+    #[arg(long, default_value = "-1.5,2.5", allow_hyphen_values = true)]
+    pub light_dark_y: String,
 }
 
 fn parse_list<T, E>(items: &[String], all: &[T]) -> Result<Vec<T>, HarnessError>
@@ -435,6 +439,22 @@ fn list(registry: &dyn Registry) {
         println!("  {:<15} {}", p.as_str(), p.description());
         println!("  {:<15} budgets: {}", "", budgets.join(", "));
     }
+}
+
+fn parse_range(what: &str, arg: &str) -> Result<(f64, f64), HarnessError> {
+    let bad = || HarnessError::BadConfig {
+        what: what.into(),
+        reason: format!("`{arg}` is not LOW,HIGH with finite LOW < HIGH, e.g. -1,2.5"),
+    };
+    let (lo, hi) = arg.split_once(',').ok_or_else(bad)?;
+    let (lo, hi): (f64, f64) = (
+        lo.trim().parse().map_err(|_| bad())?,
+        hi.trim().parse().map_err(|_| bad())?,
+    );
+    if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+        return Err(bad());
+    }
+    Ok((lo, hi))
 }
 
 fn parse_enum<T: serde::de::DeserializeOwned>(
@@ -641,6 +661,7 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
                 smoothing,
                 num_points: a.num_points,
                 bootstrap_resamples: a.bootstrap,
+                light_dark_y: parse_range("--light-dark-y", &a.light_dark_y)?,
             };
             let written = render_all(&a.dir, &out, &options)?;
             for p in written {

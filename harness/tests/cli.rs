@@ -298,3 +298,13 @@ fn lqg_optimum_csv() {
         &["--init", "`perfect` is not valid", "oracle, prior-mean"],
     );
 }
+
+#[test]
+fn a_malformed_light_dark_range_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    assert_usage_error(
+        &["figures", out, "--light-dark-y", "2.5,-1"],
+        &["--light-dark-y", "`2.5,-1` is not LOW,HIGH"],
+    );
+}

@@ -141,6 +141,7 @@ fn smoothing_and_downsampling_reach_the_figures() {
         smoothing: Smoothing::RunningMean(3),
         num_points: 5,
         bootstrap_resamples: 200,
+        ..FigureOptions::default()
     };
     render_all(dir.path(), &out, &options).unwrap();
     let svg = parse_svg(&out.join("learning-curves.svg"));
@@ -232,4 +233,31 @@ fn nothing_to_draw_is_an_error() {
     let dir = tempfile::tempdir().unwrap();
     let e = render_all(dir.path(), &dir.path().join("f"), &FigureOptions::default()).unwrap_err();
     assert!(e.to_string().contains("no run CSVs"), "{e}");
+}
+
+#[test]
+fn a_series_with_a_single_evaluation_is_drawn_as_a_marker() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("light-dark-2d/dvrl");
+    write(&runs.join("config.toml"), "[run]\n");
+    for seed in 0..2 {
+        write(
+            &runs.join(format!("seed-{seed}.csv")),
+            "step,iteration,wall_time_s,average_return,return_sem\n0,0,0.1,-40,1\n",
+        );
+    }
+    let out = dir.path().join("figures");
+    render_all(dir.path(), &out, &FigureOptions::default()).unwrap();
+    let svg = parse_svg(&out.join("learning-curves.svg"));
+    let color = hex(series_color("dvrl", 0));
+    let doc = roxmltree::Document::parse(&svg).unwrap();
+    let markers = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("circle"))
+        .filter(|n| {
+            n.attribute("fill")
+                .is_some_and(|f| f.eq_ignore_ascii_case(&color))
+        })
+        .count();
+    assert_eq!(markers, 1, "one marker for the one mean point");
 }

@@ -99,9 +99,12 @@ pub fn write_aggregates(
     Ok(written)
 }
 
+/// Series with at most this many points get a marker at each point.
+pub const MARKER_MAX_POINTS: usize = 40;
+
 /// Draw the learning curves of every task into one SVG (panels in a grid of up to two
 /// columns). Each algorithm is one line (its mean) with a ±1 SEM band; with a single
-/// seed there is no band.
+/// seed there is no band. Series of up to [`MARKER_MAX_POINTS`] points are marked.
 pub fn plot_learning_curves(
     data: &[TaskRuns],
     path: &Path,
@@ -195,6 +198,13 @@ pub fn plot_learning_curves(
                     .filter(|(_, m)| m.is_finite())
                     .map(|(&s, &m)| (s as f64, m))
                     .collect();
+                // Markers where the points are few enough to see, so that a series
+                // with a single evaluation (or a short one) is visible too.
+                if line.len() <= MARKER_MAX_POINTS {
+                    chart
+                        .draw_series(line.iter().map(|&p| Circle::new(p, 3, color.filled())))
+                        .map_err(&err)?;
+                }
                 chart
                     .draw_series(LineSeries::new(line, color.stroke_width(2)))
                     .map_err(&err)?

@@ -36,6 +36,10 @@ pub struct FigureOptions {
     pub num_points: usize,
     /// Bootstrap resamples for the summary's 95 % interval.
     pub bootstrap_resamples: usize,
+    /// The y-range of the light-dark belief figure (EVALUATION.md §5.1: `[−1.5, 2.5]`
+    /// for the attention policy's figure, `[−1, 2.5]` for the recurrent one's); it is
+    /// widened if the path or its ellipses leave it.
+    pub light_dark_y: (f64, f64),
 }
 
 impl Default for FigureOptions {
@@ -44,6 +48,7 @@ impl Default for FigureOptions {
             smoothing: Smoothing::None,
             num_points: 0,
             bootstrap_resamples: 10_000,
+            light_dark_y: (-1.5, 2.5),
         }
     }
 }
@@ -141,7 +146,7 @@ pub fn render_all(
             options.bootstrap_resamples,
         )?);
     }
-    written.extend(special::render_found(dir, out)?);
+    written.extend(special::render_found(dir, out, options)?);
     if written.is_empty() {
         return Err(HarnessError::NoRuns(dir.to_path_buf()));
     }

@@ -137,14 +137,36 @@ fn marker_indices(b: &BeliefTrajectory) -> Vec<usize> {
         .collect()
 }
 
-/// The light-dark figure: a grey image of `−‖σ_obs(x, y)‖₂` over `x ∈ [−1, 6]`,
-/// `y ∈ [−1.5, 2.5]` (lighter = less noise), the averaged belief-mean path, markers and
+/// The light-dark figure: a grey image of `−‖σ_obs(x, y)‖₂` over `x ∈ [−1, 6]` and
+/// `y ∈ y_range` (lighter = less noise), the averaged belief-mean path, markers and
 /// covariance ellipses at [`LIGHT_DARK_MARKERS`], green start, red end, and a dashed
-/// straight line from start to end.
-pub fn plot_light_dark(b: &BeliefTrajectory, path: &Path) -> Result<PathBuf, HarnessError> {
+/// straight line from start to end. Both ranges widen to keep the path and its marked
+/// ellipses inside.
+pub fn plot_light_dark(
+    b: &BeliefTrajectory,
+    y_range: (f64, f64),
+    path: &Path,
+) -> Result<PathBuf, HarnessError> {
     let err = plot_err(path);
     let task = envs::tasks::LightDark2d::default();
-    let (x0, x1, y0, y1) = (-1.0f64, 6.0f64, -1.5f64, 2.5f64);
+    let (mut x0, mut x1, mut y0, mut y1) = (-1.0f64, 6.0f64, y_range.0, y_range.1);
+    for i in marker_indices(b).into_iter().chain(0..b.t.len()) {
+        let (rx, ry) = if marker_indices(b).contains(&i) {
+            (
+                0.5 * b.cov[i][0].max(0.0).sqrt(),
+                0.5 * b.cov[i][2].max(0.0).sqrt(),
+            )
+        } else {
+            (0.0, 0.0)
+        };
+        let (x, y) = (b.mean_x[i], b.mean_y[i]);
+        if x.is_finite() && y.is_finite() {
+            x0 = x0.min(x - rx - 0.1);
+            x1 = x1.max(x + rx + 0.1);
+            y0 = y0.min(y - ry - 0.1);
+            y1 = y1.max(y + ry + 0.1);
+        }
+    }
     {
         let root = SVGBackend::new(path, (720, 480)).into_drawing_area();
         root.fill(&WHITE).map_err(&err)?;
@@ -578,7 +600,11 @@ fn find_files(dir: &Path, skip: &Path, found: &mut Vec<PathBuf>) -> Result<(), H
 }
 
 /// Render every special figure whose CSV lies under `dir` (outside `out`).
-pub fn render_found(dir: &Path, out: &Path) -> Result<Vec<PathBuf>, HarnessError> {
+pub fn render_found(
+    dir: &Path,
+    out: &Path,
+    options: &super::FigureOptions,
+) -> Result<Vec<PathBuf>, HarnessError> {
     let mut files = Vec::new();
     find_files(dir, out, &mut files)?;
     let mut written = Vec::new();
@@ -593,7 +619,11 @@ pub fn render_found(dir: &Path, out: &Path) -> Result<Vec<PathBuf>, HarnessError
         match name.as_str() {
             "light_dark_belief.csv" => {
                 mkdir()?;
-                written.push(plot_light_dark(&BeliefTrajectory::read(f)?, &target)?);
+                written.push(plot_light_dark(
+                    &BeliefTrajectory::read(f)?,
+                    options.light_dark_y,
+                    &target,
+                )?);
             }
             "triangulation_belief.csv" => {
                 mkdir()?;
