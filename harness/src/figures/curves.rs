@@ -1,7 +1,9 @@
 //! Learning curves: one panel per task, one line per algorithm (mean over seeds) with a
 //! ±1 SEM band, on the counted-step axis.
 
-use super::{FigureOptions, padded_range, plot_err, series_color, step_label};
+use super::{
+    FigureOptions, band_outline, draw_legend, padded_range, plot_err, series_color, step_label,
+};
 use crate::analysis::{Aggregate, Curve, aggregate};
 use crate::error::HarnessError;
 use crate::output::{NumericTable, RunFile, atomic_write};
@@ -171,21 +173,13 @@ pub fn plot_learning_curves(
                 .map_err(&err)?;
             for (i, (name, a, n)) in aggs.iter().enumerate() {
                 let color = series_color(name, i);
-                let band: Vec<(f64, f64)> = a
+                let pts: Vec<(f64, f64, f64)> = a
                     .steps
                     .iter()
                     .zip(a.mean.iter().zip(&a.sem))
-                    .filter(|(_, (m, s))| m.is_finite() && s.is_finite())
-                    .map(|(&st, (m, s))| (st as f64, m + s))
-                    .chain(
-                        a.steps
-                            .iter()
-                            .zip(a.mean.iter().zip(&a.sem))
-                            .rev()
-                            .filter(|(_, (m, s))| m.is_finite() && s.is_finite())
-                            .map(|(&st, (m, s))| (st as f64, m - s)),
-                    )
+                    .map(|(&st, (&m, &s))| (st as f64, m, s))
                     .collect();
+                let band = band_outline(&pts);
                 if band.len() >= 4 {
                     chart
                         .draw_series(std::iter::once(Polygon::new(band, color.mix(0.2).filled())))
@@ -213,14 +207,7 @@ pub fn plot_learning_curves(
                         PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(3))
                     });
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK.mix(0.5))
-                .label_font(("sans-serif", 15))
-                .draw()
-                .map_err(&err)?;
+            draw_legend(&mut chart, SeriesLabelPosition::LowerRight, 15, path)?;
         }
         root.present().map_err(&err)?;
     }

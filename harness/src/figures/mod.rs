@@ -24,7 +24,7 @@ pub mod summary;
 use crate::analysis::Smoothing;
 use crate::error::HarnessError;
 use crate::output::discover_runs;
-use plotters::style::RGBColor;
+use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// Options of `harness figures`.
@@ -85,6 +85,38 @@ pub(crate) fn plot_err<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> Harne
 }
 
 /// A padded `[lo, hi]` range over the finite values (or `[-1, 1]` if there are none).
+/// Draw the series legend of `chart` at `position` in the house style (white
+/// translucent box, grey border, `font` px sans-serif).
+pub(crate) fn draw_legend<'a, 'b: 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, SVGBackend<'b>, CT>,
+    position: SeriesLabelPosition,
+    font: u32,
+    path: &Path,
+) -> Result<(), HarnessError> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.5))
+        .label_font(("sans-serif", font))
+        .draw()
+        .map_err(plot_err(path))
+}
+
+/// The outline of a ±band around a curve: `(x, mean, half-width)` points, upper edge
+/// left to right then lower edge back; points with a non-finite mean or width are
+/// skipped.
+pub(crate) fn band_outline(points: &[(f64, f64, f64)]) -> Vec<(f64, f64)> {
+    let ok: Vec<&(f64, f64, f64)> = points
+        .iter()
+        .filter(|(x, m, s)| x.is_finite() && m.is_finite() && s.is_finite())
+        .collect();
+    ok.iter()
+        .map(|(x, m, s)| (*x, m + s))
+        .chain(ok.iter().rev().map(|(x, m, s)| (*x, m - s)))
+        .collect()
+}
+
 pub(crate) fn padded_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for v in values.into_iter().filter(|v| v.is_finite()) {

@@ -3,7 +3,7 @@
 //! field, the triangulation belief path and uncertainty, the linear-2d P3O-vs-LQG
 //! comparison and the gradient-variance-vs-η study.
 
-use super::{padded_range, plot_err};
+use super::{band_outline, draw_legend, padded_range, plot_err};
 use crate::error::HarnessError;
 use crate::output::NumericTable;
 use envs::Pomdp;
@@ -212,14 +212,7 @@ pub fn plot_light_dark(
             .draw()
             .map_err(&err)?;
         draw_belief_path(&mut chart, b, &marker_indices(b), true, path)?;
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.5))
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(&err)?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 14, path)?;
         root.present().map_err(&err)?;
     }
     Ok(path.to_path_buf())
@@ -324,14 +317,7 @@ pub fn plot_triangulation(b: &BeliefTrajectory, path: &Path) -> Result<PathBuf, 
             .map_err(&err)?;
         let all: Vec<usize> = (0..b.t.len()).collect();
         draw_belief_path(&mut chart, b, &all, false, path)?;
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.5))
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(&err)?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 14, path)?;
         let lmax: Vec<(f64, f64)> =
             b.t.iter()
                 .zip(&b.cov)
@@ -441,10 +427,11 @@ pub fn plot_lqg(
             });
         let blue = RGBColor(31, 119, 180);
         if let Some(s) = &sem {
-            let pts: Vec<(f64, f64)> = (0..it.len())
-                .map(|i| (it[i], rew[i] + s[i]))
-                .chain((0..it.len()).rev().map(|i| (it[i], rew[i] - s[i])))
-                .collect();
+            let pts = band_outline(
+                &(0..it.len())
+                    .map(|i| (it[i], rew[i], s[i]))
+                    .collect::<Vec<_>>(),
+            );
             chart
                 .draw_series(std::iter::once(Polygon::new(pts, blue.mix(0.2).filled())))
                 .map_err(&err)?;
@@ -459,14 +446,7 @@ pub fn plot_lqg(
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2))
             });
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.5))
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(&err)?;
+        draw_legend(&mut chart, SeriesLabelPosition::LowerRight, 14, path)?;
         root.present().map_err(&err)?;
     }
     Ok(path.to_path_buf())
@@ -522,11 +502,11 @@ pub fn plot_vs_temperature(
             .draw()
             .map_err(&err)?;
         let c = RGBColor(148, 103, 189);
-        let band: Vec<(f64, f64)> = idx
-            .iter()
-            .map(|&i| (eta[i], mean[i] + sem[i]))
-            .chain(idx.iter().rev().map(|&i| (eta[i], mean[i] - sem[i])))
-            .collect();
+        let band = band_outline(
+            &idx.iter()
+                .map(|&i| (eta[i], mean[i], sem[i]))
+                .collect::<Vec<_>>(),
+        );
         chart
             .draw_series(std::iter::once(Polygon::new(band, c.mix(0.2).filled())))
             .map_err(&err)?;
@@ -544,14 +524,7 @@ pub fn plot_vs_temperature(
                     .map(|&i| Circle::new((eta[i], mean[i]), 4, c.filled())),
             )
             .map_err(&err)?;
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.5))
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(&err)?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 14, path)?;
         root.present().map_err(&err)?;
     }
     Ok(path.to_path_buf())
