@@ -144,3 +144,48 @@ fn repeated_steps_on_one_batch_fit_the_critic_and_improve_the_actor() {
         "actor loss under the final critic: {before} → {after}"
     );
 }
+
+/// The same seed gives the same run with one rayon thread and with two: the parallel
+/// parts (evaluation rollouts, the planner's two critic passes) split work, never random
+/// streams.
+#[test]
+fn training_is_identical_for_any_thread_count() {
+    let in_pool = |threads: usize, f: &(dyn Fn() -> Vec<Report> + Sync)| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(f)
+    };
+    let d = Device::flex().autodiff();
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let dvrl = || {
+        let mut c = DvrlConfig::default();
+        tiny(&mut c.sac, 30);
+        c.batch_size = 16;
+        c.num_batches = 2;
+        strip(run(&mut Dvrl::new(task.clone(), c, 8, &d).unwrap(), 8))
+    };
+    let dsmc = || {
+        let mut c = DsmcConfig::paper();
+        tiny(&mut c.sac, 30);
+        c.batch_size = 16;
+        c.num_batches = 2;
+        c.num_planner_steps = 2;
+        strip(run(&mut Dsmc::new(task.clone(), c, 9, &d).unwrap(), 9))
+    };
+    let slac = || {
+        let mut c = SlacConfig::default();
+        tiny(&mut c.sac, 30);
+        c.batch_size = 2;
+        strip(run(&mut Slac::new(task.clone(), c, 10, &d).unwrap(), 10))
+    };
+    for (name, f) in [
+        ("dvrl", &dvrl as &(dyn Fn() -> Vec<Report> + Sync)),
+        ("dualsmc", &dsmc),
+        ("slac", &slac),
+    ] {
+        let (one, two) = (in_pool(1, f), in_pool(2, f));
+        assert_eq!(format!("{one:?}"), format!("{two:?}"), "{name}");
+    }
+}
