@@ -9,7 +9,7 @@
 //! seed (default 0). Add `reference` as a fifth argument to turn on every reference
 //! quirk (for DualSMC also skipping the collapsed planner's simulations). Evaluations use 128 rollouts and run every 10 episodes.
 
-use baselines::{Dsmc, DsmcConfig, Dvrl, DvrlConfig, Method, SacConfig, Slac, SlacConfig, train};
+use baselines::{Dsmc, DsmcConfig, Dvrl, DvrlConfig, SacConfig, Slac, SlacConfig, train};
 use burn::prelude::*;
 use envs::{Report, Task};
 
@@ -44,17 +44,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             diag.join(" ")
         );
     };
-    let mut m: Box<dyn Method> = match method {
+    let summary = match method {
         "slac" => {
             let mut c = SlacConfig::paper();
             shrink(&mut c.sac, steps);
-            Box::new(Slac::new(task, c, seed, &device)?)
+            train(&mut Slac::new(task, c, seed, &device)?, seed, &mut print)?
         }
         "dvrl" => {
             let mut c = DvrlConfig::paper();
             shrink(&mut c.sac, steps);
             c.quirks.reference_compat = reference;
-            Box::new(Dvrl::new(task, c, seed, &device)?)
+            train(&mut Dvrl::new(task, c, seed, &device)?, seed, &mut print)?
         }
         "dsmc" => {
             let mut c = DsmcConfig::paper();
@@ -63,11 +63,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             // The collapsed reference planner returns the first policy sample: skip
             // its simulations (same actions).
             c.skip_collapsed_planner = reference;
-            Box::new(Dsmc::new(task, c, seed, &device)?)
+            train(&mut Dsmc::new(task, c, seed, &device)?, seed, &mut print)?
         }
         other => return Err(format!("unknown method `{other}`; use slac, dvrl or dsmc").into()),
     };
-    let summary = train(m.as_mut(), seed, &mut print)?;
     println!(
         "{} episodes, {} gradient steps",
         summary.episodes, summary.gradient_steps

@@ -16,7 +16,7 @@
 //! is sized from `M`, so any `P` works (Q4); planner times `τ ≥ T` count as done (Q10).
 
 use crate::belief_actor::{BeliefActor, BeliefEval, BeliefFeatures};
-use crate::collect::{Actor, RandomActor, collect_episode};
+use crate::collect::Actor;
 use crate::config::{DsmcConfig, SacConfig};
 use crate::error::BaselineError;
 use crate::features::{dsmc_features, resample_stored, sampled_state_features, time_column};
@@ -29,7 +29,6 @@ use crate::train::Method;
 use burn::prelude::*;
 use envs::pomdp::MAX_DIM;
 use envs::resample::{normalise, systematic_with};
-use envs::rollout::{EvalConfig, Evaluation, RewardConvention, evaluate};
 use envs::{Belief, Beliefs, Pomdp, Resampler, Rng, stream};
 use p3o::nets::init::NETS;
 use rand::RngExt;
@@ -479,33 +478,39 @@ impl<P: Pomdp> Dsmc<P> {
 }
 
 impl<P: Pomdp> Method for Dsmc<P> {
+    type Task = P;
+    type Behaviour<'a>
+        = PlannerActor<'a, P>
+    where
+        P: 'a;
+    type Eval<'a>
+        = BeliefEval<'a, P>
+    where
+        P: 'a;
     fn name(&self) -> &'static str {
         "dsmc"
+    }
+    fn task(&self) -> &P {
+        &self.task
     }
     fn sac_config(&self) -> &SacConfig {
         &self.config.sac
     }
-    fn horizon(&self) -> usize {
-        self.task.horizon()
-    }
     fn gradient_steps_per_episode(&self) -> usize {
         self.config.num_batches
     }
-    fn collect(
-        &mut self,
-        learned: bool,
-        env_rng: &mut Rng,
-        act_rng: &mut Rng,
-    ) -> Result<Episode, BaselineError> {
-        let m = self.config.sac.num_belief_particles;
-        if learned {
-            let mut actor = PlannerActor {
-                nets: self.planner_nets(),
-                config: self.planner_config(),
-            };
-            collect_episode(&self.task, m, &mut actor, env_rng, act_rng)
-        } else {
-            collect_episode(&self.task, m, &mut RandomActor, env_rng, act_rng)
+    fn behaviour(&self) -> PlannerActor<'_, P> {
+        PlannerActor {
+            nets: self.planner_nets(),
+            config: self.planner_config(),
+        }
+    }
+    fn eval_policy(&self) -> BeliefEval<'_, P> {
+        BeliefEval {
+            task: &self.task,
+            actor: self.actor.valid(),
+            features: BeliefFeatures::Dsmc,
+            resample: !self.config.quirks.dsmc_raw_policy_input(),
         }
     }
     fn store(&mut self, episode: &Episode) -> Result<(), BaselineError> {
@@ -514,21 +519,6 @@ impl<P: Pomdp> Method for Dsmc<P> {
     fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError> {
         let batch = self.buffer.sample(rng, self.config.batch_size)?;
         self.update(&batch, rng)
-    }
-    fn evaluate(&self, seed: u64, index: u64) -> Result<Evaluation, BaselineError> {
-        let policy = BeliefEval {
-            task: &self.task,
-            actor: self.actor.valid(),
-            features: BeliefFeatures::Dsmc,
-            resample: !self.config.quirks.dsmc_raw_policy_input(),
-        };
-        let cfg = EvalConfig {
-            rollouts: self.config.sac.eval_rollouts,
-            particles: self.config.sac.num_belief_particles,
-            convention: RewardConvention::Baseline,
-            ..EvalConfig::default()
-        };
-        Ok(evaluate(&self.task, &policy, &cfg, seed, index)?)
     }
 }
 

@@ -13,7 +13,6 @@
 //! * acting `a_t ~ π(·|X_t, w_t)`, evaluation `tanh(m(X_t, w_t))`, raw filter output.
 
 use crate::belief_actor::{BeliefActor, BeliefBehaviour, BeliefEval, BeliefFeatures};
-use crate::collect::{RandomActor, collect_episode};
 use crate::config::{DvrlConfig, SacConfig};
 use crate::error::BaselineError;
 use crate::features::time_column;
@@ -24,7 +23,6 @@ use crate::sac::{
 };
 use crate::train::Method;
 use burn::prelude::*;
-use envs::rollout::{EvalConfig, Evaluation, RewardConvention, evaluate};
 use envs::{Pomdp, Rng, stream};
 use p3o::nets::init::NETS;
 
@@ -253,35 +251,41 @@ pub fn dvrl_actor_loss(
 }
 
 impl<P: Pomdp> Method for Dvrl<P> {
+    type Task = P;
+    type Behaviour<'a>
+        = BeliefBehaviour<'a, P>
+    where
+        P: 'a;
+    type Eval<'a>
+        = BeliefEval<'a, P>
+    where
+        P: 'a;
     fn name(&self) -> &'static str {
         "dvrl"
+    }
+    fn task(&self) -> &P {
+        &self.task
     }
     fn sac_config(&self) -> &SacConfig {
         &self.config.sac
     }
-    fn horizon(&self) -> usize {
-        self.task.horizon()
-    }
     fn gradient_steps_per_episode(&self) -> usize {
         self.config.num_batches
     }
-    fn collect(
-        &mut self,
-        learned: bool,
-        env_rng: &mut Rng,
-        act_rng: &mut Rng,
-    ) -> Result<Episode, BaselineError> {
-        let m = self.config.sac.num_belief_particles;
-        if learned {
-            let mut actor = BeliefBehaviour {
-                task: &self.task,
-                actor: self.actor.valid(),
-                features: BeliefFeatures::Dvrl,
-                resample: false,
-            };
-            collect_episode(&self.task, m, &mut actor, env_rng, act_rng)
-        } else {
-            collect_episode(&self.task, m, &mut RandomActor, env_rng, act_rng)
+    fn behaviour(&self) -> BeliefBehaviour<'_, P> {
+        BeliefBehaviour {
+            task: &self.task,
+            actor: self.actor.valid(),
+            features: BeliefFeatures::Dvrl,
+            resample: false,
+        }
+    }
+    fn eval_policy(&self) -> BeliefEval<'_, P> {
+        BeliefEval {
+            task: &self.task,
+            actor: self.actor.valid(),
+            features: BeliefFeatures::Dvrl,
+            resample: false,
         }
     }
     fn store(&mut self, episode: &Episode) -> Result<(), BaselineError> {
@@ -290,20 +294,5 @@ impl<P: Pomdp> Method for Dvrl<P> {
     fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError> {
         let batch = self.buffer.sample(rng, self.config.batch_size)?;
         self.update(&batch, rng)
-    }
-    fn evaluate(&self, seed: u64, index: u64) -> Result<Evaluation, BaselineError> {
-        let policy = BeliefEval {
-            task: &self.task,
-            actor: self.actor.valid(),
-            features: BeliefFeatures::Dvrl,
-            resample: false,
-        };
-        let cfg = EvalConfig {
-            rollouts: self.config.sac.eval_rollouts,
-            particles: self.config.sac.num_belief_particles,
-            convention: RewardConvention::Baseline,
-            ..EvalConfig::default()
-        };
-        Ok(evaluate(&self.task, &policy, &cfg, seed, index)?)
     }
 }

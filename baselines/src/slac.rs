@@ -11,7 +11,7 @@
 //!   `y_t = r_t + γ(1−d_t)(min_j Q̄_j([φ(s'_{t+1}), a'_{t+1}, (t+1)/T]) − α log π(a'_{t+1}|z_{0:t+1}))`,
 //!   `L_π = Σ_t mean_b(α log π(ã_t|z_{0:t}) − min_j Q_j([φ(s_t), ã_t, t/T]))`.
 
-use crate::collect::{Actor, RandomActor, collect_episode};
+use crate::collect::Actor;
 use crate::config::{SacConfig, SlacConfig};
 use crate::error::BaselineError;
 use crate::features::sampled_state_features;
@@ -23,9 +23,7 @@ use crate::sac::{
 use crate::train::Method;
 use burn::prelude::*;
 use burn::tensor::activation::tanh;
-use envs::rollout::{
-    ActContext, ActionMode, EvalConfig, Evaluation, Policy, PolicyInput, RewardConvention, evaluate,
-};
+use envs::rollout::{ActContext, ActionMode, Policy, PolicyInput};
 use envs::{Belief, Pomdp, Rng, stream};
 use p3o::nets::init::NETS;
 use p3o::nets::{GruEncoder, GruEncoderConfig};
@@ -425,30 +423,33 @@ impl Policy for RecurrentEval {
 }
 
 impl<P: Pomdp> Method for Slac<P> {
+    type Task = P;
+    type Behaviour<'a>
+        = RecurrentBehaviour
+    where
+        P: 'a;
+    type Eval<'a>
+        = RecurrentEval
+    where
+        P: 'a;
     fn name(&self) -> &'static str {
         "slac"
+    }
+    fn task(&self) -> &P {
+        &self.task
     }
     fn sac_config(&self) -> &SacConfig {
         &self.config.sac
     }
-    fn horizon(&self) -> usize {
-        self.task.horizon()
-    }
     fn gradient_steps_per_episode(&self) -> usize {
         1
     }
-    fn collect(
-        &mut self,
-        learned: bool,
-        env_rng: &mut Rng,
-        act_rng: &mut Rng,
-    ) -> Result<Episode, BaselineError> {
-        let m = self.config.sac.num_belief_particles;
-        if learned {
-            let mut actor = RecurrentBehaviour::new(self.actor.valid());
-            collect_episode(&self.task, m, &mut actor, env_rng, act_rng)
-        } else {
-            collect_episode(&self.task, m, &mut RandomActor, env_rng, act_rng)
+    fn behaviour(&self) -> RecurrentBehaviour {
+        RecurrentBehaviour::new(self.actor.valid())
+    }
+    fn eval_policy(&self) -> RecurrentEval {
+        RecurrentEval {
+            actor: self.actor.valid(),
         }
     }
     fn store(&mut self, episode: &Episode) -> Result<(), BaselineError> {
@@ -457,17 +458,5 @@ impl<P: Pomdp> Method for Slac<P> {
     fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError> {
         let batch = self.buffer.sample(rng, self.config.batch_size)?;
         self.update(&batch, rng)
-    }
-    fn evaluate(&self, seed: u64, index: u64) -> Result<Evaluation, BaselineError> {
-        let policy = RecurrentEval {
-            actor: self.actor.valid(),
-        };
-        let cfg = EvalConfig {
-            rollouts: self.config.sac.eval_rollouts,
-            particles: self.config.sac.num_belief_particles,
-            convention: RewardConvention::Baseline,
-            ..EvalConfig::default()
-        };
-        Ok(evaluate(&self.task, &policy, &cfg, seed, index)?)
     }
 }

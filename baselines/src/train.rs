@@ -12,13 +12,14 @@
 //! `[COLLECT, e, 0]` and acts from `[COLLECT, e, 1]`; gradient step `k` samples from
 //! `[LEARN, k]`; evaluation `i` is `envs::rollout::evaluate(seed, i)`.
 
+use crate::collect::{Actor, RandomActor, collect_episode};
 use crate::config::SacConfig;
 use crate::error::BaselineError;
 use crate::replay::Episode;
 use crate::sac::StepStats;
 use crate::schedule::Schedule;
-use envs::rollout::Evaluation;
-use envs::{Report, Reporter, Rng, stream};
+use envs::rollout::{EvalConfig, Evaluation, Policy, RewardConvention, evaluate};
+use envs::{Pomdp, Report, Reporter, Rng, stream};
 use std::time::Instant;
 
 /// Stream tag of episode collection.
@@ -28,27 +29,71 @@ pub const LEARN: u64 = 0x4c_45_41_52; // "LEAR"
 
 /// A SAC baseline as the outer loop sees it.
 pub trait Method {
+    /// The task type.
+    type Task: Pomdp;
+    /// The learned behaviour actor (DualSMC: its planner over the networks).
+    type Behaviour<'a>: Actor
+    where
+        Self: 'a;
+    /// The deterministic evaluation policy (`tanh(mean)`).
+    type Eval<'a>: Policy
+    where
+        Self: 'a;
     /// Method name (`"slac"`, `"dvrl"`, `"dsmc"`).
     fn name(&self) -> &'static str;
+    /// The task.
+    fn task(&self) -> &Self::Task;
     /// The shared SAC settings.
     fn sac_config(&self) -> &SacConfig;
-    /// Horizon `T` of the task.
-    fn horizon(&self) -> usize;
     /// Gradient steps per learning episode (`G`).
     fn gradient_steps_per_episode(&self) -> usize;
-    /// Collect one episode, with uniform random actions or the learned behaviour policy.
+    /// The behaviour actor of learned episodes, on inference copies of the networks.
+    fn behaviour(&self) -> Self::Behaviour<'_>;
+    /// The evaluation policy, on inference copies of the networks.
+    fn eval_policy(&self) -> Self::Eval<'_>;
+    /// Insert an episode into the replay buffer.
+    fn store(&mut self, episode: &Episode) -> Result<(), BaselineError>;
+    /// One gradient step on a fresh batch drawn with `rng`.
+    fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError>;
+
+    /// Horizon `T` of the task.
+    fn horizon(&self) -> usize {
+        self.task().horizon()
+    }
+    /// Collect one episode through the belief filter, with uniform random actions or
+    /// the learned behaviour actor.
     fn collect(
         &mut self,
         learned: bool,
         env_rng: &mut Rng,
         act_rng: &mut Rng,
-    ) -> Result<Episode, BaselineError>;
-    /// Insert an episode into the replay buffer.
-    fn store(&mut self, episode: &Episode) -> Result<(), BaselineError>;
-    /// One gradient step on a fresh batch drawn with `rng`.
-    fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError>;
-    /// Evaluation number `index` of the run with `seed` (deterministic `tanh(mean)`).
-    fn evaluate(&self, seed: u64, index: u64) -> Result<Evaluation, BaselineError>;
+    ) -> Result<Episode, BaselineError> {
+        let m = self.sac_config().num_belief_particles;
+        if learned {
+            let mut actor = self.behaviour();
+            collect_episode(self.task(), m, &mut actor, env_rng, act_rng)
+        } else {
+            collect_episode(self.task(), m, &mut RandomActor, env_rng, act_rng)
+        }
+    }
+    /// Evaluation number `index` of the run with `seed`: the evaluation policy over
+    /// `eval_rollouts` rollouts with the baselines' reward convention (EVALUATION.md §2).
+    fn evaluate(&self, seed: u64, index: u64) -> Result<Evaluation, BaselineError> {
+        let sac = self.sac_config();
+        let cfg = EvalConfig {
+            rollouts: sac.eval_rollouts,
+            particles: sac.num_belief_particles,
+            convention: RewardConvention::Baseline,
+            ..EvalConfig::default()
+        };
+        Ok(evaluate(
+            self.task(),
+            &self.eval_policy(),
+            &cfg,
+            seed,
+            index,
+        )?)
+    }
 }
 
 /// What a finished run returns.
