@@ -388,14 +388,26 @@ pub fn plot_lqg(
         root.fill(&WHITE).map_err(&err)?;
         let (xa, xb) = padded_range(it.iter().copied());
         let band = |i: usize| sem.as_ref().map_or(0.0, |s| s[i]);
+        // The first iterations start orders of magnitude below the optimum; frame the
+        // last 90 % of the run (and the LQG band) so the remaining gap is readable, and
+        // draw what lies below at the frame's edge.
+        let focus = it.len() / 10;
         let (ya, yb) = padded_range(
             rew.iter()
                 .enumerate()
+                .skip(focus)
                 .flat_map(|(i, r)| [r - band(i), r + band(i)])
                 .chain([lqg_mean - half, lqg_mean + half]),
         );
+        let clipped = rew.iter().any(|&r| r < ya);
+        let rew: Vec<f64> = rew.iter().map(|&r| r.clamp(ya, yb)).collect();
+        let title = if clipped {
+            "linear-2d: P3O vs the LQG optimum (early iterations below the frame)"
+        } else {
+            "linear-2d: P3O vs the LQG optimum"
+        };
         let mut chart = ChartBuilder::on(&root)
-            .caption("linear-2d: P3O vs the LQG optimum", ("sans-serif", 20))
+            .caption(title, ("sans-serif", 20))
             .margin(10)
             .x_label_area_size(40)
             .y_label_area_size(60)
@@ -427,11 +439,14 @@ pub fn plot_lqg(
             });
         let blue = RGBColor(31, 119, 180);
         if let Some(s) = &sem {
-            let pts = band_outline(
+            let pts: Vec<(f64, f64)> = band_outline(
                 &(0..it.len())
                     .map(|i| (it[i], rew[i], s[i]))
                     .collect::<Vec<_>>(),
-            );
+            )
+            .into_iter()
+            .map(|(x, y)| (x, y.clamp(ya, yb)))
+            .collect();
             chart
                 .draw_series(std::iter::once(Polygon::new(pts, blue.mix(0.2).filled())))
                 .map_err(&err)?;
