@@ -191,11 +191,13 @@ pub fn eta(study: &GradientStudy, out: &Path, quiet: bool) -> Result<Vec<PathBuf
     if let Some(bad) = study
         .temperatures
         .iter()
-        .find(|t| !t.is_finite() || **t < 0.0)
+        .find(|t| !t.is_finite() || **t <= 0.0)
     {
         return Err(HarnessError::BadConfig {
             what: "--temperatures".into(),
-            reason: format!("{bad} is not a finite non-negative temperature"),
+            reason: format!(
+                "{bad} is not a finite positive temperature (the figure has a log axis)"
+            ),
         });
     }
     let task = Task::from_name("linear-2d")?;

@@ -308,3 +308,42 @@ fn a_malformed_light_dark_range_is_refused() {
         &["--light-dark-y", "`2.5,-1` is not LOW,HIGH"],
     );
 }
+
+#[test]
+fn studies_refuse_what_they_cannot_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    assert_usage_error(
+        &["study", "trajectory", "--env", "pendulum", "--out", out],
+        &[
+            "`pendulum` has no belief-trajectory figure",
+            "light-dark-2d, triangulation",
+        ],
+    );
+    assert_usage_error(
+        &["study", "eta", "--temperatures=-1", "--out", out],
+        &["--temperatures", "-1 is not a finite positive temperature"],
+    );
+    assert_usage_error(
+        &[
+            "study",
+            "trajectory",
+            "--env",
+            "light-dark-2d",
+            "--preset",
+            "fast",
+            "--out",
+            out,
+        ],
+        &["unknown P3O preset `fast`", "light-dark-recurrent"],
+    );
+    assert_usage_error(
+        &["bench", "--algos", "sac", "--out", out],
+        &["unknown algorithm `sac`"],
+    );
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        0,
+        "nothing written"
+    );
+}
