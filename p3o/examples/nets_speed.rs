@@ -48,6 +48,7 @@ fn main() {
     for rows in [16usize, 128, 256] {
         let carries = vec![0.1f32; rows * 256];
         let obs = vec![0.3f64; rows * 2];
+        let prev = vec![0.0f64; rows];
         let mut next = vec![0.0f32; rows * 256];
         let mut means = vec![0.0; rows];
         // `forward_rows` is one burn call; `SmcPolicy::forward` splits batches of at least
@@ -56,7 +57,7 @@ fn main() {
             policy.forward_rows(rows, &carries, &obs, None, &mut next, &mut means)
         });
         let halves = time(2.0, || {
-            policy.forward(rows, &carries, &obs, None, &mut next, &mut means)
+            policy.forward(rows, &carries, &obs, &prev, None, &mut next, &mut means)
         });
         println!(
             "recurrent forward  B={rows:4}: whole {:.3} ms (cpu {:.3}), split over 2 threads {:.3} ms (cpu {:.3})",
@@ -75,7 +76,7 @@ fn main() {
         }
         let mut means = vec![0.0; rows];
         let whole = time(3.0, || {
-            att.forward(rows, &[], &[], Some(&beliefs), &mut [], &mut means)
+            att.forward(rows, &[], &[], &[], Some(&beliefs), &mut [], &mut means)
         });
         println!(
             "attention forward  B={rows:4}, M=32: {:.2} ms (cpu {:.2})",

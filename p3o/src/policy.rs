@@ -37,14 +37,18 @@ pub trait SmcPolicy: Sync {
     /// The log-std `ρ` (length `d_a`).
     fn log_std(&self) -> Vec<f64>;
     /// One batched forward pass over `rows` rows. Recurrent policies read
-    /// `carries` (`rows × carry_dim`) and `observations` (`rows × d_z`, the latest
-    /// observation of each row) and write `new_carries`; belief policies read `beliefs`
-    /// (one belief per row). Both write the pre-squash means (`rows × d_a`).
+    /// `carries` (`rows × carry_dim`), `observations` (`rows × d_z`, the latest
+    /// observation `z_k` of each row) and `prev_actions` (`rows × d_a`, the action
+    /// `a_{k−1}` that led to it, zeros at `k = 0`; read by the appendix GRU layout only)
+    /// and write `new_carries`; belief policies read `beliefs` (one belief per row). Both
+    /// write the pre-squash means (`rows × d_a`).
+    #[allow(clippy::too_many_arguments)]
     fn forward(
         &self,
         rows: usize,
         carries: &[f32],
         observations: &[f64],
+        prev_actions: &[f64],
         beliefs: Option<&Beliefs>,
         new_carries: &mut [f32],
         means: &mut [f64],
@@ -80,6 +84,7 @@ impl<P: SmcPolicy + ?Sized> Policy for Evaluated<'_, P> {
             rows,
             carries,
             ctx.observations,
+            ctx.prev_actions,
             beliefs,
             &mut new_carries,
             &mut means,

@@ -340,11 +340,6 @@ impl P3oConfig {
         if self.eval.rollouts == 0 {
             return bad("eval.rollouts must be positive".into());
         }
-        if self.policy == PolicyKind::Recurrent && self.encoder_layout == EncoderLayout::Appendix {
-            // The SmcPolicy interface passes no previous action yet, which the appendix
-            // layout's encoder input needs (RecurrentPolicy::forward_rows has it).
-            return bad("encoder_layout = Appendix is not supported by the nested SMC yet (it needs the previous action); use Reference".into());
-        }
         Ok(())
     }
 }

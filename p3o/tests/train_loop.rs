@@ -112,13 +112,35 @@ fn presets_and_errors() {
     big.batch_size = 100_000;
     let err = train(&task, &big, 0, &mut |_| {}).unwrap_err().to_string();
     assert!(err.contains("exceeds the"), "{err}");
-    let appendix = P3oConfig {
-        encoder_layout: p3o::nets::EncoderLayout::Appendix,
-        ..P3oConfig::default()
-    };
-    let err = appendix.validate().unwrap_err().to_string();
-    assert!(err.contains("Appendix"), "{err}");
     let mut zero = small(0);
     zero.total_time_steps = 0;
     assert!(train(&task, &zero, 0, &mut |_| {}).is_err());
+}
+
+/// The appendix GRU layout (Table 1: the previous action enters the encoder) trains
+/// through the nested SMC, MCMC backward sampling and the evaluator.
+#[test]
+fn the_appendix_encoder_layout_trains_end_to_end() {
+    let task = Task::from_name("pendulum").unwrap();
+    let mut config = P3oConfig {
+        encoder_layout: p3o::nets::EncoderLayout::Appendix,
+        batch_size: 8,
+        ..P3oConfig::default()
+    };
+    config.smc.num_history_particles = 8;
+    config.smc.num_belief_particles = 4;
+    config.eval.rollouts = 8;
+    config.total_time_steps = budget_for_iterations(2, 8, 100);
+    config
+        .validate()
+        .expect("the appendix layout is a valid configuration");
+    let mut reports = Vec::new();
+    let summary = train(&task, &config, 3, &mut |r| reports.push(r.clone())).unwrap();
+    assert_eq!(reports.len(), 3);
+    for r in &reports[1..] {
+        assert!(r.average_return.is_finite());
+        let loss = r.diagnostics.iter().find(|(k, _)| *k == "loss").unwrap().1;
+        assert!(loss.is_finite());
+    }
+    assert!(summary.final_return.is_finite());
 }

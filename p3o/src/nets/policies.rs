@@ -244,22 +244,19 @@ impl SmcPolicy for RecurrentPolicy {
     fn log_std(&self) -> Vec<f64> {
         to_f64_vec(self.log_std.val())
     }
-    /// # Panics
-    /// For the `Appendix` encoder layout, which needs the previous actions that this
-    /// interface does not carry; call [`RecurrentPolicy::forward_rows`] instead.
+    /// The `Reference` layout ignores `prev_actions`; the `Appendix` layout feeds them
+    /// to the encoder with the observations.
     fn forward(
         &self,
         rows: usize,
         carries: &[f32],
         observations: &[f64],
+        prev_actions: &[f64],
         _beliefs: Option<&Beliefs>,
         new_carries: &mut [f32],
         means: &mut [f64],
     ) {
-        assert!(
-            self.encoder.layout == super::blocks::EncoderLayout::Reference,
-            "the Appendix encoder layout needs previous actions: use RecurrentPolicy::forward_rows"
-        );
+        let appendix = self.encoder.layout == super::blocks::EncoderLayout::Appendix;
         let (cd, da) = (self.encoder.carry_dim(), RecurrentPolicy::action_dim(self));
         let dz = self.encoder.d_obs;
         split_rows(
@@ -274,7 +271,7 @@ impl SmcPolicy for RecurrentPolicy {
                     n,
                     &carries[r0 * cd..(r0 + n) * cd],
                     &observations[r0 * dz..(r0 + n) * dz],
-                    None,
+                    appendix.then(|| &prev_actions[r0 * da..(r0 + n) * da]),
                     nc,
                     m,
                 )
@@ -434,6 +431,7 @@ macro_rules! belief_policy_impls {
                 rows: usize,
                 _carries: &[f32],
                 _observations: &[f64],
+                _prev_actions: &[f64],
                 beliefs: Option<&Beliefs>,
                 _new_carries: &mut [f32],
                 means: &mut [f64],

@@ -223,7 +223,8 @@ fn stepped_inference_reproduces_the_pathwise_computation() {
         let obs = &paths.observations[k * b * 2..(k + 1) * b * 2];
         let mut next = vec![0.0f32; b * cd];
         let mut means = vec![0.0; b];
-        SmcPolicy::forward(&policy, b, &carries, obs, None, &mut next, &mut means);
+        let prev = &paths.actions[k * b..(k + 1) * b];
+        SmcPolicy::forward(&policy, b, &carries, obs, prev, None, &mut next, &mut means);
         carries = next;
         for row in 0..b {
             let a = paths.actions[(k + 1) * b + row];
@@ -435,7 +436,16 @@ fn belief_policies_agree_between_inference_and_training() {
         .init(&task, &dev());
     let beliefs = random_beliefs(3, 5, 6, 2);
     let mut means = vec![0.0; 5];
-    SmcPolicy::forward(&policy, 5, &[], &[], Some(&beliefs), &mut [], &mut means);
+    SmcPolicy::forward(
+        &policy,
+        5,
+        &[],
+        &[],
+        &[],
+        Some(&beliefs),
+        &mut [],
+        &mut means,
+    );
     let mut rng = envs::stream(4, &[6]);
     let actions = uniform(&mut rng, 5, -0.9, 0.9);
     let pairs = BeliefPairs::from_beliefs(&beliefs, &actions, 1).expect("shapes");
@@ -463,7 +473,16 @@ fn linear_policy_is_affine_in_the_belief_mean() {
         &dev(),
     ));
     let mut means = vec![0.0; 4];
-    SmcPolicy::forward(&policy, 4, &[], &[], Some(&beliefs), &mut [], &mut means);
+    SmcPolicy::forward(
+        &policy,
+        4,
+        &[],
+        &[],
+        &[],
+        Some(&beliefs),
+        &mut [],
+        &mut means,
+    );
     for (i, b) in beliefs.iter().enumerate() {
         let mut xbar = [0.0; 2];
         b.mean(&mut xbar);
@@ -533,7 +552,10 @@ fn split_batches_give_the_same_means() {
         .collect();
     let obs = uniform(&mut rng, rows * 2, -1.0, 1.0);
     let (mut nc, mut means) = (vec![0.0f32; rows * 256], vec![0.0; rows]);
-    SmcPolicy::forward(&policy, rows, &carries, &obs, None, &mut nc, &mut means);
+    let prev = vec![0.0; rows];
+    SmcPolicy::forward(
+        &policy, rows, &carries, &obs, &prev, None, &mut nc, &mut means,
+    );
     for r0 in (0..rows).step_by(50) {
         let (mut nc1, mut m1) = (vec![0.0f32; 50 * 256], vec![0.0; 50]);
         let c = &carries[r0 * 256..(r0 + 50) * 256];
@@ -542,6 +564,7 @@ fn split_batches_give_the_same_means() {
             50,
             c,
             &obs[r0 * 2..(r0 + 50) * 2],
+            &prev[r0..r0 + 50],
             None,
             &mut nc1,
             &mut m1,
@@ -560,10 +583,10 @@ fn split_batches_give_the_same_means() {
         .init(&task, &dev());
     let beliefs = random_beliefs(2, 130, 4, 2);
     let mut all = vec![0.0; 130];
-    SmcPolicy::forward(&att, 130, &[], &[], Some(&beliefs), &mut [], &mut all);
+    SmcPolicy::forward(&att, 130, &[], &[], &[], Some(&beliefs), &mut [], &mut all);
     let first = beliefs.gather(&(0..10).collect::<Vec<_>>());
     let mut part = vec![0.0; 10];
-    SmcPolicy::forward(&att, 10, &[], &[], Some(&first), &mut [], &mut part);
+    SmcPolicy::forward(&att, 10, &[], &[], &[], Some(&first), &mut [], &mut part);
     assert!(max_abs_diff(&part, &all[..10]) < 1e-6);
 }
 
@@ -638,7 +661,9 @@ fn appendix_layout_steps_match_the_pathwise_computation() {
         let obs = &paths.observations[k * b * 2..(k + 1) * b * 2];
         let prev = &paths.actions[k * b..(k + 1) * b];
         let (mut next, mut means) = (vec![0.0f32; b * 256], vec![0.0; b]);
-        policy.forward_rows(b, &carries, obs, Some(prev), &mut next, &mut means);
+        // Through the SmcPolicy interface the nested SMC and the evaluator use, which
+        // passes the previous actions on.
+        crate::SmcPolicy::forward(&policy, b, &carries, obs, prev, None, &mut next, &mut means);
         carries = next;
         for row in 0..b {
             assert!(
@@ -733,7 +758,7 @@ fn adam_uses_the_papers_epsilon() {
 #[test]
 fn empty_batches_are_a_no_op() {
     let rec = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&dev());
-    SmcPolicy::forward(&rec, 0, &[], &[], None, &mut [], &mut []);
+    SmcPolicy::forward(&rec, 0, &[], &[], &[], None, &mut [], &mut []);
     let lin = LinearPolicyConfig::new(2, 1).init(&dev());
-    SmcPolicy::forward(&lin, 0, &[], &[], None, &mut [], &mut []);
+    SmcPolicy::forward(&lin, 0, &[], &[], &[], None, &mut [], &mut []);
 }

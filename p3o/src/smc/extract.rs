@@ -296,9 +296,12 @@ impl<P: Pomdp, Pi: SmcPolicy> Scorer<'_, P, Pi> {
         let (da, dz, cd) = (run.action_dim, run.obs_dim, run.carry_dim);
         let squashed = self.policy.squashed();
         let horizon = run.horizon();
+        // The inputs at slot t: each candidate's observation and the action that led to it.
         let mut obs = Vec::with_capacity(r * dz);
+        let mut prev = Vec::with_capacity(r * da);
         for &(c, _) in rows {
             obs.extend_from_slice(run.observation(t, c));
+            prev.extend_from_slice(run.action(t, c));
         }
         let mut means = vec![0.0; r * da];
         let mut total = vec![0.0; r];
@@ -317,7 +320,7 @@ impl<P: Pomdp, Pi: SmcPolicy> Scorer<'_, P, Pi> {
                 let cands: Vec<usize> = rows.iter().map(|&(c, _)| c).collect();
                 let beliefs = run.run.states[t].beliefs.gather(&cands);
                 self.policy
-                    .forward(r, &[], &obs, Some(&beliefs), &mut [], &mut means);
+                    .forward(r, &[], &obs, &prev, Some(&beliefs), &mut [], &mut means);
                 add_log_probs(t + 1, &means, &mut total);
             }
             InputKind::Recurrent => {
@@ -328,13 +331,16 @@ impl<P: Pomdp, Pi: SmcPolicy> Scorer<'_, P, Pi> {
                 let mut next = vec![0.0f32; r * cd];
                 for k in t + 1..=horizon {
                     self.policy
-                        .forward(r, &carries, &obs, None, &mut next, &mut means);
+                        .forward(r, &carries, &obs, &prev, None, &mut next, &mut means);
                     add_log_probs(k, &means, &mut total);
                     if k < horizon {
                         std::mem::swap(&mut carries, &mut next);
                         obs.clear();
+                        prev.clear();
                         for &(_, s) in rows {
-                            obs.extend_from_slice(run.observation(k, paths.get(k, s)));
+                            let at = paths.get(k, s);
+                            obs.extend_from_slice(run.observation(k, at));
+                            prev.extend_from_slice(run.action(k, at));
                         }
                     }
                 }

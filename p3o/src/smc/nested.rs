@@ -173,6 +173,7 @@ impl<P: Pomdp, Pi: SmcPolicy> FeynmanKac for NestedModel<'_, P, Pi> {
             .collect();
         // 3. One batched policy call over all N rows.
         let parent_obs = gather_rows(&prev.observations, dz, ancestors);
+        let parent_actions = gather_rows(&prev.actions, da, ancestors);
         let mut carries = vec![0.0f32; n * cd];
         let mut means = vec![0.0; n * da];
         match self.policy.input_kind() {
@@ -182,6 +183,7 @@ impl<P: Pomdp, Pi: SmcPolicy> FeynmanKac for NestedModel<'_, P, Pi> {
                     n,
                     &parent_carries,
                     &parent_obs,
+                    &parent_actions,
                     None,
                     &mut carries,
                     &mut means,
@@ -193,6 +195,7 @@ impl<P: Pomdp, Pi: SmcPolicy> FeynmanKac for NestedModel<'_, P, Pi> {
                 n,
                 &[],
                 &parent_obs,
+                &parent_actions,
                 Some(&beliefs),
                 &mut carries,
                 &mut means,

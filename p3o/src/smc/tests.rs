@@ -215,7 +215,7 @@ fn genealogy_tracing_returns_the_stored_ancestors() {
             assert_eq!(&carries[(k * 3 + n) * 2..][..2], &h[..]);
             let mut h2 = vec![0.0f32; 2];
             let mut mu = vec![0.0; 2];
-            policy.forward(1, &h, run.observation(k, a), None, &mut h2, &mut mu);
+            policy.forward(1, &h, run.observation(k, a), &[0.0], None, &mut h2, &mut mu);
             h = h2;
         }
     }
@@ -321,6 +321,7 @@ impl SmcPolicy for NanPolicy {
         rows: usize,
         _: &[f32],
         obs: &[f64],
+        _prev_actions: &[f64],
         _: Option<&Beliefs>,
         _: &mut [f32],
         means: &mut [f64],
@@ -381,7 +382,7 @@ fn naive_score<P: Pomdp, Pi: SmcPolicy>(
     for k in t + 1..=horizon {
         let mut h2 = vec![0.0f32; h.len()];
         let mut mu = vec![0.0; run.action_dim];
-        policy.forward(1, &h, &z, None, &mut h2, &mut mu);
+        policy.forward(1, &h, &z, &[0.0], None, &mut h2, &mut mu);
         logp += head::log_prob(run.action(k, path[k]), &mu, &rho, policy.squashed());
         h = h2;
         z = run.observation(k, path[k]).to_vec();
@@ -763,6 +764,7 @@ impl SmcPolicy for CheckedInput {
         rows: usize,
         carries: &[f32],
         observations: &[f64],
+        prev_actions: &[f64],
         beliefs: Option<&Beliefs>,
         new_carries: &mut [f32],
         means: &mut [f64],
@@ -775,8 +777,15 @@ impl SmcPolicy for CheckedInput {
                 "input belief not resampled"
             );
         }
-        self.0
-            .forward(rows, carries, observations, beliefs, new_carries, means)
+        self.0.forward(
+            rows,
+            carries,
+            observations,
+            prev_actions,
+            beliefs,
+            new_carries,
+            means,
+        )
     }
 }
 
