@@ -1,7 +1,7 @@
 //! Train one baseline on one task for a small budget and print every evaluation.
 //!
 //! ```sh
-//! cargo run --release -p baselines --example train -- dvrl light-dark-2d 3000
+//! cargo run --release -p baselines --example train_baseline -- dvrl light-dark-2d 3000
 //! ```
 //!
 //! Arguments (all optional): method (`slac`, `dvrl`, `dsmc`; default `dvrl`), task
