@@ -27,6 +27,7 @@ args=(sweep
     --seeds 0..10
     --preset paper
     --jobs "${JOBS:-1}"
+    --no-figures
     --out "$out")
 if [[ -n "${SHARD:-}" ]]; then
     args+=(--shard "$SHARD")

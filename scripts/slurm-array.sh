@@ -9,7 +9,7 @@
 #       --seeds 0..10 --preset paper
 #
 # The first argument is the output directory; everything after it goes to
-# `harness sweep` unchanged (do not pass --shard or --out). Set HARNESS to the binary
+# `harness sweep` unchanged (do not pass --shard or --out); shards do not draw figures. Set HARNESS to the binary
 # (default: target/release/harness) and JOBS for runs in parallel per array task.
 #SBATCH --job-name=p3o-sweep
 #SBATCH --cpus-per-task=4
@@ -32,4 +32,4 @@ harness=${HARNESS:-target/release/harness}
 jobs=${JOBS:-${SLURM_CPUS_PER_TASK:-1}}
 
 echo "shard ${index}/${count} on $(hostname), harness: ${harness}"
-exec "${harness}" sweep "$@" --shard "${index}/${count}" --jobs "${jobs}" --out "${out}" --quiet
+exec "${harness}" sweep "$@" --shard "${index}/${count}" --jobs "${jobs}" --out "${out}" --quiet --no-figures
