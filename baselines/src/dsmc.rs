@@ -430,8 +430,9 @@ impl<P: Pomdp> Dsmc<P> {
             df,
             &dev,
         );
-        let eps_next = tensor2(normals(rng, n, da), n, da, &dev);
-        let eps_actor = tensor2(normals(rng, n, da), n, da, &dev);
+        let noise = crate::sac::StepNoise::draw(batch, da, rng);
+        let eps_next = tensor2(noise.next, n, da, &dev);
+        let eps_actor = tensor2(noise.actor, n, da, &dev);
         let horizon = task.horizon();
         let time = tensor2(time_column(&batch.t, 0, horizon), n, 1, &dev);
         let time_actor = time.clone();

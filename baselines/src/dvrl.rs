@@ -18,7 +18,7 @@ use crate::error::BaselineError;
 use crate::features::time_column;
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, normals, scalar,
+    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, scalar,
     soft_target, tensor1, tensor2,
 };
 use crate::train::Method;
@@ -142,23 +142,7 @@ impl<P: Pomdp> Dvrl<P> {
 }
 
 /// The standard normals of one DVRL step: `a'` in the target and `ã` in the actor loss.
-#[derive(Debug, Clone, PartialEq)]
-pub struct DvrlNoise {
-    /// `B × d_a` normals of `a' ~ π(·|b_{t+1})`.
-    pub next: Vec<f32>,
-    /// `B × d_a` normals of `ã ~ π`.
-    pub actor: Vec<f32>,
-}
-
-impl DvrlNoise {
-    /// Draw the noise for `batch`.
-    pub fn draw(batch: &Batch, action_dim: usize, rng: &mut Rng) -> Self {
-        Self {
-            next: normals(rng, batch.rows, action_dim),
-            actor: normals(rng, batch.rows, action_dim),
-        }
-    }
-}
+pub type DvrlNoise = crate::sac::StepNoise;
 
 /// The tensors of a DVRL batch.
 pub struct DvrlInputs {

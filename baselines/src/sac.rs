@@ -436,6 +436,26 @@ pub fn normals(rng: &mut Rng, rows: usize, cols: usize) -> Vec<f32> {
         .collect()
 }
 
+/// The standard normals of one SAC gradient step: the next-state action `a'` of the critic
+/// target and the actor-loss action `ã`, `rows × d_a` each, drawn in that order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepNoise {
+    /// Normals of `a' ~ π(·|next input)`.
+    pub next: Vec<f32>,
+    /// Normals of `ã ~ π(·|input)`.
+    pub actor: Vec<f32>,
+}
+
+impl StepNoise {
+    /// Draw the noise for the rows of `batch`.
+    pub fn draw(batch: &crate::replay::Batch, action_dim: usize, rng: &mut Rng) -> Self {
+        Self {
+            next: normals(rng, batch.rows, action_dim),
+            actor: normals(rng, batch.rows, action_dim),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

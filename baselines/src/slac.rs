@@ -90,23 +90,7 @@ pub struct Slac<P: Pomdp> {
 }
 
 /// The standard normals of one SLAC step, batch-major (`row = b·(T+1) + t`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct SlacNoise {
-    /// `a'_{t+1}` noise, `B·(T+1) × d_a`.
-    pub next: Vec<f32>,
-    /// `ã_t` noise, `B·(T+1) × d_a`.
-    pub actor: Vec<f32>,
-}
-
-impl SlacNoise {
-    /// Draw the noise for `batch`.
-    pub fn draw(batch: &Batch, action_dim: usize, rng: &mut Rng) -> Self {
-        Self {
-            next: normals(rng, batch.rows, action_dim),
-            actor: normals(rng, batch.rows, action_dim),
-        }
-    }
-}
+pub type SlacNoise = crate::sac::StepNoise;
 
 /// SLAC's batch tensors, batch-major (`row = b·(T+1) + t`).
 pub struct SlacInputs {
