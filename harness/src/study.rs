@@ -265,24 +265,18 @@ pub fn trajectory(
     out: &Path,
     quiet: bool,
 ) -> Result<(Vec<PathBuf>, f64), HarnessError> {
-    let preset = match preset {
-        Some(p) => p,
-        None => trajectory_preset(task_name)?,
+    let preset = preset.unwrap_or(trajectory_preset(task_name)?);
+    // The CSV and the position components of the state (light-dark: p_x, p_y;
+    // triangulation: indices 0 and 2).
+    let (file, x, y) = match task_name {
+        TaskName::LightDark2d => ("light_dark_belief.csv", 0, 1),
+        _ => ("triangulation_belief.csv", 0, 2),
     };
-    let file = match task_name {
-        TaskName::LightDark2d => "light_dark_belief.csv",
-        _ => "triangulation_belief.csv",
-    };
-    trajectory_preset(task_name)?;
     let task = Task::from_name(task_name.as_str())?;
     let config = with_iterations(p3o_preset(preset)?, iterations, &task);
     let label = format!("{}/p3o/seed-{seed}", task_name.as_str());
     let summary = p3o::train(&task, &config, seed, &mut print_report(&label, quiet))
         .map_err(failed(&label))?;
-    let (x, y) = match task_name {
-        TaskName::LightDark2d => (0, 1),
-        _ => (0, 2),
-    };
     let path = BeliefTrajectory::from_evaluation(&summary.final_evaluation, x, y)?;
     let max_x = path
         .mean_x
