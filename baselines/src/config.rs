@@ -165,8 +165,13 @@ impl Quirks {
 pub struct SlacConfig {
     /// The SAC core and outer loop.
     pub sac: SacConfig,
-    /// Episodes per batch (one gradient step per collected episode).
+    /// Episodes per batch.
     pub batch_size: usize,
+    /// Gradient steps per collected episode (`G`; the reference always takes 1, §7.1).
+    /// Each step draws a fresh batch of `batch_size` episodes, as DVRL's and DualSMC's
+    /// `G` do. Not written to a resolved configuration when it is 1.
+    #[serde(skip_serializing_if = "is_one")]
+    pub num_batches: usize,
 }
 
 impl Default for SlacConfig {
@@ -174,8 +179,14 @@ impl Default for SlacConfig {
         Self {
             sac: SacConfig::default(),
             batch_size: 16,
+            num_batches: 1,
         }
     }
+}
+
+/// `skip_serializing_if` predicate: the value is the default 1.
+fn is_one(v: &usize) -> bool {
+    *v == 1
 }
 
 impl SlacConfig {

@@ -94,8 +94,6 @@ pub type SlacNoise = crate::sac::StepNoise;
 
 /// SLAC's batch tensors, batch-major (`row = b·(T+1) + t`).
 pub struct SlacInputs {
-    /// `[z_0, …, z_T]`: `[B, T+1, d_z]`.
-    obs: Tensor<3>,
     /// `[z_0, …, z_{T+1}]`: `[B, T+2, d_z]`.
     obs_ext: Tensor<3>,
     action: Tensor<2>,
@@ -223,8 +221,6 @@ impl<P: Pomdp> Slac<P> {
         let next_state = sampled_state_features(task, &xn, &wn, m, rng);
         let actor_state = sampled_state_features(task, &x, &w, m, rng);
         SlacInputs {
-            obs: Tensor::<1>::from_data(TensorData::new(pick(&batch.obs, dz), [n * dz]), dev)
-                .reshape([nb, steps, dz]),
             obs_ext: Tensor::<1>::from_data(TensorData::new(obs_ext, [nb * (steps + 1) * dz]), dev)
                 .reshape([nb, steps + 1, dz]),
             action: tensor2(pick(&batch.action, da), n, da, dev),
@@ -247,41 +243,71 @@ impl<P: Pomdp> Slac<P> {
         let noise = SlacNoise::draw(batch, self.task.action_dim(), rng);
         let inp = self.inputs(batch, &noise, rng);
         let gamma = self.config.sac.gamma;
+        // One GRU pass serves both losses: the actor is the same in the critic step and
+        // the actor step (it is updated last), and the encoder is causal.
+        let pass = SlacActorPass::new(&inp, &self.actor);
         self.core.update(
             &mut self.actor,
             &mut self.critic,
             &mut self.target,
-            |actor, critic, target, alpha| {
-                Ok(slac_critic_loss(&inp, actor, critic, target, gamma, alpha))
+            |_, critic, target, alpha| {
+                Ok(slac_critic_loss(&inp, &pass, critic, target, gamma, alpha))
             },
-            |actor, critic, alpha| Ok(slac_actor_loss(&inp, actor, critic, alpha)),
+            |_, critic, alpha| Ok(slac_actor_loss(&inp, &pass, critic, alpha)),
         )
     }
 }
 
-/// SLAC's critic loss (§4.3): `Σ_t ½ mean_{b,j}(Q_j − y_t)²`, the GRU re-run from zeros
-/// over `z_0..z_{T+1}` so that `a'_{t+1} ~ π(·|z_{0:t+1})`.
+/// The actor's `(m, log σ)` over `z_0..z_{T+1}` of a batch from the zero carry, on the
+/// autodiff graph: slot `k` has seen `z_0..z_k`. Slots `1..=T+1` give the critic target's
+/// `a'_{t+1}` (detached), slots `0..=T` the actor loss's `ã_t` (back-propagated through
+/// time). Running the GRU once for both halves its cost per gradient step.
+pub struct SlacActorPass {
+    mean: Tensor<3>,
+    log_std: Tensor<3>,
+}
+
+impl SlacActorPass {
+    /// Run `actor` over the batch's extended observation sequences.
+    pub fn new(inp: &SlacInputs, actor: &RecurrentActor) -> Self {
+        let (nb, slots) = (inp.batch, inp.steps + 1);
+        let (mu, log_std) = actor.forward_sequence(inp.obs_ext.clone());
+        let da = mu.shape().dims::<2>()[1];
+        Self {
+            mean: mu.reshape([nb, slots, da]),
+            log_std: log_std.reshape([nb, slots, da]),
+        }
+    }
+
+    /// `(m, log σ)` at slots `from..from + T + 1`, as `[B·(T+1), d_a]` rows `b·(T+1) + t`.
+    fn window(&self, from: usize) -> (Tensor<2>, Tensor<2>) {
+        let [nb, slots, da] = self.mean.shape().dims();
+        let w = |x: &Tensor<3>| {
+            x.clone()
+                .narrow(1, from, slots - 1)
+                .reshape([nb * (slots - 1), da])
+        };
+        (w(&self.mean), w(&self.log_std))
+    }
+}
+
+/// SLAC's critic loss (§4.3): `Σ_t ½ mean_{b,j}(Q_j − y_t)²`, with `a'_{t+1} ~
+/// π(·|z_{0:t+1})` from slots `1..=T+1` of the actor pass (no gradient flows into the
+/// target).
 pub fn slac_critic_loss(
     inp: &SlacInputs,
-    actor: &RecurrentActor,
+    pass: &SlacActorPass,
     critic: &Critic,
     target: &Critic,
     gamma: f64,
     alpha: f64,
 ) -> CriticLoss {
-    let (steps, nb) = (inp.steps, inp.batch);
-    // The target needs no gradient: evaluate it on inference copies (no autodiff graph).
-    let (actor_v, target_v) = (actor.valid(), target.valid());
-    // Encoder outputs at slots 1..=T+1.
-    let (mu, log_std) = actor_v.forward_sequence(inp.obs_ext.clone().inner());
-    let da = mu.shape().dims::<2>()[1];
-    let keep = |x: Tensor<2>| {
-        x.reshape([nb, steps + 1, da])
-            .narrow(1, 1, steps)
-            .reshape([nb * steps, da])
-    };
+    let steps = inp.steps;
+    // The target needs no gradient: the target critic's inference copy, detached inputs.
+    let target_v = target.valid();
+    let (mu, log_std) = pass.window(1);
     let (a_next, logp_next) =
-        squashed_sample(keep(mu), keep(log_std), inp.eps_next.clone().inner());
+        squashed_sample(mu.inner(), log_std.inner(), inp.eps_next.clone().inner());
     let q_next = target_v.min_q(
         inp.next_state.clone().inner(),
         a_next,
@@ -304,15 +330,15 @@ pub fn slac_critic_loss(
     }
 }
 
-/// SLAC's actor loss (§4.4): `Σ_t mean_b(α log π(ã_t|z_{0:t}) − min_j Q_j)`,
-/// back-propagated through time over `T+1` steps.
+/// SLAC's actor loss (§4.4): `Σ_t mean_b(α log π(ã_t|z_{0:t}) − min_j Q_j)` on slots
+/// `0..=T` of the actor pass, back-propagated through time over `T+1` steps.
 pub fn slac_actor_loss(
     inp: &SlacInputs,
-    actor: &RecurrentActor,
+    pass: &SlacActorPass,
     critic: &Critic,
     alpha: f64,
 ) -> ActorLoss {
-    let (mu, log_std) = actor.forward_sequence(inp.obs.clone());
+    let (mu, log_std) = pass.window(0);
     let (a, logp) = squashed_sample(mu, log_std, inp.eps_actor.clone());
     let q = critic.min_q(inp.actor_state.clone(), a, inp.time.clone());
     ActorLoss {
@@ -426,7 +452,7 @@ impl<P: Pomdp> Method for Slac<P> {
         &self.config.sac
     }
     fn gradient_steps_per_episode(&self) -> usize {
-        1
+        self.config.num_batches
     }
     fn behaviour(&self) -> RecurrentBehaviour {
         RecurrentBehaviour::new(self.actor.valid())

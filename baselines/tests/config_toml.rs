@@ -26,6 +26,20 @@ fn partial_toml_overrides_per_key() {
     let back: SacConfig = toml::from_str(&text).unwrap();
     assert_eq!(back, SacConfig::paper());
 
+    // SLAC's gradient steps per episode: 1 (the reference) is the default and is not
+    // written out, so resolved configurations from before the option existed still match;
+    // any other value round-trips.
+    assert_eq!(s.num_batches, 1);
+    assert!(
+        !toml::to_string(&SlacConfig::paper())
+            .unwrap()
+            .contains("num_batches")
+    );
+    let g8: SlacConfig = toml::from_str("num_batches = 8\n").unwrap();
+    assert_eq!(g8.num_batches, 8);
+    let text = toml::to_string(&g8).unwrap();
+    assert_eq!(toml::from_str::<SlacConfig>(&text).unwrap(), g8);
+
     // Unknown keys are rejected, so typos do not pass silently.
     assert!(toml::from_str::<DvrlConfig>("num_batch = 4\n").is_err());
 }

@@ -310,7 +310,7 @@ fn actor_loss_belief_quirk_switches_the_policy_input() {
 #[test]
 fn slac_losses_are_sums_over_time_with_shifted_target_actions() {
     use baselines::replay::{EpisodeBuffer, Record};
-    use baselines::slac::{SlacNoise, slac_actor_loss, slac_critic_loss};
+    use baselines::slac::{SlacActorPass, SlacNoise, slac_actor_loss, slac_critic_loss};
     let task = Task::from_name("triangulation").unwrap();
     let d = dev();
     let m = 8;
@@ -351,18 +351,10 @@ fn slac_losses_are_sums_over_time_with_shifted_target_actions() {
     let noise = SlacNoise::draw(&batch, 1, &mut rng);
     let inputs = slac.inputs(&batch, &noise, &mut rng);
     let (alpha, gamma) = (0.2, 0.99);
-    let got_q = scalar(
-        &slac_critic_loss(
-            &inputs,
-            &slac.actor,
-            &slac.critic,
-            &slac.target,
-            gamma,
-            alpha,
-        )
-        .loss,
-    );
-    let got_pi = scalar(&slac_actor_loss(&inputs, &slac.actor, &slac.critic, alpha).loss);
+    let pass = SlacActorPass::new(&inputs, &slac.actor);
+    let got_q =
+        scalar(&slac_critic_loss(&inputs, &pass, &slac.critic, &slac.target, gamma, alpha).loss);
+    let got_pi = scalar(&slac_actor_loss(&inputs, &pass, &slac.critic, alpha).loss);
 
     // By hand: the GRU over z_0..z_{T+1} once (it is causal, so slot k has seen z_0..z_k).
     let mut z: Vec<f32> = (0..steps).map(|t| ep.record(t).obs[0]).collect();

@@ -84,8 +84,12 @@ fn slac_runs_on_whole_episodes() {
     tiny(&mut config.sac, 30);
     config.batch_size = 2;
     let d = Device::flex().autodiff();
-    let a = run(&mut Slac::new(task, config, 5, &d).unwrap(), 5);
+    let a = run(&mut Slac::new(task.clone(), config, 5, &d).unwrap(), 5);
     check(&a, 30, 1.0);
+    // `num_batches`: G fresh batches, G gradient steps per learning episode.
+    config.num_batches = 3;
+    let b = run(&mut Slac::new(task, config, 5, &d).unwrap(), 5);
+    check(&b, 30, 3.0);
 }
 
 #[test]

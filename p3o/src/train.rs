@@ -84,6 +84,12 @@ pub struct P3oConfig {
     pub learning_rate: f64,
     /// Minibatch size: paths (recurrent) or (belief, action) pairs (belief policies).
     pub batch_size: usize,
+    /// Passes over each iteration's extracted data (1: the reference's single pass of
+    /// §9.3). More passes take a fuller M-step per SMC run (`⌊D/B⌋` Adam steps each, a
+    /// fresh shuffle per pass) at the cost of fit time; the SMC and the step count are
+    /// unchanged. Not written to a resolved configuration when it is 1.
+    #[serde(skip_serializing_if = "is_one")]
+    pub fit_epochs: usize,
     /// Initial policy standard deviation `exp(ρ)` (pre-squash).
     pub init_std: f64,
     /// Attention heads of the attention policy (8 in the experiment driver).
@@ -104,6 +110,7 @@ impl Default for P3oConfig {
             extraction: ExtractConfig::default(),
             learning_rate: 3e-4,
             batch_size: 16,
+            fit_epochs: 1,
             init_std: 1.0,
             attention_heads: 8,
             encoder_layout: EncoderLayout::Reference,
@@ -329,6 +336,9 @@ impl P3oConfig {
         }
         if self.batch_size == 0 {
             return bad("batch_size must be positive".into());
+        }
+        if self.fit_epochs == 0 {
+            return bad("fit_epochs must be positive (1 is the reference's single pass)".into());
         }
         if self.learning_rate.is_nan()
             || self.learning_rate <= 0.0
@@ -623,9 +633,8 @@ where
         let extract_time = clock.elapsed().as_secs_f64();
         let clock = Instant::now();
 
-        // One pass of shuffled minibatches, dropping the incomplete last batch (§9.3).
-        let mut order: Vec<usize> = (0..data.len()).collect();
-        order.shuffle(&mut envs::stream(seed, &[BATCH, iteration]));
+        // `fit_epochs` passes of shuffled minibatches, each dropping the incomplete last
+        // batch (§9.3); the first pass's shuffle is the reference's single pass.
         let batches = data.len() / config.batch_size;
         if batches == 0 {
             return Err(P3oError::InvalidConfig(format!(
@@ -635,11 +644,21 @@ where
             )));
         }
         let mut loss_sum = 0.0;
-        for chunk in order.chunks_exact(config.batch_size) {
-            loss_sum += trainer
-                .step(&data.subset(chunk))
-                .map_err(|source| P3oError::Fit { iteration, source })?;
+        for epoch in 0..config.fit_epochs as u64 {
+            let mut order: Vec<usize> = (0..data.len()).collect();
+            let mut rng = if epoch == 0 {
+                envs::stream(seed, &[BATCH, iteration])
+            } else {
+                envs::stream(seed, &[BATCH, iteration, epoch])
+            };
+            order.shuffle(&mut rng);
+            for chunk in order.chunks_exact(config.batch_size) {
+                loss_sum += trainer
+                    .step(&data.subset(chunk))
+                    .map_err(|source| P3oError::Fit { iteration, source })?;
+            }
         }
+        let batches = batches * config.fit_epochs;
         iteration += 1;
         let fit_time = clock.elapsed().as_secs_f64();
 
@@ -698,6 +717,11 @@ where
         reports,
         final_evaluation: last_eval,
     })
+}
+
+/// `skip_serializing_if` predicate: the value is the default 1.
+fn is_one(v: &usize) -> bool {
+    *v == 1
 }
 
 fn diagnostics(values: [f64; 13]) -> Vec<(&'static str, f64)> {

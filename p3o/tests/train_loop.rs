@@ -144,3 +144,36 @@ fn the_appendix_encoder_layout_trains_end_to_end() {
     }
     assert!(summary.final_return.is_finite());
 }
+
+/// `fit_epochs`: one pass is the reference loop (the default); more passes change the fit
+/// but not the SMC's step accounting, stay deterministic, and zero is refused.
+#[test]
+fn fit_epochs_adds_passes_without_changing_the_step_accounting() {
+    let one = small(900);
+    assert_eq!(
+        one.fit_epochs, 1,
+        "the reference's single pass is the default"
+    );
+    let mut two = one.clone();
+    two.fit_epochs = 2;
+    let a = run(&one, 5);
+    let b = run(&two, 5);
+    let b2 = run(&two, 5);
+    let steps = |rs: &[Report]| rs.iter().map(|r| r.step).collect::<Vec<_>>();
+    assert_eq!(steps(&a), steps(&b));
+    // The evaluation before training is the same policy; after the first fit they differ.
+    assert_eq!(a[0].average_return.to_bits(), b[0].average_return.to_bits());
+    assert_ne!(a[1].average_return.to_bits(), b[1].average_return.to_bits());
+    let returns = |rs: &[Report]| {
+        rs.iter()
+            .map(|r| r.average_return.to_bits())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(returns(&b), returns(&b2));
+
+    let task = Task::from_name("linear-2d").unwrap();
+    let mut zero = small(100);
+    zero.fit_epochs = 0;
+    let err = train(&task, &zero, 0, &mut |_| {}).unwrap_err().to_string();
+    assert!(err.contains("fit_epochs must be positive"), "{err}");
+}
