@@ -105,6 +105,9 @@ pub struct TrainSummary {
     pub episodes: u64,
     /// Gradient steps taken.
     pub gradient_steps: u64,
+    /// The last evaluation (its per-rollout returns and the rollout-averaged belief
+    /// path, for trajectory figures).
+    pub final_evaluation: Evaluation,
 }
 
 /// Train `method` with `seed`, calling `reporter` after every evaluation.
@@ -125,6 +128,7 @@ pub fn train<M: Method + ?Sized>(
     let mut reports = Vec::new();
     let mut acc = Accumulator::default();
     let mut eval_index = 0u64;
+    let mut last: Option<Evaluation> = None;
     let mut report = |method: &M,
                       step: u64,
                       iteration: u64,
@@ -143,6 +147,7 @@ pub fn train<M: Method + ?Sized>(
         };
         reporter(&r);
         reports.push(r);
+        last = Some(ev);
         Ok(())
     };
 
@@ -180,6 +185,7 @@ pub fn train<M: Method + ?Sized>(
         reports,
         episodes,
         gradient_steps: grad_steps,
+        final_evaluation: last.expect("the loop evaluates at step 0"),
     })
 }
 

@@ -15,7 +15,7 @@
 //! ```
 //! use envs::rollout::{ConstantPolicy, EvalConfig, evaluate};
 //! use envs::{Report, Reporter, TaskName, Pomdp};
-//! use harness::algo::{Learner, LearnerError, RunSpec};
+//! use harness::algo::{Learner, RunSpec, TrainResult};
 //! use harness::config::PresetSource;
 //! use serde::{Deserialize, Serialize};
 //!
@@ -30,7 +30,7 @@
 //! impl Learner for Fixed {
 //!     type Config = FixedConfig;
 //!     fn preset(_: PresetSource, _: TaskName) -> FixedConfig { FixedConfig::default() }
-//!     fn train(spec: &RunSpec, c: &FixedConfig, report: &mut Reporter<'_>) -> Result<(), LearnerError> {
+//!     fn train(spec: &RunSpec, c: &FixedConfig, report: &mut Reporter<'_>) -> TrainResult {
 //!         let policy = ConstantPolicy { action: vec![c.action; spec.task.action_dim()] };
 //!         let eval = EvalConfig { rollouts: c.rollouts, ..EvalConfig::default() };
 //!         let per_iteration = 128 * (spec.task.horizon() as u64 + 1); // N·(T+1)
@@ -42,7 +42,7 @@
 //!                 average_return: e.average_return, return_sem: e.return_sem,
 //!                 diagnostics: vec![("action", c.action)],
 //!             });
-//!             if step > spec.budget { return Ok(()); }
+//!             if step > spec.budget { return Ok(Some(e)); }
 //!             step += per_iteration;
 //!             iteration += 1;
 //!         }
@@ -164,6 +164,11 @@ pub struct RunSpec {
 /// The error a learner returns from a failed run.
 pub type LearnerError = Box<dyn std::error::Error + Send + Sync>;
 
+/// What a finished run returns: its last evaluation if the learner keeps it (the
+/// harness writes that evaluation's mean belief path for the tasks with a trajectory
+/// figure), `None` otherwise.
+pub type TrainResult = Result<Option<envs::rollout::Evaluation>, LearnerError>;
+
 /// A training algorithm as the learner crates implement it.
 pub trait Learner: Send + Sync + 'static {
     /// The algorithm's configuration: one serde struct whose defaults are the spec's.
@@ -174,12 +179,8 @@ pub trait Learner: Send + Sync + 'static {
     fn preset(source: PresetSource, task: TaskName) -> Self::Config;
 
     /// Train one run and call `reporter` after every evaluation (including the one at
-    /// step 0), in order. Never prints and never writes files.
-    fn train(
-        spec: &RunSpec,
-        config: &Self::Config,
-        reporter: &mut Reporter<'_>,
-    ) -> Result<(), LearnerError>;
+    /// step 0), in order; return the last evaluation. Never prints and never writes files.
+    fn train(spec: &RunSpec, config: &Self::Config, reporter: &mut Reporter<'_>) -> TrainResult;
 }
 
 /// A learner with its configuration type erased to TOML, as the harness drives it.
@@ -202,7 +203,7 @@ pub trait Runner: Send + Sync {
         spec: &RunSpec,
         resolved: &toml::Table,
         reporter: &mut Reporter<'_>,
-    ) -> Result<(), LearnerError>;
+    ) -> TrainResult;
 }
 
 /// The [`Runner`] of a [`Learner`].
@@ -251,7 +252,7 @@ impl<L: Learner> Runner for TypedRunner<L> {
         spec: &RunSpec,
         resolved: &toml::Table,
         reporter: &mut Reporter<'_>,
-    ) -> Result<(), LearnerError> {
+    ) -> TrainResult {
         let config: L::Config = resolved.clone().try_into()?;
         L::train(spec, &config, reporter)
     }

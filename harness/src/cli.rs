@@ -58,6 +58,9 @@ pub enum StudyCommand {
         /// SMC iterations per run (default: the preset's 100).
         #[arg(long)]
         iterations: Option<u64>,
+        /// Passes of Adam steps over each iteration's training pairs (1: the reference).
+        #[arg(long, default_value_t = 1)]
+        fit_epochs: usize,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
@@ -498,9 +501,10 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
         StudyCommand::Lqg {
             seeds,
             iterations,
+            fit_epochs,
             out,
             quiet,
-        } => study::lqg(&parse_seeds(&seeds)?, iterations, &out, quiet)?,
+        } => study::lqg(&parse_seeds(&seeds)?, iterations, fit_epochs, &out, quiet)?,
         StudyCommand::Eta {
             temperatures,
             seeds,

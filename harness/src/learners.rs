@@ -2,7 +2,7 @@
 //! mapping the harness's preset sources to the learner crate's own presets and the run's
 //! budget to its step counter.
 
-use crate::algo::{Learner, LearnerError, RunSpec};
+use crate::algo::{Learner, RunSpec, TrainResult};
 use crate::config::PresetSource;
 use envs::{Reporter, TaskName};
 use p3o::train::{P3oConfig, PolicyKind};
@@ -23,17 +23,14 @@ fn p3o_preset(source: PresetSource, policy: PolicyKind) -> P3oConfig {
     P3oConfig::preset(name).expect("the harness maps only to registered P3O presets")
 }
 
-fn p3o_train(
-    spec: &RunSpec,
-    config: &P3oConfig,
-    reporter: &mut Reporter<'_>,
-) -> Result<(), LearnerError> {
+fn p3o_train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> TrainResult {
     let config = P3oConfig {
         total_time_steps: spec.budget,
         ..config.clone()
     };
-    p3o::train(&spec.task, &config, spec.seed, reporter)?;
-    Ok(())
+    Ok(Some(
+        p3o::train(&spec.task, &config, spec.seed, reporter)?.final_evaluation,
+    ))
 }
 
 impl Learner for P3oRecurrent {
@@ -41,11 +38,7 @@ impl Learner for P3oRecurrent {
     fn preset(source: PresetSource, _task: TaskName) -> P3oConfig {
         p3o_preset(source, PolicyKind::Recurrent)
     }
-    fn train(
-        spec: &RunSpec,
-        config: &P3oConfig,
-        reporter: &mut Reporter<'_>,
-    ) -> Result<(), LearnerError> {
+    fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> TrainResult {
         p3o_train(spec, config, reporter)
     }
 }
@@ -55,11 +48,7 @@ impl Learner for P3oAttention {
     fn preset(source: PresetSource, _task: TaskName) -> P3oConfig {
         p3o_preset(source, PolicyKind::Attention)
     }
-    fn train(
-        spec: &RunSpec,
-        config: &P3oConfig,
-        reporter: &mut Reporter<'_>,
-    ) -> Result<(), LearnerError> {
+    fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> TrainResult {
         p3o_train(spec, config, reporter)
     }
 }
@@ -83,17 +72,14 @@ macro_rules! baseline_learner {
                     PresetSource::LightDarkReadme => <$config>::paper(),
                 }
             }
-            fn train(
-                spec: &RunSpec,
-                config: &$config,
-                reporter: &mut Reporter<'_>,
-            ) -> Result<(), LearnerError> {
+            fn train(spec: &RunSpec, config: &$config, reporter: &mut Reporter<'_>) -> TrainResult {
                 let mut config = config.clone();
                 config.sac.total_time_steps = spec.budget;
                 let device = burn::prelude::Device::flex().autodiff();
                 let mut method = <$method>::new(spec.task.clone(), config, spec.seed, &device)?;
-                baselines::train(&mut method, spec.seed, reporter)?;
-                Ok(())
+                Ok(Some(
+                    baselines::train(&mut method, spec.seed, reporter)?.final_evaluation,
+                ))
             }
         }
     };

@@ -21,6 +21,6 @@ pub mod progress;
 pub mod study;
 pub mod sweep;
 
-pub use algo::{Algorithm, BuiltIn, Learner, Registry, RunSpec, Runner, TypedRunner};
+pub use algo::{Algorithm, BuiltIn, Learner, Registry, RunSpec, Runner, TrainResult, TypedRunner};
 pub use config::{Overrides, Preset, PresetSource, ResolvedConfig};
 pub use error::HarnessError;

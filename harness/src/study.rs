@@ -16,7 +16,7 @@
 //!   rollout-averaged belief, plus the run's learning curve.
 
 use crate::error::HarnessError;
-use crate::figures::special::{BeliefTrajectory, lqg_baseline_csv};
+use crate::figures::special::{BeliefTrajectory, belief_figure, lqg_baseline_csv};
 use crate::output::{atomic_write, csv_text};
 use envs::lqg::{GainSchedule, KalmanInit, LqgController};
 use envs::rollout::{EvalConfig, evaluate};
@@ -95,11 +95,17 @@ pub const OBJECTIVE_SEEDS: std::ops::Range<u64> = 1000..1016;
 pub fn lqg(
     seeds: &[u64],
     iterations: Option<u64>,
+    fit_epochs: usize,
     out: &Path,
     quiet: bool,
 ) -> Result<Vec<PathBuf>, HarnessError> {
     let task = Task::from_name("linear-2d")?;
-    let config = with_iterations(p3o_preset("linear-2d-lqg")?, iterations, &task);
+    let mut config = with_iterations(p3o_preset("linear-2d-lqg")?, iterations, &task);
+    config.fit_epochs = fit_epochs;
+    config.validate().map_err(|e| HarnessError::BadConfig {
+        what: "--fit-epochs".into(),
+        reason: e.to_string(),
+    })?;
     let objective_seeds: Vec<u64> = OBJECTIVE_SEEDS.collect();
     let eval_config = EvalConfig {
         rollouts: config.eval.rollouts,
@@ -266,23 +272,14 @@ pub fn trajectory(
     quiet: bool,
 ) -> Result<(Vec<PathBuf>, f64), HarnessError> {
     let preset = preset.unwrap_or(trajectory_preset(task_name)?);
-    // The CSV and the position components of the state (light-dark: p_x, p_y;
-    // triangulation: indices 0 and 2).
-    let (file, x, y) = match task_name {
-        TaskName::LightDark2d => ("light_dark_belief.csv", 0, 1),
-        _ => ("triangulation_belief.csv", 0, 2),
-    };
+    let (file, x, y) = belief_figure(task_name).expect("trajectory_preset accepted the task");
     let task = Task::from_name(task_name.as_str())?;
     let config = with_iterations(p3o_preset(preset)?, iterations, &task);
     let label = format!("{}/p3o/seed-{seed}", task_name.as_str());
     let summary = p3o::train(&task, &config, seed, &mut print_report(&label, quiet))
         .map_err(failed(&label))?;
     let path = BeliefTrajectory::from_evaluation(&summary.final_evaluation, x, y)?;
-    let max_x = path
-        .mean_x
-        .iter()
-        .copied()
-        .fold(f64::NEG_INFINITY, f64::max);
+    let max_x = path.max_x();
     let belief = out.join(file);
     atomic_write(&belief, path.to_csv().as_bytes())?;
     let curve = out.join(format!("training-seed-{seed}.csv"));

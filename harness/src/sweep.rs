@@ -11,7 +11,8 @@ use crate::config::{
     Overrides, Preset, Provenance, ResolvedConfig, RunSection, resolve_task_options,
 };
 use crate::error::HarnessError;
-use crate::output::{RunRecorder, prepare_run_dir, run_csv, run_dir};
+use crate::figures::special::{BeliefTrajectory, belief_figure};
+use crate::output::{RunRecorder, atomic_write, prepare_run_dir, run_csv, run_dir};
 use crate::progress::Progress;
 use envs::{Task, TaskName};
 use std::fmt;
@@ -286,8 +287,16 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
                 bar.report(r);
             })
     }));
+    let mut note = String::new();
     let outcome = match result {
-        Ok(Ok(())) => recorder.finish(),
+        // The belief path first: a finished CSV means the whole run is on disk.
+        Ok(Ok(evaluation)) => write_belief(run, evaluation.as_ref())
+            .map(|max_x| {
+                if let Some(x) = max_x.filter(|_| run.key.task == TaskName::LightDark2d) {
+                    note = format!(" (mean belief max x {x:.2})");
+                }
+            })
+            .and_then(|()| recorder.finish()),
         Ok(Err(e)) => Err(HarnessError::RunFailed {
             run: label.clone(),
             reason: e.to_string(),
@@ -306,7 +315,7 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
     };
     let msg = match &outcome {
         Ok(p) => format!(
-            "done in {:.1}s -> {}",
+            "done in {:.1}s -> {}{note}",
             started.elapsed().as_secs_f64(),
             p.display()
         ),
@@ -314,6 +323,28 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
     };
     progress.end_run(bar, outcome.is_ok(), &msg);
     outcome
+}
+
+/// `<run dir>/beliefs/seed-<k>/`: where a run's final mean belief path goes (a folder per
+/// seed, so the figure file keeps the name `harness figures` draws it from).
+pub fn belief_dir(run_dir: &std::path::Path, seed: u64) -> PathBuf {
+    run_dir.join("beliefs").join(format!("seed-{seed}"))
+}
+
+/// Write the final evaluation's rollout-averaged belief path of a run on a task with a
+/// trajectory figure; returns its largest mean `x`, `None` when nothing was written.
+fn write_belief(
+    run: &PlannedRun,
+    evaluation: Option<&envs::rollout::Evaluation>,
+) -> Result<Option<f64>, HarnessError> {
+    let (Some(ev), Some((file, x, y))) = (evaluation, belief_figure(run.key.task)) else {
+        return Ok(None);
+    };
+    let path = BeliefTrajectory::from_evaluation(ev, x, y)?;
+    let dir = belief_dir(&run.dir, run.key.seed);
+    std::fs::create_dir_all(&dir).map_err(|e| HarnessError::io("creating", &dir, e))?;
+    atomic_write(&dir.join(file), path.to_csv().as_bytes())?;
+    Ok(Some(path.max_x()))
 }
 
 /// Run the plan with `jobs` runs in parallel (each learner may use rayon inside). A

@@ -148,8 +148,22 @@ fn killed_sweep_resumes_to_the_uninterrupted_result_and_draws_its_figures() {
         for e in std::fs::read_dir(killed.join("light-dark-2d").join(algo)).unwrap() {
             let name = e.unwrap().file_name().to_string_lossy().into_owned();
             assert!(
-                name == "config.toml" || (name.starts_with("seed-") && !name.contains("partial")),
+                name == "config.toml"
+                    || name == "beliefs"
+                    || (name.starts_with("seed-") && !name.contains("partial")),
                 "left over: {name}"
+            );
+        }
+        // Every finished run also left its final mean belief path, identical to the
+        // uninterrupted sweep's (it comes from the same last evaluation).
+        for seed in 0..2 {
+            let rel = format!("light-dark-2d/{algo}/beliefs/seed-{seed}/light_dark_belief.csv");
+            let (a, b) = (killed.join(&rel), whole.join(&rel));
+            assert!(a.exists(), "{}", a.display());
+            assert_eq!(
+                std::fs::read_to_string(&a).unwrap(),
+                std::fs::read_to_string(&b).unwrap(),
+                "{rel}"
             );
         }
     }
@@ -186,4 +200,11 @@ fn killed_sweep_resumes_to_the_uninterrupted_result_and_draws_its_figures() {
         assert!(lines >= 1, "no line for {algo} in {}", svg_path.display());
     }
     assert!(killed.join("figures/summary.md").exists());
+    // The belief paths are drawn as light-dark trajectory figures, one per run.
+    for algo in ["p3o", "dvrl"] {
+        let svg = killed.join(format!(
+            "figures/light-dark-2d-{algo}-beliefs-seed-0-light_dark_belief.svg"
+        ));
+        assert!(svg.exists(), "{}", svg.display());
+    }
 }

@@ -4,7 +4,7 @@
 //! of one grid share an output directory, and conflicting configurations are refused.
 
 use envs::{Report, Reporter, TaskName};
-use harness::algo::{Learner, LearnerError};
+use harness::algo::{Learner, TrainResult};
 use harness::config::{Overrides, Preset, PresetSource};
 use harness::progress::Progress;
 use harness::sweep::{Shard, SweepRequest, execute, plan};
@@ -52,7 +52,7 @@ fn count_train(
     c: &CountConfig,
     reporter: &mut Reporter<'_>,
     fail_at: Option<u64>,
-) -> Result<(), LearnerError> {
+) -> TrainResult {
     let mut step = 0;
     let mut i = 0;
     loop {
@@ -68,7 +68,7 @@ fn count_train(
             diagnostics: vec![("loss", 1.0 / (i + 1) as f64)],
         });
         if step > spec.budget {
-            return Ok(());
+            return Ok(None);
         }
         step += c.steps_per_iteration;
         i += 1;
@@ -87,7 +87,7 @@ impl Learner for Count {
             },
         }
     }
-    fn train(spec: &RunSpec, c: &CountConfig, r: &mut Reporter<'_>) -> Result<(), LearnerError> {
+    fn train(spec: &RunSpec, c: &CountConfig, r: &mut Reporter<'_>) -> TrainResult {
         count_train(spec, c, r, None)
     }
 }
@@ -102,7 +102,7 @@ impl Learner for Flaky {
     fn preset(_: PresetSource, _: TaskName) -> CountConfig {
         CountConfig::default()
     }
-    fn train(spec: &RunSpec, c: &CountConfig, r: &mut Reporter<'_>) -> Result<(), LearnerError> {
+    fn train(spec: &RunSpec, c: &CountConfig, r: &mut Reporter<'_>) -> TrainResult {
         let fail = (FAIL.load(Ordering::SeqCst) && spec.seed == 1).then_some(2);
         count_train(spec, c, r, fail)
     }

@@ -24,7 +24,27 @@ pub struct BeliefTrajectory {
     pub cov: Vec<[f64; 3]>,
 }
 
+/// The belief-trajectory figure of a task: its CSV name and the two state components
+/// it draws (light-dark: `p_x`, `p_y`; triangulation: indices 0 and 2), or `None` for
+/// the tasks without one.
+pub fn belief_figure(task: envs::TaskName) -> Option<(&'static str, usize, usize)> {
+    match task {
+        envs::TaskName::LightDark2d => Some(("light_dark_belief.csv", 0, 1)),
+        envs::TaskName::Triangulation => Some(("triangulation_belief.csv", 0, 2)),
+        _ => None,
+    }
+}
+
 impl BeliefTrajectory {
+    /// The largest mean `x` along the path (light-dark: whether the belief reaches the
+    /// light at `x ≥ 4`).
+    pub fn max_x(&self) -> f64 {
+        self.mean_x
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
     /// Read the `t, mean_x, mean_y, cov_xx, cov_xy, cov_yy` schema.
     pub fn read(path: &Path) -> Result<Self, HarnessError> {
         let t = NumericTable::read(path)?;
