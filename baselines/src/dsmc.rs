@@ -154,7 +154,8 @@ pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
             };
         }
         let (new_actions, new_log_probs) = nets.sample(&new_clouds, np, rng);
-        // Advantages over every (planner particle, cloud particle) pair.
+        // Advantages over every (planner particle, cloud particle) pair: the target
+        // critic on the children, the online critic on the parents.
         let rep = |v: &[f64], w: usize| -> Vec<f64> {
             (0..np)
                 .flat_map(|i| (0..m).flat_map(move |_| v[i * w..(i + 1) * w].iter().copied()))
@@ -163,14 +164,23 @@ pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
         let times_next: Vec<f64> = (0..np * m)
             .map(|r| tau[r / m] as f64 / horizon as f64)
             .collect();
-        let times_bar: Vec<f64> = (0..np * m)
-            .map(|r| bar_tau[r / m] as f64 / horizon as f64)
-            .collect();
-        // The two critic passes dominate the cost: run them on two threads.
-        let (next_rep, bar_rep) = (rep(&new_actions, da), rep(&bar_actions, da));
-        let (q_next, q_bar) = rayon::join(
-            || nets.q(&new_clouds, &next_rep, &times_next, true),
-            || nets.q(&bar_clouds, &bar_rep, &times_bar, false),
+        let next_rep = rep(&new_actions, da);
+        let (q_next, q_bar) = critic_passes(
+            nets,
+            CriticRows {
+                states: &new_clouds,
+                actions: &next_rep,
+                times: &times_next,
+            },
+            &parents,
+            |i| {
+                (
+                    &bar_clouds[i * cloud_len..(i + 1) * cloud_len],
+                    &bar_actions[i * da..(i + 1) * da],
+                    bar_tau[i] as f64 / horizon as f64,
+                )
+            },
+            m,
         );
         let mut log_w = vec![0.0; np];
         for i in 0..np {
@@ -204,6 +214,98 @@ pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
         first_samples,
         chosen,
     }
+}
+
+/// Rows of critic inputs: states `n × d_s`, actions `n × d_a`, normalised times `n`.
+#[derive(Clone, Copy)]
+struct CriticRows<'a> {
+    states: &'a [f64],
+    actions: &'a [f64],
+    times: &'a [f64],
+}
+
+impl CriticRows<'_> {
+    fn len(&self) -> usize {
+        self.times.len()
+    }
+    /// Rows `r0..r1`.
+    fn slice(&self, r0: usize, r1: usize) -> Self {
+        let (ds, da) = (
+            self.states.len() / self.len().max(1),
+            self.actions.len() / self.len().max(1),
+        );
+        CriticRows {
+            states: &self.states[r0 * ds..r1 * ds],
+            actions: &self.actions[r0 * da..r1 * da],
+            times: &self.times[r0..r1],
+        }
+    }
+}
+
+/// The distinct entries of `parents` in order of first appearance, as indices `i` of
+/// their first child, and for every child the position of its parent in that list.
+fn distinct_parents(parents: &[usize]) -> (Vec<usize>, Vec<usize>) {
+    let mut position = vec![usize::MAX; parents.len()];
+    let (mut first_child, mut slot) = (Vec::new(), Vec::with_capacity(parents.len()));
+    for (i, &p) in parents.iter().enumerate() {
+        if position[p] == usize::MAX {
+            position[p] = first_child.len();
+            first_child.push(i);
+        }
+        slot.push(position[p]);
+    }
+    (first_child, slot)
+}
+
+/// One planner depth's two critic passes: the target critic on every child row, and the
+/// online critic on the `M` rows of each *distinct* parent (its inputs — cloud, action,
+/// time — depend only on the parent, and resampling duplicates parents). The work is split
+/// evenly over two threads. Returns the target and the online values of every child row
+/// (`P × M` each).
+fn critic_passes<'a, N: PlannerNets + ?Sized>(
+    nets: &N,
+    children: CriticRows<'_>,
+    parents: &[usize],
+    parent_inputs: impl Fn(usize) -> (&'a [f64], &'a [f64], f64),
+    m: usize,
+) -> (Vec<f64>, Vec<f64>) {
+    let (first_child, slot) = distinct_parents(parents);
+    let mut states = Vec::new();
+    let mut actions = Vec::new();
+    let mut times = Vec::with_capacity(first_child.len() * m);
+    for &i in &first_child {
+        let (cloud, action, time) = parent_inputs(i);
+        states.extend_from_slice(cloud);
+        for _ in 0..m {
+            actions.extend_from_slice(action);
+            times.push(time);
+        }
+    }
+    let online = CriticRows {
+        states: &states,
+        actions: &actions,
+        times: &times,
+    };
+    // Thread one: the first half of all rows (target rows only); thread two: the rest.
+    let (n_t, n_o) = (children.len(), online.len());
+    let split = ((n_t + n_o) / 2).min(n_t);
+    let q = |rows: CriticRows<'_>, target: bool| {
+        if rows.len() == 0 {
+            Vec::new()
+        } else {
+            nets.q(rows.states, rows.actions, rows.times, target)
+        }
+    };
+    let (mut q_next, (rest, q_online)) = rayon::join(
+        || q(children.slice(0, split), true),
+        || (q(children.slice(split, n_t), true), q(online, false)),
+    );
+    q_next.extend(rest);
+    let q_bar = slot
+        .iter()
+        .flat_map(|&u| q_online[u * m..(u + 1) * m].iter().copied())
+        .collect();
+    (q_next, q_bar)
 }
 
 /// DualSMC's networks as the planner sees them (inference copies).
@@ -603,16 +705,121 @@ mod tests {
         (m, (v / n).sqrt())
     }
 
-    /// Counts critic calls, to see how many planner depths ran.
+    /// Counts online-critic calls (one per planner depth), to see how many depths ran.
     struct Counting(std::sync::atomic::AtomicUsize, Fake);
     impl PlannerNets for Counting {
         fn sample(&self, c: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
             self.1.sample(c, n, rng)
         }
         fn q(&self, s: &[f64], a: &[f64], t: &[f64], target: bool) -> Vec<f64> {
-            self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            if !target {
+                self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
             self.1.q(s, a, t, target)
         }
+    }
+
+    /// A critic that depends on every input and differs between online and target, row
+    /// by row (no batch effects), counting the online rows it is asked for.
+    struct RowWise(std::sync::atomic::AtomicUsize);
+    impl PlannerNets for RowWise {
+        fn sample(&self, _c: &[f64], n: usize, _rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
+            (vec![0.0; n], vec![0.0; n])
+        }
+        fn q(&self, s: &[f64], a: &[f64], t: &[f64], target: bool) -> Vec<f64> {
+            if !target {
+                self.0
+                    .fetch_add(t.len(), std::sync::atomic::Ordering::Relaxed);
+            }
+            let (ds, da) = (s.len() / t.len(), a.len() / t.len());
+            (0..t.len())
+                .map(|r| {
+                    let ss: f64 = s[r * ds..(r + 1) * ds]
+                        .iter()
+                        .enumerate()
+                        .map(|(k, v)| (k + 1) as f64 * v)
+                        .sum();
+                    ss + 3.0 * a[r * da] - 2.0 * t[r] + if target { 0.5 } else { 0.0 }
+                })
+                .collect()
+        }
+    }
+
+    /// The online critic runs once per distinct parent; the values it gives every child
+    /// equal the per-child evaluation (exactly for a row-wise critic, to f32 rounding for
+    /// DualSMC's networks), and the target values equal a single pass over all children.
+    #[test]
+    fn critic_passes_evaluate_each_distinct_parent_once_and_match_per_child_passes() {
+        let task = Task::from_name("light-dark-2d").unwrap();
+        let (ds, da, m, np) = (4, 2, 4, 8);
+        let mut rng = stream(21, &[]);
+        let mut draw =
+            |n: usize| -> Vec<f64> { normals(&mut rng, 1, n).into_iter().map(f64::from).collect() };
+        let (prev_clouds, prev_actions, children) =
+            (draw(np * m * ds), draw(np * da), draw(np * m * ds));
+        let child_actions = draw(np * m * da);
+        let prev_tau = [3usize, 4, 5, 6, 7, 8, 9, 10];
+        let parents = [0usize, 0, 3, 3, 3, 5, 7, 7];
+        let bar = |v: &[f64], w: usize| -> Vec<f64> {
+            parents
+                .iter()
+                .flat_map(|&p| v[p * w..(p + 1) * w].iter().copied())
+                .collect()
+        };
+        let (bar_clouds, bar_actions) = (bar(&prev_clouds, m * ds), bar(&prev_actions, da));
+        let bar_tau: Vec<f64> = parents.iter().map(|&p| prev_tau[p] as f64 / 30.0).collect();
+        let times_next: Vec<f64> = (0..np * m)
+            .map(|r| (bar_tau[r / m] * 30.0 + 1.0) / 30.0)
+            .collect();
+        let bar_rep: Vec<f64> = (0..np * m)
+            .flat_map(|r| bar_actions[(r / m) * da..(r / m + 1) * da].iter().copied())
+            .collect();
+        let bar_times: Vec<f64> = (0..np * m).map(|r| bar_tau[r / m]).collect();
+        let children_rows = CriticRows {
+            states: &children,
+            actions: &child_actions,
+            times: &times_next,
+        };
+        let inputs = |i: usize| {
+            (
+                &bar_clouds[i * m * ds..(i + 1) * m * ds],
+                &bar_actions[i * da..(i + 1) * da],
+                bar_tau[i],
+            )
+        };
+
+        let exact = RowWise(Default::default());
+        let (q_next, q_bar) = critic_passes(&exact, children_rows, &parents, inputs, m);
+        assert_eq!(
+            exact.0.load(std::sync::atomic::Ordering::Relaxed),
+            4 * m,
+            "4 distinct parents"
+        );
+        assert_eq!(
+            q_next,
+            exact.q(&children, &child_actions, &times_next, true)
+        );
+        assert_eq!(q_bar, exact.q(&bar_clouds, &bar_rep, &bar_times, false));
+
+        let dev = Device::flex().autodiff();
+        let d = Dsmc::new(task, DsmcConfig::paper(), 2, &dev).unwrap();
+        let mut nets = d.planner_nets();
+        nets.m = m;
+        let (q_next, q_bar) = critic_passes(&nets, children_rows, &parents, inputs, m);
+        let close = |a: &[f64], b: &[f64]| {
+            a.len() == b.len()
+                && a.iter()
+                    .zip(b)
+                    .all(|(x, y)| (x - y).abs() <= 1e-5 * (1.0 + y.abs()))
+        };
+        assert!(close(
+            &q_next,
+            &nets.q(&children, &child_actions, &times_next, true)
+        ));
+        assert!(close(
+            &q_bar,
+            &nets.q(&bar_clouds, &bar_rep, &bar_times, false)
+        ));
     }
 
     #[test]
@@ -638,7 +845,7 @@ mod tests {
             };
             plan(&task, b.get(0), t, &nets, &cfg, &mut stream(1, &[]));
             let calls = nets.0.load(std::sync::atomic::Ordering::Relaxed);
-            assert_eq!(calls, 2 * depths, "quirk {quirk}, t = {t}");
+            assert_eq!(calls, depths, "quirk {quirk}, t = {t}");
         }
     }
 
