@@ -61,6 +61,21 @@ pub struct SacConfig {
     pub eval_rollouts: usize,
     /// Evaluate every this many counted episodes (at multiples of this times `T`).
     pub eval_every_episodes: u64,
+    /// Data-parallel shards of each gradient step (2: one per core here): the batch is cut
+    /// into this many parts whose gradients are computed in parallel and summed, the same
+    /// step up to f32 summation order. Fixed by the configuration, not the thread count,
+    /// so a run is reproducible on any machine. Not written to a resolved configuration at
+    /// its default.
+    #[serde(skip_serializing_if = "is_default_shards")]
+    pub gradient_shards: usize,
+}
+
+/// The default of [`SacConfig::gradient_shards`].
+pub const DEFAULT_GRADIENT_SHARDS: usize = 2;
+
+/// `skip_serializing_if` predicate: `gradient_shards` at its default.
+fn is_default_shards(v: &usize) -> bool {
+    *v == DEFAULT_GRADIENT_SHARDS
 }
 
 impl Default for SacConfig {
@@ -86,6 +101,7 @@ impl Default for SacConfig {
             log_std_max: 2.0,
             eval_rollouts: 1024,
             eval_every_episodes: 20,
+            gradient_shards: DEFAULT_GRADIENT_SHARDS,
         }
     }
 }

@@ -22,8 +22,8 @@ use crate::error::BaselineError;
 use crate::features::{dsmc_features, resample_stored, sampled_state_features, time_column};
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, normals, scalar,
-    soft_target, squashed_sample, tensor1, tensor2, values,
+    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, normals, rows,
+    scalar, shard_rows, soft_target, squashed_sample, tensor1, tensor2, values,
 };
 use crate::train::Method;
 use burn::prelude::*;
@@ -537,40 +537,48 @@ impl<P: Pomdp> Dsmc<P> {
         let eps_actor = tensor2(noise.actor, n, da, &dev);
         let horizon = task.horizon();
         let time = tensor2(time_column(&batch.t, 0, horizon), n, 1, &dev);
-        let time_actor = time.clone();
         let next_time = tensor2(time_column(&batch.t, 1, horizon), n, 1, &dev);
         let action = tensor2(batch.action.clone(), n, da, &dev);
         let reward = tensor1(batch.reward.clone(), &dev);
         let done = tensor1(batch.done.clone(), &dev);
         let gamma = self.config.sac.gamma;
+        let (ranges, weights) = shard_rows(n, self.config.sac.gradient_shards);
         self.core.update(
             &mut self.actor,
             &mut self.critic,
             &mut self.target,
-            |actor, critic, target, alpha| {
+            &weights,
+            |k, actor, critic, target, alpha| {
+                let r = &ranges[k];
                 // No gradient through the target: inference copies, no autodiff graph.
                 let (actor_v, target_v) = (actor.valid(), target.valid());
-                let (a_next, logp_next) = actor_v.sample(f_next.inner(), eps_next.inner());
-                let q_next = target_v.min_q(s_next.inner(), a_next, next_time.inner());
+                let (a_next, logp_next) =
+                    actor_v.sample(rows(&f_next, r).inner(), rows(&eps_next, r).inner());
+                let q_next = target_v.min_q(
+                    rows(&s_next, r).inner(),
+                    a_next,
+                    rows(&next_time, r).inner(),
+                );
                 let y = soft_target(
-                    reward.inner(),
-                    done.inner(),
+                    rows(&reward, r).inner(),
+                    rows(&done, r).inner(),
                     q_next,
                     logp_next,
                     gamma,
                     alpha,
                 );
-                let q = critic.forward(s_now, action, time);
+                let q = critic.forward(rows(&s_now, r), rows(&action, r), rows(&time, r));
                 let mean_q = scalar(&q.clone().mean());
                 Ok(CriticLoss {
                     loss: critic_loss(q, y),
                     mean_q,
                 })
             },
-            |actor, critic, alpha| {
-                let (m_, log_std) = actor.forward(f_now);
-                let (a, logp) = squashed_sample(m_, log_std, eps_actor);
-                let q = critic.min_q(s_actor, a, time_actor);
+            |k, actor, critic, alpha| {
+                let r = &ranges[k];
+                let (m_, log_std) = actor.forward(rows(&f_now, r));
+                let (a, logp) = squashed_sample(m_, log_std, rows(&eps_actor, r));
+                let q = critic.min_q(rows(&s_actor, r), a, rows(&time, r));
                 Ok(ActorLoss {
                     loss: actor_loss(logp.clone(), q, alpha),
                     log_prob: logp,

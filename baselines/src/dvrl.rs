@@ -18,8 +18,8 @@ use crate::error::BaselineError;
 use crate::features::time_column;
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, scalar,
-    soft_target, tensor1, tensor2,
+    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, rows, scalar,
+    shard_rows, soft_target, tensor1, tensor2,
 };
 use crate::train::Method;
 use burn::prelude::*;
@@ -121,20 +121,41 @@ impl<P: Pomdp> Dvrl<P> {
         let next_actor = self.config.quirks.dvrl_actor_next_belief();
         let (gamma, dev) = (self.config.sac.gamma, self.device.clone());
         let (n, da) = (batch.rows, self.task.action_dim());
+        let (eps_next, eps_actor) = (
+            tensor2(noise.next.clone(), n, da, &dev),
+            tensor2(noise.actor.clone(), n, da, &dev),
+        );
+        let (ranges, weights) = shard_rows(n, self.config.sac.gradient_shards);
+        let shards: Vec<(DvrlInputs, Tensor<2>, Tensor<2>)> = ranges
+            .iter()
+            .map(|r| (inputs.rows(r), rows(&eps_next, r), rows(&eps_actor, r)))
+            .collect();
         self.core.update(
             &mut self.actor,
             &mut self.critic,
             &mut self.target,
-            |actor, critic, target, alpha| {
-                let eps = tensor2(noise.next.clone(), n, da, &dev);
+            &weights,
+            |s, actor, critic, target, alpha| {
+                let (inp, eps, _) = &shards[s];
                 Ok(dvrl_critic_loss(
-                    &inputs, actor, critic, target, eps, gamma, alpha,
+                    inp,
+                    actor,
+                    critic,
+                    target,
+                    eps.clone(),
+                    gamma,
+                    alpha,
                 ))
             },
-            |actor, critic, alpha| {
-                let eps = tensor2(noise.actor.clone(), n, da, &dev);
+            |s, actor, critic, alpha| {
+                let (inp, _, eps) = &shards[s];
                 Ok(dvrl_actor_loss(
-                    &inputs, actor, critic, eps, alpha, next_actor,
+                    inp,
+                    actor,
+                    critic,
+                    eps.clone(),
+                    alpha,
+                    next_actor,
                 ))
             },
         )
@@ -163,6 +184,19 @@ pub struct DvrlInputs {
 }
 
 impl DvrlInputs {
+    /// The rows `range` of every tensor (a data-parallel shard of the batch).
+    pub fn rows(&self, range: &std::ops::Range<usize>) -> Self {
+        Self {
+            features: rows(&self.features, range),
+            next_features: rows(&self.next_features, range),
+            action: rows(&self.action, range),
+            time: rows(&self.time, range),
+            next_time: rows(&self.next_time, range),
+            reward: rows(&self.reward, range),
+            done: rows(&self.done, range),
+        }
+    }
+
     /// Build the tensors of `batch` on `device`.
     pub fn new<P: Pomdp + ?Sized>(task: &P, batch: &Batch, device: &Device) -> Self {
         let (n, m, horizon) = (batch.rows, batch.layout.particles, task.horizon());

@@ -295,40 +295,72 @@ impl SacCore {
         self.steps
     }
 
-    /// One SAC gradient step (§3.5):
-    /// 1. `critic_loss(actor, critic, target, α)` → one Adam step on the critic only;
-    /// 2. `actor_loss(actor, updated critic, α)` → one Adam step on the actor only (the
-    ///    critic's gradients are computed but discarded: it is frozen);
+    /// One SAC gradient step (§3.5), its batch cut into `weights.len()` shards that run in
+    /// parallel (shard `s` holds the fraction `weights[s]` of the rows):
+    /// 1. `critic_loss(s, actor, critic, target, α)` per shard → the gradient of
+    ///    `Σ_s weights[s]·L_s` (the whole batch's mean loss) → one Adam step on the critic;
+    /// 2. `actor_loss(s, actor, updated critic, α)` per shard likewise → one Adam step on
+    ///    the actor (the critic's gradients are computed but discarded: it is frozen);
     /// 3. (with `auto_alpha`) one Adam step on `log α`;
     /// 4. Polyak update of every target parameter.
+    ///
+    /// Each shard works on its own copies of the networks (same parameters, fresh autodiff
+    /// leaves), so the shards' graphs are independent and their backward passes run on
+    /// separate cores. The shards are fixed by the caller, not by the thread count, so a
+    /// step is the same computation on any number of threads.
     pub fn update<A, C, FC, FA>(
         &mut self,
         actor: &mut A,
         critic: &mut C,
         target: &mut C,
+        weights: &[f64],
         critic_loss_fn: FC,
         actor_loss_fn: FA,
     ) -> Result<StepStats, BaselineError>
     where
-        A: Module,
-        C: Module,
-        FC: FnOnce(&A, &C, &C, f64) -> Result<CriticLoss, BaselineError>,
-        FA: FnOnce(&A, &C, f64) -> Result<ActorLoss, BaselineError>,
+        A: Module + Sync,
+        C: Module + Sync,
+        FC: Fn(usize, &A, &C, &C, f64) -> Result<CriticLoss, BaselineError> + Sync,
+        FA: Fn(usize, &A, &C, f64) -> Result<ActorLoss, BaselineError> + Sync,
     {
         let alpha = self.alpha();
-        let CriticLoss { loss, mean_q } = critic_loss_fn(actor, critic, target, alpha)?;
-        let critic_value = scalar(&loss);
+        let fresh = |m: &C| m.valid().train();
+        let parts = in_parallel(weights.len(), |s| {
+            let (a, c) = (actor.valid().train(), fresh(critic));
+            let CriticLoss { loss, mean_q } = critic_loss_fn(s, &a, &c, target, alpha)?;
+            let loss = loss * weights[s];
+            let value = scalar(&loss);
+            Ok((
+                GradientsParams::from_grads(loss.backward(), &c),
+                value,
+                mean_q * weights[s],
+            ))
+        })?;
+        let critic_value: f64 = parts.iter().map(|p| p.1).sum();
+        let mean_q: f64 = parts.iter().map(|p| p.2).sum();
         self.check("critic loss", critic_value)?;
-        let grads = GradientsParams::from_grads(loss.backward(), &*critic);
+        let grads = merge_gradients(parts.into_iter().map(|p| p.0).collect(), &*critic);
         *critic = self
             .critic_opt
             .step(self.config.critic_lr, critic.clone(), grads);
 
-        let ActorLoss { loss, log_prob } = actor_loss_fn(actor, critic, alpha)?;
-        let actor_value = scalar(&loss);
+        let critic_now: &C = critic;
+        let parts = in_parallel(weights.len(), |s| {
+            let (a, c) = (actor.valid().train(), fresh(critic_now));
+            let ActorLoss { loss, log_prob } = actor_loss_fn(s, &a, &c, alpha)?;
+            let loss = loss * weights[s];
+            let value = scalar(&loss);
+            let mean_log_prob = scalar(&log_prob.detach().mean()) * weights[s];
+            Ok((
+                GradientsParams::from_grads(loss.backward(), &a),
+                value,
+                mean_log_prob,
+            ))
+        })?;
+        let actor_value: f64 = parts.iter().map(|p| p.1).sum();
+        let mean_log_prob: f64 = parts.iter().map(|p| p.2).sum();
         self.check("actor loss", actor_value)?;
-        let mean_log_prob = scalar(&log_prob.detach().mean());
-        let grads = GradientsParams::from_grads(loss.backward(), &*actor);
+        let grads = merge_gradients(parts.into_iter().map(|p| p.0).collect(), &*actor);
         *actor = self
             .actor_opt
             .step(self.config.policy_lr, actor.clone(), grads);
@@ -399,7 +431,70 @@ fn validate(c: &SacConfig) -> Result<(), BaselineError> {
     if c.num_belief_particles == 0 || c.hidden == 0 || c.eval_rollouts == 0 {
         return bad("num_belief_particles, hidden and eval_rollouts must be positive".into());
     }
+    if c.gradient_shards == 0 {
+        return bad("gradient_shards must be positive (1 computes a step in one pass)".into());
+    }
     Ok(())
+}
+
+/// `f(0), …, f(n − 1)`, run in parallel, in order; the first error wins.
+fn in_parallel<T: Send>(
+    n: usize,
+    f: impl Fn(usize) -> Result<T, BaselineError> + Sync,
+) -> Result<Vec<T>, BaselineError> {
+    use rayon::prelude::*;
+    (0..n).into_par_iter().map(&f).collect()
+}
+
+/// The parameter-wise sum of the shards' gradients of `module`'s parameters.
+fn merge_gradients<M: Module>(mut parts: Vec<GradientsParams>, module: &M) -> GradientsParams {
+    if parts.len() == 1 {
+        return parts.pop().expect("one part");
+    }
+    struct Merge {
+        parts: Vec<GradientsParams>,
+        out: GradientsParams,
+    }
+    impl ModuleVisitor for Merge {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let mut sum: Option<Tensor<D>> = None;
+            for part in &mut self.parts {
+                if let Some(g) = part.remove::<D>(param.id) {
+                    sum = Some(match sum {
+                        Some(acc) => acc + g,
+                        None => g,
+                    });
+                }
+            }
+            if let Some(g) = sum {
+                self.out.register(param.id, g);
+            }
+        }
+    }
+    let mut merge = Merge {
+        parts,
+        out: GradientsParams::new(),
+    };
+    module.visit(&mut merge);
+    merge.out
+}
+
+/// Cut `n` rows into `shards` contiguous, nearly equal ranges (fewer if `n < shards`),
+/// with the fraction of the rows each holds: the shards and weights of
+/// [`SacCore::update`].
+pub fn shard_rows(n: usize, shards: usize) -> (Vec<std::ops::Range<usize>>, Vec<f64>) {
+    let k = shards.clamp(1, n.max(1));
+    let ranges: Vec<_> = (0..k).map(|s| (s * n / k)..((s + 1) * n / k)).collect();
+    let weights = ranges
+        .iter()
+        .map(|r| r.len() as f64 / n.max(1) as f64)
+        .collect();
+    (ranges, weights)
+}
+
+/// Rows `range` (along the first axis) of `t`.
+pub fn rows<const D: usize>(t: &Tensor<D>, range: &std::ops::Range<usize>) -> Tensor<D> {
+    t.clone().narrow(0, range.start, range.len())
 }
 
 /// The first value of a tensor as f64.
@@ -529,6 +624,10 @@ mod tests {
             },
             SacConfig {
                 critic_lr: 0.0,
+                ..SacConfig::default()
+            },
+            SacConfig {
+                gradient_shards: 0,
                 ..SacConfig::default()
             },
         ] {

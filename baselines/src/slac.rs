@@ -18,7 +18,7 @@ use crate::features::sampled_state_features;
 use crate::replay::{Batch, Episode, EpisodeBuffer, Layout};
 use crate::sac::{
     ActorLoss, Critic, CriticLoss, Decoder, SacCore, StepStats, actor_loss, critic_loss, normals,
-    scalar, soft_target, squashed_sample, tensor1, tensor2, values,
+    rows, scalar, shard_rows, soft_target, squashed_sample, tensor1, tensor2, values,
 };
 use crate::train::Method;
 use burn::prelude::*;
@@ -108,6 +108,29 @@ pub struct SlacInputs {
     eps_actor: Tensor<2>,
     steps: usize,
     batch: usize,
+}
+
+impl SlacInputs {
+    /// The episodes `range` of the batch (a data-parallel shard).
+    pub fn episodes(&self, range: &std::ops::Range<usize>) -> Self {
+        let steps = self.steps;
+        let r = (range.start * steps)..(range.end * steps);
+        SlacInputs {
+            obs_ext: rows(&self.obs_ext, range),
+            action: rows(&self.action, &r),
+            time: rows(&self.time, &r),
+            next_time: rows(&self.next_time, &r),
+            reward: rows(&self.reward, &r),
+            done: rows(&self.done, &r),
+            state: rows(&self.state, &r),
+            next_state: rows(&self.next_state, &r),
+            actor_state: rows(&self.actor_state, &r),
+            eps_next: rows(&self.eps_next, &r),
+            eps_actor: rows(&self.eps_actor, &r),
+            steps,
+            batch: range.len(),
+        }
+    }
 }
 
 impl<P: Pomdp> Slac<P> {
@@ -243,35 +266,49 @@ impl<P: Pomdp> Slac<P> {
         let noise = SlacNoise::draw(batch, self.task.action_dim(), rng);
         let inp = self.inputs(batch, &noise, rng);
         let gamma = self.config.sac.gamma;
-        // One GRU pass serves both losses: the actor is the same in the critic step and
-        // the actor step (it is updated last), and the encoder is causal.
-        let pass = SlacActorPass::new(&inp, &self.actor);
+        let (ranges, weights) = shard_rows(inp.batch, self.config.sac.gradient_shards);
+        let shards: Vec<SlacInputs> = ranges.iter().map(|r| inp.episodes(r)).collect();
         self.core.update(
             &mut self.actor,
             &mut self.critic,
             &mut self.target,
-            |_, critic, target, alpha| {
-                Ok(slac_critic_loss(&inp, &pass, critic, target, gamma, alpha))
+            &weights,
+            |s, actor, critic, target, alpha| {
+                let pass = SlacActorPass::inference(&shards[s], actor);
+                Ok(slac_critic_loss(
+                    &shards[s], &pass, critic, target, gamma, alpha,
+                ))
             },
-            |_, critic, alpha| Ok(slac_actor_loss(&inp, &pass, critic, alpha)),
+            |s, actor, critic, alpha| {
+                let pass = SlacActorPass::new(&shards[s], actor);
+                Ok(slac_actor_loss(&shards[s], &pass, critic, alpha))
+            },
         )
     }
 }
 
-/// The actor's `(m, log σ)` over `z_0..z_{T+1}` of a batch from the zero carry, on the
-/// autodiff graph: slot `k` has seen `z_0..z_k`. Slots `1..=T+1` give the critic target's
-/// `a'_{t+1}` (detached), slots `0..=T` the actor loss's `ã_t` (back-propagated through
-/// time). Running the GRU once for both halves its cost per gradient step.
+/// The actor's `(m, log σ)` over `z_0..z_{T+1}` of a batch from the zero carry: slot `k`
+/// has seen `z_0..z_k`. Slots `1..=T+1` give the critic target's `a'_{t+1}` (no gradient),
+/// slots `0..=T` the actor loss's `ã_t` (back-propagated through time).
 pub struct SlacActorPass {
     mean: Tensor<3>,
     log_std: Tensor<3>,
 }
 
 impl SlacActorPass {
-    /// Run `actor` over the batch's extended observation sequences.
+    /// Run `actor` over the batch's extended observation sequences, on its autodiff graph.
     pub fn new(inp: &SlacInputs, actor: &RecurrentActor) -> Self {
+        Self::run(actor, inp.obs_ext.clone(), inp)
+    }
+
+    /// The same values without an autodiff graph (for the critic target).
+    pub fn inference(inp: &SlacInputs, actor: &RecurrentActor) -> Self {
+        Self::run(&actor.valid(), inp.obs_ext.clone().inner(), inp)
+    }
+
+    fn run(actor: &RecurrentActor, obs_ext: Tensor<3>, inp: &SlacInputs) -> Self {
         let (nb, slots) = (inp.batch, inp.steps + 1);
-        let (mu, log_std) = actor.forward_sequence(inp.obs_ext.clone());
+        let (mu, log_std) = actor.forward_sequence(obs_ext);
         let da = mu.shape().dims::<2>()[1];
         Self {
             mean: mu.reshape([nb, slots, da]),

@@ -422,3 +422,120 @@ fn slac_losses_are_sums_over_time_with_shifted_target_actions() {
         "actor {got_pi} vs {lpi}"
     );
 }
+
+/// Every float parameter of a module, flattened in visiting order.
+fn flat_params<M: Module>(m: &M) -> Vec<f64> {
+    struct Collect(Vec<f64>);
+    impl ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            self.0.extend(values(p.val()));
+        }
+    }
+    let mut c = Collect(Vec::new());
+    m.visit(&mut c);
+    c.0
+}
+
+fn assert_close(a: &[f64], b: &[f64], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}");
+    let worst = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs() / (1.0 + y.abs()))
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-5, "{what}: relative difference {worst}");
+}
+
+/// A gradient step cut into data-parallel shards is the whole-batch step: after three
+/// steps on the same batches and draws, every actor and critic parameter of SLAC, DVRL
+/// and DualSMC agrees with the unsharded run to f32 rounding (1, 2 and 3 shards).
+#[test]
+fn sharded_gradient_steps_equal_the_whole_batch_step() {
+    let d = dev();
+    let fill = |m: &mut dyn FnMut(u64)| {
+        for e in 0..3 {
+            m(e)
+        }
+    };
+    for shards in [2usize, 3] {
+        // DVRL on light-dark.
+        let task = Task::from_name("light-dark-2d").unwrap();
+        let mut params = Vec::new();
+        for k in [1, shards] {
+            let mut c = DvrlConfig::paper();
+            c.batch_size = 64;
+            c.sac.gradient_shards = k;
+            let mut m = Dvrl::new(task.clone(), c, 3, &d).unwrap();
+            fill(&mut |e| {
+                let ep = baselines::Method::collect(
+                    &mut m,
+                    false,
+                    &mut stream(4, &[e, 0]),
+                    &mut stream(4, &[e, 1]),
+                )
+                .unwrap();
+                baselines::Method::store(&mut m, &ep).unwrap();
+            });
+            let mut rng = stream(5, &[]);
+            for _ in 0..3 {
+                baselines::Method::gradient_step(&mut m, &mut rng).unwrap();
+            }
+            params.push((flat_params(&m.actor), flat_params(&m.critic)));
+        }
+        assert_close(&params[0].0, &params[1].0, "DVRL actor");
+        assert_close(&params[0].1, &params[1].1, "DVRL critic");
+
+        // DualSMC on light-dark.
+        let mut params = Vec::new();
+        for k in [1, shards] {
+            let mut c = DsmcConfig::paper();
+            c.batch_size = 64;
+            c.sac.gradient_shards = k;
+            let mut m = Dsmc::new(task.clone(), c, 3, &d).unwrap();
+            fill(&mut |e| {
+                let ep = baselines::Method::collect(
+                    &mut m,
+                    false,
+                    &mut stream(4, &[e, 0]),
+                    &mut stream(4, &[e, 1]),
+                )
+                .unwrap();
+                baselines::Method::store(&mut m, &ep).unwrap();
+            });
+            let mut rng = stream(5, &[]);
+            for _ in 0..3 {
+                baselines::Method::gradient_step(&mut m, &mut rng).unwrap();
+            }
+            params.push((flat_params(&m.actor), flat_params(&m.critic)));
+        }
+        assert_close(&params[0].0, &params[1].0, "DualSMC actor");
+        assert_close(&params[0].1, &params[1].1, "DualSMC critic");
+
+        // SLAC on triangulation (whole episodes).
+        let task = Task::from_name("triangulation").unwrap();
+        let mut params = Vec::new();
+        for k in [1, shards] {
+            let mut c = SlacConfig::paper();
+            c.batch_size = 4;
+            c.sac.gradient_shards = k;
+            let mut m = Slac::new(task.clone(), c, 3, &d).unwrap();
+            fill(&mut |e| {
+                let ep = baselines::Method::collect(
+                    &mut m,
+                    false,
+                    &mut stream(4, &[e, 0]),
+                    &mut stream(4, &[e, 1]),
+                )
+                .unwrap();
+                baselines::Method::store(&mut m, &ep).unwrap();
+            });
+            let mut rng = stream(5, &[]);
+            for _ in 0..3 {
+                baselines::Method::gradient_step(&mut m, &mut rng).unwrap();
+            }
+            params.push((flat_params(&m.actor), flat_params(&m.critic)));
+        }
+        assert_close(&params[0].0, &params[1].0, "SLAC actor");
+        assert_close(&params[0].1, &params[1].1, "SLAC critic");
+    }
+}
