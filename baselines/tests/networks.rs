@@ -446,96 +446,70 @@ fn assert_close(a: &[f64], b: &[f64], what: &str) {
     assert!(worst < 1e-5, "{what}: relative difference {worst}");
 }
 
+/// Three collected random episodes, then three gradient steps; the actor's and the
+/// critic's parameters after them.
+fn params_after_three_steps<M: baselines::Method>(
+    mut m: M,
+    params: impl Fn(&M) -> (Vec<f64>, Vec<f64>),
+) -> (Vec<f64>, Vec<f64>) {
+    for e in 0..3 {
+        let ep = m
+            .collect(false, &mut stream(4, &[e, 0]), &mut stream(4, &[e, 1]))
+            .unwrap();
+        m.store(&ep).unwrap();
+    }
+    let mut rng = stream(5, &[]);
+    for _ in 0..3 {
+        m.gradient_step(&mut rng).unwrap();
+    }
+    params(&m)
+}
+
 /// A gradient step cut into data-parallel shards is the whole-batch step: after three
 /// steps on the same batches and draws, every actor and critic parameter of SLAC, DVRL
-/// and DualSMC agrees with the unsharded run to f32 rounding (1, 2 and 3 shards).
+/// and DualSMC agrees with the unsharded run to f32 rounding (2 and 3 shards).
 #[test]
 fn sharded_gradient_steps_equal_the_whole_batch_step() {
     let d = dev();
-    let fill = |m: &mut dyn FnMut(u64)| {
-        for e in 0..3 {
-            m(e)
-        }
+    let (ld, tri) = (
+        Task::from_name("light-dark-2d").unwrap(),
+        Task::from_name("triangulation").unwrap(),
+    );
+    let dvrl = |k| {
+        let mut c = DvrlConfig::paper();
+        (c.batch_size, c.sac.gradient_shards) = (64, k);
+        let m = Dvrl::new(ld.clone(), c, 3, &d).unwrap();
+        params_after_three_steps(m, |m| (flat_params(&m.actor), flat_params(&m.critic)))
+    };
+    let dsmc = |k| {
+        let mut c = DsmcConfig::paper();
+        (c.batch_size, c.sac.gradient_shards) = (64, k);
+        let m = Dsmc::new(ld.clone(), c, 3, &d).unwrap();
+        params_after_three_steps(m, |m| (flat_params(&m.actor), flat_params(&m.critic)))
+    };
+    let slac = |k| {
+        let mut c = SlacConfig::paper();
+        (c.batch_size, c.sac.gradient_shards) = (4, k);
+        let m = Slac::new(tri.clone(), c, 3, &d).unwrap();
+        params_after_three_steps(m, |m| (flat_params(&m.actor), flat_params(&m.critic)))
     };
     for shards in [2usize, 3] {
-        // DVRL on light-dark.
-        let task = Task::from_name("light-dark-2d").unwrap();
-        let mut params = Vec::new();
-        for k in [1, shards] {
-            let mut c = DvrlConfig::paper();
-            c.batch_size = 64;
-            c.sac.gradient_shards = k;
-            let mut m = Dvrl::new(task.clone(), c, 3, &d).unwrap();
-            fill(&mut |e| {
-                let ep = baselines::Method::collect(
-                    &mut m,
-                    false,
-                    &mut stream(4, &[e, 0]),
-                    &mut stream(4, &[e, 1]),
-                )
-                .unwrap();
-                baselines::Method::store(&mut m, &ep).unwrap();
-            });
-            let mut rng = stream(5, &[]);
-            for _ in 0..3 {
-                baselines::Method::gradient_step(&mut m, &mut rng).unwrap();
-            }
-            params.push((flat_params(&m.actor), flat_params(&m.critic)));
+        for (name, run) in [
+            ("DVRL", &dvrl as &dyn Fn(usize) -> (Vec<f64>, Vec<f64>)),
+            ("DualSMC", &dsmc),
+            ("SLAC", &slac),
+        ] {
+            let (whole, split) = (run(1), run(shards));
+            assert_close(
+                &whole.0,
+                &split.0,
+                &format!("{name} actor, {shards} shards"),
+            );
+            assert_close(
+                &whole.1,
+                &split.1,
+                &format!("{name} critic, {shards} shards"),
+            );
         }
-        assert_close(&params[0].0, &params[1].0, "DVRL actor");
-        assert_close(&params[0].1, &params[1].1, "DVRL critic");
-
-        // DualSMC on light-dark.
-        let mut params = Vec::new();
-        for k in [1, shards] {
-            let mut c = DsmcConfig::paper();
-            c.batch_size = 64;
-            c.sac.gradient_shards = k;
-            let mut m = Dsmc::new(task.clone(), c, 3, &d).unwrap();
-            fill(&mut |e| {
-                let ep = baselines::Method::collect(
-                    &mut m,
-                    false,
-                    &mut stream(4, &[e, 0]),
-                    &mut stream(4, &[e, 1]),
-                )
-                .unwrap();
-                baselines::Method::store(&mut m, &ep).unwrap();
-            });
-            let mut rng = stream(5, &[]);
-            for _ in 0..3 {
-                baselines::Method::gradient_step(&mut m, &mut rng).unwrap();
-            }
-            params.push((flat_params(&m.actor), flat_params(&m.critic)));
-        }
-        assert_close(&params[0].0, &params[1].0, "DualSMC actor");
-        assert_close(&params[0].1, &params[1].1, "DualSMC critic");
-
-        // SLAC on triangulation (whole episodes).
-        let task = Task::from_name("triangulation").unwrap();
-        let mut params = Vec::new();
-        for k in [1, shards] {
-            let mut c = SlacConfig::paper();
-            c.batch_size = 4;
-            c.sac.gradient_shards = k;
-            let mut m = Slac::new(task.clone(), c, 3, &d).unwrap();
-            fill(&mut |e| {
-                let ep = baselines::Method::collect(
-                    &mut m,
-                    false,
-                    &mut stream(4, &[e, 0]),
-                    &mut stream(4, &[e, 1]),
-                )
-                .unwrap();
-                baselines::Method::store(&mut m, &ep).unwrap();
-            });
-            let mut rng = stream(5, &[]);
-            for _ in 0..3 {
-                baselines::Method::gradient_step(&mut m, &mut rng).unwrap();
-            }
-            params.push((flat_params(&m.actor), flat_params(&m.critic)));
-        }
-        assert_close(&params[0].0, &params[1].0, "SLAC actor");
-        assert_close(&params[0].1, &params[1].1, "SLAC critic");
     }
 }
