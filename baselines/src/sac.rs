@@ -26,6 +26,8 @@ use burn::tensor::activation::{relu, softplus, tanh};
 use envs::Rng;
 use envs::pomdp::HALF_LN_2PI;
 use p3o::nets::init::dense;
+pub use p3o::nets::train::shard_rows;
+use p3o::nets::train::{in_parallel, merge_gradients};
 use p3o::nets::{Mlp, MlpConfig};
 use rand_distr::{Distribution, StandardNormal};
 use std::collections::HashMap;
@@ -325,7 +327,7 @@ impl SacCore {
     {
         let alpha = self.alpha();
         let fresh = |m: &C| m.valid().train();
-        let parts = in_parallel(weights.len(), |s| {
+        let parts = in_parallel::<_, BaselineError>(weights.len(), |s| {
             let (a, c) = (actor.valid().train(), fresh(critic));
             let CriticLoss { loss, mean_q } = critic_loss_fn(s, &a, &c, target, alpha)?;
             let loss = loss * weights[s];
@@ -345,7 +347,7 @@ impl SacCore {
             .step(self.config.critic_lr, critic.clone(), grads);
 
         let critic_now: &C = critic;
-        let parts = in_parallel(weights.len(), |s| {
+        let parts = in_parallel::<_, BaselineError>(weights.len(), |s| {
             let (a, c) = (actor.valid().train(), fresh(critic_now));
             let ActorLoss { loss, log_prob } = actor_loss_fn(s, &a, &c, alpha)?;
             let loss = loss * weights[s];
@@ -435,61 +437,6 @@ fn validate(c: &SacConfig) -> Result<(), BaselineError> {
         return bad("gradient_shards must be positive (1 computes a step in one pass)".into());
     }
     Ok(())
-}
-
-/// `f(0), …, f(n − 1)`, run in parallel, in order; the first error wins.
-fn in_parallel<T: Send>(
-    n: usize,
-    f: impl Fn(usize) -> Result<T, BaselineError> + Sync,
-) -> Result<Vec<T>, BaselineError> {
-    use rayon::prelude::*;
-    (0..n).into_par_iter().map(&f).collect()
-}
-
-/// The parameter-wise sum of the shards' gradients of `module`'s parameters.
-fn merge_gradients<M: Module>(mut parts: Vec<GradientsParams>, module: &M) -> GradientsParams {
-    if parts.len() == 1 {
-        return parts.pop().expect("one part");
-    }
-    struct Merge {
-        parts: Vec<GradientsParams>,
-        out: GradientsParams,
-    }
-    impl ModuleVisitor for Merge {
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            let mut sum: Option<Tensor<D>> = None;
-            for part in &mut self.parts {
-                if let Some(g) = part.remove::<D>(param.id) {
-                    sum = Some(match sum {
-                        Some(acc) => acc + g,
-                        None => g,
-                    });
-                }
-            }
-            if let Some(g) = sum {
-                self.out.register(param.id, g);
-            }
-        }
-    }
-    let mut merge = Merge {
-        parts,
-        out: GradientsParams::new(),
-    };
-    module.visit(&mut merge);
-    merge.out
-}
-
-/// Cut `n` rows into `shards` contiguous, nearly equal ranges (fewer if `n < shards`),
-/// with the fraction of the rows each holds: the shards and weights of
-/// [`SacCore::update`].
-pub fn shard_rows(n: usize, shards: usize) -> (Vec<std::ops::Range<usize>>, Vec<f64>) {
-    let k = shards.clamp(1, n.max(1));
-    let ranges: Vec<_> = (0..k).map(|s| (s * n / k)..((s + 1) * n / k)).collect();
-    let weights = ranges
-        .iter()
-        .map(|r| r.len() as f64 / n.max(1) as f64)
-        .collect();
-    (ranges, weights)
 }
 
 /// Rows `range` (along the first axis) of `t`.

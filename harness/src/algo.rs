@@ -61,7 +61,7 @@
 //! assert_eq!(steps, [0, 12_928, 25_856]); // the P3O schedule: stops once past the budget
 //! ```
 
-use crate::config::{PresetSource, check_known_keys, merge_into};
+use crate::config::{PresetSource, check_known_keys, merge_into, remove_path};
 use crate::error::{HarnessError, one_line};
 use envs::{Reporter, Task, TaskName};
 use serde::de::DeserializeOwned;
@@ -238,12 +238,22 @@ impl<L: Learner> Runner for TypedRunner<L> {
             what: what.clone(),
             reason: one_line(&e.to_string()),
         };
-        let base = toml::Table::try_from(L::preset(source, task)).map_err(|e| bad(&e))?;
-        let mut merged = base;
-        merge_into(&mut merged, overrides);
-        let config: L::Config = merged.clone().try_into().map_err(|e| bad(&e))?;
-        let resolved = toml::Table::try_from(config).map_err(|e| bad(&e))?;
-        check_known_keys(overrides, &resolved, "", &what)?;
+        let resolve = |overrides: &toml::Table| -> Result<toml::Table, HarnessError> {
+            let mut merged = toml::Table::try_from(L::preset(source, task)).map_err(|e| bad(&e))?;
+            merge_into(&mut merged, overrides);
+            let config: L::Config = merged.try_into().map_err(|e| bad(&e))?;
+            toml::Table::try_from(config).map_err(|e| bad(&e))
+        };
+        let resolved = resolve(overrides)?;
+        // A key the resolved table lacks is still valid if it names a field written only
+        // away from its default (e.g. `fit_epochs`) and is set to that default: dropping
+        // it then changes nothing.
+        let omitted_default = |path: &[String]| {
+            let mut fewer = overrides.clone();
+            remove_path(&mut fewer, path);
+            resolve(&fewer).is_ok_and(|r| r == resolved)
+        };
+        check_known_keys(overrides, &resolved, &[], &what, &omitted_default)?;
         Ok(resolved)
     }
 

@@ -300,36 +300,52 @@ pub fn merge_into(base: &mut toml::Table, over: &toml::Table) {
 }
 
 /// Every key of `overrides` must exist in `resolved` (which was re-serialised from the
-/// typed configuration, so a misspelt key that serde silently ignored shows up here).
+/// typed configuration, so a misspelt key that serde silently ignored shows up here),
+/// unless `omitted_default(path)` says the key names a field that is left out of the
+/// serialised form at its default value and is set to that value.
 pub fn check_known_keys(
     overrides: &toml::Table,
     resolved: &toml::Table,
-    prefix: &str,
+    prefix: &[String],
     what: &str,
+    omitted_default: &dyn Fn(&[String]) -> bool,
 ) -> Result<(), HarnessError> {
     for (k, v) in overrides {
-        let key = if prefix.is_empty() {
-            k.clone()
-        } else {
-            format!("{prefix}.{k}")
-        };
+        let mut path = prefix.to_vec();
+        path.push(k.clone());
         match resolved.get(k) {
+            None if omitted_default(&path) => {}
             None => {
                 return Err(HarnessError::UnknownKey {
-                    key,
+                    key: path.join("."),
                     what: what.to_string(),
                     valid: resolved.keys().cloned().collect::<Vec<_>>().join(", "),
                 });
             }
             Some(toml::Value::Table(r)) => {
                 if let toml::Value::Table(o) = v {
-                    check_known_keys(o, r, &key, what)?;
+                    check_known_keys(o, r, &path, what, omitted_default)?;
                 }
             }
             Some(_) => {}
         }
     }
     Ok(())
+}
+
+/// Remove the key at `path` (table names, then the key) from `table`, if present.
+pub fn remove_path(table: &mut toml::Table, path: &[String]) {
+    match path {
+        [] => {}
+        [key] => {
+            table.remove(key);
+        }
+        [head, rest @ ..] => {
+            if let Some(toml::Value::Table(t)) = table.get_mut(head) {
+                remove_path(t, rest);
+            }
+        }
+    }
 }
 
 /// The task options with `overrides` applied.
@@ -343,7 +359,9 @@ pub fn resolve_task_options(overrides: &toml::Table) -> Result<TaskOptions, Harn
     merge_into(&mut table, overrides);
     let options: TaskOptions = table.try_into().map_err(|e| bad(&e))?;
     let resolved = toml::Table::try_from(options).map_err(|e| bad(&e))?;
-    check_known_keys(overrides, &resolved, "task", what)?;
+    check_known_keys(overrides, &resolved, &["task".to_string()], what, &|_| {
+        false
+    })?;
     Ok(options)
 }
 

@@ -88,3 +88,71 @@ macro_rules! baseline_learner {
 baseline_learner!(Slac, baselines::SlacConfig, baselines::Slac<envs::Task>);
 baseline_learner!(Dvrl, baselines::DvrlConfig, baselines::Dvrl<envs::Task>);
 baseline_learner!(DualSmc, baselines::DsmcConfig, baselines::Dsmc<envs::Task>);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::{Algorithm, Runner, TypedRunner};
+
+    fn set(pairs: &[(&str, toml::Value)]) -> toml::Table {
+        let mut t = toml::Table::new();
+        for (path, v) in pairs {
+            let mut keys: Vec<&str> = path.split('.').collect();
+            let last = keys.pop().unwrap();
+            let mut cur = &mut t;
+            for k in keys {
+                cur = cur
+                    .entry(k)
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                    .as_table_mut()
+                    .unwrap();
+            }
+            cur.insert(last.into(), v.clone());
+        }
+        t
+    }
+
+    /// Options written only away from their defaults (`fit_epochs`, `fit_shards`, SLAC's
+    /// `num_batches`, `sac.gradient_shards`) may be set to the default explicitly; a
+    /// misspelt key is still refused, and a non-default value shows in the resolution.
+    #[test]
+    fn options_omitted_at_their_default_can_be_set_to_it() {
+        let p3o = TypedRunner::<P3oRecurrent>::new(Algorithm::P3o);
+        let src = PresetSource::ConfigDefaults;
+        let plain = p3o
+            .resolve(src, TaskName::Pendulum, &toml::Table::new())
+            .unwrap();
+        let explicit = set(&[
+            ("fit_epochs", toml::Value::Integer(1)),
+            ("fit_shards", toml::Value::Integer(2)),
+        ]);
+        assert_eq!(
+            p3o.resolve(src, TaskName::Pendulum, &explicit).unwrap(),
+            plain
+        );
+        let changed = set(&[("fit_epochs", toml::Value::Integer(3))]);
+        let r = p3o.resolve(src, TaskName::Pendulum, &changed).unwrap();
+        assert_eq!(r.get("fit_epochs"), Some(&toml::Value::Integer(3)));
+        let typo = set(&[("fit_epoch", toml::Value::Integer(1))]);
+        let err = p3o
+            .resolve(src, TaskName::Pendulum, &typo)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("fit_epoch"), "{err}");
+
+        let slac = TypedRunner::<Slac>::new(Algorithm::Slac);
+        let plain = slac
+            .resolve(src, TaskName::Pendulum, &toml::Table::new())
+            .unwrap();
+        let explicit = set(&[
+            ("num_batches", toml::Value::Integer(1)),
+            ("sac.gradient_shards", toml::Value::Integer(2)),
+        ]);
+        assert_eq!(
+            slac.resolve(src, TaskName::Pendulum, &explicit).unwrap(),
+            plain
+        );
+        let typo = set(&[("sac.gradient_shard", toml::Value::Integer(2))]);
+        assert!(slac.resolve(src, TaskName::Pendulum, &typo).is_err());
+    }
+}

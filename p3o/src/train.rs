@@ -90,6 +90,12 @@ pub struct P3oConfig {
     /// unchanged. Not written to a resolved configuration when it is 1.
     #[serde(skip_serializing_if = "is_one")]
     pub fit_epochs: usize,
+    /// Data-parallel shards of each Adam step (2: one per core here): the minibatch's loss
+    /// and gradient are computed in this many parts in parallel and summed, the same step
+    /// up to f32 summation order. Fixed by the configuration, not the thread count, so a
+    /// run is reproducible on any machine. Not written to a resolved configuration at 2.
+    #[serde(skip_serializing_if = "is_two")]
+    pub fit_shards: usize,
     /// Initial policy standard deviation `exp(ρ)` (pre-squash).
     pub init_std: f64,
     /// Attention heads of the attention policy (8 in the experiment driver).
@@ -111,6 +117,7 @@ impl Default for P3oConfig {
             learning_rate: 3e-4,
             batch_size: 16,
             fit_epochs: 1,
+            fit_shards: 2,
             init_std: 1.0,
             attention_heads: 8,
             encoder_layout: EncoderLayout::Reference,
@@ -337,6 +344,9 @@ impl P3oConfig {
         if self.batch_size == 0 {
             return bad("batch_size must be positive".into());
         }
+        if self.fit_shards == 0 {
+            return bad("fit_shards must be positive (1 computes a step in one pass)".into());
+        }
         if self.fit_epochs == 0 {
             return bad("fit_epochs must be positive (1 is the reference's single pass)".into());
         }
@@ -558,8 +568,8 @@ fn run_loop<Pol, F>(
     make_batch: F,
 ) -> Result<TrainSummary, P3oError>
 where
-    Pol: Fit + SmcPolicy,
-    Pol::Batch: Subset,
+    Pol: Fit + SmcPolicy + Sync,
+    Pol::Batch: Subset + Sync,
     F: Fn(smc::Paths, (u64, u64)) -> Result<Pol::Batch, NetError>,
 {
     let start = Instant::now();
@@ -653,8 +663,11 @@ where
             };
             order.shuffle(&mut rng);
             for chunk in order.chunks_exact(config.batch_size) {
+                let (ranges, weights) = nets::train::shard_rows(chunk.len(), config.fit_shards);
+                let shards: Vec<Pol::Batch> =
+                    ranges.into_iter().map(|r| data.subset(&chunk[r])).collect();
                 loss_sum += trainer
-                    .step(&data.subset(chunk))
+                    .step_shards(&shards, &weights)
                     .map_err(|source| P3oError::Fit { iteration, source })?;
             }
         }
@@ -722,6 +735,11 @@ where
 /// `skip_serializing_if` predicate: the value is the default 1.
 fn is_one(v: &usize) -> bool {
     *v == 1
+}
+
+/// `skip_serializing_if` predicate: the value is the default 2.
+fn is_two(v: &usize) -> bool {
+    *v == 2
 }
 
 fn diagnostics(values: [f64; 13]) -> Vec<(&'static str, f64)> {

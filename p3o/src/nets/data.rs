@@ -37,7 +37,7 @@ pub enum NetError {
     NotTrainable,
 }
 
-fn check(what: &'static str, expected: usize, got: usize) -> Result<(), NetError> {
+pub(crate) fn check(what: &'static str, expected: usize, got: usize) -> Result<(), NetError> {
     if expected == got {
         Ok(())
     } else {

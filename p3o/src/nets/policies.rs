@@ -365,6 +365,11 @@ pub struct AttentionPolicy {
 }
 
 impl AttentionPolicy {
+    /// State dimension of the beliefs it reads (its task's).
+    pub fn belief_state_dim(&self) -> usize {
+        self.task.state_dim()
+    }
+
     /// Pre-squash means `[count, d_a]` for `count` beliefs given as particles
     /// (`count × M × d_s`) and weights (`count × M`).
     pub fn means(&self, particles: &[f64], weights: &[f64], m: usize) -> Tensor<2> {
@@ -402,6 +407,13 @@ macro_rules! belief_policy_impls {
                 &self,
                 pairs: &BeliefPairs,
             ) -> Result<Tensor<1>, super::data::NetError> {
+                // The policy reads beliefs of its own state dimension (`means` cuts the
+                // particle buffer by it).
+                super::data::check(
+                    "belief state dimension",
+                    self.belief_state_dim(),
+                    pairs.state_dim,
+                )?;
                 let targets = ActionTargets::new(&pairs.actions, pairs.action_dim, self.squashed)?;
                 let mean = self.means(&pairs.particles, &pairs.weights, pairs.particles_per_belief);
                 Ok(targets.log_prob(mean, self.log_std.val()))
@@ -528,6 +540,11 @@ pub struct LinearPolicy {
 }
 
 impl LinearPolicy {
+    /// State dimension of the beliefs it reads.
+    pub fn belief_state_dim(&self) -> usize {
+        self.linear.weight.val().dims()[0]
+    }
+
     /// Pre-squash means `[count, d_a]` for beliefs given as particles and weights.
     pub fn means(&self, particles: &[f64], weights: &[f64], m: usize) -> Tensor<2> {
         let d = self.linear.weight.val().dims()[0];

@@ -623,6 +623,9 @@ fn belief_policies_train_and_plain_policies_refuse() {
     let before = trainer.step(&pairs).expect("trainable");
     let after = to_f64_vec(trainer.inference().loss(&pairs).expect("shapes"))[0];
     assert!(after < before, "attention: {before} → {after}");
+    // Beliefs of another state dimension than the task's are refused, not misread.
+    let wrong = BeliefPairs::from_beliefs(&random_beliefs(11, 24, 8, 3), &actions, 1).unwrap();
+    assert!(matches!(trainer.step(&wrong), Err(NetError::Shape { .. })));
     let lin = LinearPolicyConfig::new(2, 1).with_seed(4).init(&ad);
     let mut trainer = Trainer::new(lin, &TrainerConfig::new().with_learning_rate(1e-2));
     let losses = trainer
@@ -761,4 +764,81 @@ fn empty_batches_are_a_no_op() {
     SmcPolicy::forward(&rec, 0, &[], &[], &[], None, &mut [], &mut []);
     let lin = LinearPolicyConfig::new(2, 1).init(&dev());
     SmcPolicy::forward(&lin, 0, &[], &[], &[], None, &mut [], &mut []);
+}
+
+/// Every float parameter of a module, flattened in visiting order.
+fn flat_params<M: Module>(m: &M) -> Vec<f64> {
+    struct Collect(Vec<f64>);
+    impl burn::module::ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            self.0.extend(to_f64_vec(p.val()));
+        }
+    }
+    let mut c = Collect(Vec::new());
+    m.visit(&mut c);
+    c.0
+}
+
+/// Three Adam steps on a minibatch cut into data-parallel shards equal three whole-batch
+/// steps (f32 rounding): the recurrent policy's parameters and losses on paths, the
+/// attention policy's losses on pairs. Uneven shards (5 paths in 2 and 3 parts) are weighted
+/// by size.
+#[test]
+fn sharded_adam_steps_equal_whole_batch_steps() {
+    let ad = dev().autodiff();
+    let close = |a: &[f64], b: &[f64], what: &str| {
+        assert_eq!(a.len(), b.len());
+        let worst = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs() / (1.0 + y.abs()))
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-5, "{what}: {worst}");
+    };
+    let paths = random_paths(5, 4, 6, 2, 1);
+    let beliefs = random_beliefs(11, 12, 8, 2);
+    let actions = uniform(&mut envs::stream(12, &[1]), 12, -0.8, 0.8);
+    let pairs = BeliefPairs::from_beliefs(&beliefs, &actions, 1).expect("shapes");
+    let task = Task::from_name("pendulum").expect("pendulum exists");
+    for k in [2usize, 3] {
+        let run = |shards: usize| {
+            let policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1))
+                .with_seed(2)
+                .init(&ad);
+            let mut t = Trainer::new(policy, &TrainerConfig::new().with_learning_rate(1e-3));
+            let (ranges, weights) = train::shard_rows(paths.count, shards);
+            let parts: Vec<Paths> = ranges
+                .into_iter()
+                .map(|r| paths.subset(&r.collect::<Vec<_>>()))
+                .collect();
+            let losses: Vec<f64> = (0..3)
+                .map(|_| t.step_shards(&parts, &weights).expect("trainable"))
+                .collect();
+            (losses, flat_params(t.policy()))
+        };
+        let (whole, split) = (run(1), run(k));
+        close(&whole.0, &split.0, "recurrent losses");
+        close(&whole.1, &split.1, "recurrent parameters");
+
+        let run = |shards: usize| {
+            let att = AttentionPolicyConfig::for_task(&task)
+                .with_seed(3)
+                .init(&task, &ad);
+            let mut t = Trainer::new(att, &TrainerConfig::new().with_learning_rate(1e-3));
+            let (ranges, weights) = train::shard_rows(pairs.count, shards);
+            let parts: Vec<BeliefPairs> = ranges
+                .into_iter()
+                .map(|r| pairs.subset(&r.collect::<Vec<_>>()))
+                .collect();
+            let mut losses: Vec<f64> = (0..3)
+                .map(|_| t.step_shards(&parts, &weights).expect("trainable"))
+                .collect();
+            losses.push(to_f64_vec(t.inference().loss(&pairs).expect("shapes"))[0]);
+            losses
+        };
+        // The attention policy is compared by its losses, not its parameters: the key
+        // projection's bias has an exactly zero gradient (softmax is shift-invariant), so
+        // Adam turns float noise there into steps of size lr in either run.
+        close(&run(1), &run(k), "attention losses");
+    }
 }

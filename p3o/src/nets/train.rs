@@ -11,7 +11,7 @@
 
 use super::data::{BeliefPairs, NetError, Paths};
 use super::policies::{AttentionPolicy, LinearPolicy, RecurrentPolicy};
-use burn::module::Module;
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand::seq::SliceRandom;
@@ -86,6 +86,63 @@ pub fn minibatches(items: usize, batch_size: usize, rng: &mut envs::Rng) -> Vec<
         .collect()
 }
 
+// ----- data-parallel gradient steps -------------------------------------------------
+
+/// `f(0), …, f(n − 1)`, run in parallel, in order; the first error wins.
+pub fn in_parallel<T: Send, E: Send>(
+    n: usize,
+    f: impl Fn(usize) -> Result<T, E> + Sync,
+) -> Result<Vec<T>, E> {
+    use rayon::prelude::*;
+    (0..n).into_par_iter().map(&f).collect()
+}
+
+/// The parameter-wise sum of the shards' gradients of `module`'s parameters.
+pub fn merge_gradients<M: Module>(mut parts: Vec<GradientsParams>, module: &M) -> GradientsParams {
+    if parts.len() == 1 {
+        return parts.pop().expect("one part");
+    }
+    struct Merge {
+        parts: Vec<GradientsParams>,
+        out: GradientsParams,
+    }
+    impl ModuleVisitor for Merge {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let mut sum: Option<Tensor<D>> = None;
+            for part in &mut self.parts {
+                if let Some(g) = part.remove::<D>(param.id) {
+                    sum = Some(match sum {
+                        Some(acc) => acc + g,
+                        None => g,
+                    });
+                }
+            }
+            if let Some(g) = sum {
+                self.out.register(param.id, g);
+            }
+        }
+    }
+    let mut merge = Merge {
+        parts,
+        out: GradientsParams::new(),
+    };
+    module.visit(&mut merge);
+    merge.out
+}
+
+/// Cut `n` rows into `shards` contiguous, nearly equal ranges (fewer if `n < shards`),
+/// with the fraction of the rows each holds: the data-parallel shards of a gradient step
+/// and the weights of their mean losses.
+pub fn shard_rows(n: usize, shards: usize) -> (Vec<std::ops::Range<usize>>, Vec<f64>) {
+    let k = shards.clamp(1, n.max(1));
+    let ranges: Vec<_> = (0..k).map(|s| (s * n / k)..((s + 1) * n / k)).collect();
+    let weights = ranges
+        .iter()
+        .map(|r| r.len() as f64 / n.max(1) as f64)
+        .collect();
+    (ranges, weights)
+}
+
 /// Adam settings of the policy fit (P3O.md §9.4).
 #[derive(Config, Debug)]
 pub struct TrainerConfig {
@@ -139,6 +196,41 @@ impl<P: Fit> Trainer<P> {
         }
         let value = super::data::to_f64_vec(loss.clone().detach())[0];
         let grads = GradientsParams::from_grads(loss.backward(), &self.policy);
+        self.policy = self
+            .optim
+            .step(self.learning_rate, self.policy.clone(), grads);
+        self.steps += 1;
+        Ok(value)
+    }
+
+    /// One Adam step on a minibatch given as data-parallel shards: `shards[s]` holds the
+    /// fraction `weights[s]` of the minibatch, its loss is computed on its own copy of the
+    /// policy (fresh autodiff leaves) in parallel with the others, and the gradients of
+    /// `Σ_s weights[s]·loss_s` (the whole minibatch's mean loss) are summed. One shard is
+    /// [`Trainer::step`]. Returns the loss before the step.
+    ///
+    /// # Errors
+    /// As [`Trainer::step`].
+    pub fn step_shards(&mut self, shards: &[P::Batch], weights: &[f64]) -> Result<f64, NetError>
+    where
+        P: Sync,
+        P::Batch: Sync,
+    {
+        if shards.len() == 1 {
+            return self.step(&shards[0]);
+        }
+        let policy = &self.policy;
+        let parts = in_parallel(shards.len(), |s| {
+            let copy = policy.valid().train();
+            let loss = copy.loss(&shards[s])? * weights[s];
+            if !loss.is_autodiff() {
+                return Err(NetError::NotTrainable);
+            }
+            let value = super::data::to_f64_vec(loss.clone().detach())[0];
+            Ok((GradientsParams::from_grads(loss.backward(), &copy), value))
+        })?;
+        let value = parts.iter().map(|p| p.1).sum();
+        let grads = merge_gradients(parts.into_iter().map(|p| p.0).collect(), &self.policy);
         self.policy = self
             .optim
             .step(self.learning_rate, self.policy.clone(), grads);
