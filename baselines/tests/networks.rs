@@ -11,6 +11,7 @@ use baselines::{Dsmc, DsmcConfig, Dvrl, DvrlConfig, SacConfig, Slac, SlacConfig}
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::prelude::*;
 use envs::{Pomdp, Task, stream};
+use p3o::nets::data::parameter_values;
 
 fn dev() -> Device {
     Device::flex().autodiff()
@@ -423,19 +424,6 @@ fn slac_losses_are_sums_over_time_with_shifted_target_actions() {
     );
 }
 
-/// Every float parameter of a module, flattened in visiting order.
-fn flat_params<M: Module>(m: &M) -> Vec<f64> {
-    struct Collect(Vec<f64>);
-    impl ModuleVisitor for Collect {
-        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-            self.0.extend(values(p.val()));
-        }
-    }
-    let mut c = Collect(Vec::new());
-    m.visit(&mut c);
-    c.0
-}
-
 fn assert_close(a: &[f64], b: &[f64], what: &str) {
     assert_eq!(a.len(), b.len(), "{what}");
     let worst = a
@@ -479,19 +467,25 @@ fn sharded_gradient_steps_equal_the_whole_batch_step() {
         let mut c = DvrlConfig::paper();
         (c.batch_size, c.sac.gradient_shards) = (64, k);
         let m = Dvrl::new(ld.clone(), c, 3, &d).unwrap();
-        params_after_three_steps(m, |m| (flat_params(&m.actor), flat_params(&m.critic)))
+        params_after_three_steps(m, |m| {
+            (parameter_values(&m.actor), parameter_values(&m.critic))
+        })
     };
     let dsmc = |k| {
         let mut c = DsmcConfig::paper();
         (c.batch_size, c.sac.gradient_shards) = (64, k);
         let m = Dsmc::new(ld.clone(), c, 3, &d).unwrap();
-        params_after_three_steps(m, |m| (flat_params(&m.actor), flat_params(&m.critic)))
+        params_after_three_steps(m, |m| {
+            (parameter_values(&m.actor), parameter_values(&m.critic))
+        })
     };
     let slac = |k| {
         let mut c = SlacConfig::paper();
         (c.batch_size, c.sac.gradient_shards) = (4, k);
         let m = Slac::new(tri.clone(), c, 3, &d).unwrap();
-        params_after_three_steps(m, |m| (flat_params(&m.actor), flat_params(&m.critic)))
+        params_after_three_steps(m, |m| {
+            (parameter_values(&m.actor), parameter_values(&m.critic))
+        })
     };
     for shards in [2usize, 3] {
         for (name, run) in [

@@ -77,6 +77,20 @@ pub fn to_f64_vec<const D: usize>(t: Tensor<D>) -> Vec<f64> {
         .expect("data converted to f64 reads back as f64")
 }
 
+/// Every float parameter of a module as f64, parameter after parameter in the module's
+/// visiting order (to compare two trained networks value by value).
+pub fn parameter_values<M: burn::module::Module>(module: &M) -> Vec<f64> {
+    struct Collect(Vec<f64>);
+    impl burn::module::ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+            self.0.extend(to_f64_vec(p.val()));
+        }
+    }
+    let mut c = Collect(Vec::new());
+    module.visit(&mut c);
+    c.0
+}
+
 /// The values of a float tensor as f32, row-major.
 pub fn to_f32_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()

@@ -766,19 +766,6 @@ fn empty_batches_are_a_no_op() {
     SmcPolicy::forward(&lin, 0, &[], &[], &[], None, &mut [], &mut []);
 }
 
-/// Every float parameter of a module, flattened in visiting order.
-fn flat_params<M: Module>(m: &M) -> Vec<f64> {
-    struct Collect(Vec<f64>);
-    impl burn::module::ModuleVisitor for Collect {
-        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-            self.0.extend(to_f64_vec(p.val()));
-        }
-    }
-    let mut c = Collect(Vec::new());
-    m.visit(&mut c);
-    c.0
-}
-
 /// Three Adam steps on a minibatch cut into data-parallel shards equal three whole-batch
 /// steps (f32 rounding): the recurrent policy's parameters and losses on paths, the
 /// attention policy's losses on pairs. Uneven shards (5 paths in 2 and 3 parts) are weighted
@@ -814,7 +801,7 @@ fn sharded_adam_steps_equal_whole_batch_steps() {
             let losses: Vec<f64> = (0..3)
                 .map(|_| t.step_shards(&parts, &weights).expect("trainable"))
                 .collect();
-            (losses, flat_params(t.policy()))
+            (losses, data::parameter_values(t.policy()))
         };
         let (whole, split) = (run(1), run(k));
         close(&whole.0, &split.0, "recurrent losses");
