@@ -6,7 +6,10 @@
 //! after), insert it, take `G` gradient steps once learning has started, and evaluate
 //! every `eval_every_episodes` episodes, reporting each evaluation through a
 //! [`Reporter`] with the diagnostics averaged over the gradient steps since the last
-//! report (critic loss, actor loss, entropy, mean Q, α; NaN before learning starts).
+//! report (critic loss, actor loss, entropy, mean Q, α; NaN before learning starts) and
+//! the seconds spent since the last report collecting episodes (`collect_time_s`: acting
+//! through the belief filter, storing), in gradient steps (`update_time_s`) and in the
+//! report's own evaluation (`eval_time_s`).
 //!
 //! Random streams (all under the run seed): episode `e` (0 = seeding) simulates from
 //! `[COLLECT, e, 0]` and acts from `[COLLECT, e, 1]`; gradient step `k` samples from
@@ -135,7 +138,9 @@ pub fn train<M: Method + ?Sized>(
                       acc: &mut Accumulator,
                       eval_index: &mut u64|
      -> Result<(), BaselineError> {
+        let t_eval = Instant::now();
         let ev = method.evaluate(seed, *eval_index)?;
+        acc.eval_s += t_eval.elapsed().as_secs_f64();
         *eval_index += 1;
         let r = Report {
             step,
@@ -162,6 +167,7 @@ pub fn train<M: Method + ?Sized>(
     let mut episodes = 0u64;
     for plan in schedule.episodes() {
         let e = plan.episode;
+        let t_collect = Instant::now();
         let ep = method.collect(
             plan.learn,
             &mut stream(seed, &[COLLECT, e, 0]),
@@ -169,12 +175,15 @@ pub fn train<M: Method + ?Sized>(
         )?;
         acc.episode_returns.push(ep.episode_return);
         method.store(&ep)?;
+        acc.collect_s += t_collect.elapsed().as_secs_f64();
         if plan.learn {
+            let t_update = Instant::now();
             for _ in 0..method.gradient_steps_per_episode() {
                 let stats = method.gradient_step(&mut stream(seed, &[LEARN, grad_steps]))?;
                 acc.add(&stats);
                 grad_steps += 1;
             }
+            acc.update_s += t_update.elapsed().as_secs_f64();
         }
         episodes = e;
         if plan.evaluate {
@@ -195,6 +204,9 @@ struct Accumulator {
     n: usize,
     sums: [f64; 5],
     episode_returns: Vec<f64>,
+    collect_s: f64,
+    update_s: f64,
+    eval_s: f64,
 }
 
 impl Accumulator {
@@ -229,6 +241,9 @@ impl Accumulator {
             ("alpha", mean(self.sums[4])),
             ("gradient_steps", self.n as f64),
             ("train_return", train_return),
+            ("collect_time_s", self.collect_s),
+            ("update_time_s", self.update_s),
+            ("eval_time_s", self.eval_s),
         ];
         *self = Self::default();
         out

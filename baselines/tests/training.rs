@@ -28,14 +28,20 @@ fn check(reports: &[Report], horizon: u64, grads_per_episode: f64) {
     for r in reports {
         assert!(r.average_return.is_finite());
         let diag = |k: &str| r.diagnostics.iter().find(|(n, _)| *n == k).unwrap().1;
+        assert!(diag("eval_time_s") > 0.0, "every report evaluates");
+        if r.step > 0 {
+            assert!(diag("collect_time_s") > 0.0, "episodes were collected");
+        }
         if r.step <= 2 * horizon {
             assert!(
                 diag("critic_loss").is_nan(),
                 "no learning before learning_starts"
             );
+            assert_eq!(diag("update_time_s"), 0.0);
         } else {
             // Episodes 3,4 (resp. 5,6) learn: two episodes of G steps between reports.
             assert_eq!(diag("gradient_steps"), 2.0 * grads_per_episode);
+            assert!(diag("update_time_s") > 0.0);
             for k in ["critic_loss", "actor_loss", "entropy", "mean_q", "alpha"] {
                 assert!(diag(k).is_finite(), "{k} at step {}", r.step);
             }
@@ -46,6 +52,11 @@ fn check(reports: &[Report], horizon: u64, grads_per_episode: f64) {
 fn strip(mut r: Vec<Report>) -> Vec<Report> {
     for x in &mut r {
         x.wall_time_s = 0.0;
+        for (name, v) in &mut x.diagnostics {
+            if name.ends_with("_time_s") {
+                *v = 0.0;
+            }
+        }
     }
     r
 }

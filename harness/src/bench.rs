@@ -12,7 +12,11 @@
 //! * the SAC baselines: the wall time per 1000 counted environment steps over the
 //!   learning phase (from the first evaluation after `learning_starts` to the last),
 //!   which includes collection, the DualSMC planner, the gradient steps and the
-//!   evaluations every 20 episodes, as the reference's own timing does.
+//!   evaluations every 20 episodes, as the reference's own timing does; and that time
+//!   split per 1000 steps into collection (acting through the belief filter, with
+//!   DualSMC's planner), gradient steps and evaluations, from the `collect_time_s`,
+//!   `update_time_s` and `eval_time_s` the reports carry, plus the mean wall time of one
+//!   gradient step (`update_time_s` over `gradient_steps`).
 //!
 //! Every number is printed as a table and written to `bench.csv`.
 
@@ -70,6 +74,14 @@ pub struct BenchRow {
     pub fit_s: f64,
     /// P3O: mean evaluation time.
     pub eval_s: f64,
+    /// Baselines: seconds collecting episodes per 1000 counted steps of the span.
+    pub collect_per_1000_s: f64,
+    /// Baselines: seconds in gradient steps per 1000 counted steps of the span.
+    pub update_per_1000_s: f64,
+    /// Baselines: seconds evaluating per 1000 counted steps of the span.
+    pub eval_per_1000_s: f64,
+    /// Baselines: mean milliseconds per gradient step over the span.
+    pub gradient_step_ms: f64,
 }
 
 fn toml_int(t: &toml::Table, path: &[&str]) -> Option<i64> {
@@ -145,6 +157,10 @@ pub fn timings(
         extract_s: nan,
         fit_s: nan,
         eval_s: nan,
+        collect_per_1000_s: nan,
+        update_per_1000_s: nan,
+        eval_per_1000_s: nan,
+        gradient_step_ms: nan,
     };
     if t.has("smc_time_s") {
         // Rows 1.. are trained iterations.
@@ -167,6 +183,18 @@ pub fn timings(
         let last = step.len() - 1;
         row.steps = step[last] - step[first];
         row.wall_s = wall[last] - wall[first];
+        if t.has("update_time_s") {
+            // Each report's phase times cover the episodes since the previous report.
+            let span = |name: &str| -> Result<f64, HarnessError> {
+                Ok(t.column(name)?[first + 1..=last].iter().sum())
+            };
+            let per_1000 = |secs: f64| secs / row.steps * 1000.0;
+            let update = span("update_time_s")?;
+            row.collect_per_1000_s = per_1000(span("collect_time_s")?);
+            row.update_per_1000_s = per_1000(update);
+            row.eval_per_1000_s = per_1000(span("eval_time_s")?);
+            row.gradient_step_ms = update / span("gradient_steps")? * 1000.0;
+        }
     }
     row.per_1000_steps_s = row.wall_s / row.steps * 1000.0;
     Ok(row)
@@ -214,7 +242,7 @@ pub fn bench(
 
 impl BenchRow {
     /// The numeric columns in [`BENCH_COLUMNS`] order (after task and algorithm).
-    pub fn numbers(&self) -> [f64; 8] {
+    pub fn numbers(&self) -> [f64; 12] {
         [
             self.steps,
             self.wall_s,
@@ -224,12 +252,16 @@ impl BenchRow {
             self.extract_s,
             self.fit_s,
             self.eval_s,
+            self.collect_per_1000_s,
+            self.update_per_1000_s,
+            self.eval_per_1000_s,
+            self.gradient_step_ms,
         ]
     }
 }
 
 /// The columns of `bench.csv`.
-pub const BENCH_COLUMNS: [&str; 10] = [
+pub const BENCH_COLUMNS: [&str; 14] = [
     "task",
     "algorithm",
     "steps",
@@ -240,6 +272,10 @@ pub const BENCH_COLUMNS: [&str; 10] = [
     "extract_s",
     "fit_s",
     "eval_s",
+    "collect_per_1000_s",
+    "update_per_1000_s",
+    "eval_per_1000_s",
+    "gradient_step_ms",
 ];
 
 /// The `bench.csv` text.
@@ -260,7 +296,7 @@ pub fn bench_csv(rows: &[BenchRow]) -> String {
 
 /// The table printed by `harness bench` (seconds; `-` where a column does not apply).
 pub fn bench_table(rows: &[BenchRow]) -> String {
-    let widths = [14usize, 14, 8, 9, 16, 11, 8, 9, 8, 8];
+    let widths = [14usize, 14, 8, 9, 16, 11, 8, 9, 8, 8, 18, 17, 15, 16];
     let cell = |i: usize, text: &str| {
         if i < 2 {
             format!("{text:<w$} ", w = widths[i])
@@ -313,8 +349,9 @@ mod tests {
         let b = dir.path().join("b.csv");
         std::fs::write(
             &b,
-            "step,iteration,wall_time_s,average_return,return_sem\n\
-             0,0,0.5,-5,0.1\n600,20,1.0,-5,0.1\n1200,40,5.0,-4,0.1\n1800,60,9.0,-3,0.1\n",
+            "step,iteration,wall_time_s,average_return,return_sem,gradient_steps,collect_time_s,update_time_s,eval_time_s\n\
+             0,0,0.5,-5,0.1,0,0,0,0.1\n600,20,1.0,-5,0.1,0,0.4,0,0.1\n\
+             1200,40,5.0,-4,0.1,20,1.0,2.8,0.2\n1800,60,9.0,-3,0.1,20,1.2,2.4,0.4\n",
         )
         .expect("write");
         // learning starts after step 600: the span is 1200 → 1800.
@@ -322,6 +359,11 @@ mod tests {
         assert_eq!((r.steps, r.wall_s), (600.0, 4.0));
         assert!(r.iteration_s.is_nan());
         assert!((r.per_1000_steps_s - 4.0 / 0.6).abs() < 1e-9);
+        // Only the row at 1800 lies inside the span.
+        assert!((r.collect_per_1000_s - 1.2 / 0.6).abs() < 1e-9);
+        assert!((r.update_per_1000_s - 2.4 / 0.6).abs() < 1e-9);
+        assert!((r.eval_per_1000_s - 0.4 / 0.6).abs() < 1e-9);
+        assert!((r.gradient_step_ms - 120.0).abs() < 1e-9);
         assert!(bench_table(std::slice::from_ref(&r)).contains("dvrl"));
         assert_eq!(bench_csv(&[r]).lines().count(), 2);
     }

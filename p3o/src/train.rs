@@ -411,12 +411,22 @@ pub struct TrainSummary {
     pub final_evaluation: Evaluation,
 }
 
-/// The diagnostics columns a P3O report carries, in order.
-pub const DIAGNOSTICS: [&str; 13] = [
+/// The diagnostics columns a P3O report carries, in order: `log_z` (the SMC's log Ẑ),
+/// `mean_outer_ess` (outer ESS before each step's resampling decision, averaged over the
+/// steps), `mean_inner_ess`, `outer_resampling_rate` (fraction of steps that resampled the
+/// outer particles), `final_outer_ess` (ESS of the final weights `W_T`, from which the
+/// paths are drawn), `distinct_paths` (distinct trajectories among the extracted ones),
+/// `loss` (mean minibatch loss of the fit), `entropy` (of the pre-squash Gaussian),
+/// `bs_move_rate`, `bs_stage1_rate`, `bs_stage2_rate` (backward-sampling moves away from
+/// the genealogical parent; delayed acceptance's two stages), then seconds spent in the
+/// SMC forward pass, extraction, fit and evaluation.
+pub const DIAGNOSTICS: [&str; 15] = [
     "log_z",
     "mean_outer_ess",
     "mean_inner_ess",
     "outer_resampling_rate",
+    "final_outer_ess",
+    "distinct_paths",
     "loss",
     "entropy",
     "bs_move_rate",
@@ -610,7 +620,7 @@ where
             average_return: ev.average_return,
             return_sem: ev.return_sem,
             diagnostics: diagnostics([
-                nan, nan, nan, nan, nan, entropy, nan, nan, nan, nan, nan, nan, eval_time,
+                nan, nan, nan, nan, nan, nan, nan, entropy, nan, nan, nan, nan, nan, nan, eval_time,
             ]),
         },
         &mut reports,
@@ -638,6 +648,7 @@ where
         )
         .map_err(|source| P3oError::Smc { iteration, source })?;
         let stats = paths.stats.clone();
+        let distinct_paths = paths.distinct() as f64;
         let data = make_batch(paths, (seed, iteration))
             .map_err(|source| P3oError::Fit { iteration, source })?;
         let extract_time = clock.elapsed().as_secs_f64();
@@ -703,6 +714,8 @@ where
                     mean(|d| d.outer_ess),
                     mean(|d| d.mean_inner_ess),
                     mean(|d| if d.resampled { 1.0 } else { 0.0 }),
+                    run.diagnostics.last().map_or(nan, |d| d.outer_ess_after),
+                    distinct_paths,
                     loss_sum / batches as f64,
                     head::base_entropy(&policy.log_std()),
                     move_rate,
@@ -742,6 +755,6 @@ fn is_two(v: &usize) -> bool {
     *v == 2
 }
 
-fn diagnostics(values: [f64; 13]) -> Vec<(&'static str, f64)> {
+fn diagnostics(values: [f64; 15]) -> Vec<(&'static str, f64)> {
     DIAGNOSTICS.iter().copied().zip(values).collect()
 }

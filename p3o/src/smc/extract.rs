@@ -625,6 +625,17 @@ impl Paths {
         self.indices.count
     }
 
+    /// Number of distinct paths (distinct sequences of outer-particle indices): how many
+    /// different trajectories the training data holds, since multinomial final draws
+    /// (and backward chains that stay at the parent) repeat paths.
+    pub fn distinct(&self) -> usize {
+        let (slots, count) = (self.indices.slots, self.indices.count);
+        let set: std::collections::HashSet<Vec<usize>> = (0..count)
+            .map(|s| (0..slots).map(|k| self.indices.get(k, s)).collect())
+            .collect();
+        set.len()
+    }
+
     /// The stored carries along the paths, `(T+1) × S × carry_dim`. Along traced paths
     /// they equal the carries of re-running the encoder on the path's observations;
     /// along stitched (backward-sampled) paths they do not, and training must recompute

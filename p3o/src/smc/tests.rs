@@ -201,6 +201,11 @@ fn genealogy_tracing_returns_the_stored_ancestors() {
         ..ExtractConfig::default()
     };
     let p = extract::extract(&task, &policy, &run, &SmcConfig::default(), &cfg, 1, 0).unwrap();
+    assert_eq!(p.distinct(), 3);
+    // Repeated final picks repeat whole paths: 5 paths, 3 distinct.
+    let repeated =
+        extract::Paths::from_indices(&run, trace(&run.run.ancestors, &[0, 0, 2, 2, 1]), false);
+    assert_eq!((repeated.count(), repeated.distinct()), (5, 3));
     let carries = p.carries(&run);
     for n in 0..3 {
         let mut h = vec![0.0f32; 2];
