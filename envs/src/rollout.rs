@@ -112,6 +112,69 @@ impl Policy for ConstantPolicy {
     }
 }
 
+/// A [`Policy`] run as two halves of the batch on two threads (`rayon::join`) when the
+/// batch has at least `min_rows` rows. burn runs one call on one core, so a network
+/// policy's call over all rollouts leaves the second core idle; here each half is one
+/// call on its own core. The split depends only on the batch size (never on the number
+/// of threads), so a result does not depend on the machine. A row-wise policy gives
+/// bit-identical actions; a network policy the same up to its matrix kernels' rounding
+/// for a different row count.
+#[derive(Debug, Clone, Copy)]
+pub struct Halves<'a, P: ?Sized> {
+    /// The policy.
+    pub policy: &'a P,
+    /// Smallest batch that is split.
+    pub min_rows: usize,
+}
+
+/// [`Halves`]' state: the whole batch's, or each half's with the first half's size.
+pub enum HalvesState<S> {
+    /// Below `min_rows`: one state.
+    Whole(S),
+    /// Two halves: rows `0..h` and `h..`.
+    Split(S, S, usize),
+}
+
+impl<P: Policy + ?Sized> Policy for Halves<'_, P> {
+    type State = HalvesState<P::State>;
+    fn input(&self) -> PolicyInput {
+        self.policy.input()
+    }
+    fn start(&self, batch: usize) -> Self::State {
+        if batch >= self.min_rows.max(2) {
+            let h = batch / 2;
+            HalvesState::Split(self.policy.start(h), self.policy.start(batch - h), h)
+        } else {
+            HalvesState::Whole(self.policy.start(batch))
+        }
+    }
+    fn act(&self, state: &mut Self::State, ctx: &ActContext<'_>, actions: &mut [f64]) {
+        let (s0, s1, h) = match state {
+            HalvesState::Whole(s) => return self.policy.act(s, ctx, actions),
+            HalvesState::Split(s0, s1, h) => (s0, s1, *h),
+        };
+        let k = ctx.beliefs.count();
+        let (da, dz) = (actions.len() / k, ctx.observations.len() / k);
+        let first: Vec<usize> = (0..h).collect();
+        let second: Vec<usize> = (h..k).collect();
+        let (b0, b1) = (ctx.beliefs.gather(&first), ctx.beliefs.gather(&second));
+        let half = |beliefs, rows: std::ops::Range<usize>| ActContext {
+            step: ctx.step,
+            observations: &ctx.observations[rows.start * dz..rows.end * dz],
+            prev_actions: &ctx.prev_actions[rows.start * da..rows.end * da],
+            beliefs,
+            mode: ctx.mode,
+            noise: ctx.noise.map(|n| &n[rows.start * da..rows.end * da]),
+        };
+        let (c0, c1) = (half(&b0, 0..h), half(&b1, h..k));
+        let (a0, a1) = actions.split_at_mut(h * da);
+        rayon::join(
+            || self.policy.act(s0, &c0, a0),
+            || self.policy.act(s1, &c1, a1),
+        );
+    }
+}
+
 /// Evaluation settings (EVALUATION.md §1: 1024 rollouts, the run's `M`, deterministic).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -193,6 +256,28 @@ where
     P: Pomdp + ?Sized,
     Pi: Policy + ?Sized,
 {
+    evaluate_split(task, policy, config, seed, eval_index, EVAL_SPLIT_ROWS)
+}
+
+/// Evaluations of at least this many rollouts call the policy as two [`Halves`] on two
+/// threads (measured on the project's 2-core machine, `harness bench` on light-dark-2d:
+/// P3O's recurrent evaluation of 1024 rollouts 0.73 s → 0.51 s, with identical returns).
+pub const EVAL_SPLIT_ROWS: usize = 256;
+
+/// [`evaluate`] with the policy split into [`Halves`] from `min_rows` rollouts on.
+pub(crate) fn evaluate_split<P, Pi>(
+    task: &P,
+    policy: &Pi,
+    config: &EvalConfig,
+    seed: u64,
+    eval_index: u64,
+    min_rows: usize,
+) -> Result<Evaluation, EnvError>
+where
+    P: Pomdp + ?Sized,
+    Pi: Policy + ?Sized,
+{
+    let policy = &Halves { policy, min_rows };
     let (k, m) = (config.rollouts, config.particles);
     if k == 0 || m == 0 {
         return Err(EnvError::InvalidConfig(format!(
@@ -384,6 +469,62 @@ fn accumulate_summaries(beliefs: &Beliefs, mean: &mut [f64], cov: &mut [f64]) {
         }
         for (o, x) in cov.iter_mut().zip(c) {
             *o += x * inv;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tasks::Task;
+
+    /// A row-wise stateful belief policy: each row's action depends on its observation,
+    /// its belief's first particle coordinate, its previous action, a per-row step
+    /// counter and (stochastic mode) its noise.
+    struct RowWise;
+
+    impl Policy for RowWise {
+        type State = Vec<f64>;
+        fn input(&self) -> PolicyInput {
+            PolicyInput::Belief { resample: false }
+        }
+        fn start(&self, batch: usize) -> Vec<f64> {
+            vec![0.0; batch]
+        }
+        fn act(&self, state: &mut Vec<f64>, ctx: &ActContext<'_>, actions: &mut [f64]) {
+            let k = ctx.beliefs.count();
+            assert_eq!(state.len(), k, "the state covers exactly this batch");
+            let (da, dz) = (actions.len() / k, ctx.observations.len() / k);
+            for r in 0..k {
+                state[r] += 1.0;
+                let b = ctx.beliefs.get(r);
+                for j in 0..da {
+                    let noise = ctx.noise.map_or(0.0, |n| n[r * da + j]);
+                    actions[r * da + j] = (0.3 * ctx.observations[r * dz]
+                        + 0.1 * b.particles[0]
+                        + 0.2 * ctx.prev_actions[r * da + j]
+                        - 0.05 * state[r]
+                        + 0.5 * noise)
+                        .tanh();
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn halves_give_the_same_evaluation() {
+        let task = Task::from_name("light-dark-2d").unwrap();
+        for mode in [ActionMode::Deterministic, ActionMode::Stochastic] {
+            let config = EvalConfig {
+                rollouts: 37,
+                particles: 8,
+                mode,
+                record_trajectories: true,
+                ..EvalConfig::default()
+            };
+            let whole = evaluate_split(&task, &RowWise, &config, 3, 1, usize::MAX).unwrap();
+            let halves = evaluate_split(&task, &RowWise, &config, 3, 1, 2).unwrap();
+            assert_eq!(whole, halves, "{mode:?}");
         }
     }
 }

@@ -45,7 +45,7 @@ fn main() {
     let dev = Device::flex();
     let mut policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&dev);
     policy.split_rows = 128;
-    for rows in [16usize, 128, 256] {
+    for rows in [16usize, 128, 256, 1024] {
         let carries = vec![0.1f32; rows * 256];
         let obs = vec![0.3f64; rows * 2];
         let prev = vec![0.0f64; rows];
