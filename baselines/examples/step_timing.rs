@@ -8,7 +8,13 @@ use burn::prelude::*;
 use envs::{Task, stream};
 use std::time::Instant;
 
+/// Repetitions: `reps`, times `STEP_TIMING_SCALE` from the environment (default 1).
 fn time<F: FnMut()>(label: &str, reps: usize, mut f: F) {
+    let scale: usize = std::env::var("STEP_TIMING_SCALE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
+    let reps = reps * scale.max(1);
     f(); // warm-up
     let t = Instant::now();
     for _ in 0..reps {

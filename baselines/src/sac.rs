@@ -301,8 +301,9 @@ impl SacCore {
     /// parallel (shard `s` holds the fraction `weights[s]` of the rows):
     /// 1. `critic_loss(s, actor, critic, target, α)` per shard → the gradient of
     ///    `Σ_s weights[s]·L_s` (the whole batch's mean loss) → one Adam step on the critic;
+    ///    (`actor` is an inference copy there: no gradient reaches it);
     /// 2. `actor_loss(s, actor, updated critic, α)` per shard likewise → one Adam step on
-    ///    the actor (the critic's gradients are computed but discarded: it is frozen);
+    ///    the actor (the critic is frozen: its copy tracks no parameter gradients);
     /// 3. (with `auto_alpha`) one Adam step on `log α`;
     /// 4. Polyak update of every target parameter.
     ///
@@ -328,7 +329,8 @@ impl SacCore {
         let alpha = self.alpha();
         let fresh = |m: &C| m.valid().train();
         let parts = in_parallel::<_, BaselineError>(weights.len(), |s| {
-            let (a, c) = (actor.valid().train(), fresh(critic));
+            // The critic loss never differentiates through the actor: an inference copy.
+            let (a, c) = (actor.valid(), fresh(critic));
             let CriticLoss { loss, mean_q } = critic_loss_fn(s, &a, &c, target, alpha)?;
             let loss = loss * weights[s];
             let value = scalar(&loss);
@@ -348,7 +350,9 @@ impl SacCore {
 
         let critic_now: &C = critic;
         let parts = in_parallel::<_, BaselineError>(weights.len(), |s| {
-            let (a, c) = (actor.valid().train(), fresh(critic_now));
+            // The actor loss differentiates through the critic's input only: its
+            // parameters need no gradient.
+            let (a, c) = (actor.valid().train(), fresh(critic_now).no_grad());
             let ActorLoss { loss, log_prob } = actor_loss_fn(s, &a, &c, alpha)?;
             let loss = loss * weights[s];
             let value = scalar(&loss);
