@@ -97,6 +97,16 @@ impl Algorithm {
         Algorithm::Dualsmc,
     ];
 
+    /// Where the learner's configuration keeps its step budget. The run's budget
+    /// (`[run] budget`) always wins; the sweep writes it there too, so a `config.toml`
+    /// shows the budget its runs really had.
+    pub fn budget_key(self) -> &'static [&'static str] {
+        match self {
+            Algorithm::P3o | Algorithm::P3oAttention => &["total_time_steps"],
+            Algorithm::Slac | Algorithm::Dvrl | Algorithm::Dualsmc => &["sac", "total_time_steps"],
+        }
+    }
+
     /// The registry name (also the output directory name).
     pub fn as_str(self) -> &'static str {
         match self {

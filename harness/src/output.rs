@@ -260,7 +260,24 @@ pub fn config_difference(
         ));
     }
     if with_algorithm {
-        return table_difference(&there.algorithm, &now.algorithm, "algorithm");
+        // The budget is compared above; the algorithm's own budget field holds the preset
+        // default in directories written before it was set to the run's budget.
+        let key: Vec<String> = b
+            .algorithm
+            .budget_key()
+            .iter()
+            .map(|k| k.to_string())
+            .collect();
+        let without_budget = |t: &toml::Table| {
+            let mut t = t.clone();
+            crate::config::remove_path(&mut t, &key);
+            t
+        };
+        return table_difference(
+            &without_budget(&there.algorithm),
+            &without_budget(&now.algorithm),
+            "algorithm",
+        );
     }
     None
 }

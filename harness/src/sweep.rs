@@ -179,6 +179,9 @@ pub struct Plan {
 /// Plan a sweep: validate every input, resolve each (task, algorithm) configuration,
 /// guard the output directories (writing their `config.toml`), and list the runs of
 /// this shard that are not finished yet.
+///
+/// The resolved algorithm table gets the run's budget in its own budget field
+/// ([`Algorithm::budget_key`]), where the preset's default would otherwise stand.
 pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, HarnessError> {
     if let Some(b) = req.budget
         && b == 0
@@ -220,6 +223,11 @@ pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, Harness
             config.run.task,
             &req.overrides.algorithm(config.run.algorithm),
         )?;
+        set_budget(
+            &mut config.algorithm,
+            config.run.algorithm,
+            config.run.budget,
+        );
         resolved.push((Arc::new(config), runner, dir));
     }
     // Phase 3: write the configs of this shard's directories, list the due runs.
@@ -437,5 +445,23 @@ mod tests {
         assert_eq!(g[0].to_string(), "pendulum/p3o/seed-0");
         assert_eq!(g[3].to_string(), "pendulum/slac/seed-1");
         assert_eq!(g[4].to_string(), "cartpole/p3o/seed-0");
+    }
+}
+
+/// Write `budget` into `algorithm`'s budget field of its resolved table (if it has one).
+fn set_budget(table: &mut toml::Table, algorithm: Algorithm, budget: u64) {
+    let (last, parents) = algorithm
+        .budget_key()
+        .split_last()
+        .expect("budget keys are non-empty");
+    let mut cur = table;
+    for k in parents {
+        match cur.get_mut(*k) {
+            Some(toml::Value::Table(t)) => cur = t,
+            _ => return,
+        }
+    }
+    if cur.contains_key(*last) {
+        cur.insert((*last).to_string(), toml::Value::Integer(budget as i64));
     }
 }

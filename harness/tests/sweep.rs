@@ -22,6 +22,8 @@ struct CountConfig {
     schedule: Schedule,
     steps_per_iteration: u64,
     offset: f64,
+    /// The learner's own budget field (`p3o`'s key): the sweep overwrites it.
+    total_time_steps: u64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, Default)]
@@ -40,6 +42,7 @@ impl Default for CountConfig {
             },
             steps_per_iteration: 100,
             offset: -50.0,
+            total_time_steps: 1_000_000,
         }
     }
 }
@@ -175,6 +178,7 @@ fn sweep_writes_csvs_and_configs_then_skips_finished_runs() {
         "preset = \"paper\"",
         "budget = 250",
         "offset = -10.0",
+        "total_time_steps = 250",
         "harness_version = \"0.1.0\"",
         "git_revision = ",
         "dynamics = \"reference\"",
@@ -196,6 +200,16 @@ fn sweep_writes_csvs_and_configs_then_skips_finished_runs() {
     // Rerun: everything is finished.
     let again = plan(&req, &Test).unwrap();
     assert_eq!((again.runs.len(), again.skipped.len()), (0, 12));
+    // A directory written before the budget field followed the run's budget (it held the
+    // preset's default) still accepts the same configuration.
+    let path = dir.path().join("light-dark-2d/p3o/config.toml");
+    std::fs::write(
+        &path,
+        config.replace("total_time_steps = 250", "total_time_steps = 1000000"),
+    )
+    .unwrap();
+    let old_style = plan(&req, &Test).unwrap();
+    assert_eq!(old_style.skipped.len(), 12);
 }
 
 #[test]
