@@ -387,6 +387,24 @@ pub fn execute(plan: &Plan, jobs: usize, progress: &Progress) -> SweepOutcome {
     outcome
 }
 
+/// Write `budget` into `algorithm`'s budget field of its resolved table (if it has one).
+fn set_budget(table: &mut toml::Table, algorithm: Algorithm, budget: u64) {
+    let (last, parents) = algorithm
+        .budget_key()
+        .split_last()
+        .expect("budget keys are non-empty");
+    let mut cur = table;
+    for k in parents {
+        match cur.get_mut(*k) {
+            Some(toml::Value::Table(t)) => cur = t,
+            _ => return,
+        }
+    }
+    if cur.contains_key(*last) {
+        cur.insert((*last).to_string(), toml::Value::Integer(budget as i64));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -445,23 +463,5 @@ mod tests {
         assert_eq!(g[0].to_string(), "pendulum/p3o/seed-0");
         assert_eq!(g[3].to_string(), "pendulum/slac/seed-1");
         assert_eq!(g[4].to_string(), "cartpole/p3o/seed-0");
-    }
-}
-
-/// Write `budget` into `algorithm`'s budget field of its resolved table (if it has one).
-fn set_budget(table: &mut toml::Table, algorithm: Algorithm, budget: u64) {
-    let (last, parents) = algorithm
-        .budget_key()
-        .split_last()
-        .expect("budget keys are non-empty");
-    let mut cur = table;
-    for k in parents {
-        match cur.get_mut(*k) {
-            Some(toml::Value::Table(t)) => cur = t,
-            _ => return,
-        }
-    }
-    if cur.contains_key(*last) {
-        cur.insert((*last).to_string(), toml::Value::Integer(budget as i64));
     }
 }
