@@ -300,7 +300,7 @@ impl SacCore {
     /// One SAC gradient step (§3.5), its batch cut into `weights.len()` shards that run in
     /// parallel (shard `s` holds the fraction `weights[s]` of the rows):
     /// 1. `critic_loss(s, actor, critic, target, α)` per shard → the gradient of
-    ///    `Σ_s weights[s]·L_s` (the whole batch's mean loss) → one Adam step on the critic;
+    ///    `Σ_s weights[s]·L_s` (the whole batch's mean loss) → one Adam step on the critic
     ///    (`actor` is an inference copy there: no gradient reaches it);
     /// 2. `actor_loss(s, actor, updated critic, α)` per shard likewise → one Adam step on
     ///    the actor (the critic is frozen: its copy tracks no parameter gradients);
@@ -326,12 +326,52 @@ impl SacCore {
         FC: Fn(usize, &A, &C, &C, f64) -> Result<CriticLoss, BaselineError> + Sync,
         FA: Fn(usize, &A, &C, f64) -> Result<ActorLoss, BaselineError> + Sync,
     {
+        self.update_with_pass(
+            actor,
+            critic,
+            target,
+            weights,
+            |_, _| Ok(()),
+            |s, a, c, t, alpha, _| critic_loss_fn(s, a, c, t, alpha),
+            |s, a, c, alpha, _| actor_loss_fn(s, a, c, alpha),
+        )
+    }
+
+    /// [`SacCore::update`] with an actor pass computed once per shard and shared by both
+    /// losses: `pass(s, actor)` runs first, on the shard's autodiff copy of the actor that
+    /// the actor loss later differentiates, so a method whose critic target and actor
+    /// loss read the same actor outputs (SLAC: one GRU pass over the episodes) runs the
+    /// actor once. The critic loss must use the pass's values without their graph. The
+    /// actor's parameters do not change before the actor loss, so the values are those a
+    /// separate pass would give.
+    #[allow(clippy::too_many_arguments)]
+    pub fn update_with_pass<A, C, P, FP, FC, FA>(
+        &mut self,
+        actor: &mut A,
+        critic: &mut C,
+        target: &mut C,
+        weights: &[f64],
+        pass_fn: FP,
+        critic_loss_fn: FC,
+        actor_loss_fn: FA,
+    ) -> Result<StepStats, BaselineError>
+    where
+        A: Module + Sync,
+        C: Module + Sync,
+        P: Send + Sync,
+        FP: Fn(usize, &A) -> Result<P, BaselineError> + Sync,
+        FC: Fn(usize, &A, &C, &C, f64, &P) -> Result<CriticLoss, BaselineError> + Sync,
+        FA: Fn(usize, &A, &C, f64, &P) -> Result<ActorLoss, BaselineError> + Sync,
+    {
+        let actors: Vec<A> = weights.iter().map(|_| actor.valid().train()).collect();
+        let passes = in_parallel::<_, BaselineError>(weights.len(), |s| pass_fn(s, &actors[s]))?;
         let alpha = self.alpha();
         let fresh = |m: &C| m.valid().train();
+        let actor_now: &A = actor;
         let parts = in_parallel::<_, BaselineError>(weights.len(), |s| {
             // The critic loss never differentiates through the actor: an inference copy.
-            let (a, c) = (actor.valid(), fresh(critic));
-            let CriticLoss { loss, mean_q } = critic_loss_fn(s, &a, &c, target, alpha)?;
+            let (a, c) = (actor_now.valid(), fresh(critic));
+            let CriticLoss { loss, mean_q } = critic_loss_fn(s, &a, &c, target, alpha, &passes[s])?;
             let loss = loss * weights[s];
             let value = scalar(&loss);
             Ok((
@@ -352,13 +392,13 @@ impl SacCore {
         let parts = in_parallel::<_, BaselineError>(weights.len(), |s| {
             // The actor loss differentiates through the critic's input only: its
             // parameters need no gradient.
-            let (a, c) = (actor.valid().train(), fresh(critic_now).no_grad());
-            let ActorLoss { loss, log_prob } = actor_loss_fn(s, &a, &c, alpha)?;
+            let (a, c) = (&actors[s], fresh(critic_now).no_grad());
+            let ActorLoss { loss, log_prob } = actor_loss_fn(s, a, &c, alpha, &passes[s])?;
             let loss = loss * weights[s];
             let value = scalar(&loss);
             let mean_log_prob = scalar(&log_prob.detach().mean()) * weights[s];
             Ok((
-                GradientsParams::from_grads(loss.backward(), &a),
+                GradientsParams::from_grads(loss.backward(), a),
                 value,
                 mean_log_prob,
             ))

@@ -268,21 +268,20 @@ impl<P: Pomdp> Slac<P> {
         let gamma = self.config.sac.gamma;
         let (ranges, weights) = shard_rows(inp.batch, self.config.sac.gradient_shards);
         let shards: Vec<SlacInputs> = ranges.iter().map(|r| inp.episodes(r)).collect();
-        self.core.update(
+        // One GRU pass per shard serves both losses: the critic target reads its values,
+        // the actor loss back-propagates through it.
+        self.core.update_with_pass(
             &mut self.actor,
             &mut self.critic,
             &mut self.target,
             &weights,
-            |s, actor, critic, target, alpha| {
-                let pass = SlacActorPass::inference(&shards[s], actor);
+            |s, actor| Ok(SlacActorPass::new(&shards[s], actor)),
+            |s, _, critic, target, alpha, pass| {
                 Ok(slac_critic_loss(
-                    &shards[s], &pass, critic, target, gamma, alpha,
+                    &shards[s], pass, critic, target, gamma, alpha,
                 ))
             },
-            |s, actor, critic, alpha| {
-                let pass = SlacActorPass::new(&shards[s], actor);
-                Ok(slac_actor_loss(&shards[s], &pass, critic, alpha))
-            },
+            |s, _, critic, alpha, pass| Ok(slac_actor_loss(&shards[s], pass, critic, alpha)),
         )
     }
 }
@@ -299,11 +298,6 @@ impl SlacActorPass {
     /// Run `actor` over the batch's extended observation sequences, on its autodiff graph.
     pub fn new(inp: &SlacInputs, actor: &RecurrentActor) -> Self {
         Self::run(actor, inp.obs_ext.clone(), inp)
-    }
-
-    /// The same values without an autodiff graph (for the critic target).
-    pub fn inference(inp: &SlacInputs, actor: &RecurrentActor) -> Self {
-        Self::run(&actor.valid(), inp.obs_ext.clone().inner(), inp)
     }
 
     fn run(actor: &RecurrentActor, obs_ext: Tensor<3>, inp: &SlacInputs) -> Self {
