@@ -272,7 +272,12 @@ fn parse_value(text: &str) -> Result<toml::Value, String> {
     }
 }
 
-fn set_path(table: &mut toml::Table, path: &[&str], value: toml::Value) -> Result<(), String> {
+/// Set `path` (nested tables, created as needed) to `value`.
+pub(crate) fn set_path(
+    table: &mut toml::Table,
+    path: &[&str],
+    value: toml::Value,
+) -> Result<(), String> {
     let (last, parents) = path.split_last().ok_or("empty key")?;
     let mut t = table;
     for p in parents {

@@ -389,19 +389,15 @@ pub fn execute(plan: &Plan, jobs: usize, progress: &Progress) -> SweepOutcome {
 
 /// Write `budget` into `algorithm`'s budget field of its resolved table (if it has one).
 fn set_budget(table: &mut toml::Table, algorithm: Algorithm, budget: u64) {
-    let (last, parents) = algorithm
-        .budget_key()
-        .split_last()
-        .expect("budget keys are non-empty");
-    let mut cur = table;
-    for k in parents {
-        match cur.get_mut(*k) {
-            Some(toml::Value::Table(t)) => cur = t,
-            _ => return,
-        }
-    }
-    if cur.contains_key(*last) {
-        cur.insert((*last).to_string(), toml::Value::Integer(budget as i64));
+    let key = algorithm.budget_key();
+    let (last, parents) = key.split_last().expect("budget keys are non-empty");
+    let present = parents
+        .iter()
+        .try_fold(&*table, |t, k| t.get(*k)?.as_table())
+        .is_some_and(|t| t.contains_key(*last));
+    if present {
+        crate::config::set_path(table, key, toml::Value::Integer(budget as i64))
+            .expect("the budget field's parents are tables");
     }
 }
 
