@@ -23,6 +23,7 @@ use crate::sac::StepStats;
 use crate::schedule::Schedule;
 use envs::rollout::{EvalConfig, Evaluation, Policy, RewardConvention, evaluate};
 use envs::{Pomdp, Report, Reporter, Rng, stream};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Stream tag of episode collection.
@@ -131,7 +132,7 @@ pub fn train<M: Method + ?Sized>(
     let mut reports = Vec::new();
     let mut acc = Accumulator::default();
     let mut eval_index = 0u64;
-    let mut last: Option<Evaluation> = None;
+    let mut last: Option<Arc<Evaluation>> = None;
     let mut report = |method: &M,
                       step: u64,
                       iteration: u64,
@@ -142,6 +143,7 @@ pub fn train<M: Method + ?Sized>(
         let ev = method.evaluate(seed, *eval_index)?;
         acc.eval_s += t_eval.elapsed().as_secs_f64();
         *eval_index += 1;
+        let ev = Arc::new(ev);
         let r = Report {
             step,
             iteration,
@@ -149,6 +151,7 @@ pub fn train<M: Method + ?Sized>(
             average_return: ev.average_return,
             return_sem: ev.return_sem,
             diagnostics: acc.take(),
+            evaluation: Some(ev.clone()),
         };
         reporter(&r);
         reports.push(r);
@@ -194,7 +197,7 @@ pub fn train<M: Method + ?Sized>(
         reports,
         episodes,
         gradient_steps: grad_steps,
-        final_evaluation: last.expect("the loop evaluates at step 0"),
+        final_evaluation: Arc::unwrap_or_clone(last.expect("the loop evaluates at step 0")),
     })
 }
 

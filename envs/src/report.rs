@@ -2,6 +2,9 @@
 //! the baselines alike (progress bars, CSV rows, logs). Algorithms never print or write
 //! files themselves: they call a [`Reporter`] after every evaluation.
 
+use crate::rollout::Evaluation;
+use std::sync::Arc;
+
 /// One evaluation point of a training run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Report {
@@ -19,6 +22,10 @@ pub struct Report {
     /// Algorithm-specific diagnostics with stable names (CSV columns), e.g. `log_z`,
     /// `outer_ess`, `loss`, `entropy`. NaN where a value is not defined at this point.
     pub diagnostics: Vec<(&'static str, f64)>,
+    /// The evaluation behind `average_return` (per-rollout returns, the rollout-averaged
+    /// belief path), where the algorithm has one: lets a caller keep the latest belief
+    /// path of a run that may not finish. Shared, so cloning a report stays cheap.
+    pub evaluation: Option<Arc<Evaluation>>,
 }
 
 /// Receives every [`Report`] of a run, in order.

@@ -41,6 +41,7 @@
 //!                 step, iteration, wall_time_s: 0.0,
 //!                 average_return: e.average_return, return_sem: e.return_sem,
 //!                 diagnostics: vec![("action", c.action)],
+//!                 evaluation: None,
 //!             });
 //!             if step > spec.budget { return Ok(Some(e)); }
 //!             step += per_iteration;

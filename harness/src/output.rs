@@ -533,6 +533,7 @@ mod tests {
             average_return: ret,
             return_sem: 0.25,
             diagnostics: diag,
+            evaluation: None,
         }
     }
 

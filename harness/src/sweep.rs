@@ -287,18 +287,23 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
     let label = run.key.to_string();
     let bar = progress.start_run(&label, run.spec.budget);
     let mut recorder = RunRecorder::new(&run.dir, run.key.seed);
+    let mut partial_belief: Result<(), HarnessError> = Ok(());
     let started = Instant::now();
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         run.runner
             .train(&run.spec, &run.config.algorithm, &mut |r| {
                 recorder.record(r);
+                if partial_belief.is_ok() {
+                    partial_belief = write_partial_belief(run, r.evaluation.as_deref());
+                }
                 bar.report(r);
             })
     }));
     let mut note = String::new();
     let outcome = match result {
         // The belief path first: a finished CSV means the whole run is on disk.
-        Ok(Ok(evaluation)) => write_belief(run, evaluation.as_ref())
+        Ok(Ok(evaluation)) => partial_belief
+            .and_then(|()| write_belief(run, evaluation.as_ref()))
             .map(|max_x| {
                 if let Some(x) = max_x.filter(|_| run.key.task == TaskName::LightDark2d) {
                     note = format!(" (mean belief max x {x:.2})");
@@ -339,20 +344,59 @@ pub fn belief_dir(run_dir: &std::path::Path, seed: u64) -> PathBuf {
     run_dir.join("beliefs").join(format!("seed-{seed}"))
 }
 
-/// Write the final evaluation's rollout-averaged belief path of a run on a task with a
-/// trajectory figure; returns its largest mean `x`, `None` when nothing was written.
-fn write_belief(
+/// The file under [`belief_dir`] that holds the latest evaluation's belief path while a
+/// run is going (`light_dark_belief.partial.csv` beside the final `light_dark_belief.csv`):
+/// an interrupted run keeps the path of its last evaluation. The figures ignore it.
+pub fn partial_belief_file(final_file: &str) -> String {
+    match final_file.strip_suffix(".csv") {
+        Some(stem) => format!("{stem}.partial.csv"),
+        None => format!("{final_file}.partial"),
+    }
+}
+
+/// Write an evaluation's rollout-averaged belief path of a run on a task with a
+/// trajectory figure into `file` of its belief folder; returns its largest mean `x`,
+/// `None` when nothing was written.
+fn write_belief_file(
     run: &PlannedRun,
     evaluation: Option<&envs::rollout::Evaluation>,
+    file: impl Fn(&'static str) -> String,
 ) -> Result<Option<f64>, HarnessError> {
-    let (Some(ev), Some((file, x, y))) = (evaluation, belief_figure(run.key.task)) else {
+    let (Some(ev), Some((name, x, y))) = (evaluation, belief_figure(run.key.task)) else {
         return Ok(None);
     };
     let path = BeliefTrajectory::from_evaluation(ev, x, y)?;
     let dir = belief_dir(&run.dir, run.key.seed);
     std::fs::create_dir_all(&dir).map_err(|e| HarnessError::io("creating", &dir, e))?;
-    atomic_write(&dir.join(file), path.to_csv().as_bytes())?;
+    atomic_write(&dir.join(file(name)), path.to_csv().as_bytes())?;
     Ok(Some(path.max_x()))
+}
+
+/// The latest evaluation's belief path, written after every report (see
+/// [`partial_belief_file`]).
+fn write_partial_belief(
+    run: &PlannedRun,
+    evaluation: Option<&envs::rollout::Evaluation>,
+) -> Result<(), HarnessError> {
+    write_belief_file(run, evaluation, partial_belief_file).map(|_| ())
+}
+
+/// Write the final evaluation's belief path (and remove the partial one); returns its
+/// largest mean `x`, `None` when nothing was written.
+fn write_belief(
+    run: &PlannedRun,
+    evaluation: Option<&envs::rollout::Evaluation>,
+) -> Result<Option<f64>, HarnessError> {
+    let max_x = write_belief_file(run, evaluation, str::to_string)?;
+    if let Some((name, _, _)) = belief_figure(run.key.task) {
+        let partial = belief_dir(&run.dir, run.key.seed).join(partial_belief_file(name));
+        match std::fs::remove_file(&partial) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(HarnessError::io("removing", partial, e)),
+        }
+    }
+    Ok(max_x)
 }
 
 /// Run the plan with `jobs` runs in parallel (each learner may use rayon inside). A

@@ -3,6 +3,7 @@
 //! a sweep interrupted by a failing run resumes and does only what is missing, shards
 //! of one grid share an output directory, and conflicting configurations are refused.
 
+use envs::rollout::Evaluation;
 use envs::{Report, Reporter, TaskName};
 use harness::algo::{Learner, TrainResult};
 use harness::config::{Overrides, Preset, PresetSource};
@@ -62,6 +63,7 @@ fn count_train(
         if Some(i) == fail_at {
             return Err("injected failure".into());
         }
+        let evaluation = Arc::new(belief_evaluation(i));
         reporter(&Report {
             step,
             iteration: i,
@@ -69,13 +71,40 @@ fn count_train(
             average_return: c.offset + spec.seed as f64 + i as f64,
             return_sem: 0.5,
             diagnostics: vec![("loss", 1.0 / (i + 1) as f64)],
+            evaluation: Some(evaluation.clone()),
         });
         if step > spec.budget {
-            return Ok(None);
+            return Ok(Some(Arc::unwrap_or_clone(evaluation)));
         }
         step += c.steps_per_iteration;
         i += 1;
     }
+}
+
+/// An evaluation of iteration `i` whose mean belief path (2-D, three slots) runs along
+/// `x = i`, so the belief file shows which evaluation it came from.
+fn belief_evaluation(i: u64) -> Evaluation {
+    let x = i as f64;
+    Evaluation {
+        average_return: x,
+        return_sem: 0.5,
+        returns: vec![x],
+        belief_mean: vec![x, 0.0, x, 1.0, x, 2.0],
+        belief_cov: [1.0, 0.0, 0.0, 1.0].repeat(3),
+        state_dim: 2,
+        trajectories: None,
+    }
+}
+
+/// The `mean_x` column of a belief-path CSV.
+fn belief_xs(path: &Path) -> Vec<f64> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "mean_x").unwrap();
+    lines
+        .map(|l| l.split(',').nth(col).unwrap().parse().unwrap())
+        .collect()
 }
 
 struct Count;
@@ -254,6 +283,45 @@ fn interrupted_sweep_leaves_no_complete_looking_file_and_resumes() {
     );
     let seed1 = std::fs::read_to_string(run_dir.join("seed-1.csv")).unwrap();
     assert_eq!(seed1.lines().count(), 1 + 6, "steps 0..=500");
+}
+
+#[test]
+fn an_interrupted_run_keeps_the_belief_path_of_its_last_evaluation() {
+    let _serial = FLAKY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let mut req = request(dir.path(), vec![Algorithm::Dvrl], 450);
+    req.tasks = vec![TaskName::LightDark2d];
+    FAIL.store(true, Ordering::SeqCst);
+    let outcome = execute(&plan(&req, &Test).unwrap(), 1, &quiet());
+    assert_eq!(outcome.failed.len(), 1);
+    let beliefs = |seed: u64| {
+        dir.path()
+            .join(format!("light-dark-2d/dvrl/beliefs/seed-{seed}"))
+    };
+    // Seed 1 failed at its third evaluation: the path of the second (x = 1) is kept,
+    // under the partial name, and no final path claims the run finished.
+    assert_eq!(
+        belief_xs(&beliefs(1).join("light_dark_belief.partial.csv")),
+        [1.0; 3]
+    );
+    assert!(!beliefs(1).join("light_dark_belief.csv").exists());
+    // A finished run (reports at steps 0..=500, x = 0..=5) has only its final path.
+    for seed in [0, 2] {
+        assert_eq!(
+            belief_xs(&beliefs(seed).join("light_dark_belief.csv")),
+            [5.0; 3]
+        );
+        assert!(!beliefs(seed).join("light_dark_belief.partial.csv").exists());
+    }
+    // The resumed run replaces the partial path by its final one.
+    FAIL.store(false, Ordering::SeqCst);
+    let outcome = execute(&plan(&req, &Test).unwrap(), 1, &quiet());
+    assert!(outcome.failed.is_empty());
+    assert_eq!(
+        belief_xs(&beliefs(1).join("light_dark_belief.csv")),
+        [5.0; 3]
+    );
+    assert!(!beliefs(1).join("light_dark_belief.partial.csv").exists());
 }
 
 #[test]

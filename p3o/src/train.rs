@@ -28,6 +28,7 @@ use envs::rollout::{ActionMode, EvalConfig, Evaluation, evaluate};
 use envs::{EnvError, Pomdp, Report, Reporter, Resampler, Task, TaskName};
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 use std::time::Instant;
 use thiserror::Error;
 
@@ -611,6 +612,7 @@ where
     let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, 0)
         .map_err(|source| P3oError::Eval { index: 0, source })?;
     let eval_time = clock.elapsed().as_secs_f64();
+    let ev = Arc::new(ev);
     let entropy = head::base_entropy(&policy.log_std());
     emit(
         Report {
@@ -622,11 +624,12 @@ where
             diagnostics: diagnostics([
                 nan, nan, nan, nan, nan, nan, nan, entropy, nan, nan, nan, nan, nan, nan, eval_time,
             ]),
+            evaluation: Some(ev.clone()),
         },
         &mut reports,
     );
 
-    let mut last_eval: Evaluation = ev;
+    let mut last_eval: Arc<Evaluation> = ev;
     let mut steps: u64 = 0;
     let mut iteration: u64 = 0;
     while steps <= config.total_time_steps {
@@ -695,6 +698,7 @@ where
             },
         )?;
         let eval_time = clock.elapsed().as_secs_f64();
+        let ev = Arc::new(ev);
         let slots = run.diagnostics.len().max(1) as f64;
         let mean = |f: fn(&smc::SlotDiagnostics) -> f64| {
             run.diagnostics.iter().map(f).sum::<f64>() / slots
@@ -726,6 +730,7 @@ where
                     fit_time,
                     eval_time,
                 ]),
+                evaluation: Some(ev.clone()),
             },
             &mut reports,
         );
@@ -741,7 +746,7 @@ where
         final_return: last.iter().sum::<f64>() / last.len() as f64,
         wall_time_s: start.elapsed().as_secs_f64(),
         reports,
-        final_evaluation: last_eval,
+        final_evaluation: Arc::unwrap_or_clone(last_eval),
     })
 }
 
