@@ -61,6 +61,11 @@ pub enum StudyCommand {
         /// Passes of Adam steps over each iteration's training pairs (1: the reference).
         #[arg(long, default_value_t = 1)]
         fit_epochs: usize,
+        /// How each iteration fits the policy: `adam` (the reference's minibatch steps),
+        /// `least-squares` (the exact maximiser of the pairs' likelihood for W, b and the
+        /// log-std) or `least-squares-mean` (W and b; the log-std stays at its start).
+        #[arg(long, default_value = "adam")]
+        fit_method: String,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
@@ -502,9 +507,24 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
             seeds,
             iterations,
             fit_epochs,
+            fit_method,
             out,
             quiet,
-        } => study::lqg(&parse_seeds(&seeds)?, iterations, fit_epochs, &out, quiet)?,
+        } => {
+            let method =
+                p3o::FitMethod::from_name(&fit_method).map_err(|e| HarnessError::BadConfig {
+                    what: "--fit-method".into(),
+                    reason: e.to_string(),
+                })?;
+            study::lqg(
+                &parse_seeds(&seeds)?,
+                iterations,
+                fit_epochs,
+                method,
+                &out,
+                quiet,
+            )?
+        }
         StudyCommand::Eta {
             temperatures,
             seeds,

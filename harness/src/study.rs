@@ -96,14 +96,16 @@ pub fn lqg(
     seeds: &[u64],
     iterations: Option<u64>,
     fit_epochs: usize,
+    fit_method: p3o::FitMethod,
     out: &Path,
     quiet: bool,
 ) -> Result<Vec<PathBuf>, HarnessError> {
     let task = Task::from_name("linear-2d")?;
     let mut config = with_iterations(p3o_preset("linear-2d-lqg")?, iterations, &task);
     config.fit_epochs = fit_epochs;
+    config.fit_method = fit_method;
     config.validate().map_err(|e| HarnessError::BadConfig {
-        what: "--fit-epochs".into(),
+        what: "--fit-epochs / --fit-method".into(),
         reason: e.to_string(),
     })?;
     let objective_seeds: Vec<u64> = OBJECTIVE_SEEDS.collect();

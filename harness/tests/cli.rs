@@ -321,6 +321,14 @@ fn studies_refuse_what_they_cannot_do() {
         ],
     );
     assert_usage_error(
+        &["study", "lqg", "--fit-method", "newton", "--out", out],
+        &[
+            "--fit-method",
+            "unknown fit_method `newton`",
+            "least-squares-mean",
+        ],
+    );
+    assert_usage_error(
         &["study", "eta", "--temperatures=-1", "--out", out],
         &["--temperatures", "-1 is not a finite positive temperature"],
     );

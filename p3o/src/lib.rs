@@ -19,4 +19,4 @@ pub mod study;
 pub mod train;
 
 pub use policy::{Evaluated, InputKind, SmcPolicy};
-pub use train::{P3oConfig, P3oError, PolicyKind, TrainSummary, train, train_linear};
+pub use train::{FitMethod, P3oConfig, P3oError, PolicyKind, TrainSummary, train, train_linear};

@@ -91,6 +91,11 @@ pub struct P3oConfig {
     /// unchanged. Not written to a resolved configuration when it is 1.
     #[serde(skip_serializing_if = "is_one")]
     pub fit_epochs: usize,
+    /// How each iteration fits the policy: Adam minibatch steps (the reference) or, for
+    /// the linear policy, one exact least-squares M-step. Not written to a resolved
+    /// configuration when it is `adam`.
+    #[serde(skip_serializing_if = "FitMethod::is_adam")]
+    pub fit_method: FitMethod,
     /// Data-parallel shards of each Adam step (2: one per core here): the minibatch's loss
     /// and gradient are computed in this many parts in parallel and summed, the same step
     /// up to f32 summation order. Fixed by the configuration, not the thread count, so a
@@ -118,11 +123,65 @@ impl Default for P3oConfig {
             learning_rate: 3e-4,
             batch_size: 16,
             fit_epochs: 1,
+            fit_method: FitMethod::Adam,
             fit_shards: 2,
             init_std: 1.0,
             attention_heads: 8,
             encoder_layout: EncoderLayout::Reference,
             eval: EvalSettings::default(),
+        }
+    }
+}
+
+/// How each P3O iteration fits the policy to its extracted data (`fit_method`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FitMethod {
+    /// `fit_epochs` passes of Adam minibatch steps (the reference, P3O.md §9.3).
+    #[default]
+    Adam,
+    /// Linear policy only, beyond the reference: the exact maximiser of the pairs' mean
+    /// log-likelihood in one least-squares solve for `W`, `b` and `ρ` — a full M-step per
+    /// SMC run ([`LinearPolicy::least_squares`]).
+    LeastSquares,
+    /// As `least-squares` for `W` and `b`; `ρ` keeps its initial value (fixed
+    /// exploration noise).
+    LeastSquaresMean,
+}
+
+impl FitMethod {
+    fn is_adam(&self) -> bool {
+        *self == FitMethod::Adam
+    }
+
+    /// Every method, in the order of [`FitMethod::name`]'s documentation.
+    pub const ALL: [FitMethod; 3] = [
+        FitMethod::Adam,
+        FitMethod::LeastSquares,
+        FitMethod::LeastSquaresMean,
+    ];
+
+    /// The method called `name` (as in a configuration file).
+    ///
+    /// # Errors
+    /// An unknown name, with the known ones.
+    pub fn from_name(name: &str) -> Result<Self, P3oError> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == name)
+            .ok_or_else(|| {
+                P3oError::InvalidConfig(format!(
+                    "unknown fit_method `{name}` (known: adam, least-squares, least-squares-mean)"
+                ))
+            })
+    }
+
+    /// The configuration name (`adam`, `least-squares`, `least-squares-mean`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            FitMethod::Adam => "adam",
+            FitMethod::LeastSquares => "least-squares",
+            FitMethod::LeastSquaresMean => "least-squares-mean",
         }
     }
 }
@@ -360,6 +419,13 @@ impl P3oConfig {
         }
         if self.eval.rollouts == 0 {
             return bad("eval.rollouts must be positive".into());
+        }
+        if !self.fit_method.is_adam() && self.policy != PolicyKind::Linear {
+            return bad(format!(
+                "fit_method `{}` needs the linear policy (only its fit has a closed form); this run's policy is {:?}",
+                self.fit_method.name(),
+                self.policy
+            ));
         }
         Ok(())
     }
@@ -668,7 +734,24 @@ where
             )));
         }
         let mut loss_sum = 0.0;
-        for epoch in 0..config.fit_epochs as u64 {
+        let epochs = match config.fit_method {
+            FitMethod::Adam => config.fit_epochs as u64,
+            closed => {
+                let fit_log_std = closed == FitMethod::LeastSquares;
+                loss_sum = trainer
+                    .fit_closed_form(&data, fit_log_std)
+                    .map_err(|source| P3oError::Fit { iteration, source })?
+                    .ok_or_else(|| {
+                        P3oError::InvalidConfig(format!(
+                            "fit_method `{}`: this policy's fit has no closed form",
+                            closed.name()
+                        ))
+                    })?
+                    * batches as f64;
+                0
+            }
+        };
+        for epoch in 0..epochs {
             let mut order: Vec<usize> = (0..data.len()).collect();
             let mut rng = if epoch == 0 {
                 envs::stream(seed, &[BATCH, iteration])
@@ -685,7 +768,7 @@ where
                     .map_err(|source| P3oError::Fit { iteration, source })?;
             }
         }
-        let batches = batches * config.fit_epochs;
+        let batches = batches * (epochs as usize).max(1);
         iteration += 1;
         let fit_time = clock.elapsed().as_secs_f64();
 

@@ -3,7 +3,7 @@
 
 use envs::{Report, Task, TaskName};
 use p3o::train::{
-    P3oConfig, PRESETS, PolicyKind, budget_for_iterations, iterations_for_budget, train,
+    FitMethod, P3oConfig, PRESETS, PolicyKind, budget_for_iterations, iterations_for_budget, train,
 };
 
 /// A small but complete configuration: the linear policy on linear-2d.
@@ -176,4 +176,51 @@ fn fit_epochs_adds_passes_without_changing_the_step_accounting() {
     zero.fit_epochs = 0;
     let err = train(&task, &zero, 0, &mut |_| {}).unwrap_err().to_string();
     assert!(err.contains("fit_epochs must be positive"), "{err}");
+}
+
+#[test]
+fn least_squares_fits_replace_the_adam_steps_of_the_linear_policy() {
+    let adam = small(900);
+    assert_eq!(
+        adam.fit_method,
+        FitMethod::Adam,
+        "the reference's Adam is the default"
+    );
+    let diag = |r: &Report, name: &str| {
+        r.diagnostics
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, v)| *v)
+            .unwrap()
+    };
+    let full = P3oConfig {
+        fit_method: FitMethod::LeastSquares,
+        ..adam.clone()
+    };
+    let mean = P3oConfig {
+        fit_method: FitMethod::LeastSquaresMean,
+        ..adam.clone()
+    };
+    let (a, f, m) = (run(&adam, 5), run(&full, 5), run(&mean, 5));
+    let steps = |rs: &[Report]| rs.iter().map(|r| r.step).collect::<Vec<_>>();
+    assert_eq!(steps(&a), steps(&f));
+    // Same first SMC run and data, so the same loss before the first fit (Adam reports
+    // the mean over its minibatches, least squares the whole data's).
+    assert!(diag(&f[1], "loss").is_finite());
+    assert_eq!(diag(&f[1], "loss").to_bits(), diag(&m[1], "loss").to_bits());
+    // ρ: fitted by `least-squares`, kept by `least-squares-mean`.
+    let entropy: Vec<u64> = m.iter().map(|r| diag(r, "entropy").to_bits()).collect();
+    assert!(entropy.iter().all(|&e| e == entropy[0]), "ρ kept");
+    assert_ne!(diag(&f[1], "entropy"), diag(&f[0], "entropy"));
+    assert_ne!(f[1].average_return, a[1].average_return);
+    // Only the linear policy has a closed-form fit.
+    let recurrent = P3oConfig {
+        policy: PolicyKind::Recurrent,
+        ..full
+    };
+    let err = recurrent.validate().unwrap_err().to_string();
+    assert!(
+        err.contains("least-squares") && err.contains("linear policy"),
+        "{err}"
+    );
 }

@@ -21,8 +21,8 @@ pub use blocks::{
 };
 pub use data::{ActionTargets, BeliefPairs, NetError, Paths, gaussian_log_prob};
 pub use policies::{
-    AttentionPolicy, AttentionPolicyConfig, LinearPolicy, LinearPolicyConfig, RecurrentPolicy,
-    RecurrentPolicyConfig,
+    AttentionPolicy, AttentionPolicyConfig, LinearPolicy, LinearPolicyConfig, MIN_FITTED_VARIANCE,
+    RecurrentPolicy, RecurrentPolicyConfig,
 };
 pub use train::{Batchable, Fit, Trainer, TrainerConfig, minibatches};
 

@@ -8,7 +8,7 @@ use super::blocks::{
     AttentionEncoder, AttentionEncoderConfig, GruEncoder, GruEncoderConfig, Mlp, MlpConfig,
 };
 use super::data::{
-    ActionTargets, BeliefPairs, Paths, guarded_means, tensor_like, to_f32_vec, to_f64_vec,
+    ActionTargets, BeliefPairs, NetError, Paths, guarded_means, tensor_like, to_f32_vec, to_f64_vec,
 };
 use super::init::{NETS, dense, param};
 use crate::policy::{InputKind, SmcPolicy};
@@ -553,6 +553,97 @@ impl LinearPolicy {
         self.linear
             .forward(tensor_like(&xbar, [count, d], &self.log_std.val()))
     }
+
+    /// The exact maximiser of the pairs' mean log-likelihood, the loss the Adam steps of
+    /// §9.2 decrease (an option beyond the reference). The mean is linear in the belief
+    /// mean, so `(W, b)` is the least-squares fit of the pre-squash actions (`artanh` of
+    /// the clipped action when squashed, whose log-det does not depend on the parameters)
+    /// on `[x̄, 1]`, the minimum-norm one when the belief means are collinear; with
+    /// `fit_log_std`, `σ_d² = ` the mean squared residual of component `d` (at least
+    /// [`MIN_FITTED_VARIANCE`]), else `ρ` is kept. Parameter ids (and so any optimiser
+    /// state) are kept.
+    ///
+    /// # Errors
+    /// Shape errors of the pairs; [`NetError::Empty`] without pairs.
+    pub fn least_squares(
+        &self,
+        pairs: &BeliefPairs,
+        fit_log_std: bool,
+    ) -> Result<LinearPolicy, NetError> {
+        use nalgebra::DMatrix;
+        let (d, da, n) = (self.belief_state_dim(), pairs.action_dim, pairs.count);
+        super::data::check("belief state dimension", d, pairs.state_dim)?;
+        super::data::check("action dimension", self.log_std.val().dims()[0], da)?;
+        if n == 0 {
+            return Err(NetError::Empty("training pairs"));
+        }
+        let xbar = guarded_means(
+            &pairs.particles,
+            &pairs.weights,
+            pairs.particles_per_belief,
+            d,
+        );
+        let design = DMatrix::from_fn(n, d + 1, |r, c| if c < d { xbar[r * d + c] } else { 1.0 });
+        let targets = DMatrix::from_fn(n, da, |r, c| {
+            crate::head::pre_image(pairs.actions[r * da + c], self.squashed)
+        });
+        let gram = design.transpose() * &design;
+        let moments = design.transpose() * &targets;
+        let svd = gram.svd(true, true);
+        let tol = 1e-12 * svd.singular_values.max().max(f64::MIN_POSITIVE);
+        let beta = svd
+            .solve(&moments, tol)
+            .expect("both singular-vector sets were computed");
+        let rho = if fit_log_std {
+            let residuals = &targets - &design * &beta;
+            (0..da)
+                .map(|c| {
+                    let var = residuals.column(c).norm_squared() / n as f64;
+                    0.5 * var.max(MIN_FITTED_VARIANCE).ln()
+                })
+                .collect()
+        } else {
+            to_f64_vec(self.log_std.val())
+        };
+        // Burn's kernel is `[d_in, d_out]`: row i holds the weights of input i.
+        let kernel: Vec<f64> = (0..d)
+            .flat_map(|i| (0..da).map(move |j| (i, j)))
+            .map(|(i, j)| beta[(i, j)])
+            .collect();
+        let bias: Vec<f64> = (0..da).map(|j| beta[(d, j)]).collect();
+        Ok(LinearPolicy {
+            linear: Linear {
+                weight: replace_values(self.linear.weight.clone(), &kernel),
+                bias: self.linear.bias.clone().map(|b| replace_values(b, &bias)),
+            },
+            log_std: replace_values(self.log_std.clone(), &rho),
+            squashed: self.squashed,
+            split_rows: self.split_rows,
+        })
+    }
+}
+
+/// Smallest variance [`LinearPolicy::least_squares`] fits (`σ ≥ 1e-4`): keeps `ρ` finite
+/// when the fitted actions have no spread.
+pub const MIN_FITTED_VARIANCE: f64 = 1e-8;
+
+/// The parameter with new values (same id, shape, float type, device and gradient
+/// requirement).
+fn replace_values<const D: usize>(p: Param<Tensor<D>>, values: &[f64]) -> Param<Tensor<D>> {
+    p.map(|old| {
+        let (shape, device, dtype) = (old.shape(), old.device(), old.dtype());
+        let grad = old.is_require_grad();
+        let data = if dtype == burn::tensor::DType::F64 {
+            TensorData::new(values.to_vec(), shape)
+        } else {
+            TensorData::new(
+                values.iter().map(|&v| v as f32).collect::<Vec<f32>>(),
+                shape,
+            )
+        };
+        let new = Tensor::from_data(data, (&device, dtype));
+        if grad { new.require_grad() } else { new }
+    })
 }
 
 belief_policy_impls!(LinearPolicy);

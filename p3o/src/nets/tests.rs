@@ -829,3 +829,129 @@ fn sharded_adam_steps_equal_whole_batch_steps() {
         close(&run(1), &run(k), "attention losses");
     }
 }
+
+/// Pairs on random beliefs whose actions are `g(W x̄ + b + σ ε)` (`g` = tanh when
+/// `squashed`), `W = [0.7, −1.3]`, `b = 0.25`; returns the pairs and the belief means.
+fn linear_pairs(count: usize, sigma: f64, squashed: bool) -> (BeliefPairs, Vec<f64>) {
+    let beliefs = random_beliefs(21, count, 8, 2);
+    let pairs = BeliefPairs::from_beliefs(&beliefs, &vec![0.0; count], 1).expect("shapes");
+    let xbar = data::guarded_means(&pairs.particles, &pairs.weights, 8, 2);
+    let mut rng = envs::stream(22, &[1]);
+    let actions: Vec<f64> = (0..count)
+        .map(|r| {
+            let eps: f64 = rng.sample(rand_distr::StandardNormal);
+            let u = 0.7 * xbar[2 * r] - 1.3 * xbar[2 * r + 1] + 0.25 + sigma * eps;
+            if squashed { u.tanh() } else { u }
+        })
+        .collect();
+    (BeliefPairs { actions, ..pairs }, xbar)
+}
+
+/// The gradient of the loss of `policy` (f64 leaves) on `pairs`, every parameter.
+fn loss_gradient<P: train::Fit>(policy: &P, pairs: &P::Batch) -> Vec<f64> {
+    let grads = policy.loss(pairs).expect("shapes").backward();
+    let mut collect = CollectGrads {
+        grads: &grads,
+        out: Vec::new(),
+    };
+    policy.visit(&mut collect);
+    collect.out.concat()
+}
+
+#[test]
+fn least_squares_fit_is_the_exact_maximiser_of_the_pair_likelihood() {
+    let ad = dev().autodiff();
+    let start = LinearPolicyConfig::new(2, 1)
+        .with_seed(4)
+        .init(&ad)
+        .map(&mut ToF64(ad.clone()));
+    let (pairs, _) = linear_pairs(400, 0.4, false);
+    let fitted = start.least_squares(&pairs, true).expect("shapes");
+    // Stationary: the loss gradient vanishes in every parameter (f64 leaves).
+    let g = loss_gradient(&fitted, &pairs);
+    assert_eq!(g.len(), 4, "W (2), b, ρ");
+    assert!(g.iter().all(|v| v.abs() < 1e-9), "gradient {g:?}");
+    // The generating values, within their sampling error (n = 400).
+    let w = to_f64_vec(fitted.linear.weight.val());
+    let b = to_f64_vec(fitted.linear.bias.as_ref().unwrap().val())[0];
+    let sigma = to_f64_vec(fitted.log_std.val())[0].exp();
+    assert!(
+        (w[0] - 0.7).abs() < 0.1 && (w[1] + 1.3).abs() < 0.1,
+        "W {w:?}"
+    );
+    assert!(
+        (b - 0.25).abs() < 0.1 && (sigma - 0.4).abs() < 0.05,
+        "b {b}, σ {sigma}"
+    );
+    // No better point: Adam from the start ends above it.
+    let mut trainer = Trainer::new(
+        start.clone(),
+        &TrainerConfig::new().with_learning_rate(1e-2),
+    );
+    for _ in 0..300 {
+        trainer.step(&pairs).expect("trainable");
+    }
+    let adam = trainer.loss(&pairs).unwrap();
+    let exact = to_f64_vec(fitted.loss(&pairs).unwrap())[0];
+    assert!(exact <= adam, "least squares {exact} vs Adam {adam}");
+    // Ids are kept; without ρ the mean is the same and ρ stays.
+    assert_eq!(fitted.linear.weight.id, start.linear.weight.id);
+    assert_eq!(fitted.log_std.id, start.log_std.id);
+    let mean_only = start.least_squares(&pairs, false).expect("shapes");
+    assert_eq!(to_f64_vec(mean_only.linear.weight.val()), w);
+    assert_eq!(
+        to_f64_vec(mean_only.log_std.val()),
+        to_f64_vec(start.log_std.val())
+    );
+    // Through the trainer: the loss before the fit is returned, the policy replaced.
+    let mut trainer = Trainer::new(start.clone(), &TrainerConfig::new());
+    let before = trainer.fit_closed_form(&pairs, true).unwrap().unwrap();
+    assert_eq!(before, to_f64_vec(start.loss(&pairs).unwrap())[0]);
+    assert_eq!(trainer.loss(&pairs).unwrap(), exact);
+    // The recurrent policy has no closed form: nothing changes.
+    let rec = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&ad);
+    let paths = random_paths(5, 4, 6, 2, 1);
+    assert_eq!(
+        Trainer::new(rec, &TrainerConfig::new()).fit_closed_form(&paths, true),
+        Ok(None)
+    );
+}
+
+#[test]
+fn least_squares_fit_inverts_the_squashing_exactly() {
+    let ad = dev().autodiff();
+    let start = LinearPolicyConfig::new(2, 1)
+        .with_squashed(true)
+        .init(&ad)
+        .map(&mut ToF64(ad.clone()));
+    // Noise-free squashed actions: the fit recovers W and b, and σ hits its floor.
+    let (pairs, _) = linear_pairs(50, 0.0, true);
+    let fitted = start.least_squares(&pairs, true).expect("shapes");
+    let w = to_f64_vec(fitted.linear.weight.val());
+    let b = to_f64_vec(fitted.linear.bias.as_ref().unwrap().val())[0];
+    assert!(
+        max_abs_diff(&w, &[0.7, -1.3]) < 1e-9 && (b - 0.25).abs() < 1e-9,
+        "W {w:?}, b {b}, dtype {:?}",
+        fitted.linear.weight.val().dtype()
+    );
+    let rho = to_f64_vec(fitted.log_std.val())[0];
+    assert!(
+        (rho - 0.5 * MIN_FITTED_VARIANCE.ln()).abs() < 1e-12,
+        "ρ {rho}"
+    );
+    // Collinear belief means (one belief repeated): the minimum-norm solution, finite.
+    let one = BeliefPairs::from_beliefs(&random_beliefs(3, 1, 8, 2), &[0.3], 1).unwrap();
+    let repeated = one.subset(&[0; 10]);
+    let fitted = start.least_squares(&repeated, true).expect("shapes");
+    let means = to_f64_vec(fitted.means(&repeated.particles, &repeated.weights, 8));
+    assert!(
+        means.iter().all(|m| (m - 0.3f64.atanh()).abs() < 1e-9),
+        "{means:?}"
+    );
+    // Wrong shapes are refused.
+    let wrong = BeliefPairs::from_beliefs(&random_beliefs(3, 4, 8, 3), &[0.1; 4], 1).unwrap();
+    assert!(matches!(
+        start.least_squares(&wrong, true),
+        Err(NetError::Shape { .. })
+    ));
+}

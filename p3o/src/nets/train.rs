@@ -22,6 +22,16 @@ pub trait Fit: Module {
     type Batch;
     /// The loss (a one-element tensor) on `batch`.
     fn loss(&self, batch: &Self::Batch) -> Result<Tensor<1>, NetError>;
+    /// The exact minimiser of the loss on `batch` where it has a closed form (with or
+    /// without the log-std `ρ`, else `ρ` kept); `None` where it has none (only the linear
+    /// policy has one).
+    fn closed_form(
+        &self,
+        _batch: &Self::Batch,
+        _fit_log_std: bool,
+    ) -> Option<Result<Self, NetError>> {
+        None
+    }
 }
 
 impl Fit for RecurrentPolicy {
@@ -42,6 +52,13 @@ impl Fit for LinearPolicy {
     type Batch = BeliefPairs;
     fn loss(&self, batch: &BeliefPairs) -> Result<Tensor<1>, NetError> {
         Ok(self.log_likelihood(batch)?.mean().neg())
+    }
+    fn closed_form(
+        &self,
+        batch: &BeliefPairs,
+        fit_log_std: bool,
+    ) -> Option<Result<Self, NetError>> {
+        Some(self.least_squares(batch, fit_log_std))
     }
 }
 
@@ -258,6 +275,33 @@ impl<P: Fit> Trainer<P> {
     /// The policy being trained (autodiff).
     pub fn policy(&self) -> &P {
         &self.policy
+    }
+
+    /// The loss of the policy being trained on `batch`, without a step.
+    ///
+    /// # Errors
+    /// Shape errors of the batch.
+    pub fn loss(&self, batch: &P::Batch) -> Result<f64, NetError> {
+        Ok(super::data::to_f64_vec(self.policy.valid().loss(batch)?)[0])
+    }
+
+    /// Set the policy to the exact minimiser of the loss on `batch` ([`Fit::closed_form`];
+    /// the Adam state is kept, parameter ids are unchanged); returns the loss before, or
+    /// `None` (nothing changed) where the policy has no closed form.
+    ///
+    /// # Errors
+    /// Shape errors of the batch.
+    pub fn fit_closed_form(
+        &mut self,
+        batch: &P::Batch,
+        fit_log_std: bool,
+    ) -> Result<Option<f64>, NetError> {
+        let Some(fitted) = self.policy.closed_form(batch, fit_log_std) else {
+            return Ok(None);
+        };
+        let before = self.loss(batch)?;
+        self.policy = fitted?;
+        Ok(Some(before))
     }
 
     /// The inference copy (`.valid()`: no autodiff, same parameters) for the SMC.
