@@ -8,7 +8,8 @@
 //!   `lqg_tempered_objective.csv`: the learned gains against `−K_∞`, and the tempered
 //!   objective `log Ẑ_η` and the return of the learned policy and of the LQR-gain policy
 //!   with the learned spread, on common random numbers — whether the LQG gains also
-//!   maximise P3O's objective;
+//!   maximise P3O's objective — and the same objective without the slew-rate penalty
+//!   (`λ = 0`), which separates the penalty's share of any difference;
 //! * `eta`: the gradient-variance study → `tempering_covariance_trace.csv`,
 //!   `tempering_log_marginal.csv` and the per-seed values;
 //! * `trajectory`: one P3O run on light-dark-2d or triangulation →
@@ -117,8 +118,12 @@ pub fn lqg(
     };
     let mut curves: Vec<Vec<Report>> = Vec::new();
     let mut objective = String::from(
-        "seed,policy,w_position,w_velocity,bias,log_std,log_z_mean,log_z_sem,average_return,return_sem\n",
+        "seed,policy,w_position,w_velocity,bias,log_std,log_z_mean,log_z_sem,average_return,return_sem,log_z_no_slew_mean,log_z_no_slew_sem\n",
     );
+    let no_slew = p3o::smc::SmcConfig {
+        slew_rate_penalty: 0.0,
+        ..config.smc.clone()
+    };
     let mut written = Vec::new();
     for &seed in seeds {
         let label = format!("linear-2d/p3o-linear/seed-{seed}");
@@ -133,6 +138,9 @@ pub fn lqg(
             let log_z = log_z_per_seed(&task, policy, &config.smc, &objective_seeds, 0)
                 .map_err(failed(&label))?;
             let (lz, lz_sem) = mean_sem(&log_z);
+            let log_z0 = log_z_per_seed(&task, policy, &no_slew, &objective_seeds, 0)
+                .map_err(failed(&label))?;
+            let (lz0, lz0_sem) = mean_sem(&log_z0);
             let ev =
                 evaluate(&task, &Evaluated(policy), &eval_config, seed, 1 << 32).map_err(|e| {
                     HarnessError::RunFailed {
@@ -143,7 +151,7 @@ pub fn lqg(
             let (w, b) = linear_gains(policy);
             let _ = writeln!(
                 objective,
-                "{seed},{name},{},{},{b},{},{lz},{lz_sem},{},{}",
+                "{seed},{name},{},{},{b},{},{lz},{lz_sem},{},{},{lz0},{lz0_sem}",
                 w[0],
                 w[1],
                 policy.log_std()[0],
@@ -152,7 +160,7 @@ pub fn lqg(
             );
             if !quiet {
                 println!(
-                    "{label}: {name:<8} gains ({:+.3}, {:+.3}) bias {b:+.3} log Ẑ {lz:.3} ± {lz_sem:.3}, return {:.4} ± {:.4}",
+                    "{label}: {name:<8} gains ({:+.3}, {:+.3}) bias {b:+.3} log Ẑ {lz:.3} ± {lz_sem:.3} (λ = 0: {lz0:.3} ± {lz0_sem:.3}), return {:.4} ± {:.4}",
                     w[0], w[1], ev.average_return, ev.return_sem
                 );
             }
