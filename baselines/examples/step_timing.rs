@@ -2,6 +2,11 @@
 //! (Flex backend): one gradient step of each method, one DualSMC planner call, one
 //! collected episode. Run with `cargo run --release -p baselines --example step_timing`.
 
+/// The allocator the harness uses (see `harness/src/main.rs`): the planner's large
+/// tensors otherwise cost a page fault per fresh page.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use baselines::dsmc::plan;
 use baselines::{Dsmc, DsmcConfig, Dvrl, DvrlConfig, Method, Slac, SlacConfig};
 use burn::prelude::*;

@@ -9,6 +9,11 @@
 //! seed (default 0). Add `reference` as a fifth argument to turn on every reference
 //! quirk (for DualSMC also skipping the collapsed planner's simulations). Evaluations use 128 rollouts and run every 10 episodes.
 
+/// The allocator the harness uses (see `harness/src/main.rs`): the planner's large
+/// tensors otherwise cost a page fault per fresh page.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use baselines::{Dsmc, DsmcConfig, Dvrl, DvrlConfig, SacConfig, Slac, SlacConfig, train};
 use burn::prelude::*;
 use envs::{Report, Task};

@@ -4,6 +4,14 @@
 use clap::Parser;
 use std::process::ExitCode;
 
+/// mimalloc instead of the system allocator. The networks allocate and free a tensor per
+/// operation; with glibc's malloc the large ones (a 1024-row planner or evaluation batch
+/// is ~1 MB) go back to the kernel and return as fresh zeroed pages, and DualSMC's
+/// collection spent more time in page faults than in its critic passes (3.7 M faults in
+/// 600 steps; 17 k with mimalloc, task-clock −37 %).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     let cli = harness::cli::Cli::parse();
     match harness::cli::run(cli) {
