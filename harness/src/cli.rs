@@ -66,6 +66,10 @@ pub enum StudyCommand {
         /// log-std) or `least-squares-mean` (W and b; the log-std stays at its start).
         #[arg(long, default_value = "adam")]
         fit_method: String,
+        /// Slew-rate penalty λ of the training objective (default: the preset's 0.001);
+        /// `0` trains on the tempered return alone, the objective whose optimum LQG's is.
+        #[arg(long)]
+        slew_rate_penalty: Option<f64>,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
@@ -508,6 +512,7 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
             iterations,
             fit_epochs,
             fit_method,
+            slew_rate_penalty,
             out,
             quiet,
         } => {
@@ -521,6 +526,7 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
                 iterations,
                 fit_epochs,
                 method,
+                slew_rate_penalty,
                 &out,
                 quiet,
             )?

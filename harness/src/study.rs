@@ -98,6 +98,7 @@ pub fn lqg(
     iterations: Option<u64>,
     fit_epochs: usize,
     fit_method: p3o::FitMethod,
+    slew_rate_penalty: Option<f64>,
     out: &Path,
     quiet: bool,
 ) -> Result<Vec<PathBuf>, HarnessError> {
@@ -105,6 +106,15 @@ pub fn lqg(
     let mut config = with_iterations(p3o_preset("linear-2d-lqg")?, iterations, &task);
     config.fit_epochs = fit_epochs;
     config.fit_method = fit_method;
+    if let Some(lambda) = slew_rate_penalty {
+        if !(lambda.is_finite() && lambda >= 0.0) {
+            return Err(HarnessError::BadConfig {
+                what: "--slew-rate-penalty".into(),
+                reason: format!("{lambda} is not a finite non-negative penalty"),
+            });
+        }
+        config.smc.slew_rate_penalty = lambda;
+    }
     config.validate().map_err(|e| HarnessError::BadConfig {
         what: "--fit-epochs / --fit-method".into(),
         reason: e.to_string(),

@@ -329,6 +329,13 @@ fn studies_refuse_what_they_cannot_do() {
         ],
     );
     assert_usage_error(
+        &["study", "lqg", "--slew-rate-penalty=-0.5", "--out", out],
+        &[
+            "--slew-rate-penalty",
+            "-0.5 is not a finite non-negative penalty",
+        ],
+    );
+    assert_usage_error(
         &["study", "eta", "--temperatures=-1", "--out", out],
         &["--temperatures", "-1 is not a finite positive temperature"],
     );
