@@ -733,42 +733,41 @@ where
                 data.len()
             )));
         }
-        let mut loss_sum = 0.0;
-        let epochs = match config.fit_method {
-            FitMethod::Adam => config.fit_epochs as u64,
-            closed => {
-                let fit_log_std = closed == FitMethod::LeastSquares;
-                loss_sum = trainer
-                    .fit_closed_form(&data, fit_log_std)
-                    .map_err(|source| P3oError::Fit { iteration, source })?
-                    .ok_or_else(|| {
-                        P3oError::InvalidConfig(format!(
-                            "fit_method `{}`: this policy's fit has no closed form",
-                            closed.name()
-                        ))
-                    })?
-                    * batches as f64;
-                0
+        // The `loss` diagnostic: the mean over the Adam steps (each step's loss before it),
+        // or the whole data's loss before a closed-form fit.
+        let loss_mean = match config.fit_method {
+            FitMethod::Adam => {
+                let mut loss_sum = 0.0;
+                for epoch in 0..config.fit_epochs as u64 {
+                    let mut order: Vec<usize> = (0..data.len()).collect();
+                    let mut rng = if epoch == 0 {
+                        envs::stream(seed, &[BATCH, iteration])
+                    } else {
+                        envs::stream(seed, &[BATCH, iteration, epoch])
+                    };
+                    order.shuffle(&mut rng);
+                    for chunk in order.chunks_exact(config.batch_size) {
+                        let (ranges, weights) =
+                            nets::train::shard_rows(chunk.len(), config.fit_shards);
+                        let shards: Vec<Pol::Batch> =
+                            ranges.into_iter().map(|r| data.subset(&chunk[r])).collect();
+                        loss_sum += trainer
+                            .step_shards(&shards, &weights)
+                            .map_err(|source| P3oError::Fit { iteration, source })?;
+                    }
+                }
+                loss_sum / (batches * config.fit_epochs) as f64
             }
+            closed => trainer
+                .fit_closed_form(&data, closed == FitMethod::LeastSquares)
+                .map_err(|source| P3oError::Fit { iteration, source })?
+                .ok_or_else(|| {
+                    P3oError::InvalidConfig(format!(
+                        "fit_method `{}`: this policy's fit has no closed form",
+                        closed.name()
+                    ))
+                })?,
         };
-        for epoch in 0..epochs {
-            let mut order: Vec<usize> = (0..data.len()).collect();
-            let mut rng = if epoch == 0 {
-                envs::stream(seed, &[BATCH, iteration])
-            } else {
-                envs::stream(seed, &[BATCH, iteration, epoch])
-            };
-            order.shuffle(&mut rng);
-            for chunk in order.chunks_exact(config.batch_size) {
-                let (ranges, weights) = nets::train::shard_rows(chunk.len(), config.fit_shards);
-                let shards: Vec<Pol::Batch> =
-                    ranges.into_iter().map(|r| data.subset(&chunk[r])).collect();
-                loss_sum += trainer
-                    .step_shards(&shards, &weights)
-                    .map_err(|source| P3oError::Fit { iteration, source })?;
-            }
-        }
-        let batches = batches * (epochs as usize).max(1);
         iteration += 1;
         let fit_time = clock.elapsed().as_secs_f64();
 
@@ -803,7 +802,7 @@ where
                     mean(|d| if d.resampled { 1.0 } else { 0.0 }),
                     run.diagnostics.last().map_or(nan, |d| d.outer_ess_after),
                     distinct_paths,
-                    loss_sum / batches as f64,
+                    loss_mean,
                     head::base_entropy(&policy.log_std()),
                     move_rate,
                     s1,
