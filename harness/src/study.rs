@@ -148,8 +148,13 @@ pub fn lqg(
             let log_z = log_z_per_seed(&task, policy, &config.smc, &objective_seeds, 0)
                 .map_err(failed(&label))?;
             let (lz, lz_sem) = mean_sem(&log_z);
-            let log_z0 = log_z_per_seed(&task, policy, &no_slew, &objective_seeds, 0)
-                .map_err(failed(&label))?;
+            // Trained without the penalty already: the same runs, not run twice.
+            let log_z0 = if config.smc.slew_rate_penalty == 0.0 {
+                log_z.clone()
+            } else {
+                log_z_per_seed(&task, policy, &no_slew, &objective_seeds, 0)
+                    .map_err(failed(&label))?
+            };
             let (lz0, lz0_sem) = mean_sem(&log_z0);
             let ev =
                 evaluate(&task, &Evaluated(policy), &eval_config, seed, 1 << 32).map_err(|e| {

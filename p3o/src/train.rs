@@ -170,8 +170,10 @@ impl FitMethod {
             .into_iter()
             .find(|m| m.name() == name)
             .ok_or_else(|| {
+                let known: Vec<&str> = Self::ALL.iter().map(FitMethod::name).collect();
                 P3oError::InvalidConfig(format!(
-                    "unknown fit_method `{name}` (known: adam, least-squares, least-squares-mean)"
+                    "unknown fit_method `{name}` (known: {})",
+                    known.join(", ")
                 ))
             })
     }

@@ -51,10 +51,10 @@ pub(crate) fn check(what: &'static str, expected: usize, got: usize) -> Result<(
 
 /// A float tensor of `shape` from f64 `values`, on the device and in the float type of
 /// `like` (f32 normally; f64 when a model has been cast to f64, e.g. for gradient checks).
-pub fn tensor_like<const D: usize>(
+pub fn tensor_like<const D: usize, const L: usize>(
     values: &[f64],
     shape: [usize; D],
-    like: &Tensor<1>,
+    like: &Tensor<L>,
 ) -> Tensor<D> {
     let device = like.device();
     let dtype = like.dtype();

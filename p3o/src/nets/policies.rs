@@ -594,16 +594,17 @@ impl LinearPolicy {
         let beta = svd
             .solve(&moments, tol)
             .expect("both singular-vector sets were computed");
-        let rho = if fit_log_std {
+        let log_std = if fit_log_std {
             let residuals = &targets - &design * &beta;
-            (0..da)
+            let rho: Vec<f64> = (0..da)
                 .map(|c| {
                     let var = residuals.column(c).norm_squared() / n as f64;
                     0.5 * var.max(MIN_FITTED_VARIANCE).ln()
                 })
-                .collect()
+                .collect();
+            replace_values(self.log_std.clone(), &rho)
         } else {
-            to_f64_vec(self.log_std.val())
+            self.log_std.clone()
         };
         // Burn's kernel is `[d_in, d_out]`: row i holds the weights of input i.
         let kernel: Vec<f64> = (0..d)
@@ -616,7 +617,7 @@ impl LinearPolicy {
                 weight: replace_values(self.linear.weight.clone(), &kernel),
                 bias: self.linear.bias.clone().map(|b| replace_values(b, &bias)),
             },
-            log_std: replace_values(self.log_std.clone(), &rho),
+            log_std,
             squashed: self.squashed,
             split_rows: self.split_rows,
         })
@@ -631,17 +632,8 @@ pub const MIN_FITTED_VARIANCE: f64 = 1e-8;
 /// requirement).
 fn replace_values<const D: usize>(p: Param<Tensor<D>>, values: &[f64]) -> Param<Tensor<D>> {
     p.map(|old| {
-        let (shape, device, dtype) = (old.shape(), old.device(), old.dtype());
         let grad = old.is_require_grad();
-        let data = if dtype == burn::tensor::DType::F64 {
-            TensorData::new(values.to_vec(), shape)
-        } else {
-            TensorData::new(
-                values.iter().map(|&v| v as f32).collect::<Vec<f32>>(),
-                shape,
-            )
-        };
-        let new = Tensor::from_data(data, (&device, dtype));
+        let new = tensor_like(values, old.dims(), &old);
         if grad { new.require_grad() } else { new }
     })
 }
