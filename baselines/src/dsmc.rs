@@ -22,8 +22,8 @@ use crate::error::BaselineError;
 use crate::features::{dsmc_features, resample_stored, sampled_state_features, time_column};
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, normals, rows,
-    scalar, shard_rows, soft_target, squashed_sample, tensor1, tensor2, values,
+    ActorLoss, Critic, CriticLoss, FrozenCritic, SacCore, StepStats, actor_loss, critic_loss,
+    normals, rows, scalar, shard_rows, soft_target, squashed_sample, tensor1, tensor2, values,
 };
 use crate::train::Method;
 use burn::prelude::*;
@@ -308,16 +308,17 @@ fn critic_passes<'a, N: PlannerNets + ?Sized>(
     (q_next, q_bar)
 }
 
-/// DualSMC's networks as the planner sees them (inference copies).
+/// DualSMC's networks as the planner sees them: an inference copy of the policy and f32
+/// snapshots of the critics (the planner's critic rows are most of DualSMC's time).
 pub struct DsmcNets<'a, P: Pomdp + ?Sized> {
     /// The task (feature map).
     pub task: &'a P,
     /// The policy.
     pub actor: BeliefActor,
-    /// The online critic.
-    pub critic: Critic,
-    /// The target critic.
-    pub target: Critic,
+    /// The online critic (snapshot).
+    pub critic: FrozenCritic,
+    /// The target critic (snapshot).
+    pub target: FrozenCritic,
     /// Belief particles per cloud `M`.
     pub m: usize,
 }
@@ -347,14 +348,14 @@ impl<P: Pomdp + ?Sized> PlannerNets for DsmcNets<'_, P> {
             self.task.features(s, &mut f[..df]);
             feats.extend(f[..df].iter().map(|&v| v as f32));
         }
-        let dev = self.critic.device();
+        debug_assert_eq!(actions.len(), n * da);
         let net = if target { &self.target } else { &self.critic };
-        let q = net.forward(
-            tensor2(feats, n, df, &dev),
-            tensor2(actions.iter().map(|&v| v as f32).collect(), n, da, &dev),
-            tensor2(times.iter().map(|&v| v as f32).collect(), n, 1, &dev),
-        );
-        values(q)
+        let actions: Vec<f32> = actions.iter().map(|&v| v as f32).collect();
+        let times: Vec<f32> = times.iter().map(|&v| v as f32).collect();
+        net.forward(&feats, &actions, &times)
+            .into_iter()
+            .map(f64::from)
+            .collect()
     }
 }
 
@@ -475,8 +476,8 @@ impl<P: Pomdp> Dsmc<P> {
         DsmcNets {
             task: &self.task,
             actor: self.actor.valid(),
-            critic: self.critic.valid(),
-            target: self.target.valid(),
+            critic: FrozenCritic::new(&self.critic),
+            target: FrozenCritic::new(&self.target),
             m: self.config.sac.num_belief_particles,
         }
     }

@@ -25,6 +25,7 @@ use burn::prelude::*;
 use burn::tensor::activation::{relu, softplus, tanh};
 use envs::Rng;
 use envs::pomdp::HALF_LN_2PI;
+use p3o::nets::frozen::{FrozenLinear, FrozenMlp};
 use p3o::nets::init::dense;
 pub use p3o::nets::train::shard_rows;
 use p3o::nets::train::{in_parallel, merge_gradients};
@@ -151,6 +152,51 @@ impl Critic {
     /// The device the parameters live on.
     pub fn device(&self) -> Device {
         self.heads[0].layers[0].weight.val().device()
+    }
+}
+
+/// An f32 inference snapshot of a [`Critic`] (`p3o::nets::frozen`): the same encoder and
+/// heads, evaluated with the matrix kernels directly, for DualSMC's planner. It does not
+/// follow later updates of the critic.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrozenCritic {
+    encoder: Option<FrozenLinear>,
+    heads: Vec<FrozenMlp>,
+}
+
+impl FrozenCritic {
+    /// The current weights of `critic`.
+    pub fn new(critic: &Critic) -> Self {
+        Self {
+            encoder: critic.encoder.as_ref().map(FrozenLinear::new),
+            heads: critic.heads.iter().map(FrozenMlp::new).collect(),
+        }
+    }
+
+    /// All heads on `n` rows: `input` `n × d_input`, `action` `n × d_a`, `time` `n`
+    /// (`t/T`) → `n × n_Q` (row-major), as [`Critic::forward`].
+    ///
+    /// # Panics
+    /// If the lengths do not fit the critic's widths and `n = time.len()`.
+    pub fn forward(&self, input: &[f32], action: &[f32], time: &[f32]) -> Vec<f32> {
+        let n = time.len();
+        let enc = match &self.encoder {
+            Some(e) => std::borrow::Cow::Owned(e.forward(input, n)),
+            None => std::borrow::Cow::Borrowed(input),
+        };
+        let d_head = self.heads[0].d_input();
+        let (d_enc, d_a) = (enc.len() / n.max(1), action.len() / n.max(1));
+        assert_eq!(d_enc + d_a + 1, d_head, "FrozenCritic: input widths");
+        let mut x = Vec::with_capacity(n * d_head);
+        for r in 0..n {
+            x.extend_from_slice(&enc[r * d_enc..(r + 1) * d_enc]);
+            x.extend_from_slice(&action[r * d_a..(r + 1) * d_a]);
+            x.push(time[r]);
+        }
+        let outs: Vec<Vec<f32>> = self.heads.iter().map(|h| h.forward(&x, n)).collect();
+        (0..n)
+            .flat_map(|r| outs.iter().map(move |o| o[r]))
+            .collect()
     }
 }
 
@@ -570,6 +616,48 @@ mod tests {
             0.2,
         ));
         assert!((a - ((-0.2 - 0.5) + (0.4 + 0.5)) / 2.0).abs() < 1e-6);
+    }
+
+    /// Every float parameter replaced by uniform values in (−0.3, 0.3).
+    struct Randomise(Rng);
+    impl ModuleMapper for Randomise {
+        fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            use rand::RngExt;
+            let rng = &mut self.0;
+            p.map(|t| {
+                let (shape, device) = (t.dims(), t.device());
+                let v: Vec<f32> = (0..shape.iter().product::<usize>())
+                    .map(|_| rng.random_range(-0.3f32..0.3))
+                    .collect();
+                Tensor::from_data(TensorData::new(v, shape), &device)
+            })
+        }
+    }
+
+    #[test]
+    fn frozen_critic_matches_the_critic() {
+        let d = Device::flex();
+        // DVRL's shape (encoder, two heads) and DualSMC's (state input, one head).
+        for (encoder, heads) in [(Some(8), 2), (None, 1)] {
+            let mut rng = envs::stream(11, &[]);
+            let critic = Critic::new(&mut rng, 6, encoder, 2, 32, heads, &d)
+                .map(&mut Randomise(envs::stream(12, &[])));
+            let frozen = FrozenCritic::new(&critic);
+            let n = 37;
+            let mut rng = envs::stream(13, &[]);
+            let mut draw = |k: usize| normals(&mut rng, 1, k);
+            let (input, action, time) = (draw(n * 6), draw(n * 2), draw(n));
+            let want = values(critic.forward(
+                tensor2(input.clone(), n, 6, &d),
+                tensor2(action.clone(), n, 2, &d),
+                tensor2(time.clone(), n, 1, &d),
+            ));
+            let got = frozen.forward(&input, &action, &time);
+            assert_eq!(got.len(), n * heads);
+            for (g, w) in got.iter().zip(&want) {
+                assert!((*g as f64 - w).abs() < 1e-5 * (1.0 + w.abs()), "{g} vs {w}");
+            }
+        }
     }
 
     #[test]

@@ -7,10 +7,13 @@
 //!   [`crate::SmcPolicy`];
 //! * [`data`]: training batches ([`Paths`], [`BeliefPairs`]) and the tensor log-density
 //!   of the action head ([`ActionTargets`]);
-//! * [`train`]: the losses ([`Fit`]) and the Adam [`Trainer`].
+//! * [`train`]: the losses ([`Fit`]) and the Adam [`Trainer`];
+//! * [`frozen`]: f32 inference snapshots of the Dense blocks ([`FrozenMlp`]) for hot
+//!   inference loops.
 
 pub mod blocks;
 pub mod data;
+pub mod frozen;
 pub mod init;
 pub mod policies;
 pub mod train;
@@ -20,6 +23,7 @@ pub use blocks::{
     GruEncoder, GruEncoderConfig, Mlp, MlpConfig,
 };
 pub use data::{ActionTargets, BeliefPairs, NetError, Paths, gaussian_log_prob};
+pub use frozen::{FrozenLinear, FrozenMlp};
 pub use policies::{
     AttentionPolicy, AttentionPolicyConfig, LinearPolicy, LinearPolicyConfig, MIN_FITTED_VARIANCE,
     RecurrentPolicy, RecurrentPolicyConfig,

@@ -955,3 +955,109 @@ fn least_squares_fit_inverts_the_squashing_exactly() {
         Err(NetError::Shape { .. })
     ));
 }
+
+/// Replaces every float parameter by uniform values in (−0.5, 0.5) (nonzero biases).
+struct Randomise(envs::Rng);
+
+impl ModuleMapper for Randomise {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let rng = &mut self.0;
+        param.map(|t| {
+            let (shape, device) = (t.dims(), t.device());
+            let n = shape.iter().product();
+            let v: Vec<f32> = uniform(rng, n, -0.5, 0.5)
+                .into_iter()
+                .map(|x| x as f32)
+                .collect();
+            Tensor::from_data(TensorData::new(v, shape), &device)
+        })
+    }
+}
+
+#[test]
+fn frozen_mlp_matches_the_module_forward() {
+    for (k, activation) in [
+        Activation::Relu,
+        Activation::Gelu,
+        Activation::Tanh,
+        Activation::Identity,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mlp = MlpConfig::new(7, vec![64, 48], 3)
+            .with_activation(activation)
+            .init(&dev())
+            .map(&mut Randomise(envs::stream(k as u64, &[5])));
+        let frozen = FrozenMlp::new(&mlp);
+        assert_eq!((frozen.d_input(), frozen.d_output()), (7, 3));
+        for n in [1usize, 5, 300] {
+            let x: Vec<f32> = uniform(&mut envs::stream(n as u64, &[6]), n * 7, -2.0, 2.0)
+                .into_iter()
+                .map(|v| v as f32)
+                .collect();
+            let expected = to_f64_vec(mlp.forward(Tensor::<2>::from_data(
+                TensorData::new(x.clone(), [n, 7]),
+                &dev(),
+            )));
+            let got: Vec<f64> = frozen.forward(&x, n).iter().map(|&v| v as f64).collect();
+            let scale = expected.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            let diff = max_abs_diff(&got, &expected);
+            assert!(
+                diff < 1e-5 * scale,
+                "{activation:?}, n = {n}: max difference {diff} (scale {scale})"
+            );
+        }
+        assert!(frozen.forward(&[], 0).is_empty());
+    }
+    // No hidden layer (a single Dense), over several row blocks.
+    let mlp = MlpConfig::new(4, vec![], 2)
+        .init(&dev())
+        .map(&mut Randomise(envs::stream(9, &[5])));
+    let n = 2 * frozen::ROW_BLOCK + 3;
+    let x: Vec<f32> = (0..n * 4).map(|i| (i % 17) as f32 * 0.1 - 0.8).collect();
+    let expected = to_f64_vec(mlp.forward(Tensor::<2>::from_data(
+        TensorData::new(x.clone(), [n, 4]),
+        &dev(),
+    )));
+    let got: Vec<f64> = FrozenMlp::new(&mlp)
+        .forward(&x, n)
+        .iter()
+        .map(|&v| v as f64)
+        .collect();
+    assert!(max_abs_diff(&got, &expected) < 1e-5);
+}
+
+#[test]
+fn frozen_linear_without_bias_and_into_a_buffer() {
+    let mut rng = envs::stream(3, &[7]);
+    let layer =
+        init::dense(&mut rng, 4, 5, false, &dev()).map(&mut Randomise(envs::stream(4, &[])));
+    assert!(layer.bias.is_none());
+    let frozen = FrozenLinear::new(&layer);
+    let x: Vec<f32> = (0..12).map(|i| i as f32 * 0.25 - 1.0).collect();
+    let expected = to_f64_vec(layer.forward(Tensor::<2>::from_data(
+        TensorData::new(x.clone(), [3, 4]),
+        &dev(),
+    )));
+    // A dirty buffer: forward_into overwrites it.
+    let mut out = vec![f32::NAN; 15];
+    frozen.forward_into(&x, 3, &mut out);
+    let got: Vec<f64> = out.iter().map(|&v| v as f64).collect();
+    assert!(max_abs_diff(&got, &expected) < 1e-6);
+    // By hand: y_j = Σ_i x_i W_ij.
+    let w = to_f64_vec(layer.weight.val());
+    for r in 0..3 {
+        for j in 0..5 {
+            let y: f64 = (0..4).map(|i| x[r * 4 + i] as f64 * w[i * 5 + j]).sum();
+            assert!((got[r * 5 + j] - y).abs() < 1e-5, "row {r} col {j}");
+        }
+    }
+}
+
+#[test]
+#[should_panic(expected = "FrozenLinear: input length")]
+fn frozen_linear_refuses_a_wrong_input_length() {
+    let layer = init::dense(&mut envs::stream(0, &[]), 4, 5, true, &dev());
+    FrozenLinear::new(&layer).forward(&[0.0; 7], 2);
+}
