@@ -6,12 +6,12 @@
 use crate::collect::Actor;
 use crate::error::BaselineError;
 use crate::features::{dsmc_features, dvrl_features, resample_stored};
-use crate::sac::{Decoder, normals, squashed_sample, tensor2, values};
+use crate::sac::{Decoder, FrozenDecoder, normals, squashed_sample, squashed_sample_values};
 use burn::nn::Linear;
 use burn::prelude::*;
-use burn::tensor::activation::tanh;
 use envs::rollout::{ActContext, ActionMode, Policy, PolicyInput};
 use envs::{Belief, Beliefs, Pomdp, Rng};
+use p3o::nets::frozen::FrozenLinear;
 use p3o::nets::init::dense;
 
 /// Which belief features the encoder reads.
@@ -87,6 +87,42 @@ impl BeliefActor {
     }
 }
 
+/// An f32 inference snapshot of a [`BeliefActor`] (`p3o::nets::frozen`), for acting,
+/// planning and evaluation; it does not follow later updates of the actor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrozenBeliefActor {
+    encoder: FrozenLinear,
+    decoder: FrozenDecoder,
+}
+
+impl FrozenBeliefActor {
+    /// The current weights of `actor`.
+    pub fn new(actor: &BeliefActor) -> Self {
+        Self {
+            encoder: FrozenLinear::new(&actor.encoder),
+            decoder: FrozenDecoder::new(&actor.decoder),
+        }
+    }
+
+    /// `(m, log σ)` of `n` rows of features (`n × width`), each `n × d_a`.
+    pub fn forward(&self, features: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
+        self.decoder.forward(&self.encoder.forward(features, n), n)
+    }
+
+    /// Reparameterised samples `(a, log π)` (`n × d_a`, `n`) with standard normals `eps`
+    /// (`n × d_a`), as [`BeliefActor::sample`].
+    pub fn sample(&self, features: &[f32], n: usize, eps: &[f32]) -> (Vec<f64>, Vec<f64>) {
+        let (m, log_std) = self.forward(features, n);
+        squashed_sample_values(&m, &log_std, eps, self.decoder.action_dim())
+    }
+
+    /// The deterministic actions `tanh(m)` (`n × d_a`).
+    pub fn mean_action(&self, features: &[f32], n: usize) -> Vec<f64> {
+        let (m, _) = self.forward(features, n);
+        m.iter().map(|&v| (v as f64).tanh()).collect()
+    }
+}
+
 /// f64 beliefs → f32 particles and normalised weights.
 pub fn beliefs_to_f32(beliefs: &Beliefs) -> (Vec<f32>, Vec<f32>) {
     let particles = beliefs.particles().iter().map(|&x| x as f32).collect();
@@ -110,8 +146,8 @@ pub fn belief_to_f32(b: Belief<'_>) -> (Vec<f32>, Vec<f32>) {
 pub struct BeliefBehaviour<'a, P: Pomdp + ?Sized> {
     /// The task (feature map).
     pub task: &'a P,
-    /// An inference copy of the actor.
-    pub actor: BeliefActor,
+    /// A snapshot of the actor.
+    pub actor: FrozenBeliefActor,
     /// Which features.
     pub features: BeliefFeatures,
     /// Adaptively resample the belief before the policy sees it.
@@ -134,11 +170,9 @@ impl<P: Pomdp + ?Sized> Actor for BeliefBehaviour<'_, P> {
             (x, w) = resample_stored(&x, &w, m, belief.dim, rng);
         }
         let f = self.features.build(self.task, &x, &w, m);
-        let dev = self.actor.device();
-        let da = action.len();
-        let eps = tensor2(normals(rng, 1, da), 1, da, &dev);
-        let (a, _) = self.actor.sample(tensor2(f.clone(), 1, f.len(), &dev), eps);
-        action.copy_from_slice(&values(a));
+        let eps = normals(rng, 1, action.len());
+        let (a, _) = self.actor.sample(&f, 1, &eps);
+        action.copy_from_slice(&a);
         Ok(())
     }
 }
@@ -148,8 +182,8 @@ impl<P: Pomdp + ?Sized> Actor for BeliefBehaviour<'_, P> {
 pub struct BeliefEval<'a, P: Pomdp + ?Sized> {
     /// The task (feature map).
     pub task: &'a P,
-    /// An inference copy of the actor.
-    pub actor: BeliefActor,
+    /// A snapshot of the actor.
+    pub actor: FrozenBeliefActor,
     /// Which features.
     pub features: BeliefFeatures,
     /// Let the evaluator resample a copy of each belief first.
@@ -169,17 +203,79 @@ impl<P: Pomdp + ?Sized> Policy for BeliefEval<'_, P> {
         let (rows, m) = (beliefs.count(), beliefs.particles_per_belief());
         let (x, w) = beliefs_to_f32(beliefs);
         let f = self.features.build(self.task, &x, &w, m);
-        let dev = self.actor.device();
-        let width = f.len() / rows;
-        let (mean, log_std) = self.actor.forward(tensor2(f, rows, width, &dev));
         let a = match (ctx.mode, ctx.noise) {
             (ActionMode::Stochastic, Some(noise)) => {
-                let da = actions.len() / rows;
-                let eps = tensor2(noise.iter().map(|&v| v as f32).collect(), rows, da, &dev);
-                squashed_sample(mean, log_std, eps).0
+                let eps: Vec<f32> = noise.iter().map(|&v| v as f32).collect();
+                self.actor.sample(&f, rows, &eps).0
             }
-            _ => tanh(mean),
+            _ => self.actor.mean_action(&f, rows),
         };
-        actions.copy_from_slice(&values(a));
+        actions.copy_from_slice(&a);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::SacConfig;
+    use crate::sac::tests::Randomise;
+    use crate::sac::{squashed_sample, tensor2, values};
+    use burn::tensor::activation::tanh;
+
+    #[test]
+    fn frozen_belief_actor_matches_the_actor() {
+        let d = Device::flex();
+        let (width, da, n) = (9, 2, 41);
+        let actor = BeliefActor::new(
+            &mut envs::stream(1, &[]),
+            width,
+            8,
+            da,
+            &SacConfig::default(),
+            &d,
+        )
+        .map(&mut Randomise(envs::stream(2, &[])));
+        let frozen = FrozenBeliefActor::new(&actor);
+        let mut rng = envs::stream(3, &[]);
+        let f = normals(&mut rng, n, width);
+        let eps = normals(&mut rng, n, da);
+        let (a_want, lp_want) = actor.sample(
+            tensor2(f.clone(), n, width, &d),
+            tensor2(eps.clone(), n, da, &d),
+        );
+        let (a, lp) = frozen.sample(&f, n, &eps);
+        let close = |x: &[f64], y: &[f64], tol: f64| {
+            x.len() == y.len()
+                && x.iter()
+                    .zip(y)
+                    .all(|(a, b)| (a - b).abs() <= tol * (1.0 + b.abs()))
+        };
+        assert!(close(&a, &values(a_want), 1e-5));
+        assert!(close(&lp, &values(lp_want), 1e-4));
+        let (m, _) = actor.forward(tensor2(f.clone(), n, width, &d));
+        assert!(close(&frozen.mean_action(&f, n), &values(tanh(m)), 1e-5));
+    }
+
+    #[test]
+    fn squashed_sample_values_match_the_tensor_form() {
+        let d = Device::flex();
+        let (n, da) = (50, 3);
+        let mut rng = envs::stream(4, &[]);
+        let mut m = normals(&mut rng, n, da);
+        m.iter_mut().for_each(|v| *v *= 4.0); // far into the tanh tails too
+        let ls = normals(&mut rng, n, da);
+        let eps = normals(&mut rng, n, da);
+        let (a, lp) = squashed_sample_values(&m, &ls, &eps, da);
+        let (a_t, lp_t) = squashed_sample(
+            tensor2(m, n, da, &d),
+            tensor2(ls, n, da, &d),
+            tensor2(eps, n, da, &d),
+        );
+        for (x, y) in a.iter().zip(values(a_t)) {
+            assert!((x - y).abs() < 1e-6);
+        }
+        for (x, y) in lp.iter().zip(values(lp_t)) {
+            assert!((x - y).abs() < 1e-4 * (1.0 + y.abs()), "{x} vs {y}");
+        }
     }
 }

@@ -15,7 +15,7 @@
 //! resampled particles in the losses and evaluation as in the planner (Q3); the encoder
 //! is sized from `M`, so any `P` works (Q4); planner times `τ ≥ T` count as done (Q10).
 
-use crate::belief_actor::{BeliefActor, BeliefEval, BeliefFeatures};
+use crate::belief_actor::{BeliefActor, BeliefEval, BeliefFeatures, FrozenBeliefActor};
 use crate::collect::Actor;
 use crate::config::{DsmcConfig, SacConfig};
 use crate::error::BaselineError;
@@ -23,7 +23,7 @@ use crate::features::{dsmc_features, resample_stored, sampled_state_features, ti
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
     ActorLoss, Critic, CriticLoss, FrozenCritic, SacCore, StepStats, actor_loss, critic_loss,
-    normals, rows, scalar, shard_rows, soft_target, squashed_sample, tensor1, tensor2, values,
+    normals, rows, scalar, shard_rows, soft_target, squashed_sample, tensor1, tensor2,
 };
 use crate::train::Method;
 use burn::prelude::*;
@@ -308,13 +308,13 @@ fn critic_passes<'a, N: PlannerNets + ?Sized>(
     (q_next, q_bar)
 }
 
-/// DualSMC's networks as the planner sees them: an inference copy of the policy and f32
-/// snapshots of the critics (the planner's critic rows are most of DualSMC's time).
+/// DualSMC's networks as the planner sees them: f32 snapshots of the policy and the
+/// critics (the planner's network calls are most of DualSMC's time).
 pub struct DsmcNets<'a, P: Pomdp + ?Sized> {
     /// The task (feature map).
     pub task: &'a P,
-    /// The policy.
-    pub actor: BeliefActor,
+    /// The policy (snapshot).
+    pub actor: FrozenBeliefActor,
     /// The online critic (snapshot).
     pub critic: FrozenCritic,
     /// The target critic (snapshot).
@@ -327,13 +327,8 @@ impl<P: Pomdp + ?Sized> PlannerNets for DsmcNets<'_, P> {
     fn sample(&self, clouds: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
         let x: Vec<f32> = clouds.iter().map(|&v| v as f32).collect();
         let f = dsmc_features(self.task, &x, self.m);
-        let dev = self.actor.device();
-        let da = self.task.action_dim();
-        let eps = tensor2(normals(rng, n, da), n, da, &dev);
-        let (a, lp) = self
-            .actor
-            .sample(tensor2(f.clone(), n, f.len() / n, &dev), eps);
-        (values(a), values(lp))
+        let eps = normals(rng, n, self.task.action_dim());
+        self.actor.sample(&f, n, &eps)
     }
     fn q(&self, states: &[f64], actions: &[f64], times: &[f64], target: bool) -> Vec<f64> {
         let n = times.len();
@@ -475,7 +470,7 @@ impl<P: Pomdp> Dsmc<P> {
     pub fn planner_nets(&self) -> DsmcNets<'_, P> {
         DsmcNets {
             task: &self.task,
-            actor: self.actor.valid(),
+            actor: FrozenBeliefActor::new(&self.actor),
             critic: FrozenCritic::new(&self.critic),
             target: FrozenCritic::new(&self.target),
             m: self.config.sac.num_belief_particles,
@@ -620,7 +615,7 @@ impl<P: Pomdp> Method for Dsmc<P> {
     fn eval_policy(&self) -> BeliefEval<'_, P> {
         BeliefEval {
             task: &self.task,
-            actor: self.actor.valid(),
+            actor: FrozenBeliefActor::new(&self.actor),
             features: BeliefFeatures::Dsmc,
             resample: !self.config.quirks.dsmc_raw_policy_input(),
         }

@@ -12,7 +12,9 @@
 //!   belief `(X', w')` while the critic still sees `(X, w)`, as the reference does.
 //! * acting `a_t ~ π(·|X_t, w_t)`, evaluation `tanh(m(X_t, w_t))`, raw filter output.
 
-use crate::belief_actor::{BeliefActor, BeliefBehaviour, BeliefEval, BeliefFeatures};
+use crate::belief_actor::{
+    BeliefActor, BeliefBehaviour, BeliefEval, BeliefFeatures, FrozenBeliefActor,
+};
 use crate::config::{DvrlConfig, SacConfig};
 use crate::error::BaselineError;
 use crate::features::time_column;
@@ -293,7 +295,7 @@ impl<P: Pomdp> Method for Dvrl<P> {
     fn behaviour(&self) -> BeliefBehaviour<'_, P> {
         BeliefBehaviour {
             task: &self.task,
-            actor: self.actor.valid(),
+            actor: FrozenBeliefActor::new(&self.actor),
             features: BeliefFeatures::Dvrl,
             resample: false,
         }
@@ -301,7 +303,7 @@ impl<P: Pomdp> Method for Dvrl<P> {
     fn eval_policy(&self) -> BeliefEval<'_, P> {
         BeliefEval {
             task: &self.task,
-            actor: self.actor.valid(),
+            actor: FrozenBeliefActor::new(&self.actor),
             features: BeliefFeatures::Dvrl,
             resample: false,
         }

@@ -101,6 +101,89 @@ pub fn squashed_sample(
     (tanh(x), log_prob)
 }
 
+/// [`squashed_sample`] on values: `mean`, `log_std` and `eps` (`n × d_a` each, f32)
+/// → actions `tanh(x)` (`n × d_a`) and `log π` (`n`), computed in f64.
+pub fn squashed_sample_values(
+    mean: &[f32],
+    log_std: &[f32],
+    eps: &[f32],
+    da: usize,
+) -> (Vec<f64>, Vec<f64>) {
+    assert!(mean.len() == log_std.len() && mean.len() == eps.len());
+    let mut actions = Vec::with_capacity(mean.len());
+    let log_probs = (0..mean.len() / da.max(1))
+        .map(|r| {
+            let mut lp = 0.0;
+            for i in r * da..(r + 1) * da {
+                let (m, ls, e) = (mean[i] as f64, log_std[i] as f64, eps[i] as f64);
+                let x = m + ls.exp() * e;
+                // softplus(−2x), stably.
+                let z = -2.0 * x;
+                let softplus = z.max(0.0) + (-z.abs()).exp().ln_1p();
+                lp +=
+                    -0.5 * e * e - ls - HALF_LN_2PI - 2.0 * (std::f64::consts::LN_2 - x - softplus);
+                actions.push(x.tanh());
+            }
+            lp
+        })
+        .collect();
+    (actions, log_probs)
+}
+
+/// An f32 inference snapshot of a [`Decoder`] (`p3o::nets::frozen`), both heads in one
+/// product.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrozenDecoder {
+    trunk: FrozenMlp,
+    /// `[mean | ρ]`, `2·d_a` outputs.
+    heads: FrozenLinear,
+    action_dim: usize,
+    log_std_min: f32,
+    log_std_max: f32,
+}
+
+impl FrozenDecoder {
+    /// The current weights of `decoder`.
+    pub fn new(decoder: &Decoder) -> Self {
+        let (mean, rho) = (
+            FrozenLinear::new(&decoder.mean),
+            FrozenLinear::new(&decoder.log_std),
+        );
+        Self {
+            trunk: FrozenMlp::new(&decoder.trunk),
+            action_dim: mean.d_output(),
+            heads: FrozenLinear::side_by_side(&[mean, rho]),
+            log_std_min: decoder.log_std_min as f32,
+            log_std_max: decoder.log_std_max as f32,
+        }
+    }
+
+    /// Action dimension `d_a`.
+    pub fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+
+    /// `(m, log σ)` of `n` rows `e` (`n × d_input`), each `n × d_a`, as
+    /// [`Decoder::forward`].
+    pub fn forward(&self, e: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
+        let mut u = self.trunk.forward(e, n);
+        u.iter_mut().for_each(|v| *v = v.max(0.0));
+        let out = self.heads.forward(&u, n);
+        let da = self.action_dim;
+        let half = 0.5 * (self.log_std_max - self.log_std_min);
+        let (mut m, mut log_std) = (Vec::with_capacity(n * da), Vec::with_capacity(n * da));
+        for row in out.chunks_exact(2 * da) {
+            m.extend_from_slice(&row[..da]);
+            log_std.extend(
+                row[da..]
+                    .iter()
+                    .map(|&r| (r.tanh() + 1.0) * half + self.log_std_min),
+            );
+        }
+        (m, log_std)
+    }
+}
+
 /// `n_Q` critic heads on `[enc(input), a, t/T]` (§3.4), with an optional linear input
 /// encoder shared by the heads (DVRL's critic encoder, §5.2).
 #[derive(Module, Debug)]
@@ -589,7 +672,7 @@ impl StepNoise {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -619,7 +702,7 @@ mod tests {
     }
 
     /// Every float parameter replaced by uniform values in (−0.3, 0.3).
-    struct Randomise(Rng);
+    pub(crate) struct Randomise(pub(crate) Rng);
     impl ModuleMapper for Randomise {
         fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
             use rand::RngExt;

@@ -52,6 +52,32 @@ impl FrozenLinear {
         }
     }
 
+    /// Several layers on the same input as one: their output columns side by side
+    /// (`[y_0 | y_1 | …]`), one product instead of several.
+    ///
+    /// # Panics
+    /// If `layers` is empty or their input widths differ.
+    pub fn side_by_side(layers: &[FrozenLinear]) -> Self {
+        let d_input = layers[0].d_input;
+        assert!(
+            layers.iter().all(|l| l.d_input == d_input),
+            "FrozenLinear::side_by_side: input widths differ"
+        );
+        let d_output = layers.iter().map(|l| l.d_output).sum();
+        let mut weight = Vec::with_capacity(d_input * d_output);
+        for r in 0..d_input {
+            for l in layers {
+                weight.extend_from_slice(&l.weight[r * l.d_output..(r + 1) * l.d_output]);
+            }
+        }
+        Self {
+            d_input,
+            d_output,
+            weight,
+            bias: layers.iter().flat_map(|l| l.bias.iter().copied()).collect(),
+        }
+    }
+
     /// Input features.
     pub fn d_input(&self) -> usize {
         self.d_input
