@@ -17,16 +17,16 @@ use crate::error::BaselineError;
 use crate::features::sampled_state_features;
 use crate::replay::{Batch, Episode, EpisodeBuffer, Layout};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, Decoder, SacCore, StepStats, actor_loss, critic_loss, normals,
-    rows, scalar, shard_rows, soft_target, squashed_sample, tensor1, tensor2, values,
+    ActorLoss, Critic, CriticLoss, Decoder, FrozenDecoder, SacCore, StepStats, actor_loss,
+    critic_loss, normals, rows, scalar, shard_rows, soft_target, squashed_sample,
+    squashed_sample_values, tensor1, tensor2,
 };
 use crate::train::Method;
 use burn::prelude::*;
-use burn::tensor::activation::tanh;
 use envs::rollout::{ActContext, ActionMode, Policy, PolicyInput};
 use envs::{Belief, Pomdp, Rng, stream};
 use p3o::nets::init::NETS;
-use p3o::nets::{GruEncoder, GruEncoderConfig};
+use p3o::nets::{FrozenGruEncoder, GruEncoder, GruEncoderConfig};
 
 /// Stream tag of SLAC's network initialisation.
 pub const SLAC: u64 = 0x53_4c_41_43; // "SLAC"
@@ -378,16 +378,49 @@ pub fn slac_actor_loss(
     }
 }
 
-/// SLAC's collection actor: carries the GRU state through the episode.
+/// An f32 inference snapshot of a [`RecurrentActor`] (`p3o::nets::frozen`), stepped one
+/// observation at a time over many rows; it does not follow later updates of the actor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrozenRecurrentActor {
+    encoder: FrozenGruEncoder,
+    decoder: FrozenDecoder,
+}
+
+impl FrozenRecurrentActor {
+    /// The current weights of `actor`.
+    pub fn new(actor: &RecurrentActor) -> Self {
+        Self {
+            encoder: FrozenGruEncoder::new(&actor.encoder),
+            decoder: FrozenDecoder::new(&actor.decoder),
+        }
+    }
+
+    /// One step of `n` rows: observations `n × d_z` and the carry (the zero carry if
+    /// `None`) → (new carry, `m`, `log σ`), each of the latter `n × d_a`.
+    pub fn step(
+        &self,
+        obs: &[f64],
+        carry: Option<Vec<Vec<f32>>>,
+        n: usize,
+    ) -> (Vec<Vec<f32>>, Vec<f32>, Vec<f32>) {
+        let z: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+        let carry = carry.unwrap_or_else(|| self.encoder.zero_carry(n));
+        let (carry, e) = self.encoder.step(&z, None, &carry, n);
+        let (m, log_std) = self.decoder.forward(&e, n);
+        (carry, m, log_std)
+    }
+}
+
+/// SLAC's collection actor: `a_t ~ π(·|z_{0:t})` through the GRU recursion.
 pub struct RecurrentBehaviour {
-    /// An inference copy of the actor.
-    pub actor: RecurrentActor,
-    carry: Option<Vec<Tensor<2>>>,
+    /// A snapshot of the actor.
+    pub actor: FrozenRecurrentActor,
+    carry: Option<Vec<Vec<f32>>>,
 }
 
 impl RecurrentBehaviour {
-    /// Wrap an inference copy of the actor.
-    pub fn new(actor: RecurrentActor) -> Self {
+    /// Act with a snapshot of the actor.
+    pub fn new(actor: FrozenRecurrentActor) -> Self {
         Self { actor, carry: None }
     }
 }
@@ -404,30 +437,22 @@ impl Actor for RecurrentBehaviour {
         rng: &mut Rng,
         action: &mut [f64],
     ) -> Result<(), BaselineError> {
-        let dev = self.actor.device();
-        let z = tensor2(obs.iter().map(|&v| v as f32).collect(), 1, obs.len(), &dev);
-        let carry = match self.carry.take() {
-            Some(c) => c,
-            None => self.actor.encoder.zero_carry(1, &z),
-        };
-        let (carry, e) = self.actor.encoder.step(z, None, &carry);
+        let (carry, m, log_std) = self.actor.step(obs, self.carry.take(), 1);
         self.carry = Some(carry);
-        let (m, log_std) = self.actor.decoder.forward(e);
-        let da = action.len();
-        let eps = tensor2(normals(rng, 1, da), 1, da, &dev);
-        action.copy_from_slice(&values(squashed_sample(m, log_std, eps).0));
+        let eps = normals(rng, 1, action.len());
+        action.copy_from_slice(&squashed_sample_values(&m, &log_std, &eps, action.len()).0);
         Ok(())
     }
 }
 
 /// SLAC's evaluation adapter: the same recursion with `tanh(m)`, batched over rollouts.
 pub struct RecurrentEval {
-    /// An inference copy of the actor.
-    pub actor: RecurrentActor,
+    /// A snapshot of the actor.
+    pub actor: FrozenRecurrentActor,
 }
 
 impl Policy for RecurrentEval {
-    type State = Option<Vec<Tensor<2>>>;
+    type State = Option<Vec<Vec<f32>>>;
     fn input(&self) -> PolicyInput {
         PolicyInput::History
     }
@@ -435,31 +460,17 @@ impl Policy for RecurrentEval {
         None
     }
     fn act(&self, state: &mut Self::State, ctx: &ActContext<'_>, actions: &mut [f64]) {
-        let dev = self.actor.device();
         let rows = ctx.beliefs.count();
-        let dz = ctx.observations.len() / rows;
-        let z = tensor2(
-            ctx.observations.iter().map(|&v| v as f32).collect(),
-            rows,
-            dz,
-            &dev,
-        );
-        let carry = match state.take() {
-            Some(c) => c,
-            None => self.actor.encoder.zero_carry(rows, &z),
-        };
-        let (carry, e) = self.actor.encoder.step(z, None, &carry);
+        let (carry, m, log_std) = self.actor.step(ctx.observations, state.take(), rows);
         *state = Some(carry);
-        let (m, log_std) = self.actor.decoder.forward(e);
         let a = match (ctx.mode, ctx.noise) {
             (ActionMode::Stochastic, Some(noise)) => {
-                let da = actions.len() / rows;
-                let eps = tensor2(noise.iter().map(|&v| v as f32).collect(), rows, da, &dev);
-                squashed_sample(m, log_std, eps).0
+                let eps: Vec<f32> = noise.iter().map(|&v| v as f32).collect();
+                squashed_sample_values(&m, &log_std, &eps, actions.len() / rows.max(1)).0
             }
-            _ => tanh(m),
+            _ => m.iter().map(|&v| (v as f64).tanh()).collect(),
         };
-        actions.copy_from_slice(&values(a));
+        actions.copy_from_slice(&a);
     }
 }
 
@@ -486,11 +497,11 @@ impl<P: Pomdp> Method for Slac<P> {
         self.config.num_batches
     }
     fn behaviour(&self) -> RecurrentBehaviour {
-        RecurrentBehaviour::new(self.actor.valid())
+        RecurrentBehaviour::new(FrozenRecurrentActor::new(&self.actor))
     }
     fn eval_policy(&self) -> RecurrentEval {
         RecurrentEval {
-            actor: self.actor.valid(),
+            actor: FrozenRecurrentActor::new(&self.actor),
         }
     }
     fn store(&mut self, episode: &Episode) -> Result<(), BaselineError> {
@@ -499,5 +510,43 @@ impl<P: Pomdp> Method for Slac<P> {
     fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError> {
         let batch = self.buffer.sample(rng, self.config.batch_size)?;
         self.update(&batch, rng)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sac::tests::Randomise;
+    use crate::sac::values;
+
+    #[test]
+    fn frozen_recurrent_actor_steps_like_the_actor() {
+        let d = Device::flex();
+        let (dz, da, n) = (2, 2, 150);
+        let actor =
+            RecurrentActor::new(&mut envs::stream(5, &[]), dz, da, &SacConfig::default(), &d)
+                .map(&mut Randomise(envs::stream(6, &[])));
+        let frozen = FrozenRecurrentActor::new(&actor);
+        let mut rng = envs::stream(7, &[]);
+        let (mut carry, mut frozen_carry) = (None::<Vec<Tensor<2>>>, None);
+        for step in 0..3 {
+            let obs: Vec<f64> = normals(&mut rng, n, dz).iter().map(|&v| v as f64).collect();
+            let z = tensor2(obs.iter().map(|&v| v as f32).collect(), n, dz, &d);
+            let c = carry
+                .take()
+                .unwrap_or_else(|| actor.encoder.zero_carry(n, &z));
+            let (c, e) = actor.encoder.step(z, None, &c);
+            let (m, log_std) = actor.decoder.forward(e);
+            let (fc, fm, fls) = frozen.step(&obs, frozen_carry.take(), n);
+            for (want, got) in [(values(m), fm), (values(log_std), fls)] {
+                let diff = want
+                    .iter()
+                    .zip(&got)
+                    .map(|(w, g)| (w - *g as f64).abs())
+                    .fold(0.0, f64::max);
+                assert!(diff < 5e-5, "step {step}: differs by {diff}");
+            }
+            (carry, frozen_carry) = (Some(c), Some(fc));
+        }
     }
 }

@@ -1,6 +1,6 @@
 //! Inference snapshots of the Dense blocks, for hot loops that evaluate a fixed network on
 //! many rows (DualSMC's planner: two critic passes of up to `P × M = 1024` rows at every
-//! depth of every call).
+//! depth of every call; the baselines' evaluations: 1024 rollouts a step).
 //!
 //! A snapshot copies the weights out of burn into f32 row-major matrices and evaluates
 //! them with the `gemm` crate — the kernels the Flex backend itself calls — then adds
@@ -13,8 +13,9 @@
 //! the same kernels; tested against [`Mlp::forward`]); a snapshot does not follow later
 //! changes to the module and carries no gradients.
 
-use super::blocks::{Activation, Mlp};
-use burn::nn::Linear;
+use super::blocks::{Activation, EncoderLayout, GruCell, GruEncoder, Mlp};
+use super::init::LAYER_NORM_EPS;
+use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
 
 /// A Dense layer `y = x W + b` as f32 row-major data.
@@ -146,7 +147,7 @@ impl FrozenLinear {
             match activation {
                 Activation::Relu => pairs.for_each(|(v, b)| *v = (*v + b).max(0.0)),
                 Activation::Gelu => pairs.for_each(|(v, b)| *v = gelu_tanh(*v + b)),
-                Activation::Tanh => pairs.for_each(|(v, b)| *v = (*v + b).tanh()),
+                Activation::Tanh => pairs.for_each(|(v, b)| *v = tanh_via_sigmoid(*v + b)),
                 Activation::Identity => pairs.for_each(|(v, b)| *v += b),
             }
         }
@@ -240,3 +241,216 @@ impl FrozenMlp {
 
 /// Rows per block of [`FrozenMlp::forward`]: 128 rows of 256 f32 features are 128 KiB.
 pub const ROW_BLOCK: usize = 128;
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// `tanh x = 2σ(2x) − 1`: one `expf` instead of libm's slower `tanhf` (as
+/// [`super::blocks::tanh_via_sigmoid`] does for tensors).
+pub fn tanh_via_sigmoid(x: f32) -> f32 {
+    2.0 * sigmoid(2.0 * x) - 1.0
+}
+
+/// A LayerNorm over the last axis as f32 data: `(x − mean)/√(var + ε) · γ + β` with the
+/// biased variance, as burn computes it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrozenLayerNorm {
+    gamma: Vec<f32>,
+    beta: Vec<f32>,
+    epsilon: f32,
+}
+
+impl FrozenLayerNorm {
+    /// The current scale and bias of `norm`, with ε = [`LAYER_NORM_EPS`], the ε of every
+    /// LayerNorm our blocks build ([`super::init::layer_norm`]; burn keeps a module's ε
+    /// private).
+    pub fn new(norm: &LayerNorm) -> Self {
+        let gamma = f32_values(norm.gamma.val());
+        let beta = match &norm.beta {
+            Some(b) => f32_values(b.val()),
+            None => vec![0.0; gamma.len()],
+        };
+        Self {
+            gamma,
+            beta,
+            epsilon: LAYER_NORM_EPS as f32,
+        }
+    }
+
+    /// Normalise every row of `x` (rows of `γ.len()` values) in place.
+    pub fn apply(&self, x: &mut [f32]) {
+        let d = self.gamma.len();
+        for row in x.chunks_exact_mut(d) {
+            let mean = row.iter().sum::<f32>() / d as f32;
+            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+            let inv = 1.0 / (var + self.epsilon).sqrt();
+            for ((v, g), b) in row.iter_mut().zip(&self.gamma).zip(&self.beta) {
+                *v = (*v - mean) * inv * g + b;
+            }
+        }
+    }
+}
+
+/// A [`GruCell`] as f32 data; the recurrent transforms of the gates and the candidate in
+/// one product.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrozenGruCell {
+    /// `in → 3H`: `r`, `u`, `n`.
+    input: FrozenLinear,
+    /// `H → 3H`: `r`, `u` (no bias), `n` (bias `b_hn`).
+    hidden: FrozenLinear,
+    d_hidden: usize,
+}
+
+impl FrozenGruCell {
+    /// The current weights of `cell`.
+    pub fn new(cell: &GruCell) -> Self {
+        Self {
+            input: FrozenLinear::new(&cell.input),
+            hidden: FrozenLinear::side_by_side(&[
+                FrozenLinear::new(&cell.hidden_gates),
+                FrozenLinear::new(&cell.hidden_candidate),
+            ]),
+            d_hidden: cell.d_hidden,
+        }
+    }
+
+    /// One step, as [`GruCell::forward`]: input `y` (`n × in`) and state `h` (`n × H`)
+    /// → the new state (`n × H`).
+    pub fn step(&self, y: &[f32], h: &[f32], n: usize) -> Vec<f32> {
+        let hd = self.d_hidden;
+        assert_eq!(h.len(), n * hd, "FrozenGruCell: state length");
+        let x = self.input.forward(y, n);
+        let g = self.hidden.forward(h, n);
+        let mut out = Vec::with_capacity(n * hd);
+        for r in 0..n {
+            let (xr, gr, hr) = (
+                &x[r * 3 * hd..(r + 1) * 3 * hd],
+                &g[r * 3 * hd..(r + 1) * 3 * hd],
+                &h[r * hd..(r + 1) * hd],
+            );
+            for j in 0..hd {
+                let reset = sigmoid(xr[j] + gr[j]);
+                let update = sigmoid(xr[hd + j] + gr[hd + j]);
+                let cand = tanh_via_sigmoid(xr[2 * hd + j] + reset * gr[2 * hd + j]);
+                out.push(cand + update * (hr[j] - cand));
+            }
+        }
+        out
+    }
+}
+
+/// A [`GruEncoder`] as f32 data, stepped one observation at a time over many rows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrozenGruEncoder {
+    dense: Vec<FrozenLinear>,
+    norms: Vec<FrozenLayerNorm>,
+    cells: Vec<FrozenGruCell>,
+    output: Option<FrozenLinear>,
+    layout: EncoderLayout,
+    d_obs: usize,
+    d_action: usize,
+}
+
+impl FrozenGruEncoder {
+    /// The current weights of `encoder`.
+    pub fn new(encoder: &GruEncoder) -> Self {
+        Self {
+            dense: encoder.dense.iter().map(FrozenLinear::new).collect(),
+            norms: encoder.norms.iter().map(FrozenLayerNorm::new).collect(),
+            cells: encoder.cells.iter().map(FrozenGruCell::new).collect(),
+            output: encoder.output.as_ref().map(FrozenLinear::new),
+            layout: encoder.layout,
+            d_obs: encoder.d_obs,
+            d_action: encoder.d_action,
+        }
+    }
+
+    /// Width of the output embedding.
+    pub fn output_dim(&self) -> usize {
+        match &self.output {
+            Some(o) => o.d_output,
+            None => self.cells.last().map_or(0, |c| c.d_hidden),
+        }
+    }
+
+    /// The zero carry of `n` rows: one `n × H_l` state per cell.
+    pub fn zero_carry(&self, n: usize) -> Vec<Vec<f32>> {
+        self.cells
+            .iter()
+            .map(|c| vec![0.0; n * c.d_hidden])
+            .collect()
+    }
+
+    /// One step, as [`GruEncoder::step`]: observations `n × d_z`, previous actions
+    /// `n × d_a` (read only by the `Appendix` layout; zeros if `None`) and the carry →
+    /// (new carry, output `n × output_dim`). Rows go through in blocks of
+    /// [`ROW_BLOCK`].
+    pub fn step(
+        &self,
+        obs: &[f32],
+        prev_action: Option<&[f32]>,
+        carry: &[Vec<f32>],
+        n: usize,
+    ) -> (Vec<Vec<f32>>, Vec<f32>) {
+        let (dz, da) = (self.d_obs, self.d_action);
+        assert_eq!(obs.len(), n * dz, "FrozenGruEncoder: observation length");
+        assert_eq!(carry.len(), self.cells.len(), "FrozenGruEncoder: carry");
+        let mut next: Vec<Vec<f32>> = self
+            .cells
+            .iter()
+            .map(|c| Vec::with_capacity(n * c.d_hidden))
+            .collect();
+        let mut out = Vec::with_capacity(n * self.output_dim());
+        for r0 in (0..n).step_by(ROW_BLOCK) {
+            let rows = ROW_BLOCK.min(n - r0);
+            let mut y = match self.layout {
+                EncoderLayout::Reference => obs[r0 * dz..(r0 + rows) * dz].to_vec(),
+                EncoderLayout::Appendix => {
+                    let mut y = Vec::with_capacity(rows * (dz + da));
+                    for r in r0..r0 + rows {
+                        y.extend_from_slice(&obs[r * dz..(r + 1) * dz]);
+                        match prev_action {
+                            Some(a) => y.extend_from_slice(&a[r * da..(r + 1) * da]),
+                            None => y.extend(std::iter::repeat_n(0.0, da)),
+                        }
+                    }
+                    y
+                }
+            };
+            let last = self.dense.len() - 1;
+            for (i, (layer, norm)) in self.dense.iter().zip(&self.norms).enumerate() {
+                let mut z = vec![0.0; rows * layer.d_output];
+                match self.layout {
+                    EncoderLayout::Reference => {
+                        layer.forward_into(&y, rows, &mut z);
+                        norm.apply(&mut z);
+                        if i < last {
+                            z.iter_mut().for_each(|v| *v = v.max(0.0));
+                        }
+                    }
+                    EncoderLayout::Appendix => {
+                        layer.forward_activated_into(&y, rows, &mut z, Activation::Relu);
+                        norm.apply(&mut z);
+                    }
+                }
+                y = z;
+            }
+            for ((cell, h), nx) in self.cells.iter().zip(carry).zip(&mut next) {
+                let hd = cell.d_hidden;
+                y = cell.step(&y, &h[r0 * hd..(r0 + rows) * hd], rows);
+                nx.extend_from_slice(&y);
+            }
+            match &self.output {
+                Some(o) => {
+                    let mut z = vec![0.0; rows * o.d_output];
+                    o.forward_activated_into(&y, rows, &mut z, Activation::Relu);
+                    out.extend_from_slice(&z);
+                }
+                None => out.extend(y.iter().map(|v| v.max(0.0))),
+            }
+        }
+        (next, out)
+    }
+}

@@ -23,7 +23,7 @@ pub use blocks::{
     GruEncoder, GruEncoderConfig, Mlp, MlpConfig,
 };
 pub use data::{ActionTargets, BeliefPairs, NetError, Paths, gaussian_log_prob};
-pub use frozen::{FrozenLinear, FrozenMlp};
+pub use frozen::{FrozenGruCell, FrozenGruEncoder, FrozenLayerNorm, FrozenLinear, FrozenMlp};
 pub use policies::{
     AttentionPolicy, AttentionPolicyConfig, LinearPolicy, LinearPolicyConfig, MIN_FITTED_VARIANCE,
     RecurrentPolicy, RecurrentPolicyConfig,

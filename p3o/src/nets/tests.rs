@@ -1061,3 +1061,58 @@ fn frozen_linear_refuses_a_wrong_input_length() {
     let layer = init::dense(&mut envs::stream(0, &[]), 4, 5, true, &dev());
     FrozenLinear::new(&layer).forward(&[0.0; 7], 2);
 }
+
+#[test]
+fn frozen_gru_encoder_matches_the_module_over_several_steps() {
+    for layout in [EncoderLayout::Reference, EncoderLayout::Appendix] {
+        let (dz, da) = (3, 2);
+        let encoder = GruEncoderConfig::new(dz, da)
+            .with_dense(vec![24])
+            .with_d_embed(16)
+            .with_recurrent(vec![12, 10])
+            .with_d_output(8)
+            .with_layout(layout)
+            .init(&dev())
+            .map(&mut Randomise(envs::stream(21, &[])));
+        let frozen = FrozenGruEncoder::new(&encoder);
+        assert_eq!(frozen.output_dim(), encoder.output_dim());
+        let n = frozen::ROW_BLOCK + 9;
+        let mut rng = envs::stream(22, &[]);
+        let like = Tensor::<2>::zeros([n, dz], &dev());
+        let mut carry = encoder.zero_carry(n, &like);
+        let mut frozen_carry = frozen.zero_carry(n);
+        for step in 0..4 {
+            let obs: Vec<f32> = uniform(&mut rng, n * dz, -2.0, 2.0)
+                .into_iter()
+                .map(|v| v as f32)
+                .collect();
+            let act: Vec<f32> = uniform(&mut rng, n * da, -1.0, 1.0)
+                .into_iter()
+                .map(|v| v as f32)
+                .collect();
+            let (c, e) = encoder.step(
+                Tensor::from_data(TensorData::new(obs.clone(), [n, dz]), &dev()),
+                Some(Tensor::from_data(
+                    TensorData::new(act.clone(), [n, da]),
+                    &dev(),
+                )),
+                &carry,
+            );
+            let (fc, fe) = frozen.step(&obs, Some(&act), &frozen_carry, n);
+            let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
+            let diff = max_abs_diff(&f64s(&fe), &to_f64_vec(e));
+            assert!(
+                diff < 2e-5,
+                "{layout:?} step {step}: output differs by {diff}"
+            );
+            for (l, (a, b)) in fc.iter().zip(&c).enumerate() {
+                let diff = max_abs_diff(&f64s(a), &to_f64_vec(b.clone()));
+                assert!(
+                    diff < 2e-5,
+                    "{layout:?} step {step} cell {l}: differs by {diff}"
+                );
+            }
+            (carry, frozen_carry) = (c, fc);
+        }
+    }
+}
