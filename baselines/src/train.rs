@@ -51,9 +51,10 @@ pub trait Method {
     fn sac_config(&self) -> &SacConfig;
     /// Gradient steps per learning episode (`G`).
     fn gradient_steps_per_episode(&self) -> usize;
-    /// The behaviour actor of learned episodes, on inference copies of the networks.
+    /// The behaviour actor of learned episodes, on f32 snapshots of the networks
+    /// (`p3o::nets::frozen`).
     fn behaviour(&self) -> Self::Behaviour<'_>;
-    /// The evaluation policy, on inference copies of the networks.
+    /// The evaluation policy, on f32 snapshots of the networks.
     fn eval_policy(&self) -> Self::Eval<'_>;
     /// Insert an episode into the replay buffer.
     fn store(&mut self, episode: &Episode) -> Result<(), BaselineError>;

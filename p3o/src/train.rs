@@ -104,6 +104,12 @@ pub struct P3oConfig {
     pub fit_shards: usize,
     /// Initial policy standard deviation `exp(ρ)` (pre-squash).
     pub init_std: f64,
+    /// `ρ`'s Adam learning rate as a multiple of `learning_rate` (1: the reference's one
+    /// rate; see [`crate::nets::TrainerConfig::log_std_lr_scale`]). An option beyond the
+    /// reference, for letting the exploration noise adapt within a run. Not written to a
+    /// resolved configuration when it is 1.
+    #[serde(skip_serializing_if = "is_unit")]
+    pub log_std_lr_scale: f64,
     /// Attention heads of the attention policy (8 in the experiment driver).
     pub attention_heads: usize,
     /// GRU encoder layout (D1/D2): the reference's (observations only) or the appendix's.
@@ -126,6 +132,7 @@ impl Default for P3oConfig {
             fit_method: FitMethod::Adam,
             fit_shards: 2,
             init_std: 1.0,
+            log_std_lr_scale: 1.0,
             attention_heads: 8,
             encoder_layout: EncoderLayout::Reference,
             eval: EvalSettings::default(),
@@ -419,6 +426,12 @@ impl P3oConfig {
         {
             return bad("learning_rate and init_std must be positive".into());
         }
+        if !(self.log_std_lr_scale.is_finite() && self.log_std_lr_scale > 0.0) {
+            return bad(format!(
+                "log_std_lr_scale must be a positive number (1 is the reference), got {}",
+                self.log_std_lr_scale
+            ));
+        }
         if self.eval.rollouts == 0 {
             return bad("eval.rollouts must be positive".into());
         }
@@ -516,7 +529,9 @@ pub fn train(
 ) -> Result<TrainSummary, P3oError> {
     config.validate()?;
     let device = Device::flex().autodiff();
-    let trainer_config = TrainerConfig::new().with_learning_rate(config.learning_rate);
+    let trainer_config = TrainerConfig::new()
+        .with_learning_rate(config.learning_rate)
+        .with_log_std_lr_scale(config.log_std_lr_scale);
     match config.policy {
         PolicyKind::Recurrent => {
             let mut enc = nets::GruEncoderConfig::new(task.obs_dim(), task.action_dim());
@@ -578,7 +593,9 @@ pub fn train_linear(
     };
     config.validate()?;
     let device = Device::flex().autodiff();
-    let trainer_config = TrainerConfig::new().with_learning_rate(config.learning_rate);
+    let trainer_config = TrainerConfig::new()
+        .with_learning_rate(config.learning_rate)
+        .with_log_std_lr_scale(config.log_std_lr_scale);
     let policy = LinearPolicyConfig::new(task.state_dim(), task.action_dim())
         .with_squashed(task.squashed_actions())
         .with_init_std(config.init_std)
@@ -842,6 +859,10 @@ fn is_one(v: &usize) -> bool {
 /// `skip_serializing_if` predicate: the value is the default 2.
 fn is_two(v: &usize) -> bool {
     *v == 2
+}
+
+fn is_unit(v: &f64) -> bool {
+    *v == 1.0
 }
 
 fn diagnostics(values: [f64; 15]) -> Vec<(&'static str, f64)> {

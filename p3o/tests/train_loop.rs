@@ -176,6 +176,15 @@ fn fit_epochs_adds_passes_without_changing_the_step_accounting() {
     zero.fit_epochs = 0;
     let err = train(&task, &zero, 0, &mut |_| {}).unwrap_err().to_string();
     assert!(err.contains("fit_epochs must be positive"), "{err}");
+    for bad in [0.0, -2.0, f64::NAN, f64::INFINITY] {
+        let mut c = small(100);
+        c.log_std_lr_scale = bad;
+        let err = train(&task, &c, 0, &mut |_| {}).unwrap_err().to_string();
+        assert!(
+            err.contains("log_std_lr_scale must be a positive number"),
+            "{err}"
+        );
+    }
 }
 
 #[test]

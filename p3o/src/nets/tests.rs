@@ -1116,3 +1116,59 @@ fn frozen_gru_encoder_matches_the_module_over_several_steps() {
         }
     }
 }
+
+#[test]
+fn log_std_learning_rate_scale_moves_only_rho_faster() {
+    let ad = dev().autodiff();
+    let beliefs = random_beliefs(11, 24, 8, 2);
+    let actions = uniform(&mut envs::stream(12, &[1]), 48, -0.8, 0.8);
+    let pairs = BeliefPairs::from_beliefs(&beliefs, &actions, 2).expect("shapes");
+    // One step with one rate and with ρ's rate ×10, whole and in shards (both step paths).
+    let run = |scale: f64, shards: bool| {
+        let lin = LinearPolicyConfig::new(2, 2).with_seed(4).init(&ad);
+        let start = lin.clone();
+        let config = TrainerConfig::new()
+            .with_learning_rate(1e-3)
+            .with_log_std_lr_scale(scale);
+        let mut trainer = Trainer::new(lin, &config);
+        {
+            if shards {
+                let halves = [
+                    pairs.select(&(0..12).collect::<Vec<_>>()),
+                    pairs.select(&(12..24).collect::<Vec<_>>()),
+                ];
+                trainer
+                    .step_shards(&halves, &[0.5, 0.5])
+                    .expect("trainable");
+            } else {
+                trainer.step(&pairs).expect("trainable");
+            }
+        }
+        let p = trainer.into_policy();
+        let rho_moved: Vec<f64> = to_f64_vec(p.log_std.val())
+            .iter()
+            .zip(to_f64_vec(start.log_std.val()))
+            .map(|(a, b)| a - b)
+            .collect();
+        (
+            rho_moved,
+            to_f64_vec(p.linear.weight.val()),
+            to_f64_vec(p.linear.bias.as_ref().unwrap().val()),
+        )
+    };
+    for shards in [false, true] {
+        let (rho_1, w_1, b_1) = run(1.0, shards);
+        let (rho_10, w_10, b_10) = run(10.0, shards);
+        assert_eq!(
+            (w_1, b_1),
+            (w_10, b_10),
+            "W and b do not depend on ρ's rate"
+        );
+        for (a, b) in rho_10.iter().zip(&rho_1) {
+            // Adam's first step moves a parameter by ≈ its learning rate (lr·g/(|g|+ε)),
+            // and ρ's gradient is the same in both runs: ×10 for ρ alone.
+            assert!(b.abs() > 0.9e-3, "ρ moved {b} with the base rate");
+            assert!((a / b - 10.0).abs() < 1e-3, "ρ moved {a} vs {b}");
+        }
+    }
+}

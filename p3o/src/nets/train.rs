@@ -11,7 +11,7 @@
 
 use super::data::{BeliefPairs, NetError, Paths};
 use super::policies::{AttentionPolicy, LinearPolicy, RecurrentPolicy};
-use burn::module::{Module, ModuleVisitor, Param};
+use burn::module::{Module, ModuleVisitor, Param, ParamId};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand::seq::SliceRandom;
@@ -32,12 +32,20 @@ pub trait Fit: Module {
     ) -> Option<Result<Self, NetError>> {
         None
     }
+    /// The id of the free log-std parameter `ρ`, if the policy has one
+    /// ([`TrainerConfig::log_std_lr_scale`] steps it with its own learning rate).
+    fn log_std_id(&self) -> Option<ParamId> {
+        None
+    }
 }
 
 impl Fit for RecurrentPolicy {
     type Batch = Paths;
     fn loss(&self, batch: &Paths) -> Result<Tensor<1>, NetError> {
         Ok(self.sequence_log_likelihood(batch)?.mean().neg())
+    }
+    fn log_std_id(&self) -> Option<ParamId> {
+        Some(self.log_std.id)
     }
 }
 
@@ -46,12 +54,18 @@ impl Fit for AttentionPolicy {
     fn loss(&self, batch: &BeliefPairs) -> Result<Tensor<1>, NetError> {
         Ok(self.log_likelihood(batch)?.mean().neg())
     }
+    fn log_std_id(&self) -> Option<ParamId> {
+        Some(self.log_std.id)
+    }
 }
 
 impl Fit for LinearPolicy {
     type Batch = BeliefPairs;
     fn loss(&self, batch: &BeliefPairs) -> Result<Tensor<1>, NetError> {
         Ok(self.log_likelihood(batch)?.mean().neg())
+    }
+    fn log_std_id(&self) -> Option<ParamId> {
+        Some(self.log_std.id)
     }
     fn closed_form(
         &self,
@@ -175,12 +189,21 @@ pub struct TrainerConfig {
     /// Adam ε (the paper's 1e-8, not burn's default 1e-5).
     #[config(default = 1e-8)]
     pub epsilon: f32,
+    /// The log-std `ρ`'s learning rate as a multiple of `learning_rate` (1: one rate for
+    /// all parameters, the reference). Any other value steps `ρ` with its own Adam state
+    /// (the same β, ε) at `learning_rate × log_std_lr_scale`; Adam moves a parameter by
+    /// about its learning rate per step, so at the reference's 3e-4 and 8 steps per
+    /// iteration `ρ` can move only ≈ 0.15 over a 64-iteration run.
+    #[config(default = 1.0)]
+    pub log_std_lr_scale: f64,
 }
 
 /// A policy and its Adam state; [`Trainer::step`] takes one gradient step.
 pub struct Trainer<P: Fit> {
     policy: P,
     optim: ModuleOptimizer,
+    /// `ρ`'s own optimiser and learning rate (`log_std_lr_scale ≠ 1`).
+    log_std_optim: Option<(ModuleOptimizer, f64)>,
     learning_rate: f64,
     steps: usize,
 }
@@ -188,17 +211,36 @@ pub struct Trainer<P: Fit> {
 impl<P: Fit> Trainer<P> {
     /// Start fitting `policy` (built on an autodiff device) with a fresh Adam state.
     pub fn new(policy: P, config: &TrainerConfig) -> Self {
-        let optim = AdamConfig::new()
-            .with_beta_1(config.beta_1)
-            .with_beta_2(config.beta_2)
-            .with_epsilon(config.epsilon)
-            .init();
+        let adam = || {
+            AdamConfig::new()
+                .with_beta_1(config.beta_1)
+                .with_beta_2(config.beta_2)
+                .with_epsilon(config.epsilon)
+                .init()
+        };
+        let log_std_optim = (config.log_std_lr_scale != 1.0 && policy.log_std_id().is_some())
+            .then(|| (adam(), config.learning_rate * config.log_std_lr_scale));
         Self {
             policy,
-            optim,
+            optim: adam(),
+            log_std_optim,
             learning_rate: config.learning_rate,
             steps: 0,
         }
+    }
+
+    /// One optimiser step with `grads` (ρ's part with its own rate if it has one).
+    fn apply(&mut self, mut grads: GradientsParams) {
+        if let (Some((optim, lr)), Some(id)) = (&mut self.log_std_optim, self.policy.log_std_id())
+            && let Some(g) = grads.remove::<1>(id)
+        {
+            let mut own = GradientsParams::new();
+            own.register(id, g);
+            self.policy = optim.step(*lr, self.policy.clone(), own);
+        }
+        self.policy = self
+            .optim
+            .step(self.learning_rate, self.policy.clone(), grads);
     }
 
     /// One Adam step on `batch`; returns the loss before the step.
@@ -213,9 +255,7 @@ impl<P: Fit> Trainer<P> {
         }
         let value = super::data::to_f64_vec(loss.clone().detach())[0];
         let grads = GradientsParams::from_grads(loss.backward(), &self.policy);
-        self.policy = self
-            .optim
-            .step(self.learning_rate, self.policy.clone(), grads);
+        self.apply(grads);
         self.steps += 1;
         Ok(value)
     }
@@ -248,9 +288,7 @@ impl<P: Fit> Trainer<P> {
         })?;
         let value = parts.iter().map(|p| p.1).sum();
         let grads = merge_gradients(parts.into_iter().map(|p| p.0).collect(), &self.policy);
-        self.policy = self
-            .optim
-            .step(self.learning_rate, self.policy.clone(), grads);
+        self.apply(grads);
         self.steps += 1;
         Ok(value)
     }
