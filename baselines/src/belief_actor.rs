@@ -6,10 +6,12 @@
 use crate::collect::Actor;
 use crate::error::BaselineError;
 use crate::features::{dsmc_features, dvrl_features, resample_stored};
-use crate::sac::{Decoder, FrozenDecoder, normals, squashed_sample, squashed_sample_values};
+use crate::sac::{
+    Decoder, FrozenDecoder, eval_actions, normals, squashed_sample, squashed_sample_values,
+};
 use burn::nn::Linear;
 use burn::prelude::*;
-use envs::rollout::{ActContext, ActionMode, Policy, PolicyInput};
+use envs::rollout::{ActContext, Policy, PolicyInput};
 use envs::{Belief, Beliefs, Pomdp, Rng};
 use p3o::nets::frozen::FrozenLinear;
 use p3o::nets::init::dense;
@@ -203,14 +205,9 @@ impl<P: Pomdp + ?Sized> Policy for BeliefEval<'_, P> {
         let (rows, m) = (beliefs.count(), beliefs.particles_per_belief());
         let (x, w) = beliefs_to_f32(beliefs);
         let f = self.features.build(self.task, &x, &w, m);
-        let a = match (ctx.mode, ctx.noise) {
-            (ActionMode::Stochastic, Some(noise)) => {
-                let eps: Vec<f32> = noise.iter().map(|&v| v as f32).collect();
-                self.actor.sample(&f, rows, &eps).0
-            }
-            _ => self.actor.mean_action(&f, rows),
-        };
-        actions.copy_from_slice(&a);
+        let (mean, log_std) = self.actor.forward(&f, rows);
+        let da = actions.len() / rows.max(1);
+        actions.copy_from_slice(&eval_actions(ctx.mode, ctx.noise, &mean, &log_std, da));
     }
 }
 

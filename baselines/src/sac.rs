@@ -130,6 +130,24 @@ pub fn squashed_sample_values(
     (actions, log_probs)
 }
 
+/// The evaluation actions from a decoder's `(m, log σ)` (`n × d_a` each): a squashed
+/// sample with the evaluator's standard normals in stochastic mode, else `tanh(m)`.
+pub fn eval_actions(
+    mode: envs::rollout::ActionMode,
+    noise: Option<&[f64]>,
+    mean: &[f32],
+    log_std: &[f32],
+    da: usize,
+) -> Vec<f64> {
+    match (mode, noise) {
+        (envs::rollout::ActionMode::Stochastic, Some(noise)) => {
+            let eps: Vec<f32> = noise.iter().map(|&v| v as f32).collect();
+            squashed_sample_values(mean, log_std, &eps, da).0
+        }
+        _ => mean.iter().map(|&v| (v as f64).tanh()).collect(),
+    }
+}
+
 /// An f32 inference snapshot of a [`Decoder`] (`p3o::nets::frozen`), both heads in one
 /// product.
 #[derive(Debug, Clone, PartialEq)]

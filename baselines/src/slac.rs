@@ -18,12 +18,12 @@ use crate::features::sampled_state_features;
 use crate::replay::{Batch, Episode, EpisodeBuffer, Layout};
 use crate::sac::{
     ActorLoss, Critic, CriticLoss, Decoder, FrozenDecoder, SacCore, StepStats, actor_loss,
-    critic_loss, normals, rows, scalar, shard_rows, soft_target, squashed_sample,
+    critic_loss, eval_actions, normals, rows, scalar, shard_rows, soft_target, squashed_sample,
     squashed_sample_values, tensor1, tensor2,
 };
 use crate::train::Method;
 use burn::prelude::*;
-use envs::rollout::{ActContext, ActionMode, Policy, PolicyInput};
+use envs::rollout::{ActContext, Policy, PolicyInput};
 use envs::{Belief, Pomdp, Rng, stream};
 use p3o::nets::init::NETS;
 use p3o::nets::{FrozenGruEncoder, GruEncoder, GruEncoderConfig};
@@ -463,14 +463,8 @@ impl Policy for RecurrentEval {
         let rows = ctx.beliefs.count();
         let (carry, m, log_std) = self.actor.step(ctx.observations, state.take(), rows);
         *state = Some(carry);
-        let a = match (ctx.mode, ctx.noise) {
-            (ActionMode::Stochastic, Some(noise)) => {
-                let eps: Vec<f32> = noise.iter().map(|&v| v as f32).collect();
-                squashed_sample_values(&m, &log_std, &eps, actions.len() / rows.max(1)).0
-            }
-            _ => m.iter().map(|&v| (v as f64).tanh()).collect(),
-        };
-        actions.copy_from_slice(&a);
+        let da = actions.len() / rows.max(1);
+        actions.copy_from_slice(&eval_actions(ctx.mode, ctx.noise, &m, &log_std, da));
     }
 }
 
