@@ -117,12 +117,6 @@ impl FrozenBeliefActor {
         let (m, log_std) = self.forward(features, n);
         squashed_sample_values(&m, &log_std, eps, self.decoder.action_dim())
     }
-
-    /// The deterministic actions `tanh(m)` (`n × d_a`).
-    pub fn mean_action(&self, features: &[f32], n: usize) -> Vec<f64> {
-        let (m, _) = self.forward(features, n);
-        m.iter().map(|&v| (v as f64).tanh()).collect()
-    }
 }
 
 /// f64 beliefs → f32 particles and normalised weights.
@@ -217,7 +211,6 @@ mod tests {
     use crate::config::SacConfig;
     use crate::sac::tests::Randomise;
     use crate::sac::{squashed_sample, tensor2, values};
-    use burn::tensor::activation::tanh;
 
     #[test]
     fn frozen_belief_actor_matches_the_actor() {
@@ -249,8 +242,11 @@ mod tests {
         };
         assert!(close(&a, &values(a_want), 1e-5));
         assert!(close(&lp, &values(lp_want), 1e-4));
-        let (m, _) = actor.forward(tensor2(f.clone(), n, width, &d));
-        assert!(close(&frozen.mean_action(&f, n), &values(tanh(m)), 1e-5));
+        let (m, log_std) = actor.forward(tensor2(f.clone(), n, width, &d));
+        let (fm, fls) = frozen.forward(&f, n);
+        let f64s = |v: Vec<f32>| v.into_iter().map(f64::from).collect::<Vec<_>>();
+        assert!(close(&f64s(fm), &values(m), 1e-5));
+        assert!(close(&f64s(fls), &values(log_std), 1e-5));
     }
 
     #[test]
