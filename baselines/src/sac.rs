@@ -25,7 +25,7 @@ use burn::prelude::*;
 use burn::tensor::activation::{relu, softplus, tanh};
 use envs::Rng;
 use envs::pomdp::HALF_LN_2PI;
-use p3o::nets::frozen::{FrozenLinear, FrozenMlp};
+use p3o::nets::frozen::{FrozenLinear, FrozenMlp, tanh_via_sigmoid};
 use p3o::nets::init::dense;
 pub use p3o::nets::train::shard_rows;
 use p3o::nets::train::{in_parallel, merge_gradients};
@@ -195,7 +195,7 @@ impl FrozenDecoder {
             log_std.extend(
                 row[da..]
                     .iter()
-                    .map(|&r| (r.tanh() + 1.0) * half + self.log_std_min),
+                    .map(|&r| (tanh_via_sigmoid(r) + 1.0) * half + self.log_std_min),
             );
         }
         (m, log_std)

@@ -168,7 +168,17 @@ impl FrozenLinear {
 fn gelu_tanh(x: f32) -> f32 {
     const TWO_SQRT_2_OVER_PI: f32 =
         2.0 * std::f32::consts::FRAC_2_SQRT_PI * std::f32::consts::FRAC_1_SQRT_2;
-    x / (1.0 + (-(x * (x * x * 0.044715 + 1.0) * TWO_SQRT_2_OVER_PI)).exp())
+    x * sigmoid(x * (x * x * 0.044715 + 1.0) * TWO_SQRT_2_OVER_PI)
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// `tanh x = 2σ(2x) − 1`: one `expf` instead of libm's slower `tanhf` (as
+/// [`super::blocks::tanh_via_sigmoid`] does for tensors).
+pub fn tanh_via_sigmoid(x: f32) -> f32 {
+    2.0 * sigmoid(2.0 * x) - 1.0
 }
 
 /// An [`Mlp`] as f32 data: Dense layers with the hidden activation, linear output.
@@ -241,16 +251,6 @@ impl FrozenMlp {
 
 /// Rows per block of [`FrozenMlp::forward`]: 128 rows of 256 f32 features are 128 KiB.
 pub const ROW_BLOCK: usize = 128;
-
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
-/// `tanh x = 2σ(2x) − 1`: one `expf` instead of libm's slower `tanhf` (as
-/// [`super::blocks::tanh_via_sigmoid`] does for tensors).
-pub fn tanh_via_sigmoid(x: f32) -> f32 {
-    2.0 * sigmoid(2.0 * x) - 1.0
-}
 
 /// A LayerNorm over the last axis as f32 data: `(x − mean)/√(var + ε) · γ + β` with the
 /// biased variance, as burn computes it.
