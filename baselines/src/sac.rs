@@ -20,13 +20,14 @@ use crate::config::SacConfig;
 use crate::error::BaselineError;
 use burn::module::{ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::nn::Linear;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::prelude::*;
 use burn::tensor::activation::{relu, softplus, tanh};
 use envs::Rng;
 use envs::pomdp::HALF_LN_2PI;
 use p3o::nets::frozen::{FrozenLinear, FrozenMlp, tanh_via_sigmoid};
 use p3o::nets::init::dense;
+use p3o::nets::optim::Adam;
 pub use p3o::nets::train::shard_rows;
 use p3o::nets::train::{in_parallel, merge_gradients};
 use p3o::nets::{Mlp, MlpConfig};
@@ -342,17 +343,28 @@ pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
             let Some(src) = self.0.remove(&p.id) else {
                 return p;
             };
-            let tau = self.1;
+            // `t·(1−τ) + s·τ` in f32, as the tensor expression computes it, in one pass.
+            let (keep, take) = ((1.0 - self.1) as f32, self.1 as f32);
             p.map(|t| {
-                let t = t.detach();
-                let s = Tensor::<D>::from_data(src, (&t.device(), t.dtype()));
-                t * (1.0 - tau) + s * tau
+                let (shape, device) = (t.shape(), t.device());
+                let mut values = flat_f32(t.into_data(), "target");
+                let online = flat_f32(src, "online");
+                assert_eq!(values.len(), online.len(), "polyak: parameter shapes");
+                for (t, s) in values.iter_mut().zip(&online) {
+                    *t = *t * keep + *s * take;
+                }
+                Tensor::<D>::from_data(TensorData::new(values, shape), &device)
             })
         }
     }
     let mut c = Collect(HashMap::new());
     online.visit(&mut c);
     target.map(&mut Blend(c.0, tau))
+}
+
+fn flat_f32(data: TensorData, what: &str) -> Vec<f32> {
+    data.try_into_vec::<f32>()
+        .unwrap_or_else(|e| panic!("polyak: a {what} parameter is not f32 ({e:?})"))
 }
 
 /// Diagnostics of one gradient step.
@@ -390,8 +402,8 @@ pub struct ActorLoss {
 /// gradient step in the order of §3.5.
 pub struct SacCore {
     config: SacConfig,
-    actor_opt: burn::optim::ModuleOptimizer,
-    critic_opt: burn::optim::ModuleOptimizer,
+    actor_opt: Adam,
+    critic_opt: Adam,
     log_alpha: f64,
     alpha_moments: (f64, f64),
     target_entropy: f64,
@@ -414,11 +426,11 @@ impl SacCore {
     pub fn new(config: &SacConfig, action_dim: usize) -> Result<Self, BaselineError> {
         validate(config)?;
         let adam = || {
-            AdamConfig::new()
-                .with_beta_1(config.adam_beta1 as f32)
-                .with_beta_2(config.adam_beta2 as f32)
-                .with_epsilon(config.adam_epsilon as f32)
-                .init()
+            Adam::new(
+                config.adam_beta1 as f32,
+                config.adam_beta2 as f32,
+                config.adam_epsilon as f32,
+            )
         };
         Ok(Self {
             config: *config,
@@ -759,6 +771,58 @@ pub(crate) mod tests {
                 assert!((*g as f64 - w).abs() < 1e-5 * (1.0 + w.abs()), "{g} vs {w}");
             }
         }
+    }
+
+    /// The one-pass Polyak update gives the bits of the tensor expression
+    /// `t·(1−τ) + s·τ` for every parameter, and keeps the target's parameter ids.
+    #[test]
+    fn polyak_equals_the_tensor_expression_bit_for_bit() {
+        let d = Device::flex().autodiff();
+        let mut rng = envs::stream(21, &[]);
+        let online = Critic::new(&mut rng, 6, Some(8), 2, 32, 2, &d)
+            .map(&mut Randomise(envs::stream(22, &[])));
+        let target = online.clone().map(&mut Randomise(envs::stream(23, &[])));
+        let tau = 0.005;
+        let blended = polyak(target.clone(), &online, tau);
+        let flat = |c: &Critic| -> Vec<Vec<f32>> {
+            struct V(Vec<Vec<f32>>);
+            impl ModuleVisitor for V {
+                fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                    self.0
+                        .push(p.val().into_data().try_into_vec::<f32>().unwrap());
+                }
+            }
+            let mut v = V(Vec::new());
+            c.visit(&mut v);
+            v.0
+        };
+        struct Expr<'a>(&'a HashMap<ParamId, Tensor<1>>, f64);
+        let mut online_flat = HashMap::new();
+        struct Ids<'a>(&'a mut HashMap<ParamId, Tensor<1>>);
+        impl ModuleVisitor for Ids<'_> {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                self.0.insert(p.id, p.val().flatten::<1>(0, D - 1));
+            }
+        }
+        online.visit(&mut Ids(&mut online_flat));
+        impl ModuleMapper for Expr<'_> {
+            fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                let s = self.0[&p.id].clone().reshape(p.val().shape());
+                let tau = self.1;
+                p.map(|t| t.detach() * (1.0 - tau) + s * tau)
+            }
+        }
+        let want = target.clone().map(&mut Expr(&online_flat, tau));
+        assert_eq!(flat(&blended), flat(&want));
+        assert_ne!(flat(&blended), flat(&target));
+        let ids = |c: &Critic| {
+            let mut m = HashMap::new();
+            c.visit(&mut Ids(&mut m));
+            let mut k: Vec<_> = m.into_keys().collect();
+            k.sort_by_key(|id| id.val());
+            k
+        };
+        assert_eq!(ids(&blended), ids(&target));
     }
 
     #[test]

@@ -8,6 +8,7 @@
 //! * [`data`]: training batches ([`Paths`], [`BeliefPairs`]) and the tensor log-density
 //!   of the action head ([`ActionTargets`]);
 //! * [`train`]: the losses ([`Fit`]) and the Adam [`Trainer`];
+//! * [`optim`]: [`optim::Adam`], burn's Adam update in one pass per parameter;
 //! * [`frozen`]: f32 inference snapshots of the Dense blocks ([`FrozenMlp`]) for hot
 //!   inference loops.
 
@@ -15,6 +16,7 @@ pub mod blocks;
 pub mod data;
 pub mod frozen;
 pub mod init;
+pub mod optim;
 pub mod policies;
 pub mod train;
 

@@ -5,14 +5,16 @@
 //! * belief policies (§9.2): `loss = −mean over pairs of log π(a | belief)`.
 //!
 //! Adam with β₁ = 0.9, β₂ = 0.999, ε = 1e-8 (burn's default is 1e-5), no clipping, no
-//! weight decay, constant learning rate (§9.4). Build the policy on an autodiff device
+//! weight decay, constant learning rate (§9.4): [`super::optim::Adam`], burn's update
+//! computed in one pass per parameter. Build the policy on an autodiff device
 //! (`Device::flex().autodiff()`); [`Trainer::inference`] hands out the `.valid()` copy
 //! that the SMC calls through [`crate::SmcPolicy`].
 
 use super::data::{BeliefPairs, NetError, Paths};
+use super::optim::Adam;
 use super::policies::{AttentionPolicy, LinearPolicy, RecurrentPolicy};
 use burn::module::{Module, ModuleVisitor, Param, ParamId};
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::GradientsParams;
 use burn::prelude::*;
 use rand::seq::SliceRandom;
 
@@ -190,8 +192,8 @@ pub struct TrainerConfig {
     #[config(default = 1e-8)]
     pub epsilon: f32,
     /// The log-std `ρ`'s learning rate as a multiple of `learning_rate` (1: one rate for
-    /// all parameters, the reference). Any other value steps `ρ` with its own Adam state
-    /// (the same β, ε) at `learning_rate × log_std_lr_scale`; Adam moves a parameter by
+    /// all parameters, the reference). Any other value steps `ρ` at `learning_rate ×
+    /// log_std_lr_scale` (same β, ε; Adam's moments are per parameter anyway); Adam moves a parameter by
     /// about its learning rate per step, so at the reference's 3e-4 and 8 steps per
     /// iteration `ρ` can move only ≈ 0.15 over a 64-iteration run.
     #[config(default = 1.0)]
@@ -201,9 +203,7 @@ pub struct TrainerConfig {
 /// A policy and its Adam state; [`Trainer::step`] takes one gradient step.
 pub struct Trainer<P: Fit> {
     policy: P,
-    optim: ModuleOptimizer,
-    /// `ρ`'s own optimiser and learning rate (`log_std_lr_scale ≠ 1`).
-    log_std_optim: Option<(ModuleOptimizer, f64)>,
+    optim: Adam,
     learning_rate: f64,
     steps: usize,
 }
@@ -211,33 +211,22 @@ pub struct Trainer<P: Fit> {
 impl<P: Fit> Trainer<P> {
     /// Start fitting `policy` (built on an autodiff device) with a fresh Adam state.
     pub fn new(policy: P, config: &TrainerConfig) -> Self {
-        let adam = || {
-            AdamConfig::new()
-                .with_beta_1(config.beta_1)
-                .with_beta_2(config.beta_2)
-                .with_epsilon(config.epsilon)
-                .init()
-        };
-        let log_std_optim = (config.log_std_lr_scale != 1.0 && policy.log_std_id().is_some())
-            .then(|| (adam(), config.learning_rate * config.log_std_lr_scale));
+        let mut optim = Adam::new(config.beta_1, config.beta_2, config.epsilon);
+        if let Some(id) = policy.log_std_id()
+            && config.log_std_lr_scale != 1.0
+        {
+            optim = optim.with_lr_scale(id, config.log_std_lr_scale);
+        }
         Self {
             policy,
-            optim: adam(),
-            log_std_optim,
+            optim,
             learning_rate: config.learning_rate,
             steps: 0,
         }
     }
 
-    /// One optimiser step with `grads` (ρ's part with its own rate if it has one).
-    fn apply(&mut self, mut grads: GradientsParams) {
-        if let (Some((optim, lr)), Some(id)) = (&mut self.log_std_optim, self.policy.log_std_id())
-            && let Some(g) = grads.remove::<1>(id)
-        {
-            let mut own = GradientsParams::new();
-            own.register(id, g);
-            self.policy = optim.step(*lr, self.policy.clone(), own);
-        }
+    /// One optimiser step with `grads` (ρ at its own rate if it has one).
+    fn apply(&mut self, grads: GradientsParams) {
         self.policy = self
             .optim
             .step(self.learning_rate, self.policy.clone(), grads);
