@@ -9,8 +9,8 @@
 //! c₂ = √(1 − β₂ᵏ),  c = c₂ / (1 − β₁ᵏ)
 //! θ ← θ − lr · (c m) / (√v + ε c₂)
 //! ```
-//! in f32, operation for operation as burn computes it, so the parameters it produces are
-//! **bit-identical** to burn's (tested below). Parameters without a gradient keep their
+//! in the parameter's element type (f32 or f64), operation for operation as burn computes
+//! it, so the parameters it produces are **bit-identical** to burn's (tested below). Parameters without a gradient keep their
 //! value and their moments. A parameter may have its own learning-rate multiple
 //! ([`Adam::with_lr_scale`]); its moments are its own in any case, as in burn.
 //!
