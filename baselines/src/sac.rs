@@ -784,18 +784,7 @@ pub(crate) mod tests {
         let target = online.clone().map(&mut Randomise(envs::stream(23, &[])));
         let tau = 0.005;
         let blended = polyak(target.clone(), &online, tau);
-        let flat = |c: &Critic| -> Vec<Vec<f32>> {
-            struct V(Vec<Vec<f32>>);
-            impl ModuleVisitor for V {
-                fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-                    self.0
-                        .push(p.val().into_data().try_into_vec::<f32>().unwrap());
-                }
-            }
-            let mut v = V(Vec::new());
-            c.visit(&mut v);
-            v.0
-        };
+        let flat = p3o::nets::data::parameter_values::<Critic>;
         struct Expr<'a>(&'a HashMap<ParamId, Tensor<1>>, f64);
         let mut online_flat = HashMap::new();
         struct Ids<'a>(&'a mut HashMap<ParamId, Tensor<1>>);

@@ -210,8 +210,8 @@ impl StepMapper<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nets::data::parameter_values as values;
     use crate::nets::init::dense;
-    use burn::module::ModuleVisitor;
     use burn::nn::{LayerNorm, LayerNormConfig, Linear};
     use burn::optim::AdamConfig;
     use burn::tensor::DType;
@@ -238,27 +238,6 @@ mod tests {
         let h = burn::tensor::activation::relu(net.norm.forward(net.a.forward(x)));
         let out = net.b.forward(h) * net.rho.val().exp().unsqueeze_dim::<2>(0);
         out.powi_scalar(2).mean() + net.rho.val().sum() * 0.1
-    }
-
-    fn values(net: &Net) -> Vec<Vec<f64>> {
-        struct V(Vec<Vec<f64>>);
-        impl ModuleVisitor for V {
-            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-                let data = p.val().into_data();
-                self.0.push(match data.dtype() {
-                    DType::F64 => data.try_into_vec::<f64>().unwrap(),
-                    _ => data
-                        .try_into_vec::<f32>()
-                        .unwrap()
-                        .into_iter()
-                        .map(f64::from)
-                        .collect(),
-                });
-            }
-        }
-        let mut v = V(Vec::new());
-        net.visit(&mut v);
-        v.0
     }
 
     /// Every parameter cast to `dtype` (a fresh leaf that requires its gradient).
@@ -330,9 +309,11 @@ mod tests {
         only_rho.register(start.rho.id, rho_grad);
         let mut plain = Adam::new(0.9, 0.999, 1e-8);
         let moved = plain.step(1e-3, start.clone(), only_rho);
+        // ρ (3 values) is the last parameter in visiting order.
         let (before, after) = (values(&start), values(&moved));
-        assert_eq!(before[..before.len() - 1], after[..after.len() - 1]);
-        assert_ne!(before.last(), after.last());
+        let rest = before.len() - 3;
+        assert_eq!(before[..rest], after[..rest]);
+        assert_ne!(before[rest..], after[rest..]);
         assert_eq!(plain.steps_of(start.a.weight.id), 0);
         assert_eq!(plain.steps_of(start.rho.id), 1);
         // ρ at 10× the rate: 10× the displacement, everything else as at 1×.
@@ -340,10 +321,9 @@ mod tests {
         let mut unscaled = Adam::new(0.9, 0.999, 1e-8);
         let a = values(&scaled.step(1e-3, start.clone(), g_of(&start)));
         let b = values(&unscaled.step(1e-3, start.clone(), g_of(&start)));
-        assert_eq!(a[..a.len() - 1], b[..b.len() - 1]);
-        let rho0 = before.last().unwrap();
-        for i in 0..3 {
-            let (da, db) = (a[a.len() - 1][i] - rho0[i], b[b.len() - 1][i] - rho0[i]);
+        assert_eq!(a[..rest], b[..rest]);
+        for i in rest..before.len() {
+            let (da, db) = (a[i] - before[i], b[i] - before[i]);
             assert!(
                 (da - 10.0 * db).abs() <= 1e-6 * da.abs(),
                 "{da} vs 10 × {db}"
