@@ -132,19 +132,19 @@ impl Adam {
     /// computed in f32 and the learning rate in f64, as burn's Adam computes them.
     fn update<T: Element>(&mut self, id: ParamId, lr: f64, w: &mut [T], g: &[T]) {
         assert_eq!(w.len(), g.len(), "Adam: gradient length of parameter {id}");
-        let (b1, b2) = (self.beta_1, self.beta_2);
-        let k = T::moments(self).get(&id).map_or(0, |m| m.steps) + 1;
-        let c2 = (1.0 - b2.powi(k)).sqrt();
-        let c = T::of_f32(c2 / (1.0 - b1.powi(k)));
-        let eps = T::of_f32(self.epsilon * c2);
+        let (b1, b2, epsilon) = (self.beta_1, self.beta_2, self.epsilon);
         let lr = T::of_f64(lr * self.lr_scale.get(&id).copied().unwrap_or(1.0));
-        let (f1, f2) = (T::of_f32(1.0 - b1), T::of_f32(1.0 - b2));
-        let (b1, b2) = (T::of_f32(b1), T::of_f32(b2));
         let state = T::moments(self).entry(id).or_insert_with(|| Moments {
             m: Vec::new(),
             v: Vec::new(),
             steps: 0,
         });
+        let k = state.steps + 1;
+        let c2 = (1.0 - b2.powi(k)).sqrt();
+        let c = T::of_f32(c2 / (1.0 - b1.powi(k)));
+        let eps = T::of_f32(epsilon * c2);
+        let (f1, f2) = (T::of_f32(1.0 - b1), T::of_f32(1.0 - b2));
+        let (b1, b2) = (T::of_f32(b1), T::of_f32(b2));
         if state.steps == 0 {
             state.m = g.iter().map(|&g| g * f1).collect();
             state.v = g.iter().map(|&g| (g * g) * f2).collect();

@@ -193,9 +193,9 @@ pub struct TrainerConfig {
     pub epsilon: f32,
     /// The log-std `ρ`'s learning rate as a multiple of `learning_rate` (1: one rate for
     /// all parameters, the reference). Any other value steps `ρ` at `learning_rate ×
-    /// log_std_lr_scale` (same β, ε; Adam's moments are per parameter anyway); Adam moves a parameter by
-    /// about its learning rate per step, so at the reference's 3e-4 and 8 steps per
-    /// iteration `ρ` can move only ≈ 0.15 over a 64-iteration run.
+    /// log_std_lr_scale` (same β, ε; Adam's moments are per parameter anyway). Adam moves
+    /// a parameter by about its learning rate per step, so at the reference's 3e-4 and 8
+    /// steps per iteration `ρ` can move only ≈ 0.15 over a 64-iteration run.
     #[config(default = 1.0)]
     pub log_std_lr_scale: f64,
 }
@@ -212,9 +212,7 @@ impl<P: Fit> Trainer<P> {
     /// Start fitting `policy` (built on an autodiff device) with a fresh Adam state.
     pub fn new(policy: P, config: &TrainerConfig) -> Self {
         let mut optim = Adam::new(config.beta_1, config.beta_2, config.epsilon);
-        if let Some(id) = policy.log_std_id()
-            && config.log_std_lr_scale != 1.0
-        {
+        if let Some(id) = policy.log_std_id() {
             optim = optim.with_lr_scale(id, config.log_std_lr_scale);
         }
         Self {
