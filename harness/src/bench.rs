@@ -19,6 +19,13 @@
 //!   gradient step (`update_time_s` over `gradient_steps`).
 //!
 //! Every number is printed as a table and written to `bench.csv`.
+//!
+//! Timings on a shared or virtual machine drift by tens of percent between minutes, so
+//! `--repeats R` trains every pair `R` times, round-robin over the pairs (odd rounds in
+//! the given order, even rounds reversed, so no pair always runs first), each round's
+//! runs under `runs/repeat-<k>/`; `bench.csv` then holds one row per run (its `repeat`
+//! column says which round), and `bench-summary.csv` the minimum, median and maximum of
+//! every column over the rounds per pair. With `R = 1` the runs go to `runs/` as before.
 
 use crate::algo::{Algorithm, Registry};
 use crate::config::{Overrides, Preset};
@@ -47,6 +54,8 @@ pub struct BenchRequest {
     pub learning_steps: u64,
     /// Seed.
     pub seed: u64,
+    /// Rounds: every pair is trained this many times (at least 1).
+    pub repeats: u64,
     /// Where the runs and `bench.csv` go.
     pub out: PathBuf,
 }
@@ -58,6 +67,8 @@ pub struct BenchRow {
     pub task: TaskName,
     /// Algorithm.
     pub algorithm: Algorithm,
+    /// The round (1-based) of `--repeats` this run belongs to.
+    pub repeat: u64,
     /// Counted steps of the measured span.
     pub steps: f64,
     /// Wall seconds of the measured span.
@@ -149,6 +160,7 @@ pub fn timings(
     let mut row = BenchRow {
         task,
         algorithm,
+        repeat: 1,
         steps: nan,
         wall_s: nan,
         per_1000_steps_s: nan,
@@ -200,18 +212,70 @@ pub fn timings(
     Ok(row)
 }
 
-/// Run the benchmark: one short run per (task, algorithm) under `req.out/runs`, then the
-/// table. Runs already finished there are reused (delete the directory to remeasure).
+/// The order of the (task, algorithm) pairs in round `k` (1-based): the given order in
+/// odd rounds, reversed in even ones.
+pub fn round_order(pairs: &[(TaskName, Algorithm)], k: u64) -> Vec<(TaskName, Algorithm)> {
+    let mut order = pairs.to_vec();
+    if k.is_multiple_of(2) {
+        order.reverse();
+    }
+    order
+}
+
+/// Where round `k` of `repeats` keeps its runs: `out/runs` for a single round, else
+/// `out/runs/repeat-<k>`.
+pub fn round_dir(out: &Path, k: u64, repeats: u64) -> PathBuf {
+    if repeats <= 1 {
+        out.join("runs")
+    } else {
+        out.join("runs").join(format!("repeat-{k}"))
+    }
+}
+
+/// What `bench` measured and wrote.
+#[derive(Debug, Clone)]
+pub struct BenchOutcome {
+    /// One row per run, in the order they ran.
+    pub rows: Vec<BenchRow>,
+    /// With more than one round: minimum, median and maximum per pair.
+    pub summary: Vec<BenchSummary>,
+    /// `bench.csv`, and `bench-summary.csv` with more than one round.
+    pub written: Vec<PathBuf>,
+}
+
+/// Run the benchmark: `req.repeats` rounds of one short run per (task, algorithm), then
+/// the tables. Runs already finished in a round's directory are reused (delete it to
+/// remeasure).
 pub fn bench(
     req: &BenchRequest,
     registry: &dyn Registry,
     progress: &Progress,
-) -> Result<(Vec<BenchRow>, PathBuf), HarnessError> {
-    let runs_out = req.out.join("runs");
+) -> Result<BenchOutcome, HarnessError> {
+    let repeats = req.repeats.max(1);
+    let pairs: Vec<(TaskName, Algorithm)> = req
+        .tasks
+        .iter()
+        .flat_map(|&t| req.algorithms.iter().map(move |&a| (t, a)))
+        .collect();
+    let mut budgets = Vec::with_capacity(pairs.len());
+    for &(task, algorithm) in &pairs {
+        budgets.push((
+            (task, algorithm),
+            bench_budget(req, algorithm, task, registry)?,
+        ));
+    }
+    let budget_of = |pair: (TaskName, Algorithm)| {
+        budgets
+            .iter()
+            .find(|(p, _)| *p == pair)
+            .map(|(_, b)| *b)
+            .expect("every pair has a budget")
+    };
     let mut rows = Vec::new();
-    for &task in &req.tasks {
-        for &algorithm in &req.algorithms {
-            let budget = bench_budget(req, algorithm, task, registry)?;
+    for k in 1..=repeats {
+        let runs_out = round_dir(&req.out, k, repeats);
+        for (task, algorithm) in round_order(&pairs, k) {
+            let budget = budget_of((task, algorithm));
             let sweep = SweepRequest {
                 algorithms: vec![algorithm],
                 tasks: vec![task],
@@ -232,12 +296,137 @@ pub fn bench(
             }
             let starts = budget.saturating_sub(req.learning_steps.max(1)) as f64;
             let csv = run_csv(&run_dir(&runs_out, task, algorithm), req.seed);
-            rows.push(timings(&csv, task, algorithm, starts)?);
+            let mut row = timings(&csv, task, algorithm, starts)?;
+            if row.steps.is_nan() || row.steps <= 0.0 {
+                return Err(HarnessError::BadConfig {
+                    what: format!("bench {algorithm} on {task}"),
+                    reason: format!(
+                        "its run has no two evaluations inside the learning phase to time \
+                         between; raise --learning-steps (now {})",
+                        req.learning_steps
+                    ),
+                });
+            }
+            row.repeat = k;
+            rows.push(row);
         }
     }
     let path = req.out.join("bench.csv");
     atomic_write(&path, bench_csv(&rows).as_bytes())?;
-    Ok((rows, path))
+    let mut written = vec![path];
+    let summary = if repeats > 1 {
+        let summary = summarise(&pairs, &rows);
+        let path = req.out.join("bench-summary.csv");
+        atomic_write(&path, summary_csv(&summary).as_bytes())?;
+        written.push(path);
+        summary
+    } else {
+        Vec::new()
+    };
+    Ok(BenchOutcome {
+        rows,
+        summary,
+        written,
+    })
+}
+
+/// Minimum, median and maximum of every numeric column over the rounds of one pair
+/// (NaN where a column does not apply; NaNs are ignored otherwise).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchSummary {
+    /// Task.
+    pub task: TaskName,
+    /// Algorithm.
+    pub algorithm: Algorithm,
+    /// Rounds measured.
+    pub repeats: usize,
+    /// Column-wise minimum, in [`BenchRow::numbers`] order.
+    pub min: [f64; 12],
+    /// Column-wise median (the mean of the middle two for an even count).
+    pub median: [f64; 12],
+    /// Column-wise maximum.
+    pub max: [f64; 12],
+}
+
+impl BenchSummary {
+    /// The statistics as labelled rows: `min`, `median`, `max`.
+    pub fn stats(&self) -> [(&'static str, [f64; 12]); 3] {
+        [
+            ("min", self.min),
+            ("median", self.median),
+            ("max", self.max),
+        ]
+    }
+}
+
+/// The sorted finite-or-infinite (non-NaN) values of `v`.
+fn sorted_values(v: impl Iterator<Item = f64>) -> Vec<f64> {
+    let mut v: Vec<f64> = v.filter(|x| !x.is_nan()).collect();
+    v.sort_by(f64::total_cmp);
+    v
+}
+
+/// The median of sorted values (NaN if there are none).
+fn median_of_sorted(v: &[f64]) -> f64 {
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+/// The per-pair statistics of `rows`, in the order of `pairs`.
+pub fn summarise(pairs: &[(TaskName, Algorithm)], rows: &[BenchRow]) -> Vec<BenchSummary> {
+    pairs
+        .iter()
+        .map(|&(task, algorithm)| {
+            let mine: Vec<[f64; 12]> = rows
+                .iter()
+                .filter(|r| r.task == task && r.algorithm == algorithm)
+                .map(BenchRow::numbers)
+                .collect();
+            let mut s = BenchSummary {
+                task,
+                algorithm,
+                repeats: mine.len(),
+                min: [f64::NAN; 12],
+                median: [f64::NAN; 12],
+                max: [f64::NAN; 12],
+            };
+            for j in 0..12 {
+                let v = sorted_values(mine.iter().map(|n| n[j]));
+                if let (Some(&lo), Some(&hi)) = (v.first(), v.last()) {
+                    s.min[j] = lo;
+                    s.max[j] = hi;
+                }
+                s.median[j] = median_of_sorted(&v);
+            }
+            s
+        })
+        .collect()
+}
+
+/// The `bench-summary.csv` text: `task, algorithm, stat, repeats`, then the numeric
+/// columns of `bench.csv`.
+pub fn summary_csv(summary: &[BenchSummary]) -> String {
+    let mut s = format!(
+        "task,algorithm,stat,repeats,{}\n",
+        BENCH_COLUMNS[3..].join(",")
+    );
+    for p in summary {
+        for (stat, numbers) in p.stats() {
+            let numbers: Vec<String> = numbers.iter().map(f64::to_string).collect();
+            let _ = writeln!(
+                s,
+                "{},{},{stat},{},{}",
+                p.task.as_str(),
+                p.algorithm.as_str(),
+                p.repeats,
+                numbers.join(",")
+            );
+        }
+    }
+    s
 }
 
 impl BenchRow {
@@ -261,9 +450,10 @@ impl BenchRow {
 }
 
 /// The columns of `bench.csv`.
-pub const BENCH_COLUMNS: [&str; 14] = [
+pub const BENCH_COLUMNS: [&str; 15] = [
     "task",
     "algorithm",
+    "repeat",
     "steps",
     "wall_s",
     "per_1000_steps_s",
@@ -285,18 +475,20 @@ pub fn bench_csv(rows: &[BenchRow]) -> String {
         let numbers: Vec<String> = r.numbers().iter().map(f64::to_string).collect();
         let _ = writeln!(
             s,
-            "{},{},{}",
+            "{},{},{},{}",
             r.task.as_str(),
             r.algorithm.as_str(),
+            r.repeat,
             numbers.join(",")
         );
     }
     s
 }
 
-/// The table printed by `harness bench` (seconds; `-` where a column does not apply).
-pub fn bench_table(rows: &[BenchRow]) -> String {
-    let widths = [14usize, 14, 8, 9, 16, 11, 8, 9, 8, 8, 18, 17, 15, 16];
+/// A fixed-width table: a label column (`repeat` or `stat`) after task and algorithm,
+/// then the numeric columns (seconds; `-` where a column does not apply).
+fn table(label: &str, rows: &[(TaskName, Algorithm, String, [f64; 12])]) -> String {
+    let widths = [14usize, 14, 7, 8, 9, 16, 11, 8, 9, 8, 8, 18, 17, 15, 16];
     let cell = |i: usize, text: &str| {
         if i < 2 {
             format!("{text:<w$} ", w = widths[i])
@@ -304,26 +496,46 @@ pub fn bench_table(rows: &[BenchRow]) -> String {
             format!("{text:>w$} ", w = widths[i])
         }
     };
-    let mut s: String = BENCH_COLUMNS
-        .iter()
-        .enumerate()
-        .map(|(i, c)| cell(i, c))
-        .collect();
+    let mut header = BENCH_COLUMNS;
+    header[2] = label;
+    let mut s: String = header.iter().enumerate().map(|(i, c)| cell(i, c)).collect();
     s = s.trim_end().to_string() + "\n";
-    for r in rows {
-        let mut line = cell(0, r.task.as_str()) + &cell(1, r.algorithm.as_str());
-        for (j, v) in r.numbers().iter().enumerate() {
+    for (task, algorithm, tag, numbers) in rows {
+        let mut line = cell(0, task.as_str()) + &cell(1, algorithm.as_str()) + &cell(2, tag);
+        for (j, v) in numbers.iter().enumerate() {
             let text = match (j, v.is_nan()) {
                 (_, true) => "-".to_string(),
                 (0, _) => format!("{v:.0}"),
                 _ => format!("{v:.3}"),
             };
-            line += &cell(j + 2, &text);
+            line += &cell(j + 3, &text);
         }
         s += line.trim_end();
         s.push('\n');
     }
     s
+}
+
+/// The table of runs printed by `harness bench`.
+pub fn bench_table(rows: &[BenchRow]) -> String {
+    let rows: Vec<_> = rows
+        .iter()
+        .map(|r| (r.task, r.algorithm, r.repeat.to_string(), r.numbers()))
+        .collect();
+    table("repeat", &rows)
+}
+
+/// The per-pair statistics table printed after the runs with more than one round.
+pub fn summary_table(summary: &[BenchSummary]) -> String {
+    let rows: Vec<_> = summary
+        .iter()
+        .flat_map(|p| {
+            p.stats()
+                .into_iter()
+                .map(|(stat, n)| (p.task, p.algorithm, format!("{stat}/{}", p.repeats), n))
+        })
+        .collect();
+    table("stat", &rows)
 }
 
 #[cfg(test)]
@@ -366,5 +578,97 @@ mod tests {
         assert!((r.gradient_step_ms - 120.0).abs() < 1e-9);
         assert!(bench_table(std::slice::from_ref(&r)).contains("dvrl"));
         assert_eq!(bench_csv(&[r]).lines().count(), 2);
+    }
+
+    fn row(algorithm: Algorithm, repeat: u64, per_1000: f64, step_ms: f64) -> BenchRow {
+        let dir = tempfile::tempdir().expect("tmp");
+        let b = dir.path().join("b.csv");
+        std::fs::write(
+            &b,
+            "step,iteration,wall_time_s,average_return,return_sem\n0,0,0.0,-5,0.1\n1000,1,1.0,-4,0.1\n",
+        )
+        .expect("write");
+        let mut r = timings(&b, TaskName::LightDark2d, algorithm, 0.0).expect("row");
+        r.repeat = repeat;
+        r.per_1000_steps_s = per_1000;
+        r.gradient_step_ms = step_ms;
+        r
+    }
+
+    #[test]
+    fn rounds_alternate_their_order_and_keep_their_own_directories() {
+        let pairs = [
+            (TaskName::LightDark2d, Algorithm::Slac),
+            (TaskName::LightDark2d, Algorithm::Dvrl),
+            (TaskName::Pendulum, Algorithm::Dvrl),
+        ];
+        assert_eq!(round_order(&pairs, 1), pairs.to_vec());
+        let mut reversed = pairs.to_vec();
+        reversed.reverse();
+        assert_eq!(round_order(&pairs, 2), reversed);
+        assert_eq!(round_order(&pairs, 3), pairs.to_vec());
+        let out = Path::new("/x");
+        assert_eq!(round_dir(out, 1, 1), Path::new("/x/runs"));
+        assert_eq!(round_dir(out, 1, 3), Path::new("/x/runs/repeat-1"));
+        assert_eq!(round_dir(out, 3, 3), Path::new("/x/runs/repeat-3"));
+    }
+
+    #[test]
+    fn the_summary_gives_min_median_max_per_pair_ignoring_nan() {
+        let pairs = [
+            (TaskName::LightDark2d, Algorithm::Slac),
+            (TaskName::LightDark2d, Algorithm::Dvrl),
+        ];
+        let rows = vec![
+            row(Algorithm::Slac, 1, 3.0, 40.0),
+            row(Algorithm::Dvrl, 1, 5.0, f64::NAN),
+            row(Algorithm::Dvrl, 2, 4.0, 12.0),
+            row(Algorithm::Slac, 2, 2.0, 50.0),
+            row(Algorithm::Slac, 3, 2.5, 45.0),
+            row(Algorithm::Dvrl, 3, 7.0, 10.0),
+            row(Algorithm::Dvrl, 4, 6.0, 11.0),
+        ];
+        let s = summarise(&pairs, &rows);
+        assert_eq!(s.len(), 2);
+        // per_1000_steps_s is column 2 of `numbers`, gradient_step_ms column 11.
+        let (slac, dvrl) = (&s[0], &s[1]);
+        assert_eq!(slac.algorithm, Algorithm::Slac);
+        assert_eq!(slac.repeats, 3);
+        assert_eq!((slac.min[2], slac.median[2], slac.max[2]), (2.0, 2.5, 3.0));
+        assert_eq!(
+            (slac.min[11], slac.median[11], slac.max[11]),
+            (40.0, 45.0, 50.0)
+        );
+        assert_eq!(dvrl.repeats, 4);
+        // An even count: the mean of the middle two.
+        assert_eq!((dvrl.min[2], dvrl.median[2], dvrl.max[2]), (4.0, 5.5, 7.0));
+        // The NaN of round 1 is ignored: 10, 11, 12.
+        assert_eq!(
+            (dvrl.min[11], dvrl.median[11], dvrl.max[11]),
+            (10.0, 11.0, 12.0)
+        );
+        // A column that never applies stays NaN.
+        assert!(slac.min[3].is_nan() && slac.median[3].is_nan() && slac.max[3].is_nan());
+        let csv = summary_csv(&s);
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 1 + 3 * 2);
+        assert!(lines[0].starts_with("task,algorithm,stat,repeats,steps,wall_s,per_1000_steps_s"));
+        assert!(lines[2].starts_with("light-dark-2d,slac,median,3,"));
+        assert_eq!(lines[2].split(',').nth(6), Some("2.5"));
+        let table = summary_table(&s);
+        assert!(table.contains("median/4") && table.contains("stat"));
+        let runs = bench_csv(&rows);
+        assert!(
+            runs.lines()
+                .next()
+                .unwrap()
+                .starts_with("task,algorithm,repeat,steps")
+        );
+        assert!(
+            runs.lines()
+                .nth(2)
+                .unwrap()
+                .starts_with("light-dark-2d,dvrl,1,")
+        );
     }
 }

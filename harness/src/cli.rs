@@ -225,14 +225,19 @@ pub struct BenchArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Train every pair this many times, round-robin (even rounds in reverse order), and
+    /// also report the minimum, median and maximum per pair (`bench-summary.csv`): the
+    /// machine's speed drifts, so one run is one sample.
+    #[arg(long, default_value_t = 1)]
+    pub repeats: u64,
     /// TOML overrides file, as for `run`.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Override one value, as for `run` (e.g. `--set dvrl.sac.buffer_size=500000`).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Output directory: `bench.csv` and the timed runs under `runs/` (finished runs
-    /// there are reused; delete it to measure again).
+    /// Output directory: `bench.csv` and the timed runs under `runs/` (`runs/repeat-<k>/`
+    /// with `--repeats`; finished runs there are reused; delete it to measure again).
     #[arg(long, default_value = "results/bench")]
     pub out: PathBuf,
     /// Plain log lines instead of progress bars.
@@ -583,6 +588,12 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
 }
 
 fn bench_command(a: &BenchArgs, registry: &dyn Registry) -> Result<(), HarnessError> {
+    if a.repeats == 0 {
+        return Err(HarnessError::BadConfig {
+            what: "--repeats".into(),
+            reason: "0 rounds measure nothing; give at least 1".into(),
+        });
+    }
     let mut o = Overrides::default();
     if let Some(path) = &a.config {
         o.add_file(path)?;
@@ -598,12 +609,20 @@ fn bench_command(a: &BenchArgs, registry: &dyn Registry) -> Result<(), HarnessEr
         iterations: a.iterations,
         learning_steps: a.learning_steps,
         seed: a.seed,
+        repeats: a.repeats,
         out: a.out.clone(),
     };
-    let progress = Progress::new(req.algorithms.len() * req.tasks.len(), a.quiet);
-    let (rows, path) = crate::bench::bench(&req, registry, &progress)?;
-    print!("{}", crate::bench::bench_table(&rows));
-    println!("wrote {}", path.display());
+    let runs = req.algorithms.len() * req.tasks.len() * a.repeats as usize;
+    let progress = Progress::new(runs, a.quiet);
+    let outcome = crate::bench::bench(&req, registry, &progress)?;
+    print!("{}", crate::bench::bench_table(&outcome.rows));
+    if !outcome.summary.is_empty() {
+        println!();
+        print!("{}", crate::bench::summary_table(&outcome.summary));
+    }
+    for path in &outcome.written {
+        println!("wrote {}", path.display());
+    }
     Ok(())
 }
 

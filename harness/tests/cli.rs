@@ -356,6 +356,10 @@ fn studies_refuse_what_they_cannot_do() {
         &["bench", "--algos", "sac", "--out", out],
         &["unknown algorithm `sac`"],
     );
+    assert_usage_error(
+        &["bench", "--repeats", "0", "--out", out],
+        &["--repeats", "0 rounds measure nothing"],
+    );
     assert_eq!(
         std::fs::read_dir(dir.path()).unwrap().count(),
         0,
