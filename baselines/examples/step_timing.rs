@@ -41,6 +41,10 @@ fn fill<M: Method>(m: &mut M, episodes: u64) {
 }
 
 fn main() {
+    p3o::nets::denormals::with_denormals_flushed(run)
+}
+
+fn run() {
     let d = Device::flex().autodiff();
     for name in ["pendulum", "light-dark-2d"] {
         let task = Task::from_name(name).expect("task");

@@ -26,6 +26,10 @@ fn shrink(sac: &mut SacConfig, steps: u64) {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    p3o::nets::denormals::with_denormals_flushed(run)
+}
+
+fn run() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let method = args.first().map_or("dvrl", String::as_str);
     let task = Task::from_name(args.get(1).map_or("light-dark-2d", String::as_str))?;

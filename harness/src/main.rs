@@ -14,7 +14,9 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
     let cli = harness::cli::Cli::parse();
-    match harness::cli::run(cli) {
+    // Subnormal floats flushed to zero for all the work and every thread it starts
+    // (`p3o::nets::denormals`; `P3O_KEEP_DENORMALS=1` keeps them).
+    match p3o::nets::denormals::with_denormals_flushed(|| harness::cli::run(cli)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");

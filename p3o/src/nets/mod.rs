@@ -10,10 +10,13 @@
 //! * [`train`]: the losses ([`Fit`]) and the Adam [`Trainer`];
 //! * [`optim`]: [`optim::Adam`], burn's Adam update in one pass per parameter;
 //! * [`frozen`]: f32 inference snapshots of the Dense blocks ([`FrozenMlp`]) for hot
-//!   inference loops.
+//!   inference loops;
+//! * [`denormals`]: run a computation with subnormal floats flushed to zero (what the
+//!   binaries do around all their work).
 
 pub mod blocks;
 pub mod data;
+pub mod denormals;
 pub mod frozen;
 pub mod init;
 pub mod optim;
