@@ -415,18 +415,18 @@ pub fn summary_csv(summary: &[BenchSummary]) -> String {
     );
     for p in summary {
         for (stat, numbers) in p.stats() {
-            let numbers: Vec<String> = numbers.iter().map(f64::to_string).collect();
-            let _ = writeln!(
-                s,
-                "{},{},{stat},{},{}",
-                p.task.as_str(),
-                p.algorithm.as_str(),
-                p.repeats,
-                numbers.join(",")
-            );
+            let repeats = p.repeats.to_string();
+            let labels = [p.task.as_str(), p.algorithm.as_str(), stat, &repeats];
+            csv_row(&mut s, &labels, &numbers);
         }
     }
     s
+}
+
+/// Append one CSV line: the label fields, then the numbers.
+fn csv_row(s: &mut String, labels: &[&str], numbers: &[f64; 12]) {
+    let numbers: Vec<String> = numbers.iter().map(f64::to_string).collect();
+    let _ = writeln!(s, "{},{}", labels.join(","), numbers.join(","));
 }
 
 impl BenchRow {
@@ -472,15 +472,9 @@ pub const BENCH_COLUMNS: [&str; 15] = [
 pub fn bench_csv(rows: &[BenchRow]) -> String {
     let mut s = BENCH_COLUMNS.join(",") + "\n";
     for r in rows {
-        let numbers: Vec<String> = r.numbers().iter().map(f64::to_string).collect();
-        let _ = writeln!(
-            s,
-            "{},{},{},{}",
-            r.task.as_str(),
-            r.algorithm.as_str(),
-            r.repeat,
-            numbers.join(",")
-        );
+        let repeat = r.repeat.to_string();
+        let labels = [r.task.as_str(), r.algorithm.as_str(), &repeat];
+        csv_row(&mut s, &labels, &r.numbers());
     }
     s
 }
