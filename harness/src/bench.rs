@@ -214,7 +214,7 @@ pub fn timings(
 
 /// The order of the (task, algorithm) pairs in round `k` (1-based): the given order in
 /// odd rounds, reversed in even ones.
-pub fn round_order(pairs: &[(TaskName, Algorithm)], k: u64) -> Vec<(TaskName, Algorithm)> {
+pub fn round_order<T: Clone>(pairs: &[T], k: u64) -> Vec<T> {
     let mut order = pairs.to_vec();
     if k.is_multiple_of(2) {
         order.reverse();
@@ -257,25 +257,19 @@ pub fn bench(
         .iter()
         .flat_map(|&t| req.algorithms.iter().map(move |&a| (t, a)))
         .collect();
-    let mut budgets = Vec::with_capacity(pairs.len());
+    // Every pair's budget first, so a bad configuration fails before anything runs.
+    let mut budgeted = Vec::with_capacity(pairs.len());
     for &(task, algorithm) in &pairs {
-        budgets.push((
-            (task, algorithm),
+        budgeted.push((
+            task,
+            algorithm,
             bench_budget(req, algorithm, task, registry)?,
         ));
     }
-    let budget_of = |pair: (TaskName, Algorithm)| {
-        budgets
-            .iter()
-            .find(|(p, _)| *p == pair)
-            .map(|(_, b)| *b)
-            .expect("every pair has a budget")
-    };
     let mut rows = Vec::new();
     for k in 1..=repeats {
         let runs_out = round_dir(&req.out, k, repeats);
-        for (task, algorithm) in round_order(&pairs, k) {
-            let budget = budget_of((task, algorithm));
+        for (task, algorithm, budget) in round_order(&budgeted, k) {
             let sweep = SweepRequest {
                 algorithms: vec![algorithm],
                 tasks: vec![task],

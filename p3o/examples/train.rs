@@ -86,7 +86,7 @@ fn run() -> Result<(), String> {
     }
     if let Some(k) = iterations {
         config.total_time_steps =
-            budget_for_iterations(k, config.smc.num_history_particles, task.horizon()).max(1);
+            budget_for_iterations(k, config.smc.num_history_particles, task.horizon());
     }
     let mut out: Option<std::fs::File> = match &csv {
         Some(path) => Some(std::fs::File::create(path).map_err(|e| format!("{path}: {e}"))?),

@@ -266,9 +266,10 @@ pub const PRESETS: [Preset; 11] = [
 ];
 
 /// Counted steps of `iterations` P3O iterations on a task with horizon `t`, minus one
-/// iteration: the budget at which the `≤` loop runs exactly `iterations` times.
+/// iteration: the budget at which the `≤` loop runs exactly `iterations` times (at least
+/// 1, since a budget of 0 is refused; 1 runs one iteration, as 0 would).
 pub fn budget_for_iterations(iterations: u64, n: usize, t: usize) -> u64 {
-    iterations.saturating_sub(1) * (n as u64) * (t as u64 + 1)
+    (iterations.saturating_sub(1) * (n as u64) * (t as u64 + 1)).max(1)
 }
 
 /// Number of iterations the loop runs for a budget (`⌊total/(N(T+1))⌋ + 1`).

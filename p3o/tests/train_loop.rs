@@ -47,10 +47,9 @@ fn step_accounting_follows_the_reference_loop() {
         assert_eq!(reports.last().unwrap().iteration, iterations);
     }
     for k in 1..5 {
-        assert_eq!(
-            iterations_for_budget(budget_for_iterations(k, 256, 30), 256, 30),
-            k
-        );
+        let budget = budget_for_iterations(k, 256, 30);
+        assert!(budget >= 1, "a budget of 0 is refused");
+        assert_eq!(iterations_for_budget(budget, 256, 30), k);
     }
 }
 
