@@ -123,7 +123,7 @@ fn bench_budget(
     let horizon = Task::from_name(task.as_str())?.horizon();
     if let Some(n) = toml_int(&resolved, &["smc", "num_history_particles"]) {
         return Ok(p3o::train::budget_for_iterations(
-            req.iterations.max(1),
+            req.iterations,
             n as usize,
             horizon,
         ));

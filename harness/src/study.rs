@@ -58,8 +58,7 @@ fn p3o_preset(name: &str) -> Result<P3oConfig, HarnessError> {
 
 fn with_iterations(mut c: P3oConfig, iterations: Option<u64>, task: &Task) -> P3oConfig {
     if let Some(k) = iterations {
-        c.total_time_steps =
-            budget_for_iterations(k.max(1), c.smc.num_history_particles, task.horizon());
+        c.total_time_steps = budget_for_iterations(k, c.smc.num_history_particles, task.horizon());
     }
     c
 }

@@ -267,7 +267,8 @@ pub const PRESETS: [Preset; 11] = [
 
 /// Counted steps of `iterations` P3O iterations on a task with horizon `t`, minus one
 /// iteration: the budget at which the `≤` loop runs exactly `iterations` times (at least
-/// 1, since a budget of 0 is refused; 1 runs one iteration, as 0 would).
+/// 1, since a budget of 0 is refused; 1 runs one iteration, as 0 would). The loop always
+/// runs once, so 0 iterations give the budget of 1.
 pub fn budget_for_iterations(iterations: u64, n: usize, t: usize) -> u64 {
     (iterations.saturating_sub(1) * (n as u64) * (t as u64 + 1)).max(1)
 }
