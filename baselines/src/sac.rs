@@ -18,7 +18,7 @@
 
 use crate::config::SacConfig;
 use crate::error::BaselineError;
-use burn::module::{ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::module::{ModuleVisitor, Param, ParamId};
 use burn::nn::Linear;
 use burn::optim::GradientsParams;
 use burn::prelude::*;
@@ -27,9 +27,9 @@ use envs::Rng;
 use envs::pomdp::HALF_LN_2PI;
 use p3o::nets::frozen::{FrozenLinear, FrozenMlp, tanh_via_sigmoid};
 use p3o::nets::init::dense;
-use p3o::nets::optim::Adam;
+use p3o::nets::optim::{Adam, Flat, flatten, update_parameters};
+use p3o::nets::train::in_parallel;
 pub use p3o::nets::train::shard_rows;
-use p3o::nets::train::{in_parallel, merge_gradients};
 use p3o::nets::{Mlp, MlpConfig};
 use rand_distr::{Distribution, StandardNormal};
 use std::collections::HashMap;
@@ -329,42 +329,36 @@ pub fn actor_loss(log_prob: Tensor<1>, q_min: Tensor<1>, alpha: f64) -> Tensor<1
 
 /// Polyak update `target ← τ·online + (1−τ)·target` over every float parameter,
 /// matched by parameter id (the target starts as a clone of the online module and
-/// keeps its ids).
+/// keeps its ids), in parallel over the parameters.
 pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
-    struct Collect(HashMap<ParamId, TensorData>);
+    struct Collect(HashMap<ParamId, Tensor<1>>);
     impl ModuleVisitor for Collect {
         fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-            self.0.insert(p.id, p.val().into_data());
-        }
-    }
-    struct Blend(HashMap<ParamId, TensorData>, f64);
-    impl ModuleMapper for Blend {
-        fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            let Some(src) = self.0.remove(&p.id) else {
-                return p;
-            };
-            // `t·(1−τ) + s·τ` in f32, as the tensor expression computes it, in one pass.
-            let (keep, take) = ((1.0 - self.1) as f32, self.1 as f32);
-            p.map(|t| {
-                let (shape, device) = (t.shape(), t.device());
-                let mut values = flat_f32(t.into_data(), "target");
-                let online = flat_f32(src, "online");
-                assert_eq!(values.len(), online.len(), "polyak: parameter shapes");
-                for (t, s) in values.iter_mut().zip(&online) {
-                    *t = *t * keep + *s * take;
-                }
-                Tensor::<D>::from_data(TensorData::new(values, shape), &device)
-            })
+            self.0.insert(p.id, flatten(p.val()));
         }
     }
     let mut c = Collect(HashMap::new());
     online.visit(&mut c);
-    target.map(&mut Blend(c.0, tau))
-}
-
-fn flat_f32(data: TensorData, what: &str) -> Vec<f32> {
-    data.try_into_vec::<f32>()
-        .unwrap_or_else(|e| panic!("polyak: a {what} parameter is not f32 ({e:?})"))
+    let (blended, _) = update_parameters(target, c.0, |id, online, values| {
+        // `t·(1−τ) + s·τ` in the parameter's type, as the tensor expression computes it.
+        match (values, Flat::of(online.into_data(), "online value", id)) {
+            (Flat::F32(t), Flat::F32(s)) => {
+                assert_eq!(t.len(), s.len(), "polyak: shape of parameter {id}");
+                let (keep, take) = ((1.0 - tau) as f32, tau as f32);
+                t.iter_mut()
+                    .zip(&s)
+                    .for_each(|(t, s)| *t = *t * keep + *s * take);
+            }
+            (Flat::F64(t), Flat::F64(s)) => {
+                assert_eq!(t.len(), s.len(), "polyak: shape of parameter {id}");
+                t.iter_mut()
+                    .zip(&s)
+                    .for_each(|(t, s)| *t = *t * (1.0 - tau) + *s * tau);
+            }
+            _ => panic!("polyak: parameter {id} has another element type online"),
+        }
+    });
+    blended
 }
 
 /// Diagnostics of one gradient step.
@@ -542,10 +536,10 @@ impl SacCore {
         let critic_value: f64 = parts.iter().map(|p| p.1).sum();
         let mean_q: f64 = parts.iter().map(|p| p.2).sum();
         self.check("critic loss", critic_value)?;
-        let grads = merge_gradients(parts.into_iter().map(|p| p.0).collect(), &*critic);
+        let grads = parts.into_iter().map(|p| p.0).collect();
         *critic = self
             .critic_opt
-            .step(self.config.critic_lr, critic.clone(), grads);
+            .step_sum(self.config.critic_lr, critic.clone(), grads);
 
         let critic_now: &C = critic;
         let parts = in_parallel::<_, BaselineError>(weights.len(), |s| {
@@ -565,15 +559,22 @@ impl SacCore {
         let actor_value: f64 = parts.iter().map(|p| p.1).sum();
         let mean_log_prob: f64 = parts.iter().map(|p| p.2).sum();
         self.check("actor loss", actor_value)?;
-        let grads = merge_gradients(parts.into_iter().map(|p| p.0).collect(), &*actor);
-        *actor = self
-            .actor_opt
-            .step(self.config.policy_lr, actor.clone(), grads);
+        let grads = parts.into_iter().map(|p| p.0).collect();
+        // The actor's step and the target's blend are independent: run them side by side.
+        let (actor_opt, (policy_lr, tau)) = (
+            &mut self.actor_opt,
+            (self.config.policy_lr, self.config.tau),
+        );
+        let (critic_now, target_now): (&C, &C) = (critic, target);
+        let (new_actor, new_target) = rayon::join(
+            || actor_opt.step_sum(policy_lr, actor.clone(), grads),
+            || polyak(target_now.clone(), critic_now, tau),
+        );
+        (*actor, *target) = (new_actor, new_target);
 
         if self.config.auto_alpha {
             self.alpha_step(mean_log_prob);
         }
-        *target = polyak(target.clone(), critic, self.config.tau);
         self.steps += 1;
         Ok(StepStats {
             critic_loss: critic_value,
@@ -704,6 +705,7 @@ impl StepNoise {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use burn::module::ModuleMapper;
 
     #[test]
     fn soft_target_and_losses_on_numbers() {

@@ -15,12 +15,17 @@
 //! ([`Adam::with_lr_scale`]); its moments are its own in any case, as in burn.
 //!
 //! On DVRL's critic (155 682 f32 parameters) one step took 0.46–0.48 ms with burn's Adam
-//! and 0.25–0.27 ms with this one (200 steps each, 2026-12-15, this project's 2-core
-//! machine); most of what remains is copying the values out of and back into tensors.
+//! and 0.25–0.27 ms with this one, one parameter after the other (200 steps each,
+//! 2026-12-15, this project's 2-core machine). The parameters are now updated in
+//! parallel ([`update_parameters`], large ones in pieces), and the shards of a
+//! data-parallel step are summed inside the same pass ([`Adam::step_sum`]) instead of
+//! by tensor additions before it.
 
-use burn::module::{Module, ModuleMapper, Param, ParamId};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
+use burn::tensor::DType;
+use rayon::prelude::*;
 use std::collections::HashMap;
 
 /// Adam's state: `β₁`, `β₂`, `ε`, per-parameter learning-rate multiples and moments.
@@ -30,21 +35,38 @@ pub struct Adam {
     beta_2: f32,
     epsilon: f32,
     lr_scale: HashMap<ParamId, f64>,
-    moments_f32: HashMap<ParamId, Moments<f32>>,
-    moments_f64: HashMap<ParamId, Moments<f64>>,
+    moments: HashMap<ParamId, Moments>,
+}
+
+/// One parameter's moments, in its element type.
+#[derive(Debug, Clone)]
+enum Moments {
+    F32(MomentsOf<f32>),
+    F64(MomentsOf<f64>),
 }
 
 #[derive(Debug, Clone)]
-struct Moments<T> {
+struct MomentsOf<T> {
     m: Vec<T>,
     v: Vec<T>,
     steps: i32,
+}
+
+impl Moments {
+    fn steps(&self) -> i32 {
+        match self {
+            Moments::F32(m) => m.steps,
+            Moments::F64(m) => m.steps,
+        }
+    }
 }
 
 /// The parameter element types (f32, the default, and f64); the scalars are converted
 /// as burn's tensor-scalar operations convert them.
 trait Element:
     Copy
+    + Send
+    + Sync
     + std::ops::Add<Output = Self>
     + std::ops::Mul<Output = Self>
     + std::ops::Div<Output = Self>
@@ -54,7 +76,6 @@ trait Element:
     fn of_f32(x: f32) -> Self;
     fn of_f64(x: f64) -> Self;
     fn sqrt(self) -> Self;
-    fn moments(adam: &mut Adam) -> &mut HashMap<ParamId, Moments<Self>>;
 }
 
 impl Element for f32 {
@@ -66,9 +87,6 @@ impl Element for f32 {
     }
     fn sqrt(self) -> Self {
         f32::sqrt(self)
-    }
-    fn moments(adam: &mut Adam) -> &mut HashMap<ParamId, Moments<Self>> {
-        &mut adam.moments_f32
     }
 }
 
@@ -82,10 +100,10 @@ impl Element for f64 {
     fn sqrt(self) -> Self {
         f64::sqrt(self)
     }
-    fn moments(adam: &mut Adam) -> &mut HashMap<ParamId, Moments<Self>> {
-        &mut adam.moments_f64
-    }
 }
+
+/// Entries per parallel task when one parameter is updated in pieces.
+const CHUNK: usize = 8192;
 
 impl Adam {
     /// A fresh optimiser (no moments yet).
@@ -95,8 +113,7 @@ impl Adam {
             beta_2,
             epsilon,
             lr_scale: HashMap::new(),
-            moments_f32: HashMap::new(),
-            moments_f64: HashMap::new(),
+            moments: HashMap::new(),
         }
     }
 
@@ -108,9 +125,7 @@ impl Adam {
 
     /// Steps taken by the parameter `id` (0 if it never had a gradient).
     pub fn steps_of(&self, id: ParamId) -> i32 {
-        let steps = |m: Option<i32>| m.unwrap_or(0);
-        steps(self.moments_f32.get(&id).map(|m| m.steps))
-            + steps(self.moments_f64.get(&id).map(|m| m.steps))
+        self.moments.get(&id).map_or(0, Moments::steps)
     }
 
     /// One step on every parameter of `module` that has a gradient in `grads`; the
@@ -120,91 +135,295 @@ impl Adam {
     /// If a gradient's length or element type differs from its parameter's, or a
     /// parameter is neither f32 nor f64.
     pub fn step<M: Module>(&mut self, lr: f64, module: M, grads: GradientsParams) -> M {
-        module.map(&mut StepMapper {
-            adam: self,
-            lr,
-            grads,
-        })
+        self.step_sum(lr, module, vec![grads])
     }
 
-    /// The update of one flat parameter `w` with gradient `g` (the formula above), in
-    /// the parameter's element type; `β`, `1 − β`, the bias corrections and `ε c₂` are
-    /// computed in f32 and the learning rate in f64, as burn's Adam computes them.
-    fn update<T: Element>(&mut self, id: ParamId, lr: f64, w: &mut [T], g: &[T]) {
-        assert_eq!(w.len(), g.len(), "Adam: gradient length of parameter {id}");
-        let (b1, b2, epsilon) = (self.beta_1, self.beta_2, self.epsilon);
-        let lr = T::of_f64(lr * self.lr_scale.get(&id).copied().unwrap_or(1.0));
-        let state = T::moments(self).entry(id).or_insert_with(|| Moments {
-            m: Vec::new(),
-            v: Vec::new(),
-            steps: 0,
-        });
-        let k = state.steps + 1;
-        let c2 = (1.0 - b2.powi(k)).sqrt();
-        let c = T::of_f32(c2 / (1.0 - b1.powi(k)));
-        let eps = T::of_f32(epsilon * c2);
-        let (f1, f2) = (T::of_f32(1.0 - b1), T::of_f32(1.0 - b2));
-        let (b1, b2) = (T::of_f32(b1), T::of_f32(b2));
-        if state.steps == 0 {
-            state.m = g.iter().map(|&g| g * f1).collect();
-            state.v = g.iter().map(|&g| (g * g) * f2).collect();
-        } else {
-            for ((m, v), &g) in state.m.iter_mut().zip(state.v.iter_mut()).zip(g) {
-                *m = *m * b1 + g * f1;
-                *v = *v * b2 + (g * g) * f2;
+    /// [`Adam::step`] with each parameter's gradient the sum of its gradients in `parts`,
+    /// added in order (the shards of a data-parallel step): the parameters are those of
+    /// `step` after summing the parts with tensor additions, bit for bit. The parameters
+    /// are updated in parallel (large ones in pieces of [`CHUNK`] entries); each entry's
+    /// arithmetic does not depend on the split.
+    pub fn step_sum<M: Module>(
+        &mut self,
+        lr: f64,
+        module: M,
+        mut parts: Vec<GradientsParams>,
+    ) -> M {
+        struct Gather<'a> {
+            parts: &'a mut [GradientsParams],
+            grads: HashMap<ParamId, Vec<Tensor<1>>>,
+        }
+        impl ModuleVisitor for Gather<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                let grads: Vec<Tensor<1>> = self
+                    .parts
+                    .iter_mut()
+                    .filter_map(|part| part.remove::<D>(param.id))
+                    .map(flatten)
+                    .collect();
+                if !grads.is_empty() {
+                    self.grads.insert(param.id, grads);
+                }
             }
         }
-        state.steps = k;
-        for ((w, &m), &v) in w.iter_mut().zip(&state.m).zip(&state.v) {
-            *w -= ((m * c) / (v.sqrt() + eps)) * lr;
-        }
+        let mut gather = Gather {
+            parts: &mut parts,
+            grads: HashMap::new(),
+        };
+        module.visit(&mut gather);
+        let jobs: HashMap<ParamId, AdamJob> = gather
+            .grads
+            .into_iter()
+            .map(|(id, grads)| {
+                let job = AdamJob {
+                    grads,
+                    moments: self.moments.remove(&id),
+                    lr: lr * self.lr_scale.get(&id).copied().unwrap_or(1.0),
+                };
+                (id, job)
+            })
+            .collect();
+        let (b1, b2, eps) = (self.beta_1, self.beta_2, self.epsilon);
+        let (module, moments) = update_parameters(module, jobs, |id, job, values| {
+            job.apply(id, values, b1, b2, eps)
+        });
+        self.moments.extend(moments);
+        module
     }
 }
 
-struct StepMapper<'a> {
-    adam: &'a mut Adam,
+/// What one parameter's Adam step needs: its gradient parts, moments and learning rate.
+struct AdamJob {
+    grads: Vec<Tensor<1>>,
+    moments: Option<Moments>,
     lr: f64,
-    grads: GradientsParams,
 }
 
-impl ModuleMapper for StepMapper<'_> {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let (id, tensor, mapper) = param.consume();
-        let Some(grad) = self.grads.remove::<D>(id) else {
-            return Param::from_mapped_value(id, tensor, mapper);
-        };
-        let (shape, device, require_grad) =
-            (tensor.shape(), tensor.device(), tensor.is_require_grad());
-        let (w, g) = (tensor.inner().into_data(), grad.into_data());
-        let dtype = w.dtype();
-        let data = match dtype {
-            burn::tensor::DType::F64 => self.updated::<f64>(id, w, g, shape),
-            _ => self.updated::<f32>(id, w, g, shape),
-        };
-        let mut updated = Tensor::<D>::from_data(data, (&device, dtype));
-        if require_grad {
-            updated = updated.require_grad();
+impl AdamJob {
+    /// Sum the gradient parts and update `values` and the moments (the formula above).
+    fn apply(self, id: ParamId, values: &mut Flat, b1: f32, b2: f32, eps: f32) -> Moments {
+        let mut parts = self
+            .grads
+            .into_iter()
+            .map(|g| Flat::of(g.into_data(), "gradient", id));
+        let mut grad = parts.next().expect("a gradient");
+        for part in parts {
+            grad.add_assign(&part, id);
         }
-        Param::from_mapped_value(id, updated, mapper)
+        match (values, grad, self.moments) {
+            (Flat::F32(w), Flat::F32(g), m) => {
+                let m = m.map(|m| match m {
+                    Moments::F32(m) => m,
+                    Moments::F64(_) => panic!("Adam: parameter {id} changed element type"),
+                });
+                Moments::F32(adam_update(id, self.lr, w, &g, m, b1, b2, eps))
+            }
+            (Flat::F64(w), Flat::F64(g), m) => {
+                let m = m.map(|m| match m {
+                    Moments::F64(m) => m,
+                    Moments::F32(_) => panic!("Adam: parameter {id} changed element type"),
+                });
+                Moments::F64(adam_update(id, self.lr, w, &g, m, b1, b2, eps))
+            }
+            _ => panic!("Adam: the gradient of parameter {id} has another element type"),
+        }
     }
 }
 
-impl StepMapper<'_> {
-    fn updated<T: Element>(
-        &mut self,
-        id: ParamId,
-        w: TensorData,
-        g: TensorData,
-        shape: burn::tensor::Shape,
-    ) -> TensorData {
-        let flat = |d: TensorData, what: &str| {
-            d.try_into_vec::<T>()
-                .unwrap_or_else(|e| panic!("Adam: {what} of parameter {id}: {e:?}"))
-        };
-        let (mut w, g) = (flat(w, "value"), flat(g, "gradient"));
-        self.adam.update(id, self.lr, &mut w, &g);
-        TensorData::new(w, shape)
+/// The update of one flat parameter `w` with gradient `g` (the formula above), in the
+/// parameter's element type; `β`, `1 − β`, the bias corrections and `ε c₂` are computed
+/// in f32 and the learning rate in f64, as burn's Adam computes them.
+#[allow(clippy::too_many_arguments)]
+fn adam_update<T: Element>(
+    id: ParamId,
+    lr: f64,
+    w: &mut [T],
+    g: &[T],
+    state: Option<MomentsOf<T>>,
+    b1: f32,
+    b2: f32,
+    epsilon: f32,
+) -> MomentsOf<T> {
+    assert_eq!(w.len(), g.len(), "Adam: gradient length of parameter {id}");
+    let lr = T::of_f64(lr);
+    let k = state.as_ref().map_or(0, |s| s.steps) + 1;
+    let c2 = (1.0 - b2.powi(k)).sqrt();
+    let c = T::of_f32(c2 / (1.0 - b1.powi(k)));
+    let eps = T::of_f32(epsilon * c2);
+    let (f1, f2) = (T::of_f32(1.0 - b1), T::of_f32(1.0 - b2));
+    let (b1, b2) = (T::of_f32(b1), T::of_f32(b2));
+    let mut state = match state {
+        Some(s) => {
+            assert_eq!(s.m.len(), w.len(), "Adam: moments of parameter {id}");
+            s
+        }
+        None => MomentsOf {
+            m: vec![T::of_f32(0.0); w.len()],
+            v: vec![T::of_f32(0.0); w.len()],
+            steps: 0,
+        },
+    };
+    let first = state.steps == 0;
+    w.par_chunks_mut(CHUNK)
+        .zip(state.m.par_chunks_mut(CHUNK))
+        .zip(state.v.par_chunks_mut(CHUNK))
+        .zip(g.par_chunks(CHUNK))
+        .for_each(|(((w, m), v), g)| {
+            for (((w, m), v), &g) in w.iter_mut().zip(m).zip(v).zip(g) {
+                if first {
+                    *m = g * f1;
+                    *v = (g * g) * f2;
+                } else {
+                    *m = *m * b1 + g * f1;
+                    *v = *v * b2 + (g * g) * f2;
+                }
+                *w -= ((*m * c) / (v.sqrt() + eps)) * lr;
+            }
+        });
+    state.steps = k;
+    state
+}
+
+// ----- parallel parameter updates -----------------------------------------------------
+
+/// A float parameter's values (or a gradient), flattened row-major, in its element type.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Flat {
+    /// f32 values (every float type other than f64 is read as f32).
+    F32(Vec<f32>),
+    /// f64 values.
+    F64(Vec<f64>),
+}
+
+impl Flat {
+    /// The values of `data`; `what` and `id` name it in the panic message.
+    ///
+    /// # Panics
+    /// If the values cannot be read in the element type their dtype names.
+    pub fn of(data: TensorData, what: &str, id: ParamId) -> Self {
+        let fail = |e: burn::tensor::DataError| -> ! { panic!("{what} of parameter {id}: {e:?}") };
+        match data.dtype() {
+            DType::F64 => Flat::F64(data.try_into_vec::<f64>().unwrap_or_else(|e| fail(e))),
+            _ => Flat::F32(data.try_into_vec::<f32>().unwrap_or_else(|e| fail(e))),
+        }
     }
+
+    /// Number of values.
+    pub fn len(&self) -> usize {
+        match self {
+            Flat::F32(v) => v.len(),
+            Flat::F64(v) => v.len(),
+        }
+    }
+
+    /// Whether there are no values.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// `self += other`, element by element.
+    ///
+    /// # Panics
+    /// If the element types or lengths differ.
+    pub fn add_assign(&mut self, other: &Flat, id: ParamId) {
+        assert_eq!(self.len(), other.len(), "lengths of parameter {id}'s parts");
+        match (self, other) {
+            (Flat::F32(a), Flat::F32(b)) => a.iter_mut().zip(b).for_each(|(a, b)| *a += *b),
+            (Flat::F64(a), Flat::F64(b)) => a.iter_mut().zip(b).for_each(|(a, b)| *a += *b),
+            _ => panic!("element types of parameter {id}'s parts differ"),
+        }
+    }
+
+    fn into_data(self, shape: Vec<usize>) -> TensorData {
+        match self {
+            Flat::F32(v) => TensorData::new(v, shape),
+            Flat::F64(v) => TensorData::new(v, shape),
+        }
+    }
+}
+
+/// A tensor's values as a 1-D tensor on the inner backend (a view, no graph).
+pub fn flatten<const D: usize>(t: Tensor<D>) -> Tensor<1> {
+    let n = t.shape().num_elements();
+    t.inner().reshape([n])
+}
+
+/// `update(id, job, values)` on every float parameter of `module` that has a job in
+/// `jobs`, in parallel over the parameters: `values` are the parameter's, flattened
+/// row-major, changed in place. The other parameters are returned unchanged; ids,
+/// shapes, element types and `require_grad` are kept. Also returns what each `update`
+/// returned, by id. Jobs whose id is not a parameter of `module` are dropped.
+pub fn update_parameters<M, J, R, F>(
+    module: M,
+    jobs: HashMap<ParamId, J>,
+    update: F,
+) -> (M, HashMap<ParamId, R>)
+where
+    M: Module,
+    J: Send,
+    R: Send,
+    F: Fn(ParamId, J, &mut Flat) -> R + Sync,
+{
+    struct Item<J> {
+        id: ParamId,
+        values: Tensor<1>,
+        shape: Vec<usize>,
+        job: J,
+    }
+    struct Gather<J> {
+        jobs: HashMap<ParamId, J>,
+        items: Vec<Item<J>>,
+    }
+    impl<J> ModuleVisitor for Gather<J> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(job) = self.jobs.remove(&param.id) {
+                let value = param.val();
+                self.items.push(Item {
+                    id: param.id,
+                    shape: value.dims().to_vec(),
+                    values: flatten(value),
+                    job,
+                });
+            }
+        }
+    }
+    let mut gather = Gather {
+        jobs,
+        items: Vec::new(),
+    };
+    module.visit(&mut gather);
+    let done: Vec<(ParamId, TensorData, R)> = gather
+        .items
+        .into_par_iter()
+        .map(|item| {
+            let mut values = Flat::of(item.values.into_data(), "value", item.id);
+            let out = update(item.id, item.job, &mut values);
+            (item.id, values.into_data(item.shape), out)
+        })
+        .collect();
+    let mut outputs = HashMap::with_capacity(done.len());
+    let mut values = HashMap::with_capacity(done.len());
+    for (id, data, out) in done {
+        values.insert(id, data);
+        outputs.insert(id, out);
+    }
+    struct Install(HashMap<ParamId, TensorData>);
+    impl ModuleMapper for Install {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let (id, tensor, mapper) = param.consume();
+            let Some(data) = self.0.remove(&id) else {
+                return Param::from_mapped_value(id, tensor, mapper);
+            };
+            let (device, dtype, require_grad) =
+                (tensor.device(), tensor.dtype(), tensor.is_require_grad());
+            let mut updated = Tensor::<D>::from_data(data, (&device, dtype));
+            if require_grad {
+                updated = updated.require_grad();
+            }
+            Param::from_mapped_value(id, updated, mapper)
+        }
+    }
+    (module.map(&mut Install(values)), outputs)
 }
 
 #[cfg(test)]
@@ -220,6 +439,8 @@ mod tests {
     struct Net {
         a: Linear,
         norm: LayerNorm,
+        /// 16 × 640 weights: more than one [`CHUNK`], so updated in pieces.
+        wide: Linear,
         b: Linear,
         rho: Param<Tensor<1>>,
     }
@@ -229,13 +450,15 @@ mod tests {
         Net {
             a: dense(&mut rng, 5, 16, true, device),
             norm: LayerNormConfig::new(16).init(device),
-            b: dense(&mut rng, 16, 3, true, device),
+            wide: dense(&mut rng, 16, 640, true, device),
+            b: dense(&mut rng, 640, 3, true, device),
             rho: Param::from_tensor(Tensor::zeros([3], device)),
         }
     }
 
     fn loss(net: &Net, x: Tensor<2>) -> Tensor<1> {
         let h = burn::tensor::activation::relu(net.norm.forward(net.a.forward(x)));
+        let h = burn::tensor::activation::tanh(net.wide.forward(h));
         let out = net.b.forward(h) * net.rho.val().exp().unsqueeze_dim::<2>(0);
         out.powi_scalar(2).mean() + net.rho.val().sum() * 0.1
     }
@@ -291,6 +514,90 @@ mod tests {
             assert_eq!(adam.steps_of(ours.rho.id), 10);
             assert_ne!(values(&ours), values(&start), "the parameters moved");
         }
+    }
+
+    /// Summing shard gradients inside the step gives the bits of summing them with tensor
+    /// additions first (the shards' order kept), over several steps, for f32 and f64.
+    #[test]
+    fn step_sum_equals_stepping_on_the_summed_gradients() {
+        let device = Device::flex().autodiff();
+        for dtype in [DType::F32, DType::F64] {
+            let start = net(&device).map(&mut Cast(device.clone(), dtype));
+            let (mut ours, mut theirs) = (start.clone(), start.clone());
+            let (mut a, mut b) = (Adam::new(0.9, 0.999, 1e-8), Adam::new(0.9, 0.999, 1e-8));
+            for step in 0..4 {
+                let parts = |n: &Net| -> Vec<GradientsParams> {
+                    (0..3)
+                        .map(|s| {
+                            let x = input(3 * step + s, &device, dtype);
+                            GradientsParams::from_grads(loss(n, x).backward(), n)
+                        })
+                        .collect()
+                };
+                let g = parts(&ours);
+                ours = a.step_sum(1e-2, ours, g);
+                // The reference: the tensor sum of the parts, in order, then one step.
+                struct Sum(Vec<GradientsParams>, GradientsParams);
+                impl burn::module::ModuleVisitor for Sum {
+                    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                        let mut acc: Option<Tensor<D>> = None;
+                        for part in &mut self.0 {
+                            if let Some(g) = part.remove::<D>(p.id) {
+                                acc = Some(acc.map_or(g.clone(), |a| a + g));
+                            }
+                        }
+                        if let Some(g) = acc {
+                            self.1.register(p.id, g);
+                        }
+                    }
+                }
+                let mut sum = Sum(parts(&theirs), GradientsParams::new());
+                theirs.visit(&mut sum);
+                theirs = b.step(1e-2, theirs, sum.1);
+                assert_eq!(values(&ours), values(&theirs), "{dtype:?} step {step}");
+            }
+            assert_ne!(values(&ours), values(&start));
+            assert_eq!(a.steps_of(ours.wide.weight.id), 4);
+        }
+    }
+
+    /// `update_parameters` changes exactly the parameters with a job, returns each job's
+    /// output by id, drops jobs of unknown ids, and keeps ids, shapes, element types and
+    /// `require_grad`.
+    #[test]
+    fn update_parameters_changes_only_the_parameters_with_a_job() {
+        let device = Device::flex().autodiff();
+        let start = net(&device);
+        let mut jobs = HashMap::new();
+        jobs.insert(start.wide.weight.id, 2.0f32);
+        jobs.insert(start.rho.id, -1.0f32);
+        jobs.insert(ParamId::new(), 5.0f32);
+        let (changed, out) = update_parameters(start.clone(), jobs, |_, add, values| {
+            let Flat::F32(v) = values else {
+                panic!("f32 parameters")
+            };
+            v.iter_mut().for_each(|x| *x += add);
+            v.len()
+        });
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[&start.wide.weight.id], 16 * 640);
+        assert_eq!(out[&start.rho.id], 3);
+        let flat = |t: Tensor<2>| crate::nets::data::to_f32_vec(t);
+        let (w0, w1) = (
+            flat(start.wide.weight.val()),
+            flat(changed.wide.weight.val()),
+        );
+        assert!(w0.iter().zip(&w1).all(|(a, b)| *b == *a + 2.0));
+        assert_eq!(
+            crate::nets::data::to_f32_vec(changed.rho.val()),
+            vec![-1.0; 3]
+        );
+        assert_eq!(flat(changed.a.weight.val()), flat(start.a.weight.val()));
+        assert_eq!(changed.wide.weight.val().dims(), [16, 640]);
+        assert_eq!(changed.wide.weight.id, start.wide.weight.id);
+        assert_eq!(changed.rho.id, start.rho.id);
+        assert!(changed.wide.weight.val().is_require_grad() && changed.rho.val().is_require_grad());
+        assert_eq!(changed.wide.weight.val().dtype(), DType::F32);
     }
 
     /// A parameter without a gradient keeps its value and its moments; a scaled one moves

@@ -13,7 +13,7 @@
 use super::data::{BeliefPairs, NetError, Paths};
 use super::optim::Adam;
 use super::policies::{AttentionPolicy, LinearPolicy, RecurrentPolicy};
-use burn::module::{Module, ModuleVisitor, Param, ParamId};
+use burn::module::{Module, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 use rand::seq::SliceRandom;
@@ -130,39 +130,6 @@ pub fn in_parallel<T: Send, E: Send>(
     (0..n).into_par_iter().map(&f).collect()
 }
 
-/// The parameter-wise sum of the shards' gradients of `module`'s parameters.
-pub fn merge_gradients<M: Module>(mut parts: Vec<GradientsParams>, module: &M) -> GradientsParams {
-    if parts.len() == 1 {
-        return parts.pop().expect("one part");
-    }
-    struct Merge {
-        parts: Vec<GradientsParams>,
-        out: GradientsParams,
-    }
-    impl ModuleVisitor for Merge {
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            let mut sum: Option<Tensor<D>> = None;
-            for part in &mut self.parts {
-                if let Some(g) = part.remove::<D>(param.id) {
-                    sum = Some(match sum {
-                        Some(acc) => acc + g,
-                        None => g,
-                    });
-                }
-            }
-            if let Some(g) = sum {
-                self.out.register(param.id, g);
-            }
-        }
-    }
-    let mut merge = Merge {
-        parts,
-        out: GradientsParams::new(),
-    };
-    module.visit(&mut merge);
-    merge.out
-}
-
 /// Cut `n` rows into `shards` contiguous, nearly equal ranges (fewer if `n < shards`),
 /// with the fraction of the rows each holds: the data-parallel shards of a gradient step
 /// and the weights of their mean losses.
@@ -223,11 +190,12 @@ impl<P: Fit> Trainer<P> {
         }
     }
 
-    /// One optimiser step with `grads` (ρ at its own rate if it has one).
-    fn apply(&mut self, grads: GradientsParams) {
+    /// One optimiser step with the sum of the gradient `parts` (ρ at its own rate if it
+    /// has one).
+    fn apply(&mut self, parts: Vec<GradientsParams>) {
         self.policy = self
             .optim
-            .step(self.learning_rate, self.policy.clone(), grads);
+            .step_sum(self.learning_rate, self.policy.clone(), parts);
     }
 
     /// One Adam step on `batch`; returns the loss before the step.
@@ -242,7 +210,7 @@ impl<P: Fit> Trainer<P> {
         }
         let value = super::data::to_f64_vec(loss.clone().detach())[0];
         let grads = GradientsParams::from_grads(loss.backward(), &self.policy);
-        self.apply(grads);
+        self.apply(vec![grads]);
         self.steps += 1;
         Ok(value)
     }
@@ -274,8 +242,7 @@ impl<P: Fit> Trainer<P> {
             Ok((GradientsParams::from_grads(loss.backward(), &copy), value))
         })?;
         let value = parts.iter().map(|p| p.1).sum();
-        let grads = merge_gradients(parts.into_iter().map(|p| p.0).collect(), &self.policy);
-        self.apply(grads);
+        self.apply(parts.into_iter().map(|p| p.0).collect());
         self.steps += 1;
         Ok(value)
     }
