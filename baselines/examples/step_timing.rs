@@ -91,5 +91,19 @@ fn run() {
             slac.collect(true, &mut stream(3, &[0]), &mut stream(3, &[1]))
                 .expect("episode");
         });
+        let rollouts = slac.sac_config().eval_rollouts;
+        time(&format!("SLAC evaluation ({rollouts} rollouts)"), 3, || {
+            slac.evaluate(0, 0).expect("evaluation");
+        });
+        time(&format!("DVRL evaluation ({rollouts} rollouts)"), 3, || {
+            dvrl.evaluate(0, 0).expect("evaluation");
+        });
+        time(
+            &format!("DualSMC evaluation ({rollouts} rollouts)"),
+            3,
+            || {
+                dsmc.evaluate(0, 0).expect("evaluation");
+            },
+        );
     }
 }
