@@ -175,9 +175,9 @@ impl<P: Pomdp + ?Sized> Actor for BeliefBehaviour<'_, P> {
 
 /// Evaluation adapter: deterministic `tanh(m(features))` (or a sample with the
 /// evaluator's noise), batched over all rollouts.
-pub struct BeliefEval<'a, P: Pomdp + ?Sized> {
-    /// The task (feature map).
-    pub task: &'a P,
+pub struct BeliefEval<P: Pomdp> {
+    /// The task (feature map): a copy, so the evaluation can run beside training.
+    pub task: P,
     /// A snapshot of the actor.
     pub actor: FrozenBeliefActor,
     /// Which features.
@@ -186,7 +186,7 @@ pub struct BeliefEval<'a, P: Pomdp + ?Sized> {
     pub resample: bool,
 }
 
-impl<P: Pomdp + ?Sized> Policy for BeliefEval<'_, P> {
+impl<P: Pomdp> Policy for BeliefEval<P> {
     type State = ();
     fn input(&self) -> PolicyInput {
         PolicyInput::Belief {
@@ -198,7 +198,7 @@ impl<P: Pomdp + ?Sized> Policy for BeliefEval<'_, P> {
         let beliefs = ctx.beliefs;
         let (rows, m) = (beliefs.count(), beliefs.particles_per_belief());
         let (x, w) = beliefs_to_f32(beliefs);
-        let f = self.features.build(self.task, &x, &w, m);
+        let f = self.features.build(&self.task, &x, &w, m);
         let (mean, log_std) = self.actor.forward(&f, rows);
         let da = actions.len() / rows.max(1);
         actions.copy_from_slice(&eval_actions(ctx.mode, ctx.noise, &mean, &log_std, da));

@@ -68,6 +68,15 @@ pub struct SacConfig {
     /// its default.
     #[serde(skip_serializing_if = "is_default_shards")]
     pub gradient_shards: usize,
+    /// Run each evaluation on its own thread, on a snapshot of the networks, while
+    /// training goes on; it is reported when the next one is due. The reports are the
+    /// same, only their time columns differ (the phases then share the cores, so
+    /// `update_time_s` includes the contention). Worth it with idle cores; on this
+    /// project's 2-core machine it saved 0–4 % of a DVRL or SLAC run (2026-12-15,
+    /// `harness bench`, 2 rounds), so the default (`false`) evaluates in the loop, as
+    /// the reference does. Not written to a resolved configuration at its default.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub overlap_evaluation: bool,
 }
 
 /// The default of [`SacConfig::gradient_shards`].
@@ -102,6 +111,7 @@ impl Default for SacConfig {
             eval_rollouts: 1024,
             eval_every_episodes: 20,
             gradient_shards: DEFAULT_GRADIENT_SHARDS,
+            overlap_evaluation: false,
         }
     }
 }

@@ -584,16 +584,13 @@ impl<P: Pomdp> Dsmc<P> {
     }
 }
 
-impl<P: Pomdp> Method for Dsmc<P> {
+impl<P: Pomdp + Clone + 'static> Method for Dsmc<P> {
     type Task = P;
     type Behaviour<'a>
         = PlannerActor<'a, P>
     where
         P: 'a;
-    type Eval<'a>
-        = BeliefEval<'a, P>
-    where
-        P: 'a;
+    type Eval = BeliefEval<P>;
     fn name(&self) -> &'static str {
         "dsmc"
     }
@@ -612,9 +609,9 @@ impl<P: Pomdp> Method for Dsmc<P> {
             config: self.planner_config(),
         }
     }
-    fn eval_policy(&self) -> BeliefEval<'_, P> {
+    fn eval_policy(&self) -> BeliefEval<P> {
         BeliefEval {
-            task: &self.task,
+            task: self.task.clone(),
             actor: FrozenBeliefActor::new(&self.actor),
             features: BeliefFeatures::Dsmc,
             resample: !self.config.quirks.dsmc_raw_policy_input(),

@@ -270,16 +270,13 @@ pub fn dvrl_actor_loss(
     }
 }
 
-impl<P: Pomdp> Method for Dvrl<P> {
+impl<P: Pomdp + Clone + 'static> Method for Dvrl<P> {
     type Task = P;
     type Behaviour<'a>
         = BeliefBehaviour<'a, P>
     where
         P: 'a;
-    type Eval<'a>
-        = BeliefEval<'a, P>
-    where
-        P: 'a;
+    type Eval = BeliefEval<P>;
     fn name(&self) -> &'static str {
         "dvrl"
     }
@@ -300,9 +297,9 @@ impl<P: Pomdp> Method for Dvrl<P> {
             resample: false,
         }
     }
-    fn eval_policy(&self) -> BeliefEval<'_, P> {
+    fn eval_policy(&self) -> BeliefEval<P> {
         BeliefEval {
-            task: &self.task,
+            task: self.task.clone(),
             actor: FrozenBeliefActor::new(&self.actor),
             features: BeliefFeatures::Dvrl,
             resample: false,

@@ -35,4 +35,9 @@ pub enum BaselineError {
         /// Gradient steps taken so far.
         step: u64,
     },
+    /// The evaluation thread could not be started.
+    #[error(
+        "could not start the evaluation thread ({0}); set overlap_evaluation = false to evaluate on the training thread"
+    )]
+    Thread(String),
 }

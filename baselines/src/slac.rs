@@ -468,16 +468,13 @@ impl Policy for RecurrentEval {
     }
 }
 
-impl<P: Pomdp> Method for Slac<P> {
+impl<P: Pomdp + Clone + 'static> Method for Slac<P> {
     type Task = P;
     type Behaviour<'a>
         = RecurrentBehaviour
     where
         P: 'a;
-    type Eval<'a>
-        = RecurrentEval
-    where
-        P: 'a;
+    type Eval = RecurrentEval;
     fn name(&self) -> &'static str {
         "slac"
     }

@@ -9,7 +9,15 @@
 //! report (critic loss, actor loss, entropy, mean Q, α; NaN before learning starts) and
 //! the seconds spent since the last report collecting episodes (`collect_time_s`: acting
 //! through the belief filter, storing), in gradient steps (`update_time_s`) and in the
-//! report's own evaluation (`eval_time_s`).
+//! report's own evaluation (`eval_time_s`). A report's `wall_time_s` is the time since
+//! the start at which the evaluated networks were snapshotted.
+//!
+//! With [`SacConfig::overlap_evaluation`] (off by default) each evaluation runs on its own
+//! thread, on a snapshot of the networks (`p3o::nets::frozen`) and a copy of the task,
+//! while training goes on; it is reported when the next evaluation is due (or at the
+//! end), so at most one is in flight and the reports keep their order. An evaluation
+//! draws only from its own streams, so the reports are the same as without the overlap;
+//! only the time columns differ.
 //!
 //! Random streams (all under the run seed): episode `e` (0 = seeding) simulates from
 //! `[COLLECT, e, 0]` and acts from `[COLLECT, e, 1]`; gradient step `k` samples from
@@ -24,6 +32,7 @@ use crate::schedule::Schedule;
 use envs::rollout::{EvalConfig, Evaluation, Policy, RewardConvention, evaluate};
 use envs::{Pomdp, Report, Reporter, Rng, stream};
 use std::sync::Arc;
+use std::thread::JoinHandle;
 use std::time::Instant;
 
 /// Stream tag of episode collection.
@@ -34,15 +43,13 @@ pub const LEARN: u64 = 0x4c_45_41_52; // "LEAR"
 /// A SAC baseline as the outer loop sees it.
 pub trait Method {
     /// The task type.
-    type Task: Pomdp;
+    type Task: Pomdp + Clone + 'static;
     /// The learned behaviour actor (DualSMC: its planner over the networks).
     type Behaviour<'a>: Actor
     where
         Self: 'a;
-    /// The deterministic evaluation policy (`tanh(mean)`).
-    type Eval<'a>: Policy
-    where
-        Self: 'a;
+    /// The deterministic evaluation policy (`tanh(mean)`), owning its network snapshot.
+    type Eval: Policy + Send + 'static;
     /// Method name (`"slac"`, `"dvrl"`, `"dsmc"`).
     fn name(&self) -> &'static str;
     /// The task.
@@ -55,7 +62,7 @@ pub trait Method {
     /// (`p3o::nets::frozen`).
     fn behaviour(&self) -> Self::Behaviour<'_>;
     /// The evaluation policy, on f32 snapshots of the networks.
-    fn eval_policy(&self) -> Self::Eval<'_>;
+    fn eval_policy(&self) -> Self::Eval;
     /// Insert an episode into the replay buffer.
     fn store(&mut self, episode: &Episode) -> Result<(), BaselineError>;
     /// One gradient step on a fresh batch drawn with `rng`.
@@ -84,6 +91,11 @@ pub trait Method {
     /// Evaluation number `index` of the run with `seed`: the evaluation policy over
     /// `eval_rollouts` rollouts with the baselines' reward convention (EVALUATION.md §2).
     fn evaluate(&self, seed: u64, index: u64) -> Result<Evaluation, BaselineError> {
+        self.evaluation(seed, index)()
+    }
+    /// [`Method::evaluate`] as a job that owns what it needs (the policy's snapshot and a
+    /// copy of the task), to run on another thread while the networks train on.
+    fn evaluation(&self, seed: u64, index: u64) -> EvalJob {
         let sac = self.sac_config();
         let cfg = EvalConfig {
             rollouts: sac.eval_rollouts,
@@ -91,14 +103,34 @@ pub trait Method {
             convention: RewardConvention::Baseline,
             ..EvalConfig::default()
         };
-        Ok(evaluate(
-            self.task(),
-            &self.eval_policy(),
-            &cfg,
-            seed,
-            index,
-        )?)
+        let (task, policy) = (self.task().clone(), self.eval_policy());
+        Box::new(move || Ok(evaluate(&task, &policy, &cfg, seed, index)?))
     }
+}
+
+/// An evaluation that owns its inputs ([`Method::evaluation`]).
+pub type EvalJob = Box<dyn FnOnce() -> Result<Evaluation, BaselineError> + Send>;
+
+/// An evaluation started and not yet reported, with what its report needs.
+struct Pending {
+    step: u64,
+    iteration: u64,
+    wall_time_s: f64,
+    diagnostics: Vec<(&'static str, f64)>,
+    run: Running,
+}
+
+/// An evaluation's result with its duration, or the thread computing them.
+enum Running {
+    Done(Result<Evaluation, BaselineError>, f64),
+    Thread(JoinHandle<(Result<Evaluation, BaselineError>, f64)>),
+}
+
+/// Run `job`, timing it.
+fn timed(job: EvalJob) -> (Result<Evaluation, BaselineError>, f64) {
+    let t = Instant::now();
+    let ev = job();
+    (ev, t.elapsed().as_secs_f64())
 }
 
 /// What a finished run returns.
@@ -132,26 +164,26 @@ pub fn train<M: Method + ?Sized>(
     let start = Instant::now();
     let mut reports = Vec::new();
     let mut acc = Accumulator::default();
-    let mut eval_index = 0u64;
     let mut last: Option<Arc<Evaluation>> = None;
-    let mut report = |method: &M,
-                      step: u64,
-                      iteration: u64,
-                      acc: &mut Accumulator,
-                      eval_index: &mut u64|
-     -> Result<(), BaselineError> {
-        let t_eval = Instant::now();
-        let ev = method.evaluate(seed, *eval_index)?;
-        acc.eval_s += t_eval.elapsed().as_secs_f64();
-        *eval_index += 1;
-        let ev = Arc::new(ev);
+    let mut pending: Option<Pending> = None;
+    // Report a started evaluation, waiting for its thread if it has one.
+    let mut finish = |p: Pending| -> Result<(), BaselineError> {
+        let (ev, secs) = match p.run {
+            Running::Done(ev, secs) => (ev, secs),
+            Running::Thread(handle) => handle
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
+        };
+        let ev = Arc::new(ev?);
+        let mut diagnostics = p.diagnostics;
+        diagnostics.push(("eval_time_s", secs));
         let r = Report {
-            step,
-            iteration,
-            wall_time_s: start.elapsed().as_secs_f64(),
+            step: p.step,
+            iteration: p.iteration,
+            wall_time_s: p.wall_time_s,
             average_return: ev.average_return,
             return_sem: ev.return_sem,
-            diagnostics: acc.take(),
+            diagnostics,
             evaluation: Some(ev.clone()),
         };
         reporter(&r);
@@ -159,8 +191,47 @@ pub fn train<M: Method + ?Sized>(
         last = Some(ev);
         Ok(())
     };
+    // Snapshot the networks for evaluation `index` and run it (on its own thread with
+    // the overlap), after reporting the previous one.
+    let mut eval_index = 0u64;
+    let mut begin = |method: &M,
+                     step: u64,
+                     iteration: u64,
+                     acc: &mut Accumulator,
+                     pending: &mut Option<Pending>|
+     -> Result<(), BaselineError> {
+        let wall_time_s = start.elapsed().as_secs_f64();
+        let diagnostics = acc.take();
+        let job = method.evaluation(seed, eval_index);
+        eval_index += 1;
+        if let Some(previous) = pending.take() {
+            finish(previous)?;
+        }
+        let run = if cfg.overlap_evaluation {
+            let thread = std::thread::Builder::new()
+                .name(format!("{}-evaluation", method.name()))
+                .spawn(move || timed(job))
+                .map_err(|e| BaselineError::Thread(e.to_string()))?;
+            Running::Thread(thread)
+        } else {
+            let (ev, secs) = timed(job);
+            Running::Done(ev, secs)
+        };
+        *pending = Some(Pending {
+            step,
+            iteration,
+            wall_time_s,
+            diagnostics,
+            run,
+        });
+        if !cfg.overlap_evaluation {
+            // Report it now, as the loop would without the overlap.
+            finish(pending.take().expect("just stored"))?;
+        }
+        Ok(())
+    };
 
-    report(method, 0, 0, &mut acc, &mut eval_index)?;
+    begin(method, 0, 0, &mut acc, &mut pending)?;
     let seeding = method.collect(
         false,
         &mut stream(seed, &[COLLECT, 0, 0]),
@@ -191,8 +262,11 @@ pub fn train<M: Method + ?Sized>(
         }
         episodes = e;
         if plan.evaluate {
-            report(method, plan.global_step, e, &mut acc, &mut eval_index)?;
+            begin(method, plan.global_step, e, &mut acc, &mut pending)?;
         }
+    }
+    if let Some(p) = pending.take() {
+        finish(p)?;
     }
     Ok(TrainSummary {
         reports,
@@ -210,7 +284,6 @@ struct Accumulator {
     episode_returns: Vec<f64>,
     collect_s: f64,
     update_s: f64,
-    eval_s: f64,
 }
 
 impl Accumulator {
@@ -247,7 +320,6 @@ impl Accumulator {
             ("train_return", train_return),
             ("collect_time_s", self.collect_s),
             ("update_time_s", self.update_s),
-            ("eval_time_s", self.eval_s),
         ];
         *self = Self::default();
         out

@@ -160,6 +160,34 @@ fn repeated_steps_on_one_batch_fit_the_critic_and_improve_the_actor() {
     );
 }
 
+/// Evaluating on a thread beside training reports exactly what the sequential loop
+/// reports (time columns aside), in the same order, with non-decreasing wall times.
+#[test]
+fn overlapped_evaluation_reports_what_the_loop_reports() {
+    let d = Device::flex().autodiff();
+    let task = Task::from_name("triangulation").unwrap();
+    let runs = [false, true].map(|overlap| {
+        let mut c = DvrlConfig::default();
+        tiny(&mut c.sac, 30);
+        (c.batch_size, c.num_batches) = (16, 2);
+        c.sac.overlap_evaluation = overlap;
+        let dvrl = run(&mut Dvrl::new(task.clone(), c, 11, &d).unwrap(), 11);
+        check(&dvrl, 30, 2.0);
+        assert!(
+            dvrl.windows(2)
+                .all(|w| w[0].wall_time_s <= w[1].wall_time_s)
+        );
+        let mut c = SlacConfig::default();
+        tiny(&mut c.sac, 30);
+        c.batch_size = 2;
+        c.sac.overlap_evaluation = overlap;
+        let slac = run(&mut Slac::new(task.clone(), c, 12, &d).unwrap(), 12);
+        check(&slac, 30, 1.0);
+        format!("{:?}", (strip(dvrl), strip(slac)))
+    });
+    assert_eq!(runs[0], runs[1]);
+}
+
 /// The same seed gives the same run with one rayon thread and with two: the parallel
 /// parts (evaluation rollouts, the planner's two critic passes) split work, never random
 /// streams.
