@@ -100,7 +100,9 @@ impl Algorithm {
 
     /// Where the learner's configuration keeps its step budget. The run's budget
     /// (`[run] budget`) always wins; the sweep writes it there too, so a `config.toml`
-    /// shows the budget its runs really had.
+    /// shows the budget its runs really had. Without `--budget`, an override of this
+    /// field (`--set`, or a `--config` file such as a written `config.toml`) is the
+    /// run's budget, and the preset's applies only where neither gives one.
     pub fn budget_key(self) -> &'static [&'static str] {
         match self {
             Algorithm::P3o | Algorithm::P3oAttention => &["total_time_steps"],

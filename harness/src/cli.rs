@@ -128,7 +128,9 @@ pub struct CommonArgs {
     /// to `quick`).
     #[arg(long)]
     pub preset: Option<String>,
-    /// Budget in counted environment steps (default: the preset's, per task).
+    /// Budget in counted environment steps (default: the learner's budget field where
+    /// `--config` or `--set` gives it, e.g. `dvrl.sac.total_time_steps` or
+    /// `p3o.total_time_steps`; else the preset's, per task).
     #[arg(long)]
     pub budget: Option<u64>,
     /// TOML file with `[task_options]` and per-algorithm tables (`[p3o]`, `[slac]`, …),

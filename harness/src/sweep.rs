@@ -197,11 +197,12 @@ pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, Harness
     for &task in &req.tasks {
         for &algorithm in &req.algorithms {
             let (source, default_budget) = req.preset.resolve(task)?;
+            let overridden = override_budget(&req.overrides.algorithm(algorithm), algorithm)?;
             let run = RunSection {
                 algorithm,
                 task,
                 preset: req.preset,
-                budget: req.budget.unwrap_or(default_budget),
+                budget: req.budget.or(overridden).unwrap_or(default_budget),
             };
             let pre = ResolvedConfig {
                 run,
@@ -429,6 +430,32 @@ pub fn execute(plan: &Plan, jobs: usize, progress: &Progress) -> SweepOutcome {
     }
     progress.finish();
     outcome
+}
+
+/// The budget an override table gives in `algorithm`'s budget field, if it names one.
+fn override_budget(
+    overrides: &toml::Table,
+    algorithm: Algorithm,
+) -> Result<Option<u64>, HarnessError> {
+    let key = algorithm.budget_key();
+    let (last, parents) = key.split_last().expect("budget keys are non-empty");
+    let Some(value) = parents
+        .iter()
+        .try_fold(overrides, |t, k| t.get(*k)?.as_table())
+        .and_then(|t| t.get(*last))
+    else {
+        return Ok(None);
+    };
+    match value.as_integer() {
+        Some(b) if b > 0 => Ok(Some(b as u64)),
+        _ => Err(HarnessError::BadConfig {
+            what: format!("algorithm {algorithm}"),
+            reason: format!(
+                "`{algorithm}.{}` = {value} is the run's budget and must be a positive integer of counted steps (or use --budget)",
+                key.join(".")
+            ),
+        }),
+    }
 }
 
 /// Write `budget` into `algorithm`'s budget field of its resolved table (if it has one).

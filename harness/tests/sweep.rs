@@ -470,6 +470,53 @@ fn learner_config_overrides_are_checked() {
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
 }
 
+/// Without `--budget`, the learner's budget field in the overrides (a `--set` or a
+/// written `config.toml`) is the budget; `--budget` wins over it; a bad value is refused.
+#[test]
+fn an_overridden_budget_field_is_the_runs_budget() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut req = request(dir.path(), vec![Algorithm::P3o], 100);
+    req.budget = None;
+    req.overrides.add_set("p3o.total_time_steps=300").unwrap();
+    let p = plan(&req, &Test).unwrap();
+    assert!(p.runs.iter().all(|r| r.spec.budget == 300));
+    assert!(p.runs.iter().all(|r| r.config.run.budget == 300));
+    assert!(execute(&p, 1, &quiet()).failed.is_empty());
+    let written = dir.path().join("pendulum/p3o/config.toml");
+    let text = std::fs::read_to_string(&written).unwrap();
+    assert!(text.contains("budget = 300") && text.contains("total_time_steps = 300"));
+    // The written config.toml, fed back without --budget, keeps that budget ...
+    let other = tempfile::tempdir().unwrap();
+    let mut again = request(other.path(), vec![Algorithm::P3o], 100);
+    again.budget = None;
+    again.overrides.add_file(&written).unwrap();
+    assert!(
+        plan(&again, &Test)
+            .unwrap()
+            .runs
+            .iter()
+            .all(|r| r.spec.budget == 300)
+    );
+    // ... and --budget still wins.
+    again.budget = Some(200);
+    assert!(
+        plan(&again, &Test)
+            .unwrap()
+            .runs
+            .iter()
+            .all(|r| r.spec.budget == 200)
+    );
+    for bad in ["0", "-5", "2.5", "\"many\""] {
+        let mut req = request(other.path(), vec![Algorithm::P3o], 100);
+        req.budget = None;
+        req.overrides
+            .add_set(&format!("p3o.total_time_steps={bad}"))
+            .unwrap();
+        let e = plan(&req, &Test).err().expect("a bad budget");
+        assert!(e.to_string().contains("p3o.total_time_steps"), "{e}");
+    }
+}
+
 #[test]
 fn a_written_config_toml_reproduces_the_configuration() {
     let dir = tempfile::tempdir().unwrap();
