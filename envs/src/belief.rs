@@ -113,6 +113,11 @@ impl<'a> Belief<'a> {
     pub fn cov(&self, out: &mut [f64]) {
         crate::stats::weighted_cov(self.particles, self.dim, &self.weights_vec(), out);
     }
+    /// [`Belief::mean`] and [`Belief::cov`] from one computation of the weights.
+    pub fn mean_cov(&self, mean: &mut [f64], cov: &mut [f64]) {
+        let w = self.weights_vec();
+        crate::stats::weighted_mean_cov(self.particles, self.dim, &w, mean, cov);
+    }
     /// Draw `z ~ Σ_m W_m g(·|s_m)`: pick a particle by its weight, then sample `g`.
     pub fn sample_predictive_obs<P: Pomdp + ?Sized>(
         &self,

@@ -452,18 +452,16 @@ where
 /// order, so the result does not depend on the thread count).
 fn accumulate_summaries(beliefs: &Beliefs, mean: &mut [f64], cov: &mut [f64]) {
     let ds = beliefs.dim();
-    let per: Vec<(Vec<f64>, Vec<f64>)> = (0..beliefs.count())
-        .into_par_iter()
-        .map(|i| {
-            let b = beliefs.get(i);
-            let (mut mu, mut c) = (vec![0.0; ds], vec![0.0; ds * ds]);
-            b.mean(&mut mu);
-            b.cov(&mut c);
-            (mu, c)
-        })
-        .collect();
+    // Each belief's mean and covariance side by side, then summed in belief order.
+    let width = ds + ds * ds;
+    let mut per = vec![0.0; beliefs.count() * width];
+    per.par_chunks_mut(width).enumerate().for_each(|(i, out)| {
+        let (mu, c) = out.split_at_mut(ds);
+        beliefs.get(i).mean_cov(mu, c);
+    });
     let inv = 1.0 / beliefs.count() as f64;
-    for (mu, c) in &per {
+    for row in per.chunks_exact(width) {
+        let (mu, c) = row.split_at(ds);
         for (o, x) in mean.iter_mut().zip(mu) {
             *o += x * inv;
         }

@@ -15,13 +15,25 @@ pub fn weighted_mean(particles: &[f64], dim: usize, weights: &[f64], out: &mut [
 /// `dim × dim`, with normalised weights.
 pub fn weighted_cov(particles: &[f64], dim: usize, weights: &[f64], out: &mut [f64]) {
     let mut mu = vec![0.0; dim];
-    weighted_mean(particles, dim, weights, &mut mu);
-    out.fill(0.0);
+    weighted_mean_cov(particles, dim, weights, &mut mu, out);
+}
+
+/// [`weighted_mean`] into `mean` and [`weighted_cov`] into `cov` in one call (the same
+/// values: the covariance is taken about that mean).
+pub fn weighted_mean_cov(
+    particles: &[f64],
+    dim: usize,
+    weights: &[f64],
+    mean: &mut [f64],
+    cov: &mut [f64],
+) {
+    weighted_mean(particles, dim, weights, mean);
+    cov.fill(0.0);
     for (x, &w) in particles.chunks_exact(dim).zip(weights) {
         for i in 0..dim {
-            let di = x[i] - mu[i];
+            let di = x[i] - mean[i];
             for j in 0..dim {
-                out[i * dim + j] += w * di * (x[j] - mu[j]);
+                cov[i * dim + j] += w * di * (x[j] - mean[j]);
             }
         }
     }
@@ -59,6 +71,10 @@ mod tests {
         let mut mu = [0.0; 2];
         weighted_mean(&x, 2, &w, &mut mu);
         assert_eq!(mu, [0.75, 0.75]);
+        // Both in one call: the same values.
+        let (mut mu2, mut cov2) = ([0.0; 2], [0.0; 4]);
+        weighted_mean_cov(&x, 2, &w, &mut mu2, &mut cov2);
+        assert_eq!((mu2, cov2), (mu, cov));
     }
 
     #[test]
