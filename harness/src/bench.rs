@@ -18,7 +18,10 @@
 //!   `update_time_s` and `eval_time_s` the reports carry, plus the mean wall time of one
 //!   gradient step (`update_time_s` over `gradient_steps`).
 //!
-//! Every number is printed as a table and written to `bench.csv`.
+//! Every number is printed as a table and written to `bench.csv`, with the machine's
+//! speed around each run (`machine_gflops`: one core's GFLOP/s through the networks'
+//! inference kernel, measured for a quarter second just before and just after the run):
+//! timings taken at different speeds are not comparable.
 //!
 //! Timings on a shared or virtual machine drift by tens of percent between minutes, so
 //! `--repeats R` trains every pair `R` times, round-robin over the pairs (odd rounds in
@@ -93,7 +96,16 @@ pub struct BenchRow {
     pub eval_per_1000_s: f64,
     /// Baselines: mean milliseconds per gradient step over the span.
     pub gradient_step_ms: f64,
+    /// The machine's speed around the run ([`p3o::nets::frozen::kernel_gflops`], one
+    /// core, mean of a measurement just before and just after it; NaN for a reused run).
+    pub machine_gflops: f64,
 }
+
+/// Numeric columns of a bench row.
+pub const NUMBERS: usize = 13;
+
+/// Seconds of each machine-speed measurement around a run.
+const SPEED_SECONDS: f64 = 0.25;
 
 fn toml_int(t: &toml::Table, path: &[&str]) -> Option<i64> {
     let mut cur = t;
@@ -173,6 +185,7 @@ pub fn timings(
         update_per_1000_s: nan,
         eval_per_1000_s: nan,
         gradient_step_ms: nan,
+        machine_gflops: nan,
     };
     if t.has("smc_time_s") {
         // Rows 1.. are trained iterations.
@@ -281,7 +294,18 @@ pub fn bench(
                 out: runs_out.clone(),
             };
             let p = plan(&sweep, registry)?;
+            let fresh = !p.runs.is_empty();
+            let before = if fresh {
+                p3o::nets::frozen::kernel_gflops(SPEED_SECONDS)
+            } else {
+                f64::NAN
+            };
             let outcome = execute(&p, 1, progress);
+            let speed = if fresh {
+                0.5 * (before + p3o::nets::frozen::kernel_gflops(SPEED_SECONDS))
+            } else {
+                f64::NAN
+            };
             if let Some((key, e)) = outcome.failed.into_iter().next() {
                 return Err(HarnessError::RunFailed {
                     run: key.to_string(),
@@ -302,6 +326,7 @@ pub fn bench(
                 });
             }
             row.repeat = k;
+            row.machine_gflops = speed;
             rows.push(row);
         }
     }
@@ -335,16 +360,16 @@ pub struct BenchSummary {
     /// Rounds measured.
     pub repeats: usize,
     /// Column-wise minimum, in [`BenchRow::numbers`] order.
-    pub min: [f64; 12],
+    pub min: [f64; NUMBERS],
     /// Column-wise median (the mean of the middle two for an even count).
-    pub median: [f64; 12],
+    pub median: [f64; NUMBERS],
     /// Column-wise maximum.
-    pub max: [f64; 12],
+    pub max: [f64; NUMBERS],
 }
 
 impl BenchSummary {
     /// The statistics as labelled rows: `min`, `median`, `max`.
-    pub fn stats(&self) -> [(&'static str, [f64; 12]); 3] {
+    pub fn stats(&self) -> [(&'static str, [f64; NUMBERS]); 3] {
         [
             ("min", self.min),
             ("median", self.median),
@@ -374,7 +399,7 @@ pub fn summarise(pairs: &[(TaskName, Algorithm)], rows: &[BenchRow]) -> Vec<Benc
     pairs
         .iter()
         .map(|&(task, algorithm)| {
-            let mine: Vec<[f64; 12]> = rows
+            let mine: Vec<[f64; NUMBERS]> = rows
                 .iter()
                 .filter(|r| r.task == task && r.algorithm == algorithm)
                 .map(BenchRow::numbers)
@@ -383,11 +408,11 @@ pub fn summarise(pairs: &[(TaskName, Algorithm)], rows: &[BenchRow]) -> Vec<Benc
                 task,
                 algorithm,
                 repeats: mine.len(),
-                min: [f64::NAN; 12],
-                median: [f64::NAN; 12],
-                max: [f64::NAN; 12],
+                min: [f64::NAN; NUMBERS],
+                median: [f64::NAN; NUMBERS],
+                max: [f64::NAN; NUMBERS],
             };
-            for j in 0..12 {
+            for j in 0..NUMBERS {
                 let v = sorted_values(mine.iter().map(|n| n[j]));
                 if let (Some(&lo), Some(&hi)) = (v.first(), v.last()) {
                     s.min[j] = lo;
@@ -418,14 +443,14 @@ pub fn summary_csv(summary: &[BenchSummary]) -> String {
 }
 
 /// Append one CSV line: the label fields, then the numbers.
-fn csv_row(s: &mut String, labels: &[&str], numbers: &[f64; 12]) {
+fn csv_row(s: &mut String, labels: &[&str], numbers: &[f64; NUMBERS]) {
     let numbers: Vec<String> = numbers.iter().map(f64::to_string).collect();
     let _ = writeln!(s, "{},{}", labels.join(","), numbers.join(","));
 }
 
 impl BenchRow {
     /// The numeric columns in [`BENCH_COLUMNS`] order (after task and algorithm).
-    pub fn numbers(&self) -> [f64; 12] {
+    pub fn numbers(&self) -> [f64; NUMBERS] {
         [
             self.steps,
             self.wall_s,
@@ -439,12 +464,13 @@ impl BenchRow {
             self.update_per_1000_s,
             self.eval_per_1000_s,
             self.gradient_step_ms,
+            self.machine_gflops,
         ]
     }
 }
 
 /// The columns of `bench.csv`.
-pub const BENCH_COLUMNS: [&str; 15] = [
+pub const BENCH_COLUMNS: [&str; NUMBERS + 3] = [
     "task",
     "algorithm",
     "repeat",
@@ -460,6 +486,7 @@ pub const BENCH_COLUMNS: [&str; 15] = [
     "update_per_1000_s",
     "eval_per_1000_s",
     "gradient_step_ms",
+    "machine_gflops",
 ];
 
 /// The `bench.csv` text.
@@ -475,8 +502,8 @@ pub fn bench_csv(rows: &[BenchRow]) -> String {
 
 /// A fixed-width table: a label column (`repeat` or `stat`) after task and algorithm,
 /// then the numeric columns (seconds; `-` where a column does not apply).
-fn table(label: &str, rows: &[(TaskName, Algorithm, String, [f64; 12])]) -> String {
-    let widths = [14usize, 14, 7, 8, 9, 16, 11, 8, 9, 8, 8, 18, 17, 15, 16];
+fn table(label: &str, rows: &[(TaskName, Algorithm, String, [f64; NUMBERS])]) -> String {
+    let widths = [14usize, 14, 7, 8, 9, 16, 11, 8, 9, 8, 8, 18, 17, 15, 16, 14];
     let cell = |i: usize, text: &str| {
         if i < 2 {
             format!("{text:<w$} ", w = widths[i])
@@ -641,6 +668,8 @@ mod tests {
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines.len(), 1 + 3 * 2);
         assert!(lines[0].starts_with("task,algorithm,stat,repeats,steps,wall_s,per_1000_steps_s"));
+        assert!(lines[0].ends_with(",gradient_step_ms,machine_gflops"));
+        assert_eq!(lines[2].split(',').count(), 4 + NUMBERS);
         assert!(lines[2].starts_with("light-dark-2d,slac,median,3,"));
         assert_eq!(lines[2].split(',').nth(6), Some("2.5"));
         let table = summary_table(&s);

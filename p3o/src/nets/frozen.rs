@@ -18,6 +18,37 @@ use super::init::LAYER_NORM_EPS;
 use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
 
+/// The speed of this core just now, in GFLOP/s: a 256 → 256 [`FrozenLinear`] (the
+/// networks' hidden width) applied to 256 rows over and over for about `seconds`, on the
+/// calling thread. A shared or virtual machine's speed drifts (1.4–1.8× within an hour
+/// on this project's machine), so timings are comparable only at a known speed;
+/// `harness bench` records this next to every run.
+pub fn kernel_gflops(seconds: f64) -> f64 {
+    const WIDTH: usize = 256;
+    let layer = FrozenLinear {
+        d_input: WIDTH,
+        d_output: WIDTH,
+        weight: (0..WIDTH * WIDTH)
+            .map(|i| ((i % 97) as f32 - 48.0) / 97.0)
+            .collect(),
+        bias: vec![0.01; WIDTH],
+    };
+    let x: Vec<f32> = (0..WIDTH * WIDTH)
+        .map(|i| ((i % 89) as f32 - 44.0) / 89.0)
+        .collect();
+    let mut out = vec![0.0; WIDTH * WIDTH];
+    layer.forward_into(&x, WIDTH, &mut out); // warm-up
+    let start = std::time::Instant::now();
+    let mut calls = 0u64;
+    while calls == 0 || start.elapsed().as_secs_f64() < seconds {
+        layer.forward_into(&x, WIDTH, &mut out);
+        std::hint::black_box(&out);
+        calls += 1;
+    }
+    let flop = 2.0 * (WIDTH * WIDTH * WIDTH) as f64 * calls as f64;
+    flop / start.elapsed().as_secs_f64() / 1e9
+}
+
 /// A Dense layer `y = x W + b` as f32 row-major data.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrozenLinear {

@@ -975,6 +975,14 @@ impl ModuleMapper for Randomise {
 }
 
 #[test]
+fn the_kernel_speed_probe_measures_a_positive_rate() {
+    // Not a speed target: the probe runs at least one product and reports a finite,
+    // positive GFLOP/s (a 256-wide layer on 256 rows is 33.6 MFLOP per call).
+    let g = crate::nets::frozen::kernel_gflops(0.0);
+    assert!(g.is_finite() && g > 0.0, "{g}");
+}
+
+#[test]
 fn frozen_mlp_matches_the_module_forward() {
     for (k, activation) in [
         Activation::Relu,
