@@ -490,22 +490,14 @@ fn an_overridden_budget_field_is_the_runs_budget() {
     let mut again = request(other.path(), vec![Algorithm::P3o], 100);
     again.budget = None;
     again.overrides.add_file(&written).unwrap();
-    assert!(
-        plan(&again, &Test)
-            .unwrap()
-            .runs
-            .iter()
-            .all(|r| r.spec.budget == 300)
-    );
+    let budgets = |r: &SweepRequest| -> Vec<u64> {
+        let p = plan(r, &Test).unwrap();
+        p.runs.iter().map(|run| run.spec.budget).collect()
+    };
+    assert_eq!(budgets(&again), vec![300; 6]);
     // ... and --budget still wins.
     again.budget = Some(200);
-    assert!(
-        plan(&again, &Test)
-            .unwrap()
-            .runs
-            .iter()
-            .all(|r| r.spec.budget == 200)
-    );
+    assert_eq!(budgets(&again), vec![200; 6]);
     for bad in ["0", "-5", "2.5", "\"many\""] {
         let mut req = request(other.path(), vec![Algorithm::P3o], 100);
         req.budget = None;
