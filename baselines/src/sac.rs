@@ -561,10 +561,8 @@ impl SacCore {
         self.check("actor loss", actor_value)?;
         let grads = parts.into_iter().map(|p| p.0).collect();
         // The actor's step and the target's blend are independent: run them side by side.
-        let (actor_opt, (policy_lr, tau)) = (
-            &mut self.actor_opt,
-            (self.config.policy_lr, self.config.tau),
-        );
+        let (policy_lr, tau) = (self.config.policy_lr, self.config.tau);
+        let actor_opt = &mut self.actor_opt;
         let (critic_now, target_now): (&C, &C) = (critic, target);
         let (new_actor, new_target) = rayon::join(
             || actor_opt.step_sum(policy_lr, actor.clone(), grads),

@@ -108,15 +108,7 @@ pub const NUMBERS: usize = 13;
 const SPEED_SECONDS: f64 = 0.25;
 
 fn toml_int(t: &toml::Table, path: &[&str]) -> Option<i64> {
-    let mut cur = t;
-    for (i, k) in path.iter().enumerate() {
-        let v = cur.get(*k)?;
-        if i + 1 == path.len() {
-            return v.as_integer();
-        }
-        cur = v.as_table()?;
-    }
-    None
+    crate::config::get_path(t, path)?.as_integer()
 }
 
 /// The budget of the short run: `iterations` P3O iterations (the `≤` loop needs

@@ -272,6 +272,15 @@ fn parse_value(text: &str) -> Result<toml::Value, String> {
     }
 }
 
+/// The value at `path` (nested tables), if every table on the way and the value exist.
+pub(crate) fn get_path<'a>(table: &'a toml::Table, path: &[&str]) -> Option<&'a toml::Value> {
+    let (last, parents) = path.split_last()?;
+    parents
+        .iter()
+        .try_fold(table, |t, k| t.get(*k)?.as_table())?
+        .get(*last)
+}
+
 /// Set `path` (nested tables, created as needed) to `value`.
 pub(crate) fn set_path(
     table: &mut toml::Table,

@@ -438,12 +438,7 @@ fn override_budget(
     algorithm: Algorithm,
 ) -> Result<Option<u64>, HarnessError> {
     let key = algorithm.budget_key();
-    let (last, parents) = key.split_last().expect("budget keys are non-empty");
-    let Some(value) = parents
-        .iter()
-        .try_fold(overrides, |t, k| t.get(*k)?.as_table())
-        .and_then(|t| t.get(*last))
-    else {
+    let Some(value) = crate::config::get_path(overrides, key) else {
         return Ok(None);
     };
     match value.as_integer() {
@@ -461,12 +456,7 @@ fn override_budget(
 /// Write `budget` into `algorithm`'s budget field of its resolved table (if it has one).
 fn set_budget(table: &mut toml::Table, algorithm: Algorithm, budget: u64) {
     let key = algorithm.budget_key();
-    let (last, parents) = key.split_last().expect("budget keys are non-empty");
-    let present = parents
-        .iter()
-        .try_fold(&*table, |t, k| t.get(*k)?.as_table())
-        .is_some_and(|t| t.contains_key(*last));
-    if present {
+    if crate::config::get_path(table, key).is_some() {
         crate::config::set_path(table, key, toml::Value::Integer(budget as i64))
             .expect("the budget field's parents are tables");
     }
