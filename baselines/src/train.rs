@@ -217,16 +217,18 @@ pub fn train<M: Method + ?Sized>(
             let (ev, secs) = timed(job);
             Running::Done(ev, secs)
         };
-        *pending = Some(Pending {
+        let started = Pending {
             step,
             iteration,
             wall_time_s,
             diagnostics,
             run,
-        });
-        if !cfg.overlap_evaluation {
+        };
+        if cfg.overlap_evaluation {
+            *pending = Some(started);
+        } else {
             // Report it now, as the loop would without the overlap.
-            finish(pending.take().expect("just stored"))?;
+            finish(started)?;
         }
         Ok(())
     };
