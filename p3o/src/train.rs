@@ -666,7 +666,7 @@ fn run_loop<Pol, F>(
     make_batch: F,
 ) -> Result<TrainSummary, P3oError>
 where
-    Pol: Fit + SmcPolicy + Sync,
+    Pol: Fit + Sync,
     Pol::Batch: Subset + Sync,
     F: Fn(smc::Paths, (u64, u64)) -> Result<Pol::Batch, NetError>,
 {
@@ -681,7 +681,7 @@ where
     };
     // Belief policies always trace the genealogy (EVALUATION.md §3.1).
     let mut extraction = config.extraction.clone();
-    let belief_policy = trainer.inference().input_kind() == InputKind::Belief;
+    let belief_policy = trainer.snapshot().input_kind() == InputKind::Belief;
     if belief_policy && !matches!(extraction.method, Extraction::Tracing { .. }) {
         extraction.method = Extraction::Tracing { resample: true };
     }
@@ -694,7 +694,7 @@ where
     let nan = f64::NAN;
 
     // Evaluation before training, logged at step 0.
-    let policy = trainer.inference();
+    let policy = trainer.snapshot();
     let clock = Instant::now();
     let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, 0)
         .map_err(|source| P3oError::Eval { index: 0, source })?;
@@ -720,7 +720,7 @@ where
     let mut steps: u64 = 0;
     let mut iteration: u64 = 0;
     while steps <= config.total_time_steps {
-        let policy = trainer.inference();
+        let policy = trainer.snapshot();
         let clock = Instant::now();
         let run = smc::nested_smc(task, &policy, &config.smc, seed, iteration)
             .map_err(|source| P3oError::Smc { iteration, source })?;
@@ -792,7 +792,7 @@ where
         iteration += 1;
         let fit_time = clock.elapsed().as_secs_f64();
 
-        let policy = trainer.inference();
+        let policy = trainer.snapshot();
         let clock = Instant::now();
         let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, iteration).map_err(
             |source| P3oError::Eval {

@@ -17,6 +17,7 @@ use super::blocks::{Activation, EncoderLayout, GruCell, GruEncoder, Mlp};
 use super::init::LAYER_NORM_EPS;
 use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
+use wide::f32x8;
 
 /// The speed of this core just now, in GFLOP/s: a 256 → 256 [`FrozenLinear`] (the
 /// networks' hidden width) applied to 256 rows over and over for about `seconds`, on the
@@ -177,9 +178,15 @@ impl FrozenLinear {
             let pairs = row.iter_mut().zip(&self.bias);
             match activation {
                 Activation::Relu => pairs.for_each(|(v, b)| *v = (*v + b).max(0.0)),
-                Activation::Gelu => pairs.for_each(|(v, b)| *v = gelu_tanh(*v + b)),
-                Activation::Tanh => pairs.for_each(|(v, b)| *v = tanh_via_sigmoid(*v + b)),
                 Activation::Identity => pairs.for_each(|(v, b)| *v += b),
+                Activation::Gelu => {
+                    pairs.for_each(|(v, b)| *v += b);
+                    map_lanes(row, gelu_tanh8);
+                }
+                Activation::Tanh => {
+                    pairs.for_each(|(v, b)| *v += b);
+                    map_lanes(row, tanh_via_sigmoid8);
+                }
             }
         }
     }
@@ -195,21 +202,70 @@ impl FrozenLinear {
     }
 }
 
+/// `f` applied to `v` in place, eight values at a time (the last lanes of a short tail
+/// padded with zeros and dropped), so that every value goes through the same vector code.
+fn map_lanes(v: &mut [f32], f: impl Fn(f32x8) -> f32x8) {
+    let mut chunks = v.chunks_exact_mut(LANES);
+    for c in &mut chunks {
+        let x: [f32; LANES] = (*c).try_into().expect("a chunk of LANES values");
+        c.copy_from_slice(&f(f32x8::new(x)).to_array());
+    }
+    let tail = chunks.into_remainder();
+    if !tail.is_empty() {
+        let mut x = [0.0; LANES];
+        x[..tail.len()].copy_from_slice(tail);
+        let y = f(f32x8::new(x)).to_array();
+        tail.copy_from_slice(&y[..tail.len()]);
+    }
+}
+
+/// Lanes of [`f32x8`].
+const LANES: usize = 8;
+
+/// `Σ v`, summed in eight interleaved partial sums (vectorised; the order differs from a
+/// sequential sum only by f32 rounding).
+fn lane_sum(v: &[f32], f: impl Fn(f32x8) -> f32x8) -> f32 {
+    let mut chunks = v.chunks_exact(LANES);
+    let mut acc = f32x8::ZERO;
+    for c in &mut chunks {
+        let x: [f32; LANES] = c.try_into().expect("a chunk of LANES values");
+        acc += f(f32x8::new(x));
+    }
+    let tail = chunks.remainder();
+    if !tail.is_empty() {
+        let mut x = [0.0; LANES];
+        x[..tail.len()].copy_from_slice(tail);
+        let mask = f32x8::new(std::array::from_fn(
+            |i| if i < tail.len() { 1.0 } else { 0.0 },
+        ));
+        acc += f(f32x8::new(x)) * mask;
+    }
+    acc.reduce_add()
+}
+
+/// `σ(x) = 1/(1 + e^{−x})` on eight lanes (`wide`'s vectorised `exp`, within a few ulp
+/// of libm's).
+fn sigmoid8(x: f32x8) -> f32x8 {
+    f32x8::ONE / (f32x8::ONE + (-x).exp())
+}
+
+/// `tanh x = 2σ(2x) − 1` on eight lanes, as [`super::blocks::tanh_via_sigmoid`] computes
+/// it for tensors.
+fn tanh_via_sigmoid8(x: f32x8) -> f32x8 {
+    sigmoid8(x + x) * 2.0 - f32x8::ONE
+}
+
 /// GELU, tanh approximation, as [`super::blocks::gelu_tanh`]: `x·σ(2√(2/π)(x + 0.044715x³))`.
-fn gelu_tanh(x: f32) -> f32 {
+fn gelu_tanh8(x: f32x8) -> f32x8 {
     const TWO_SQRT_2_OVER_PI: f32 =
         2.0 * std::f32::consts::FRAC_2_SQRT_PI * std::f32::consts::FRAC_1_SQRT_2;
-    x * sigmoid(x * (x * x * 0.044715 + 1.0) * TWO_SQRT_2_OVER_PI)
+    x * sigmoid8(x * (x * x * 0.044715 + f32x8::ONE) * TWO_SQRT_2_OVER_PI)
 }
 
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
-/// `tanh x = 2σ(2x) − 1`: one `expf` instead of libm's slower `tanhf` (as
-/// [`super::blocks::tanh_via_sigmoid`] does for tensors).
+/// `tanh x = 2σ(2x) − 1` of one value, by the same vector code as the snapshots'
+/// activations.
 pub fn tanh_via_sigmoid(x: f32) -> f32 {
-    2.0 * sigmoid(2.0 * x) - 1.0
+    tanh_via_sigmoid8(f32x8::splat(x)).to_array()[0]
 }
 
 /// An [`Mlp`] as f32 data: Dense layers with the hidden activation, linear output.
@@ -313,8 +369,9 @@ impl FrozenLayerNorm {
     pub fn apply(&self, x: &mut [f32]) {
         let d = self.gamma.len();
         for row in x.chunks_exact_mut(d) {
-            let mean = row.iter().sum::<f32>() / d as f32;
-            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+            let mean = lane_sum(row, |v| v) / d as f32;
+            let centre = f32x8::splat(mean);
+            let var = lane_sum(row, |v| (v - centre) * (v - centre)) / d as f32;
             let inv = 1.0 / (var + self.epsilon).sqrt();
             for ((v, g), b) in row.iter_mut().zip(&self.gamma).zip(&self.beta) {
                 *v = (*v - mean) * inv * g + b;
@@ -353,19 +410,26 @@ impl FrozenGruCell {
         let hd = self.d_hidden;
         assert_eq!(h.len(), n * hd, "FrozenGruCell: state length");
         let x = self.input.forward(y, n);
-        let g = self.hidden.forward(h, n);
-        let mut out = Vec::with_capacity(n * hd);
-        for r in 0..n {
-            let (xr, gr, hr) = (
-                &x[r * 3 * hd..(r + 1) * 3 * hd],
-                &g[r * 3 * hd..(r + 1) * 3 * hd],
-                &h[r * hd..(r + 1) * hd],
-            );
-            for j in 0..hd {
-                let reset = sigmoid(xr[j] + gr[j]);
-                let update = sigmoid(xr[hd + j] + gr[hd + j]);
-                let cand = tanh_via_sigmoid(xr[2 * hd + j] + reset * gr[2 * hd + j]);
-                out.push(cand + update * (hr[j] - cand));
+        let mut g = self.hidden.forward(h, n);
+        let mut out = vec![0.0; n * hd];
+        let rows = x
+            .chunks_exact(3 * hd)
+            .zip(g.chunks_exact_mut(3 * hd))
+            .zip(h.chunks_exact(hd).zip(out.chunks_exact_mut(hd)));
+        for ((xr, gr), (hr, or)) in rows {
+            // Gates r and u: σ(x + g) over both at once, into g's first 2H entries.
+            let (gates, cand) = gr.split_at_mut(2 * hd);
+            gates.iter_mut().zip(xr).for_each(|(g, x)| *g += x);
+            map_lanes(gates, sigmoid8);
+            let (reset, update) = gates.split_at(hd);
+            // Candidate n = tanh(x_n + r ⊙ g_n), then h' = n + u ⊙ (h − n).
+            let xn = &xr[2 * hd..];
+            for ((c, x), r) in cand.iter_mut().zip(xn).zip(reset) {
+                *c = x + r * *c;
+            }
+            map_lanes(cand, tanh_via_sigmoid8);
+            for (((o, c), u), h) in or.iter_mut().zip(&*cand).zip(update).zip(hr) {
+                *o = c + u * (h - c);
             }
         }
         out
@@ -396,6 +460,21 @@ impl FrozenGruEncoder {
             d_obs: encoder.d_obs,
             d_action: encoder.d_action,
         }
+    }
+
+    /// Observation width `d_z`.
+    pub fn d_obs(&self) -> usize {
+        self.d_obs
+    }
+
+    /// Hidden width of each GRU layer (the carry is their states side by side).
+    pub fn hidden_sizes(&self) -> Vec<usize> {
+        self.cells.iter().map(|c| c.d_hidden).collect()
+    }
+
+    /// Whether [`Self::step`] reads the previous actions (the `Appendix` layout).
+    pub fn reads_actions(&self) -> bool {
+        self.layout == EncoderLayout::Appendix
     }
 
     /// Width of the output embedding.

@@ -30,8 +30,8 @@ pub use blocks::{
 pub use data::{ActionTargets, BeliefPairs, NetError, Paths, gaussian_log_prob};
 pub use frozen::{FrozenGruCell, FrozenGruEncoder, FrozenLayerNorm, FrozenLinear, FrozenMlp};
 pub use policies::{
-    AttentionPolicy, AttentionPolicyConfig, LinearPolicy, LinearPolicyConfig, MIN_FITTED_VARIANCE,
-    RecurrentPolicy, RecurrentPolicyConfig,
+    AttentionPolicy, AttentionPolicyConfig, FrozenRecurrentPolicy, LinearPolicy,
+    LinearPolicyConfig, MIN_FITTED_VARIANCE, RecurrentPolicy, RecurrentPolicyConfig,
 };
 pub use train::{Batchable, Fit, Trainer, TrainerConfig, minibatches};
 

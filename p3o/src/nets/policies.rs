@@ -10,6 +10,7 @@ use super::blocks::{
 use super::data::{
     ActionTargets, BeliefPairs, NetError, Paths, guarded_means, tensor_like, to_f32_vec, to_f64_vec,
 };
+use super::frozen::{FrozenGruEncoder, FrozenMlp};
 use super::init::{NETS, dense, param};
 use crate::policy::{InputKind, SmcPolicy};
 use burn::module::Param;
@@ -272,6 +273,132 @@ impl SmcPolicy for RecurrentPolicy {
                     &carries[r0 * cd..(r0 + n) * cd],
                     &observations[r0 * dz..(r0 + n) * dz],
                     appendix.then(|| &prev_actions[r0 * da..(r0 + n) * da]),
+                    nc,
+                    m,
+                )
+            },
+        );
+    }
+}
+
+/// An inference snapshot of a [`RecurrentPolicy`]: its encoder and decoder as f32 data
+/// ([`FrozenGruEncoder`], [`FrozenMlp`]), evaluated without burn. The nested SMC, the
+/// backward sampling's replays and the evaluation call the policy with fixed parameters
+/// over hundreds of rows per step; there burn's per-operation allocations and passes cost
+/// more than the products. The means and carries agree with the module's
+/// [`SmcPolicy::forward`] to f32 rounding (tested); the snapshot does not follow later
+/// changes to the module.
+#[derive(Debug, Clone)]
+pub struct FrozenRecurrentPolicy {
+    encoder: FrozenGruEncoder,
+    decoder: FrozenMlp,
+    log_std: Vec<f64>,
+    squashed: bool,
+    split_rows: usize,
+}
+
+impl FrozenRecurrentPolicy {
+    /// The current parameters of `policy` (on any device).
+    pub fn new(policy: &RecurrentPolicy) -> Self {
+        Self {
+            encoder: FrozenGruEncoder::new(&policy.encoder),
+            decoder: FrozenMlp::new(&policy.decoder),
+            log_std: to_f64_vec(policy.log_std.val()),
+            squashed: policy.squashed,
+            split_rows: policy.split_rows,
+        }
+    }
+
+    /// [`SmcPolicy::forward`] on `rows` rows of flat buffers.
+    fn forward_rows(
+        &self,
+        rows: usize,
+        carries: &[f32],
+        observations: &[f64],
+        prev_actions: &[f64],
+        new_carries: &mut [f32],
+        means: &mut [f64],
+    ) {
+        if rows == 0 {
+            return;
+        }
+        let sizes = self.encoder.hidden_sizes();
+        let cd: usize = sizes.iter().sum();
+        let da = self.log_std.len();
+        // The carry rows hold the layers' states side by side; the encoder takes one
+        // `rows × H_l` matrix per layer.
+        let mut carry: Vec<Vec<f32>> = sizes
+            .iter()
+            .map(|&h| Vec::with_capacity(rows * h))
+            .collect();
+        for row in carries[..rows * cd].chunks_exact(cd) {
+            let mut start = 0;
+            for (c, &h) in carry.iter_mut().zip(&sizes) {
+                c.extend_from_slice(&row[start..start + h]);
+                start += h;
+            }
+        }
+        let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+        let obs = f32s(&observations[..rows * self.encoder.d_obs()]);
+        let actions = self
+            .encoder
+            .reads_actions()
+            .then(|| f32s(&prev_actions[..rows * da]));
+        let (next, e) = self.encoder.step(&obs, actions.as_deref(), &carry, rows);
+        for (r, row) in new_carries[..rows * cd].chunks_exact_mut(cd).enumerate() {
+            let mut start = 0;
+            for (c, &h) in next.iter().zip(&sizes) {
+                row[start..start + h].copy_from_slice(&c[r * h..(r + 1) * h]);
+                start += h;
+            }
+        }
+        let mu = self.decoder.forward(&e, rows);
+        for (m, &v) in means[..rows * da].iter_mut().zip(&mu) {
+            *m = v as f64;
+        }
+    }
+}
+
+impl SmcPolicy for FrozenRecurrentPolicy {
+    fn input_kind(&self) -> InputKind {
+        InputKind::Recurrent
+    }
+    fn action_dim(&self) -> usize {
+        self.log_std.len()
+    }
+    fn carry_dim(&self) -> usize {
+        self.encoder.hidden_sizes().iter().sum()
+    }
+    fn squashed(&self) -> bool {
+        self.squashed
+    }
+    fn log_std(&self) -> Vec<f64> {
+        self.log_std.clone()
+    }
+    fn forward(
+        &self,
+        rows: usize,
+        carries: &[f32],
+        observations: &[f64],
+        prev_actions: &[f64],
+        _beliefs: Option<&Beliefs>,
+        new_carries: &mut [f32],
+        means: &mut [f64],
+    ) {
+        let (cd, da, dz) = (self.carry_dim(), self.action_dim(), self.encoder.d_obs());
+        split_rows(
+            self.split_rows,
+            rows,
+            cd,
+            da,
+            new_carries,
+            means,
+            &|r0, n, nc, m| {
+                self.forward_rows(
+                    n,
+                    &carries[r0 * cd..(r0 + n) * cd],
+                    &observations[r0 * dz..(r0 + n) * dz],
+                    &prev_actions[r0 * da..(r0 + n) * da],
                     nc,
                     m,
                 )

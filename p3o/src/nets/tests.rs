@@ -1180,3 +1180,61 @@ fn log_std_learning_rate_scale_moves_only_rho_faster() {
         }
     }
 }
+
+#[test]
+fn the_recurrent_snapshot_matches_the_module_step_by_step() {
+    // The paper's sizes (256-wide carry), both layouts, a batch over two row blocks and
+    // split over two threads; the carries are fed back for several steps.
+    for (layout, split) in [
+        (EncoderLayout::Reference, policies::NO_SPLIT),
+        (EncoderLayout::Appendix, 100),
+    ] {
+        let (dz, da, rows) = (2, 2, frozen::ROW_BLOCK + 37);
+        let mut enc = GruEncoderConfig::new(dz, da);
+        enc.layout = layout;
+        let mut policy = RecurrentPolicyConfig::new(enc)
+            .with_seed(4)
+            .with_init_std(0.7)
+            .init(&dev())
+            .map(&mut Randomise(envs::stream(31, &[])));
+        policy.split_rows = split;
+        let snapshot = FrozenRecurrentPolicy::new(&policy);
+        let cd = SmcPolicy::carry_dim(&policy);
+        assert_eq!(SmcPolicy::carry_dim(&snapshot), cd);
+        assert_eq!(SmcPolicy::action_dim(&snapshot), da);
+        assert_eq!(SmcPolicy::log_std(&snapshot), SmcPolicy::log_std(&policy));
+        assert_eq!(SmcPolicy::squashed(&snapshot), SmcPolicy::squashed(&policy));
+        let mut rng = envs::stream(32, &[]);
+        let (mut carry, mut frozen_carry) = (vec![0.0f32; rows * cd], vec![0.0f32; rows * cd]);
+        for step in 0..5 {
+            let obs = uniform(&mut rng, rows * dz, -3.0, 3.0);
+            let prev = uniform(&mut rng, rows * da, -1.0, 1.0);
+            let (mut nc, mut mu) = (vec![0.0f32; rows * cd], vec![0.0; rows * da]);
+            SmcPolicy::forward(&policy, rows, &carry, &obs, &prev, None, &mut nc, &mut mu);
+            let (mut fnc, mut fmu) = (vec![0.0f32; rows * cd], vec![0.0; rows * da]);
+            SmcPolicy::forward(
+                &snapshot,
+                rows,
+                &frozen_carry,
+                &obs,
+                &prev,
+                None,
+                &mut fnc,
+                &mut fmu,
+            );
+            let scale = mu.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            let diff = max_abs_diff(&fmu, &mu);
+            assert!(
+                diff < 1e-5 * scale,
+                "{layout:?} step {step}: means differ by {diff} (scale {scale})"
+            );
+            let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
+            let diff = max_abs_diff(&f64s(&fnc), &f64s(&nc));
+            assert!(
+                diff < 2e-5,
+                "{layout:?} step {step}: carries differ by {diff}"
+            );
+            (carry, frozen_carry) = (nc, fnc);
+        }
+    }
+}

@@ -7,12 +7,14 @@
 //! Adam with β₁ = 0.9, β₂ = 0.999, ε = 1e-8 (burn's default is 1e-5), no clipping, no
 //! weight decay, constant learning rate (§9.4): [`super::optim::Adam`], burn's update
 //! computed in one pass per parameter. Build the policy on an autodiff device
-//! (`Device::flex().autodiff()`); [`Trainer::inference`] hands out the `.valid()` copy
-//! that the SMC calls through [`crate::SmcPolicy`].
+//! (`Device::flex().autodiff()`); [`Trainer::snapshot`] hands out the copy that the SMC
+//! calls through [`crate::SmcPolicy`] (an f32 snapshot for the recurrent policy, the
+//! `.valid()` module for the belief policies).
 
 use super::data::{BeliefPairs, NetError, Paths};
 use super::optim::Adam;
-use super::policies::{AttentionPolicy, LinearPolicy, RecurrentPolicy};
+use super::policies::{AttentionPolicy, FrozenRecurrentPolicy, LinearPolicy, RecurrentPolicy};
+use crate::policy::SmcPolicy;
 use burn::module::{Module, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
@@ -39,10 +41,20 @@ pub trait Fit: Module {
     fn log_std_id(&self) -> Option<ParamId> {
         None
     }
+    /// What the nested SMC, the trajectory extraction and the evaluation call between two
+    /// fits: an inference copy of the current parameters.
+    type Snapshot: SmcPolicy + Sync;
+    /// The snapshot of the current parameters.
+    fn snapshot(&self) -> Self::Snapshot;
 }
 
 impl Fit for RecurrentPolicy {
     type Batch = Paths;
+    /// The f32 snapshot: the SMC's and evaluation's many small batches run without burn.
+    type Snapshot = FrozenRecurrentPolicy;
+    fn snapshot(&self) -> FrozenRecurrentPolicy {
+        FrozenRecurrentPolicy::new(self)
+    }
     fn loss(&self, batch: &Paths) -> Result<Tensor<1>, NetError> {
         Ok(self.sequence_log_likelihood(batch)?.mean().neg())
     }
@@ -53,6 +65,10 @@ impl Fit for RecurrentPolicy {
 
 impl Fit for AttentionPolicy {
     type Batch = BeliefPairs;
+    type Snapshot = AttentionPolicy;
+    fn snapshot(&self) -> AttentionPolicy {
+        self.valid()
+    }
     fn loss(&self, batch: &BeliefPairs) -> Result<Tensor<1>, NetError> {
         Ok(self.log_likelihood(batch)?.mean().neg())
     }
@@ -63,6 +79,10 @@ impl Fit for AttentionPolicy {
 
 impl Fit for LinearPolicy {
     type Batch = BeliefPairs;
+    type Snapshot = LinearPolicy;
+    fn snapshot(&self) -> LinearPolicy {
+        self.valid()
+    }
     fn loss(&self, batch: &BeliefPairs) -> Result<Tensor<1>, NetError> {
         Ok(self.log_likelihood(batch)?.mean().neg())
     }
@@ -296,9 +316,14 @@ impl<P: Fit> Trainer<P> {
         Ok(Some(before))
     }
 
-    /// The inference copy (`.valid()`: no autodiff, same parameters) for the SMC.
+    /// The inference copy (`.valid()`: no autodiff, same parameters).
     pub fn inference(&self) -> P {
         self.policy.valid()
+    }
+
+    /// The policy's [`Fit::snapshot`] for the SMC, extraction and evaluation.
+    pub fn snapshot(&self) -> P::Snapshot {
+        self.policy.snapshot()
     }
 
     /// Gradient steps taken so far.
