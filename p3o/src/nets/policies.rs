@@ -65,6 +65,40 @@ fn split_rows<F>(
     rayon::join(|| f(0, h, c0, m0), || f(h, rows - h, c1, m1));
 }
 
+/// The inputs of a recurrent policy's rows (see [`SmcPolicy::forward`]).
+#[derive(Clone, Copy)]
+struct RecurrentInputs<'a> {
+    carries: &'a [f32],
+    observations: &'a [f64],
+    prev_actions: &'a [f64],
+}
+
+/// A recurrent policy's [`SmcPolicy::forward`] through [`split_rows`]:
+/// `f(rows, inputs, new_carries, means)` on each part's rows, `widths` = (carry, action,
+/// observation) floats per row.
+#[allow(clippy::too_many_arguments)]
+fn recurrent_halves<F>(
+    split: usize,
+    (cd, da, dz): (usize, usize, usize),
+    rows: usize,
+    x: RecurrentInputs<'_>,
+    new_carries: &mut [f32],
+    means: &mut [f64],
+    f: &F,
+) where
+    F: Fn(usize, RecurrentInputs<'_>, &mut [f32], &mut [f64]) + Sync,
+{
+    split_rows(split, rows, cd, da, new_carries, means, &|r0, n, nc, m| {
+        let part = RecurrentInputs {
+            carries: &x.carries[r0 * cd..(r0 + n) * cd],
+            observations: &x.observations[r0 * dz..(r0 + n) * dz],
+            // Only the `Appendix` layout reads them: a caller may pass none.
+            prev_actions: x.prev_actions.get(r0 * da..(r0 + n) * da).unwrap_or(&[]),
+        };
+        f(n, part, nc, m)
+    });
+}
+
 fn copy_means(t: Tensor<2>, means: &mut [f64]) {
     let v = to_f64_vec(t);
     means.copy_from_slice(&v[..means.len()]);
@@ -258,24 +292,26 @@ impl SmcPolicy for RecurrentPolicy {
         means: &mut [f64],
     ) {
         let appendix = self.encoder.layout == super::blocks::EncoderLayout::Appendix;
-        let (cd, da) = (self.encoder.carry_dim(), RecurrentPolicy::action_dim(self));
-        let dz = self.encoder.d_obs;
-        split_rows(
+        let widths = (
+            self.encoder.carry_dim(),
+            RecurrentPolicy::action_dim(self),
+            self.encoder.d_obs,
+        );
+        let inputs = RecurrentInputs {
+            carries,
+            observations,
+            prev_actions,
+        };
+        recurrent_halves(
             self.split_rows,
+            widths,
             rows,
-            cd,
-            da,
+            inputs,
             new_carries,
             means,
-            &|r0, n, nc, m| {
-                self.forward_rows(
-                    n,
-                    &carries[r0 * cd..(r0 + n) * cd],
-                    &observations[r0 * dz..(r0 + n) * dz],
-                    appendix.then(|| &prev_actions[r0 * da..(r0 + n) * da]),
-                    nc,
-                    m,
-                )
+            &|n, x, nc, m| {
+                let prev = appendix.then_some(x.prev_actions);
+                self.forward_rows(n, x.carries, x.observations, prev, nc, m)
             },
         );
     }
@@ -385,24 +421,20 @@ impl SmcPolicy for FrozenRecurrentPolicy {
         new_carries: &mut [f32],
         means: &mut [f64],
     ) {
-        let (cd, da, dz) = (self.carry_dim(), self.action_dim(), self.encoder.d_obs());
-        split_rows(
+        let widths = (self.carry_dim(), self.action_dim(), self.encoder.d_obs());
+        let inputs = RecurrentInputs {
+            carries,
+            observations,
+            prev_actions,
+        };
+        recurrent_halves(
             self.split_rows,
+            widths,
             rows,
-            cd,
-            da,
+            inputs,
             new_carries,
             means,
-            &|r0, n, nc, m| {
-                self.forward_rows(
-                    n,
-                    &carries[r0 * cd..(r0 + n) * cd],
-                    &observations[r0 * dz..(r0 + n) * dz],
-                    &prev_actions[r0 * da..(r0 + n) * da],
-                    nc,
-                    m,
-                )
-            },
+            &|n, x, nc, m| self.forward_rows(n, x.carries, x.observations, x.prev_actions, nc, m),
         );
     }
 }
