@@ -564,3 +564,55 @@ impl FrozenGruEncoder {
         (next, out)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lane_activations_match_their_definitions() {
+        // A dense grid through the range where the values change, the far tails (where
+        // e^{−x} overflows or underflows f32), and a length that is not a multiple of the
+        // lane count, so the padded tail goes through the same code.
+        let mut xs: Vec<f32> = (-1200..=1200).map(|i| i as f32 * 0.01).collect();
+        xs.extend([-200.0, -90.0, -50.0, 50.0, 90.0, 200.0, 0.0, -0.0, 1e-7]);
+        assert_ne!(xs.len() % LANES, 0);
+        let sigmoid = |v: f64| 1.0 / (1.0 + (-v).exp());
+        let c = (2.0 / std::f64::consts::PI).sqrt();
+        let cases: [(fn(f32x8) -> f32x8, &dyn Fn(f64) -> f64); 3] = [
+            (sigmoid8, &sigmoid),
+            (tanh_via_sigmoid8, &|v: f64| v.tanh()),
+            (gelu_tanh8, &|v: f64| {
+                0.5 * v * (1.0 + (c * (v + 0.044715 * v * v * v)).tanh())
+            }),
+        ];
+        for (k, (lanes, exact)) in cases.into_iter().enumerate() {
+            let mut ys = xs.clone();
+            map_lanes(&mut ys, lanes);
+            for (&x, &y) in xs.iter().zip(&ys) {
+                let want = exact(x as f64);
+                // f32 rounding of the result and of the intermediate e^{−x}.
+                let tol = 4.0 * f32::EPSILON as f64 * want.abs().max(1.0);
+                assert!(
+                    (y as f64 - want).abs() <= tol,
+                    "activation {k} at {x}: {y} vs {want}"
+                );
+            }
+        }
+        assert_eq!(tanh_via_sigmoid(0.5), {
+            let mut v = [0.5f32];
+            map_lanes(&mut v, tanh_via_sigmoid8);
+            v[0]
+        });
+    }
+
+    #[test]
+    fn lane_sums_are_sums() {
+        let v: Vec<f32> = (0..37).map(|i| i as f32 * 0.25 - 3.0).collect();
+        let want: f64 = v.iter().map(|&x| x as f64).sum();
+        assert!((lane_sum(&v, |x| x) as f64 - want).abs() < 1e-5);
+        let sq: f64 = v.iter().map(|&x| (x as f64) * (x as f64)).sum();
+        assert!((lane_sum(&v, |x| x * x) as f64 - sq).abs() < 1e-4);
+        assert_eq!(lane_sum(&[], |x| x), 0.0);
+    }
+}
