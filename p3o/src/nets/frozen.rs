@@ -579,7 +579,8 @@ mod tests {
         assert_ne!(xs.len() % LANES, 0);
         let sigmoid = |v: f64| 1.0 / (1.0 + (-v).exp());
         let c = (2.0 / std::f64::consts::PI).sqrt();
-        let cases: [(fn(f32x8) -> f32x8, &dyn Fn(f64) -> f64); 3] = [
+        type Case<'a> = (fn(f32x8) -> f32x8, &'a dyn Fn(f64) -> f64);
+        let cases: [Case<'_>; 3] = [
             (sigmoid8, &sigmoid),
             (tanh_via_sigmoid8, &|v: f64| v.tanh()),
             (gelu_tanh8, &|v: f64| {
