@@ -13,7 +13,9 @@
 //! the same kernels; tested against [`Mlp::forward`]); a snapshot does not follow later
 //! changes to the module and carries no gradients.
 
-use super::blocks::{Activation, EncoderLayout, GruCell, GruEncoder, Mlp};
+use super::blocks::{
+    Activation, AttentionEncoder, EncoderLayout, GruCell, GruEncoder, Mlp, POOLING_EPS,
+};
 use super::init::LAYER_NORM_EPS;
 use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
@@ -562,6 +564,144 @@ impl FrozenGruEncoder {
             }
         }
         (next, out)
+    }
+}
+
+/// An [`AttentionEncoder`] as f32 data, for the SMC's and the evaluation's many beliefs:
+/// the q/k/v projections as one product, each belief's attention per head in loops over
+/// its `M × M` scores (vectorised over the keys and the head width), then the output
+/// projection, the GELU layers, the weighted pooling and the final Dense. Through burn the
+/// same forward is a chain of `[B, heads, M, M]` tensor operations, each allocating its
+/// result, with a scalar `exp` per score and per GELU value.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrozenAttentionEncoder {
+    /// `d_φ → 3A`: `[q | k | v]`.
+    qkv: FrozenLinear,
+    out: FrozenLinear,
+    hidden: Vec<FrozenLinear>,
+    final_dense: FrozenLinear,
+    n_heads: usize,
+}
+
+/// Particle rows per block of [`FrozenAttentionEncoder::forward`] (whole beliefs).
+const ATTENTION_ROWS: usize = 256;
+
+impl FrozenAttentionEncoder {
+    /// The current weights of `encoder`.
+    pub fn new(encoder: &AttentionEncoder) -> Self {
+        Self {
+            qkv: FrozenLinear::side_by_side(&[
+                FrozenLinear::new(&encoder.query),
+                FrozenLinear::new(&encoder.key),
+                FrozenLinear::new(&encoder.value),
+            ]),
+            out: FrozenLinear::new(&encoder.out),
+            hidden: encoder.hidden.iter().map(FrozenLinear::new).collect(),
+            final_dense: FrozenLinear::new(&encoder.final_dense),
+            n_heads: encoder.n_heads,
+        }
+    }
+
+    /// Feature width `d_φ` of a particle.
+    pub fn d_feature(&self) -> usize {
+        self.qkv.d_input
+    }
+
+    /// Width of the output embedding.
+    pub fn output_dim(&self) -> usize {
+        self.final_dense.d_output
+    }
+
+    /// As [`AttentionEncoder::forward`]: `count` beliefs of `m` particles, features
+    /// `count × m × d_φ` and non-negative weights `count × m` → `count × output_dim`.
+    ///
+    /// # Panics
+    /// If a buffer's length is not the one its shape implies.
+    pub fn forward(&self, features: &[f32], weights: &[f32], count: usize, m: usize) -> Vec<f32> {
+        let df = self.d_feature();
+        assert_eq!(
+            features.len(),
+            count * m * df,
+            "FrozenAttentionEncoder: features"
+        );
+        assert_eq!(weights.len(), count * m, "FrozenAttentionEncoder: weights");
+        let width = self.out.d_input;
+        let pooled_width = self.hidden.last().map_or(width, |l| l.d_output);
+        let mut pooled = vec![0.0; count * pooled_width];
+        let per_block = (ATTENTION_ROWS / m.max(1)).max(1);
+        for b0 in (0..count).step_by(per_block) {
+            let nb = per_block.min(count - b0);
+            let rows = nb * m;
+            let qkv = self
+                .qkv
+                .forward(&features[b0 * m * df..(b0 + nb) * m * df], rows);
+            let attended = self.attend(&qkv, nb, m);
+            let mut x = self.out.forward(&attended, rows);
+            for layer in &self.hidden {
+                let mut y = vec![0.0; rows * layer.d_output];
+                layer.forward_activated_into(&x, rows, &mut y, Activation::Gelu);
+                x = y;
+            }
+            // Pooling: Σ_m (w_m / (Σ w + ε)) x_m, as the module (f32).
+            for (bi, out) in pooled[b0 * pooled_width..(b0 + nb) * pooled_width]
+                .chunks_exact_mut(pooled_width)
+                .enumerate()
+            {
+                let w = &weights[(b0 + bi) * m..(b0 + bi + 1) * m];
+                let total = w.iter().sum::<f32>() + POOLING_EPS as f32;
+                for (j, &wj) in w.iter().enumerate() {
+                    let share = wj / total;
+                    let xj = &x[(bi * m + j) * pooled_width..(bi * m + j + 1) * pooled_width];
+                    out.iter_mut().zip(xj).for_each(|(o, v)| *o += v * share);
+                }
+            }
+        }
+        self.final_dense.forward(&pooled, count)
+    }
+
+    /// Multi-head self-attention within each of `nb` beliefs: `qkv` holds `nb·m` rows of
+    /// `[q | k | v]`; returns the heads' outputs side by side (`nb·m × A`).
+    fn attend(&self, qkv: &[f32], nb: usize, m: usize) -> Vec<f32> {
+        let width = self.out.d_input;
+        let d = width / self.n_heads;
+        let sqrt_d = (d as f32).sqrt();
+        let mut attended = vec![0.0; nb * m * width];
+        let (mut kt, mut s) = (vec![0.0; d * m], vec![0.0; m]);
+        for bi in 0..nb {
+            let row = |j: usize| &qkv[(bi * m + j) * 3 * width..(bi * m + j + 1) * 3 * width];
+            for h in 0..self.n_heads {
+                // This head's keys, transposed (`d × m`), so a query's scores are `d`
+                // passes over contiguous keys.
+                for j in 0..m {
+                    for (c, &k) in row(j)[width + h * d..width + (h + 1) * d]
+                        .iter()
+                        .enumerate()
+                    {
+                        kt[c * m + j] = k;
+                    }
+                }
+                for i in 0..m {
+                    s.fill(0.0);
+                    for (c, &q) in row(i)[h * d..(h + 1) * d].iter().enumerate() {
+                        s.iter_mut()
+                            .zip(&kt[c * m..(c + 1) * m])
+                            .for_each(|(sj, k)| *sj += q * k);
+                    }
+                    // softmax over the keys of scores / √d
+                    let max = s.iter().fold(f32::NEG_INFINITY, |a, &v| a.max(v / sqrt_d));
+                    s.iter_mut().for_each(|v| *v = *v / sqrt_d - max);
+                    map_lanes(&mut s, f32x8::exp);
+                    let total: f32 = s.iter().sum();
+                    let o = &mut attended[(bi * m + i) * width + h * d..][..d];
+                    for (j, &e) in s.iter().enumerate() {
+                        let alpha = e / total;
+                        let v = &row(j)[2 * width + h * d..2 * width + (h + 1) * d];
+                        o.iter_mut().zip(v).for_each(|(oc, vc)| *oc += alpha * vc);
+                    }
+                }
+            }
+        }
+        attended
     }
 }
 

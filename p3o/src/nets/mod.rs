@@ -28,10 +28,13 @@ pub use blocks::{
     GruEncoder, GruEncoderConfig, Mlp, MlpConfig,
 };
 pub use data::{ActionTargets, BeliefPairs, NetError, Paths, gaussian_log_prob};
-pub use frozen::{FrozenGruCell, FrozenGruEncoder, FrozenLayerNorm, FrozenLinear, FrozenMlp};
+pub use frozen::{
+    FrozenAttentionEncoder, FrozenGruCell, FrozenGruEncoder, FrozenLayerNorm, FrozenLinear,
+    FrozenMlp,
+};
 pub use policies::{
-    AttentionPolicy, AttentionPolicyConfig, FrozenRecurrentPolicy, LinearPolicy,
-    LinearPolicyConfig, MIN_FITTED_VARIANCE, RecurrentPolicy, RecurrentPolicyConfig,
+    AttentionPolicy, AttentionPolicyConfig, FrozenAttentionPolicy, FrozenRecurrentPolicy,
+    LinearPolicy, LinearPolicyConfig, MIN_FITTED_VARIANCE, RecurrentPolicy, RecurrentPolicyConfig,
 };
 pub use train::{Batchable, Fit, Trainer, TrainerConfig, minibatches};
 

@@ -10,7 +10,7 @@ use super::blocks::{
 use super::data::{
     ActionTargets, BeliefPairs, NetError, Paths, guarded_means, tensor_like, to_f32_vec, to_f64_vec,
 };
-use super::frozen::{FrozenGruEncoder, FrozenMlp};
+use super::frozen::{FrozenAttentionEncoder, FrozenGruEncoder, FrozenMlp};
 use super::init::{NETS, dense, param};
 use crate::policy::{InputKind, SmcPolicy};
 use burn::module::Param;
@@ -633,6 +633,104 @@ macro_rules! belief_policy_impls {
 }
 
 belief_policy_impls!(AttentionPolicy);
+
+/// An inference snapshot of an [`AttentionPolicy`]: its encoder and decoder as f32 data
+/// ([`FrozenAttentionEncoder`], [`FrozenMlp`]), for the nested SMC and the evaluation, which
+/// call the policy with fixed parameters on hundreds of beliefs per step. The means agree
+/// with the module's [`SmcPolicy::forward`] to f32 rounding (tested); the snapshot does
+/// not follow later changes to the module.
+#[derive(Debug, Clone)]
+pub struct FrozenAttentionPolicy {
+    encoder: FrozenAttentionEncoder,
+    decoder: FrozenMlp,
+    log_std: Vec<f64>,
+    squashed: bool,
+    split_rows: usize,
+    task: Task,
+}
+
+impl FrozenAttentionPolicy {
+    /// The current parameters of `policy` (on any device).
+    pub fn new(policy: &AttentionPolicy) -> Self {
+        Self {
+            encoder: FrozenAttentionEncoder::new(&policy.encoder),
+            decoder: FrozenMlp::new(&policy.decoder),
+            log_std: to_f64_vec(policy.log_std.val()),
+            squashed: policy.squashed,
+            split_rows: policy.split_rows,
+            task: policy.task.clone(),
+        }
+    }
+
+    /// Pre-squash means (`count × d_a`) of `count` beliefs given as particles
+    /// (`count × M × d_s`) and normalised weights (`count × M`), as
+    /// [`AttentionPolicy::means`].
+    fn means(&self, particles: &[f64], weights: &[f64], m: usize) -> Vec<f32> {
+        let (d_s, d_f) = (self.task.state_dim(), self.task.feature_dim());
+        let count = weights.len() / m.max(1);
+        let mut phi = [0.0; envs::pomdp::MAX_DIM];
+        let mut features = Vec::with_capacity(count * m * d_f);
+        for s in particles.chunks_exact(d_s) {
+            self.task.features(s, &mut phi[..d_f]);
+            features.extend(phi[..d_f].iter().map(|&v| v as f32));
+        }
+        let w: Vec<f32> = weights.iter().map(|&v| v as f32).collect();
+        let e = self.encoder.forward(&features, &w, count, m);
+        self.decoder.forward(&e, count)
+    }
+}
+
+impl SmcPolicy for FrozenAttentionPolicy {
+    fn input_kind(&self) -> InputKind {
+        InputKind::Belief
+    }
+    fn action_dim(&self) -> usize {
+        self.log_std.len()
+    }
+    fn carry_dim(&self) -> usize {
+        0
+    }
+    fn squashed(&self) -> bool {
+        self.squashed
+    }
+    fn log_std(&self) -> Vec<f64> {
+        self.log_std.clone()
+    }
+    /// # Panics
+    /// If `beliefs` is `None` or holds fewer than `rows` beliefs.
+    fn forward(
+        &self,
+        rows: usize,
+        _carries: &[f32],
+        _observations: &[f64],
+        _prev_actions: &[f64],
+        beliefs: Option<&Beliefs>,
+        _new_carries: &mut [f32],
+        means: &mut [f64],
+    ) {
+        if rows == 0 {
+            return;
+        }
+        let beliefs = beliefs.expect("a belief policy needs beliefs");
+        assert!(beliefs.count() >= rows, "fewer beliefs than rows");
+        let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
+        let w = normalised_weights(beliefs);
+        let da = self.log_std.len();
+        split_rows(
+            self.split_rows,
+            rows,
+            0,
+            da,
+            &mut [],
+            means,
+            &|r0, n, _, out| {
+                let p = &beliefs.particles()[r0 * m * d..(r0 + n) * m * d];
+                let mu = self.means(p, &w[r0 * m..(r0 + n) * m], m);
+                out.iter_mut().zip(&mu).for_each(|(o, &v)| *o = v as f64);
+            },
+        );
+    }
+}
 
 // ----- linear ------------------------------------------------------------------------------
 

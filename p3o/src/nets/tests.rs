@@ -1238,3 +1238,40 @@ fn the_recurrent_snapshot_matches_the_module_step_by_step() {
         }
     }
 }
+
+#[test]
+fn the_attention_snapshot_matches_the_module() {
+    // Light-dark (d_s = 4, two actions) with 8 heads and pendulum (trigonometric features)
+    // with 4; more beliefs than one row block, weighted particles, split over two threads.
+    for (task, heads, split) in [("light-dark-2d", 8, policies::NO_SPLIT), ("pendulum", 4, 9)] {
+        let task = Task::from_name(task).expect("task exists");
+        let mut cfg = AttentionPolicyConfig::for_task(&task).with_seed(5);
+        cfg.encoder.n_heads = heads;
+        let mut policy = cfg
+            .init(&task, &dev())
+            .map(&mut Randomise(envs::stream(41, &[heads as u64])));
+        policy.split_rows = split;
+        let snapshot = FrozenAttentionPolicy::new(&policy);
+        assert_eq!(
+            SmcPolicy::action_dim(&snapshot),
+            SmcPolicy::action_dim(&policy)
+        );
+        assert_eq!(SmcPolicy::log_std(&snapshot), SmcPolicy::log_std(&policy));
+        assert_eq!(SmcPolicy::input_kind(&snapshot), crate::InputKind::Belief);
+        let (count, m, ds) = (19, 32, envs::Pomdp::state_dim(&task));
+        let beliefs = random_beliefs(42, count, m, ds);
+        let da = SmcPolicy::action_dim(&policy);
+        let (mut want, mut got) = (vec![0.0; count * da], vec![0.0; count * da]);
+        let run = |p: &dyn SmcPolicy, out: &mut [f64]| {
+            p.forward(count, &[], &[], &[], Some(&beliefs), &mut [], out)
+        };
+        run(&policy, &mut want);
+        run(&snapshot, &mut got);
+        let scale = want.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        let diff = max_abs_diff(&got, &want);
+        assert!(
+            diff < 1e-5 * scale,
+            "{heads} heads: means differ by {diff} (scale {scale})"
+        );
+    }
+}

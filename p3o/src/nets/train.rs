@@ -8,12 +8,14 @@
 //! weight decay, constant learning rate (§9.4): [`super::optim::Adam`], burn's update
 //! computed in one pass per parameter. Build the policy on an autodiff device
 //! (`Device::flex().autodiff()`); [`Trainer::snapshot`] hands out the copy that the SMC
-//! calls through [`crate::SmcPolicy`] (an f32 snapshot for the recurrent policy, the
-//! `.valid()` module for the belief policies).
+//! calls through [`crate::SmcPolicy`] (f32 snapshots of the recurrent and attention
+//! policies, the `.valid()` module for the linear one).
 
 use super::data::{BeliefPairs, NetError, Paths};
 use super::optim::Adam;
-use super::policies::{AttentionPolicy, FrozenRecurrentPolicy, LinearPolicy, RecurrentPolicy};
+use super::policies::{
+    AttentionPolicy, FrozenAttentionPolicy, FrozenRecurrentPolicy, LinearPolicy, RecurrentPolicy,
+};
 use crate::policy::SmcPolicy;
 use burn::module::{Module, ParamId};
 use burn::optim::GradientsParams;
@@ -65,9 +67,10 @@ impl Fit for RecurrentPolicy {
 
 impl Fit for AttentionPolicy {
     type Batch = BeliefPairs;
-    type Snapshot = AttentionPolicy;
-    fn snapshot(&self) -> AttentionPolicy {
-        self.valid()
+    /// The f32 snapshot: the SMC's and evaluation's beliefs run without burn.
+    type Snapshot = FrozenAttentionPolicy;
+    fn snapshot(&self) -> FrozenAttentionPolicy {
+        FrozenAttentionPolicy::new(self)
     }
     fn loss(&self, batch: &BeliefPairs) -> Result<Tensor<1>, NetError> {
         Ok(self.log_likelihood(batch)?.mean().neg())
