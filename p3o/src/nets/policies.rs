@@ -36,6 +36,12 @@ fn log_std_param(d_a: usize, init_std: f64, device: &Device) -> Param<Tensor<1>>
 /// machine with idle cores).
 pub const NO_SPLIT: usize = usize::MAX;
 
+/// The snapshots ([`FrozenRecurrentPolicy`], [`FrozenAttentionPolicy`]) split batches of
+/// at least this many rows over two threads (or from the module's `split_rows`, if
+/// smaller): without burn's per-call bookkeeping a half-batch call costs half as much, so
+/// the SMC's 128–256 histories per step use both cores.
+pub const SNAPSHOT_SPLIT_ROWS: usize = 128;
+
 /// Run `f(first_row, rows, new_carries, means)` over `rows` rows, as two halves on two
 /// threads when `rows ≥ split`. Every row's result depends only on its inputs and the
 /// (deterministic) split, never on thread timing.
@@ -341,7 +347,7 @@ impl FrozenRecurrentPolicy {
             decoder: FrozenMlp::new(&policy.decoder),
             log_std: to_f64_vec(policy.log_std.val()),
             squashed: policy.squashed,
-            split_rows: policy.split_rows,
+            split_rows: policy.split_rows.min(SNAPSHOT_SPLIT_ROWS),
         }
     }
 
@@ -657,7 +663,7 @@ impl FrozenAttentionPolicy {
             decoder: FrozenMlp::new(&policy.decoder),
             log_std: to_f64_vec(policy.log_std.val()),
             squashed: policy.squashed,
-            split_rows: policy.split_rows,
+            split_rows: policy.split_rows.min(SNAPSHOT_SPLIT_ROWS),
             task: policy.task.clone(),
         }
     }
