@@ -551,6 +551,34 @@ impl AttentionPolicy {
     }
 }
 
+/// A belief policy's [`SmcPolicy::forward`] through [`split_rows`]:
+/// `f(particles, normalised weights, M, means)` on each part's beliefs.
+///
+/// # Panics
+/// If `beliefs` is `None` or holds fewer than `rows` beliefs.
+fn belief_halves<F>(
+    split: usize,
+    rows: usize,
+    da: usize,
+    beliefs: Option<&Beliefs>,
+    means: &mut [f64],
+    f: &F,
+) where
+    F: Fn(&[f64], &[f64], usize, &mut [f64]) + Sync,
+{
+    if rows == 0 {
+        return;
+    }
+    let beliefs = beliefs.expect("a belief policy needs beliefs");
+    assert!(beliefs.count() >= rows, "fewer beliefs than rows");
+    let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
+    let w = normalised_weights(beliefs);
+    split_rows(split, rows, 0, da, &mut [], means, &|r0, n, _, out| {
+        let p = &beliefs.particles()[r0 * m * d..(r0 + n) * m * d];
+        f(p, &w[r0 * m..(r0 + n) * m], m, out)
+    });
+}
+
 /// Normalised weights of every belief, `count × M`.
 fn normalised_weights(beliefs: &Beliefs) -> Vec<f64> {
     let m = beliefs.particles_per_belief();
@@ -613,25 +641,14 @@ macro_rules! belief_policy_impls {
                 _new_carries: &mut [f32],
                 means: &mut [f64],
             ) {
-                if rows == 0 {
-                    return;
-                }
-                let beliefs = beliefs.expect("a belief policy needs beliefs");
-                assert!(beliefs.count() >= rows, "fewer beliefs than rows");
-                let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
-                let w = normalised_weights(beliefs);
                 let da = self.log_std.val().dims()[0];
-                split_rows(
+                belief_halves(
                     self.split_rows,
                     rows,
-                    0,
                     da,
-                    &mut [],
+                    beliefs,
                     means,
-                    &|r0, n, _, out| {
-                        let p = &beliefs.particles()[r0 * m * d..(r0 + n) * m * d];
-                        copy_means(self.means(p, &w[r0 * m..(r0 + n) * m], m), out)
-                    },
+                    &|p, w, m, out| copy_means(self.means(p, w, m), out),
                 );
             }
         }
@@ -714,24 +731,14 @@ impl SmcPolicy for FrozenAttentionPolicy {
         _new_carries: &mut [f32],
         means: &mut [f64],
     ) {
-        if rows == 0 {
-            return;
-        }
-        let beliefs = beliefs.expect("a belief policy needs beliefs");
-        assert!(beliefs.count() >= rows, "fewer beliefs than rows");
-        let (m, d) = (beliefs.particles_per_belief(), beliefs.dim());
-        let w = normalised_weights(beliefs);
-        let da = self.log_std.len();
-        split_rows(
+        belief_halves(
             self.split_rows,
             rows,
-            0,
-            da,
-            &mut [],
+            self.log_std.len(),
+            beliefs,
             means,
-            &|r0, n, _, out| {
-                let p = &beliefs.particles()[r0 * m * d..(r0 + n) * m * d];
-                let mu = self.means(p, &w[r0 * m..(r0 + n) * m], m);
+            &|p, w, m, out| {
+                let mu = self.means(p, w, m);
                 out.iter_mut().zip(&mu).for_each(|(o, &v)| *o = v as f64);
             },
         );
