@@ -1,10 +1,12 @@
-//! Inference snapshots of the Dense blocks, for hot loops that evaluate a fixed network on
+//! Inference snapshots of the network blocks, for hot loops that evaluate a fixed network on
 //! many rows (DualSMC's planner: two critic passes of up to `P × M = 1024` rows at every
-//! depth of every call; the baselines' evaluations: 1024 rollouts a step).
+//! depth of every call; the evaluations: 1024 rollouts a step; P3O's nested SMC and
+//! backward sampling between two fits: hundreds of histories a step).
 //!
 //! A snapshot copies the weights out of burn into f32 row-major matrices and evaluates
 //! them with the `gemm` crate — the kernels the Flex backend itself calls — then adds
-//! the bias and applies the activation in one pass over each output row block. Through burn the same forward allocates and zero-fills every
+//! the bias and applies the activation in one pass over each output row block, eight
+//! values at a time for the `exp`-based activations. Through burn the same forward allocates and zero-fills every
 //! output, adds the bias and applies the activation as separate passes, and lets each
 //! product spread over the thread pool; in the planner that bookkeeping was a quarter of
 //! the time. A snapshot is single-threaded: callers split rows over threads themselves.
@@ -569,7 +571,7 @@ impl FrozenGruEncoder {
 
 /// An [`AttentionEncoder`] as f32 data, for the SMC's and the evaluation's many beliefs:
 /// the q/k/v projections as one product, each belief's attention per head in loops over
-/// its `M × M` scores (vectorised over the keys and the head width), then the output
+/// its `M × M` scores (the softmax's `exp` eight values at a time), then the output
 /// projection, the GELU layers, the weighted pooling and the final Dense. Through burn the
 /// same forward is a chain of `[B, heads, M, M]` tensor operations, each allocating its
 /// result, with a scalar `exp` per score and per GELU value.

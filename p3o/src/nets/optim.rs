@@ -141,7 +141,7 @@ impl Adam {
     /// [`Adam::step`] with each parameter's gradient the sum of its gradients in `parts`,
     /// added in order (the shards of a data-parallel step): the parameters are those of
     /// `step` after summing the parts with tensor additions, bit for bit. The parameters
-    /// are updated in parallel (large ones in pieces of [`CHUNK`] entries); each entry's
+    /// are updated in parallel (large ones in pieces of 8 192 entries); each entry's
     /// arithmetic does not depend on the split.
     pub fn step_sum<M: Module>(
         &mut self,

@@ -2,7 +2,9 @@
 //! [`AttentionPolicy`] (attention belief-set encoder) and [`LinearPolicy`] (linear in the
 //! belief mean). Each is a burn module with a free log-std `ρ`, implements
 //! [`SmcPolicy`] for batched inference (call it on the `.valid()` copy), and computes its
-//! training log-likelihood in tensors (see [`super::train`]).
+//! training log-likelihood in tensors (see [`super::train`]). Training calls the recurrent
+//! and attention policies in the SMC and the evaluation through their f32 snapshots
+//! ([`FrozenRecurrentPolicy`], [`FrozenAttentionPolicy`], via [`super::Fit::snapshot`]).
 
 use super::blocks::{
     AttentionEncoder, AttentionEncoderConfig, GruEncoder, GruEncoderConfig, Mlp, MlpConfig,
