@@ -679,9 +679,12 @@ where
         mode: config.eval.mode,
         ..EvalConfig::default()
     };
+    // One snapshot of the parameters serves an evaluation and the next iteration's SMC
+    // and extraction (the parameters change only in the fit).
+    let mut policy = trainer.snapshot();
     // Belief policies always trace the genealogy (EVALUATION.md §3.1).
     let mut extraction = config.extraction.clone();
-    let belief_policy = trainer.snapshot().input_kind() == InputKind::Belief;
+    let belief_policy = policy.input_kind() == InputKind::Belief;
     if belief_policy && !matches!(extraction.method, Extraction::Tracing { .. }) {
         extraction.method = Extraction::Tracing { resample: true };
     }
@@ -694,7 +697,6 @@ where
     let nan = f64::NAN;
 
     // Evaluation before training, logged at step 0.
-    let policy = trainer.snapshot();
     let clock = Instant::now();
     let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, 0)
         .map_err(|source| P3oError::Eval { index: 0, source })?;
@@ -720,7 +722,6 @@ where
     let mut steps: u64 = 0;
     let mut iteration: u64 = 0;
     while steps <= config.total_time_steps {
-        let policy = trainer.snapshot();
         let clock = Instant::now();
         let run = smc::nested_smc(task, &policy, &config.smc, seed, iteration)
             .map_err(|source| P3oError::Smc { iteration, source })?;
@@ -792,7 +793,7 @@ where
         iteration += 1;
         let fit_time = clock.elapsed().as_secs_f64();
 
-        let policy = trainer.snapshot();
+        policy = trainer.snapshot();
         let clock = Instant::now();
         let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, iteration).map_err(
             |source| P3oError::Eval {
