@@ -112,6 +112,13 @@ fn copy_means(t: Tensor<2>, means: &mut [f64]) {
     means.copy_from_slice(&v[..means.len()]);
 }
 
+/// A snapshot's f32 means into the caller's f64 buffer (as [`copy_means`] for tensors).
+fn copy_f32_means(v: &[f32], means: &mut [f64]) {
+    for (m, &x) in means.iter_mut().zip(v) {
+        *m = f64::from(x);
+    }
+}
+
 // ----- recurrent ---------------------------------------------------------------------------
 
 /// Configuration of a [`RecurrentPolicy`]: GRU encoder, decoder MLP, log-std.
@@ -396,10 +403,7 @@ impl FrozenRecurrentPolicy {
                 start += h;
             }
         }
-        let mu = self.decoder.forward(&e, rows);
-        for (m, &v) in means[..rows * da].iter_mut().zip(&mu) {
-            *m = v as f64;
-        }
+        copy_f32_means(&self.decoder.forward(&e, rows), &mut means[..rows * da]);
     }
 }
 
@@ -739,10 +743,7 @@ impl SmcPolicy for FrozenAttentionPolicy {
             self.log_std.len(),
             beliefs,
             means,
-            &|p, w, m, out| {
-                let mu = self.means(p, w, m);
-                out.iter_mut().zip(&mu).for_each(|(o, &v)| *o = v as f64);
-            },
+            &|p, w, m, out| copy_f32_means(&self.means(p, w, m), out),
         );
     }
 }
