@@ -1,6 +1,7 @@
 //! Timing of the P3O policy networks on the CPU (Flex backend): batched inference of the
 //! recurrent policy as one burn call (`forward_rows`) and through `SmcPolicy::forward`
-//! (two halves on two threads from `split_rows` = 128 rows), the attention policy, and
+//! (two halves on two threads from `split_rows` = 128 rows), the attention policy (burn and
+//! its f32 snapshot), and
 //! one pathwise Adam step of the recurrent policy.
 //!
 //! `cargo run --release -p p3o --example nets_speed`
@@ -9,7 +10,8 @@ use burn::prelude::*;
 use envs::Task;
 use p3o::SmcPolicy;
 use p3o::nets::{
-    AttentionPolicyConfig, GruEncoderConfig, Paths, RecurrentPolicyConfig, Trainer, TrainerConfig,
+    AttentionPolicyConfig, FrozenAttentionPolicy, GruEncoderConfig, Paths, RecurrentPolicyConfig,
+    Trainer, TrainerConfig,
 };
 use std::time::Instant;
 
@@ -78,9 +80,13 @@ fn main() {
         let whole = time(3.0, || {
             att.forward(rows, &[], &[], &[], Some(&beliefs), &mut [], &mut means)
         });
+        let frozen = FrozenAttentionPolicy::new(&att);
+        let snapshot = time(3.0, || {
+            frozen.forward(rows, &[], &[], &[], Some(&beliefs), &mut [], &mut means)
+        });
         println!(
-            "attention forward  B={rows:4}, M=32: {:.2} ms (cpu {:.2})",
-            whole.0, whole.1
+            "attention forward  B={rows:4}, M=32: {:.2} ms (cpu {:.2}), f32 snapshot {:.2} ms (cpu {:.2})",
+            whole.0, whole.1, snapshot.0, snapshot.1
         );
     }
 

@@ -570,8 +570,9 @@ impl FrozenGruEncoder {
 }
 
 /// An [`AttentionEncoder`] as f32 data, for the SMC's and the evaluation's many beliefs:
-/// the q/k/v projections as one product, each belief's attention per head in loops over
-/// its `M × M` scores (the softmax's `exp` eight values at a time), then the output
+/// the q/k/v projections as one product, each belief's attention per head as two `gemm`
+/// products on strided views (scores `M × M`, then their exponentials times the values;
+/// the softmax's `exp` eight values at a time), then the output
 /// projection, the GELU layers, the weighted pooling and the final Dense. Through burn the
 /// same forward is a chain of `[B, heads, M, M]` tensor operations, each allocating its
 /// result, with a scalar `exp` per score and per GELU value.
@@ -663,43 +664,94 @@ impl FrozenAttentionEncoder {
 
     /// Multi-head self-attention within each of `nb` beliefs: `qkv` holds `nb·m` rows of
     /// `[q | k | v]`; returns the heads' outputs side by side (`nb·m × A`).
+    ///
+    /// Per belief and head, two products through `gemm` on strided views of `qkv` (no
+    /// copies): the scores `Q_h K_hᵀ / √D` (`m × m`), and, after the softmax's
+    /// exponentials, `E V_h` (`m × D`) written into the head's columns, each row then
+    /// divided by its exponentials' sum.
     fn attend(&self, qkv: &[f32], nb: usize, m: usize) -> Vec<f32> {
         let width = self.out.d_input;
         let d = width / self.n_heads;
-        let sqrt_d = (d as f32).sqrt();
-        let mut attended = vec![0.0; nb * m * width];
-        let (mut kt, mut s) = (vec![0.0; d * m], vec![0.0; m]);
+        let scale = 1.0 / (d as f32).sqrt();
+        let stride = 3 * width;
+        assert_eq!(qkv.len(), nb * m * stride, "FrozenAttentionEncoder: qkv");
+        let mut attended = vec![0.0f32; nb * m * width];
+        let mut scores = vec![0.0f32; m * m];
+        let mut totals = vec![0.0f32; m];
+        let (mi, wi, si) = (m as isize, width as isize, stride as isize);
         for bi in 0..nb {
-            let row = |j: usize| &qkv[(bi * m + j) * 3 * width..(bi * m + j + 1) * 3 * width];
+            let base = bi * m * stride;
             for h in 0..self.n_heads {
-                // This head's keys, transposed (`d × m`), so a query's scores are `d`
-                // passes over contiguous keys.
-                for j in 0..m {
-                    for (c, &k) in row(j)[width + h * d..width + (h + 1) * d]
-                        .iter()
-                        .enumerate()
-                    {
-                        kt[c * m + j] = k;
-                    }
+                let (q, k, v) = (base + h * d, base + width + h * d, base + 2 * width + h * d);
+                // SAFETY: rows `bi·m .. bi·m + m` of `qkv` exist (asserted above), so
+                // every element `q + i·stride + c`, `k + j·stride + c` and
+                // `v + j·stride + c` for `i, j < m`, `c < d` lies inside `qkv`; `scores`
+                // is `m × m`; `attended`'s block `(bi·m + i)·width + h·d + c` lies inside
+                // it. Destinations are unique borrows that alias no input; with
+                // `read_dst` off gemm writes `dst = β · lhs · rhs` without reading it.
+                unsafe {
+                    // scores[i][j] = Σ_c q[i][c] k[j][c] / √d: lhs q (m × d, row stride
+                    // `stride`), rhs kᵀ (d × m: column j is key row j).
+                    gemm::gemm(
+                        m,
+                        m,
+                        d,
+                        scores.as_mut_ptr(),
+                        1,
+                        mi,
+                        false,
+                        qkv.as_ptr().add(q),
+                        1,
+                        si,
+                        qkv.as_ptr().add(k),
+                        si,
+                        1,
+                        0.0f32,
+                        scale,
+                        false,
+                        false,
+                        false,
+                        gemm::Parallelism::None,
+                    );
                 }
-                for i in 0..m {
-                    s.fill(0.0);
-                    for (c, &q) in row(i)[h * d..(h + 1) * d].iter().enumerate() {
-                        s.iter_mut()
-                            .zip(&kt[c * m..(c + 1) * m])
-                            .for_each(|(sj, k)| *sj += q * k);
-                    }
-                    // softmax over the keys of scores / √d
-                    let max = s.iter().fold(f32::NEG_INFINITY, |a, &v| a.max(v / sqrt_d));
-                    s.iter_mut().for_each(|v| *v = *v / sqrt_d - max);
-                    map_lanes(&mut s, f32x8::exp);
-                    let total: f32 = s.iter().sum();
-                    let o = &mut attended[(bi * m + i) * width + h * d..][..d];
-                    for (j, &e) in s.iter().enumerate() {
-                        let alpha = e / total;
-                        let v = &row(j)[2 * width + h * d..2 * width + (h + 1) * d];
-                        o.iter_mut().zip(v).for_each(|(oc, vc)| *oc += alpha * vc);
-                    }
+                // The softmax's exponentials over the keys, their sums kept per query.
+                for (row, total) in scores.chunks_exact_mut(m).zip(totals.iter_mut()) {
+                    let max = row.iter().fold(f32::NEG_INFINITY, |a, &v| a.max(v));
+                    row.iter_mut().for_each(|v| *v -= max);
+                    map_lanes(row, f32x8::exp);
+                    *total = lane_sum(row, |x| x);
+                }
+                let out = bi * m * width + h * d;
+                // SAFETY: as above; the destination is the head's `m × d` block of
+                // `attended` (row stride `width`).
+                unsafe {
+                    gemm::gemm(
+                        m,
+                        d,
+                        m,
+                        attended.as_mut_ptr().add(out),
+                        1,
+                        wi,
+                        false,
+                        scores.as_ptr(),
+                        1,
+                        mi,
+                        qkv.as_ptr().add(v),
+                        1,
+                        si,
+                        0.0f32,
+                        1.0f32,
+                        false,
+                        false,
+                        false,
+                        gemm::Parallelism::None,
+                    );
+                }
+                for (i, total) in totals.iter().enumerate() {
+                    let inv = 1.0 / total;
+                    attended[out + i * width..][..d]
+                        .iter_mut()
+                        .for_each(|o| *o *= inv);
                 }
             }
         }
