@@ -1,8 +1,8 @@
 //! Timing of the P3O policy networks on the CPU (Flex backend): batched inference of the
 //! recurrent policy as one burn call (`forward_rows`) and through `SmcPolicy::forward`
 //! (two halves on two threads from `split_rows` = 128 rows), the attention policy (burn and
-//! its f32 snapshot), and
-//! one pathwise Adam step of the recurrent policy.
+//! its f32 snapshot), one Adam step of the attention policy, and one pathwise Adam step
+//! of the recurrent policy.
 //!
 //! `cargo run --release -p p3o --example nets_speed`
 
@@ -10,7 +10,7 @@ use burn::prelude::*;
 use envs::Task;
 use p3o::SmcPolicy;
 use p3o::nets::{
-    AttentionPolicyConfig, FrozenAttentionPolicy, GruEncoderConfig, Paths, RecurrentPolicyConfig,
+    AttentionPolicyConfig, BeliefPairs, FrozenAttentionPolicy, GruEncoderConfig, Paths, RecurrentPolicyConfig,
     Trainer, TrainerConfig,
 };
 use std::time::Instant;
@@ -91,6 +91,32 @@ fn main() {
     }
 
     let ad = dev.clone().autodiff();
+    // One Adam step of the attention policy on B (belief, action) pairs, as the training
+    // loop takes it: two data-parallel shards.
+    for b in [16usize, 256] {
+        let policy = AttentionPolicyConfig::for_task(&task).init(&task, &ad);
+        let mut beliefs = envs::Beliefs::new(b, 32, 2);
+        for (i, belief) in beliefs.iter_mut().enumerate() {
+            for (j, p) in belief.particles.iter_mut().enumerate() {
+                *p = ((i * 5 + j) % 11) as f64 / 11.0 - 0.5;
+            }
+        }
+        let actions: Vec<f64> = (0..b).map(|i| ((i % 7) as f64 / 7.0) - 0.5).collect();
+        let pairs = BeliefPairs::from_beliefs(&beliefs, &actions, 1).expect("shapes");
+        let (ranges, weights) = p3o::nets::train::shard_rows(b, 2);
+        let shards: Vec<BeliefPairs> = ranges
+            .into_iter()
+            .map(|r| pairs.subset(&r.collect::<Vec<_>>()))
+            .collect();
+        let mut trainer = Trainer::new(policy, &TrainerConfig::new());
+        let ms = time(4.0, || {
+            trainer.step_shards(&shards, &weights).expect("shapes");
+        });
+        println!(
+            "attention train step B={b:3}, M=32 (2 shards): {:.1} ms (cpu {:.1})",
+            ms.0, ms.1
+        );
+    }
     for (b, slots) in [(16usize, 51usize), (16, 101), (64, 51)] {
         let policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&ad);
         let obs: Vec<f64> = (0..slots * b * 2)
