@@ -10,8 +10,8 @@ use burn::prelude::*;
 use envs::Task;
 use p3o::SmcPolicy;
 use p3o::nets::{
-    AttentionPolicyConfig, BeliefPairs, FrozenAttentionPolicy, GruEncoderConfig, Paths, RecurrentPolicyConfig,
-    Trainer, TrainerConfig,
+    AttentionPolicyConfig, BeliefPairs, FrozenAttentionPolicy, GruEncoderConfig, Paths,
+    RecurrentPolicyConfig, Trainer, TrainerConfig,
 };
 use std::time::Instant;
 

@@ -632,18 +632,30 @@ impl FrozenAttentionEncoder {
         let pooled_width = self.hidden.last().map_or(width, |l| l.d_output);
         let mut pooled = vec![0.0; count * pooled_width];
         let per_block = (ATTENTION_ROWS / m.max(1)).max(1);
+        // One set of block buffers for the whole call, each overwritten in full by its
+        // product (`gemm` writes without reading), so nothing is zero-filled per block.
+        let rows_max = per_block.min(count) * m;
+        let hidden_max = self.hidden.iter().map(|l| l.d_output).max().unwrap_or(0);
+        let mut qkv = vec![0.0; rows_max * 3 * width];
+        let mut attended = vec![0.0; rows_max * width];
+        let mut x = vec![0.0; rows_max * width.max(hidden_max)];
+        let mut y = x.clone();
         for b0 in (0..count).step_by(per_block) {
             let nb = per_block.min(count - b0);
             let rows = nb * m;
-            let qkv = self
-                .qkv
-                .forward(&features[b0 * m * df..(b0 + nb) * m * df], rows);
-            let attended = self.attend(&qkv, nb, m);
-            let mut x = self.out.forward(&attended, rows);
+            let qkv = &mut qkv[..rows * 3 * width];
+            self.qkv
+                .forward_into(&features[b0 * m * df..(b0 + nb) * m * df], rows, qkv);
+            let attended = &mut attended[..rows * width];
+            self.attend(qkv, nb, m, attended);
+            self.out
+                .forward_into(attended, rows, &mut x[..rows * width]);
+            let mut x_width = width;
             for layer in &self.hidden {
-                let mut y = vec![0.0; rows * layer.d_output];
-                layer.forward_activated_into(&x, rows, &mut y, Activation::Gelu);
-                x = y;
+                let (input, output) = (&x[..rows * x_width], &mut y[..rows * layer.d_output]);
+                layer.forward_activated_into(input, rows, output, Activation::Gelu);
+                std::mem::swap(&mut x, &mut y);
+                x_width = layer.d_output;
             }
             // Pooling: Σ_m (w_m / (Σ w + ε)) x_m, as the module (f32).
             for (bi, out) in pooled[b0 * pooled_width..(b0 + nb) * pooled_width]
@@ -663,19 +675,23 @@ impl FrozenAttentionEncoder {
     }
 
     /// Multi-head self-attention within each of `nb` beliefs: `qkv` holds `nb·m` rows of
-    /// `[q | k | v]`; returns the heads' outputs side by side (`nb·m × A`).
+    /// `[q | k | v]`; writes the heads' outputs side by side into `attended` (`nb·m × A`).
     ///
     /// Per belief and head, two products through `gemm` on strided views of `qkv` (no
     /// copies): the scores `Q_h K_hᵀ / √D` (`m × m`), and, after the softmax's
     /// exponentials, `E V_h` (`m × D`) written into the head's columns, each row then
     /// divided by its exponentials' sum.
-    fn attend(&self, qkv: &[f32], nb: usize, m: usize) -> Vec<f32> {
+    fn attend(&self, qkv: &[f32], nb: usize, m: usize, attended: &mut [f32]) {
         let width = self.out.d_input;
         let d = width / self.n_heads;
         let scale = 1.0 / (d as f32).sqrt();
         let stride = 3 * width;
         assert_eq!(qkv.len(), nb * m * stride, "FrozenAttentionEncoder: qkv");
-        let mut attended = vec![0.0f32; nb * m * width];
+        assert_eq!(
+            attended.len(),
+            nb * m * width,
+            "FrozenAttentionEncoder: attended"
+        );
         let mut scores = vec![0.0f32; m * m];
         let mut totals = vec![0.0f32; m];
         let (mi, wi, si) = (m as isize, width as isize, stride as isize);
@@ -755,7 +771,6 @@ impl FrozenAttentionEncoder {
                 }
             }
         }
-        attended
     }
 }
 
