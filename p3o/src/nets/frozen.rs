@@ -54,6 +54,47 @@ pub fn kernel_gflops(seconds: f64) -> f64 {
     flop / start.elapsed().as_secs_f64() / 1e9
 }
 
+/// `dst = β · lhs · rhs` through `gemm`, single-threaded, for row-major views with unit
+/// column stride in `dst` and `lhs`: `(m, n, k)` the sizes, `dst` `(pointer, row stride)`
+/// (`m × n`), `lhs` `(pointer, row stride)` (`m × k`), `rhs` `(pointer, column stride, row
+/// stride)` (`k × n`; strides in elements). `dst` is written without being read.
+///
+/// # Safety
+/// Every element the strides address for these sizes must lie inside its allocation, and
+/// `dst` must not overlap `lhs` or `rhs`.
+unsafe fn product_into(
+    (m, n, k): (usize, usize, usize),
+    (dst, dst_rs): (*mut f32, isize),
+    (lhs, lhs_rs): (*const f32, isize),
+    (rhs, rhs_cs, rhs_rs): (*const f32, isize, isize),
+    beta: f32,
+) {
+    // SAFETY: the caller's contract; with `read_dst` off gemm writes `dst = β · lhs · rhs`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            1,
+            dst_rs,
+            false,
+            lhs,
+            1,
+            lhs_rs,
+            rhs,
+            rhs_cs,
+            rhs_rs,
+            0.0f32,
+            beta,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
 /// A Dense layer `y = x W + b` as f32 row-major data.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrozenLinear {
@@ -153,29 +194,14 @@ impl FrozenLinear {
         let (k, d_out) = (self.d_input as isize, self.d_output as isize);
         // SAFETY: `out` is `n × d_output`, `x` is `n × d_input` and the weight
         // `d_input × d_output`, all row-major with the strides given, as asserted above;
-        // `out` does not alias the inputs (it is a unique borrow). With `read_dst` off,
-        // gemm writes `out = 1 · x W` without reading it.
+        // `out` does not alias the inputs (it is a unique borrow).
         unsafe {
-            gemm::gemm(
-                n,
-                self.d_output,
-                self.d_input,
-                out.as_mut_ptr(),
-                1,
-                d_out,
-                false,
-                x.as_ptr(),
-                1,
-                k,
-                self.weight.as_ptr(),
-                1,
-                d_out,
-                0.0f32,
-                1.0f32,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
+            product_into(
+                (n, self.d_output, self.d_input),
+                (out.as_mut_ptr(), d_out),
+                (x.as_ptr(), k),
+                (self.weight.as_ptr(), 1, d_out),
+                1.0,
             );
         }
         for row in out.chunks_exact_mut(self.d_output) {
@@ -703,31 +729,16 @@ impl FrozenAttentionEncoder {
                 // every element `q + i·stride + c`, `k + j·stride + c` and
                 // `v + j·stride + c` for `i, j < m`, `c < d` lies inside `qkv`; `scores`
                 // is `m × m`; `attended`'s block `(bi·m + i)·width + h·d + c` lies inside
-                // it. Destinations are unique borrows that alias no input; with
-                // `read_dst` off gemm writes `dst = β · lhs · rhs` without reading it.
+                // it. Destinations are unique borrows that alias no input.
                 unsafe {
                     // scores[i][j] = Σ_c q[i][c] k[j][c] / √d: lhs q (m × d, row stride
                     // `stride`), rhs kᵀ (d × m: column j is key row j).
-                    gemm::gemm(
-                        m,
-                        m,
-                        d,
-                        scores.as_mut_ptr(),
-                        1,
-                        mi,
-                        false,
-                        qkv.as_ptr().add(q),
-                        1,
-                        si,
-                        qkv.as_ptr().add(k),
-                        si,
-                        1,
-                        0.0f32,
+                    product_into(
+                        (m, m, d),
+                        (scores.as_mut_ptr(), mi),
+                        (qkv.as_ptr().add(q), si),
+                        (qkv.as_ptr().add(k), si, 1),
                         scale,
-                        false,
-                        false,
-                        false,
-                        gemm::Parallelism::None,
                     );
                 }
                 // The softmax's exponentials over the keys, their sums kept per query.
@@ -741,26 +752,12 @@ impl FrozenAttentionEncoder {
                 // SAFETY: as above; the destination is the head's `m × d` block of
                 // `attended` (row stride `width`).
                 unsafe {
-                    gemm::gemm(
-                        m,
-                        d,
-                        m,
-                        attended.as_mut_ptr().add(out),
-                        1,
-                        wi,
-                        false,
-                        scores.as_ptr(),
-                        1,
-                        mi,
-                        qkv.as_ptr().add(v),
-                        1,
-                        si,
-                        0.0f32,
-                        1.0f32,
-                        false,
-                        false,
-                        false,
-                        gemm::Parallelism::None,
+                    product_into(
+                        (m, d, m),
+                        (attended.as_mut_ptr().add(out), wi),
+                        (scores.as_ptr(), mi),
+                        (qkv.as_ptr().add(v), 1, si),
+                        1.0,
                     );
                 }
                 for (i, total) in totals.iter().enumerate() {
