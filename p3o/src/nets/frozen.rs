@@ -718,6 +718,9 @@ impl FrozenAttentionEncoder {
             nb * m * width,
             "FrozenAttentionEncoder: attended"
         );
+        if m == 0 {
+            return; // no particles, nothing attended (and no rows to chunk)
+        }
         let mut scores = vec![0.0f32; m * m];
         let mut totals = vec![0.0f32; m];
         let (mi, wi, si) = (m as isize, width as isize, stride as isize);
