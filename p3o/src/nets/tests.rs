@@ -1275,3 +1275,322 @@ fn the_attention_snapshot_matches_the_module() {
         );
     }
 }
+
+// ----- parity with the reference implementation -----------------------------------------
+
+/// A fixture written by `scripts/reference_parity/recurrent_fixture.py` from the authors'
+/// JAX code: named parameters (flax paths) and their gradients, paths, log-probs, means.
+struct ReferenceFixture(serde_json::Value);
+
+impl ReferenceFixture {
+    fn load(name: &str) -> Self {
+        let path = format!("{}/tests/data/{name}", env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        Self(serde_json::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}")))
+    }
+
+    fn numbers(v: &serde_json::Value) -> Vec<f64> {
+        v.as_array()
+            .expect("an array of numbers")
+            .iter()
+            .map(|x| x.as_f64().expect("a number"))
+            .collect()
+    }
+
+    fn field(&self, key: &str) -> Vec<f64> {
+        Self::numbers(&self.0[key])
+    }
+
+    fn size(&self, key: &str) -> usize {
+        self.0["sizes"][key].as_u64().expect("a size") as usize
+    }
+
+    fn sizes(&self, key: &str) -> Vec<usize> {
+        Self::numbers(&self.0["sizes"][key])
+            .into_iter()
+            .map(|x| x as usize)
+            .collect()
+    }
+
+    /// Parameter (`group = "params"`) or gradient (`"grads"`) `name`, flattened row-major.
+    fn array(&self, group: &str, name: &str) -> Vec<f64> {
+        let entry = &self.0[group][name];
+        assert!(!entry.is_null(), "fixture has no {group} entry {name}");
+        Self::numbers(&entry["data"])
+    }
+}
+
+/// Row-major `[rows, Σ widths]` from row-major blocks `[rows, width_k]` laid side by side.
+fn side_by_side(blocks: &[Vec<f64>], rows: usize) -> Vec<f64> {
+    let widths: Vec<usize> = blocks.iter().map(|b| b.len() / rows).collect();
+    let mut out = Vec::new();
+    for r in 0..rows {
+        for (b, w) in blocks.iter().zip(&widths) {
+            out.extend_from_slice(&b[r * w..(r + 1) * w]);
+        }
+    }
+    out
+}
+
+/// The columns `[c0, c0 + width)` of a row-major matrix with `cols` columns.
+fn columns(m: &[f64], cols: usize, c0: usize, width: usize) -> Vec<f64> {
+    m.chunks(cols)
+        .flat_map(|row| row[c0..c0 + width].iter().copied())
+        .collect()
+}
+
+fn f32s(v: Vec<f64>) -> Vec<f32> {
+    v.into_iter().map(|x| x as f32).collect()
+}
+
+fn linear_with(
+    kernel: Vec<f64>,
+    bias: Option<Vec<f64>>,
+    d_in: usize,
+    device: &Device,
+) -> burn::nn::Linear {
+    let d_out = kernel.len() / d_in;
+    burn::nn::Linear {
+        weight: init::param(f32s(kernel), [d_in, d_out], device),
+        bias: bias.map(|b| init::param(f32s(b), [d_out], device)),
+    }
+}
+
+/// The reference's parameters loaded into a [`RecurrentPolicy`] of the same sizes: flax's
+/// `Dense_k` → `dense[k]` / `layers[k]`, `LayerNorm_k` → `norms[k]`, and per GRU cell the
+/// gate kernels `ir | iz | in` side by side in `input`, `hr | hz` in `hidden_gates`, `hn`
+/// in `hidden_candidate`.
+fn reference_recurrent_policy(fx: &ReferenceFixture, device: &Device) -> RecurrentPolicy {
+    let (d_z, d_a) = (fx.size("d_obs"), fx.size("d_action"));
+    let (dense, recurrent) = (fx.sizes("dense"), fx.sizes("recurrent"));
+    let config = RecurrentPolicyConfig::new(
+        GruEncoderConfig::new(d_z, d_a)
+            .with_dense(dense.clone())
+            .with_d_embed(recurrent[0])
+            .with_recurrent(recurrent.clone()),
+    )
+    .with_decoder_hidden(fx.sizes("decoder"));
+    let mut policy = config.init(device);
+    let p = |name: &str| fx.array("params", name);
+    let mut d_in = d_z;
+    for (k, layer) in policy.encoder.dense.iter_mut().enumerate() {
+        let name = format!("encoder/Dense_{k}");
+        *layer = linear_with(
+            p(&format!("{name}/kernel")),
+            Some(p(&format!("{name}/bias"))),
+            d_in,
+            device,
+        );
+        d_in = layer.weight.val().dims()[1];
+        let norm = &mut policy.encoder.norms[k];
+        norm.gamma = init::param(
+            f32s(p(&format!("encoder/LayerNorm_{k}/scale"))),
+            [d_in],
+            device,
+        );
+        norm.beta = Some(init::param(
+            f32s(p(&format!("encoder/LayerNorm_{k}/bias"))),
+            [d_in],
+            device,
+        ));
+    }
+    for (j, cell) in policy.encoder.cells.iter_mut().enumerate() {
+        let g = |gate: &str, what: &str| p(&format!("encoder/GRUCell_{j}/{gate}/{what}"));
+        let h = cell.d_hidden;
+        let input = side_by_side(
+            &[g("ir", "kernel"), g("iz", "kernel"), g("in", "kernel")],
+            d_in,
+        );
+        let bias = [g("ir", "bias"), g("iz", "bias"), g("in", "bias")].concat();
+        cell.input = linear_with(input, Some(bias), d_in, device);
+        cell.hidden_gates = linear_with(
+            side_by_side(&[g("hr", "kernel"), g("hz", "kernel")], h),
+            None,
+            h,
+            device,
+        );
+        cell.hidden_candidate = linear_with(g("hn", "kernel"), Some(g("hn", "bias")), h, device);
+        d_in = h;
+    }
+    for (k, layer) in policy.decoder.layers.iter_mut().enumerate() {
+        let name = format!("decoder/Dense_{k}");
+        *layer = linear_with(
+            p(&format!("{name}/kernel")),
+            Some(p(&format!("{name}/bias"))),
+            d_in,
+            device,
+        );
+        d_in = layer.weight.val().dims()[1];
+    }
+    policy.log_std = init::param(f32s(p("decoder/log_std")), [d_a], device);
+    policy
+}
+
+/// `max |got − want| ≤ tol · max(1, max |want|)`.
+fn assert_close(what: &str, got: &[f64], want: &[f64], tol: f64) {
+    assert_eq!(got.len(), want.len(), "{what}: lengths");
+    let scale = want.iter().fold(1.0_f64, |m, x| m.max(x.abs()));
+    let err = max_abs_diff(got, want);
+    assert!(
+        err <= tol * scale,
+        "{what}: max error {err:e} (scale {scale}), got {got:?}, want {want:?}"
+    );
+}
+
+/// The recurrent policy against the authors' JAX implementation on the same parameters
+/// (every one perturbed off its initial value) and paths: the per-path sequence
+/// log-likelihood (`pathwise_log_prob`, including actions past the 0.99995 clip), the
+/// deterministic action of every step, and the gradient of the training loss
+/// −mean log-likelihood for every parameter. The reference computes in f64 on float32
+/// parameters; so does this check (the parameters are exactly the fixture's).
+#[test]
+fn the_recurrent_policy_matches_the_reference_implementation() {
+    let fx = ReferenceFixture::load("recurrent_reference.json");
+    let (d_z, d_a) = (fx.size("d_obs"), fx.size("d_action"));
+    let (b, slots) = (fx.size("paths"), fx.size("slots"));
+    let paths = Paths::new(
+        b,
+        slots,
+        d_z,
+        d_a,
+        fx.field("observations"),
+        fx.field("actions"),
+    )
+    .expect("fixture shapes");
+    let ad = dev().autodiff();
+    let policy = reference_recurrent_policy(&fx, &dev()).map(&mut ToF64(ad));
+
+    let log_likelihood = policy.sequence_log_likelihood(&paths).expect("shapes");
+    assert_close(
+        "log-likelihoods",
+        &to_f64_vec(log_likelihood),
+        &fx.field("log_probs"),
+        1e-10,
+    );
+
+    // Reference means are [T, B, d_a] of tanh(μ); ours are [B, T, d_a] of μ.
+    let mu = to_f64_vec(policy.pathwise_means(&paths));
+    let t = slots - 1;
+    let mut means = vec![0.0; t * b * d_a];
+    for (i, m) in mu.iter().enumerate() {
+        let (path, k, j) = (i / (t * d_a), (i / d_a) % t, i % d_a);
+        means[(k * b + path) * d_a + j] = m.tanh();
+    }
+    assert_close("deterministic actions", &means, &fx.field("means"), 1e-12);
+
+    // The f32 snapshot that the SMC, backward sampling and evaluation call, step by step.
+    let snapshot = reference_recurrent_policy(&fx, &dev()).snapshot();
+    let (obs, act) = (fx.field("observations"), fx.field("actions"));
+    let cd = snapshot.carry_dim();
+    let (mut carry, mut next) = (vec![0.0_f32; b * cd], vec![0.0_f32; b * cd]);
+    let mut stepped = Vec::new();
+    for k in 0..t {
+        let mut mean = vec![0.0; b * d_a];
+        let (z, a) = (
+            &obs[k * b * d_z..(k + 1) * b * d_z],
+            &act[k * b * d_a..(k + 1) * b * d_a],
+        );
+        snapshot.forward(b, &carry, z, a, None, &mut next, &mut mean);
+        std::mem::swap(&mut carry, &mut next);
+        stepped.extend(mean.iter().map(|m| m.tanh()));
+    }
+    assert_close(
+        "snapshot's deterministic actions",
+        &stepped,
+        &fx.field("means"),
+        1e-5,
+    );
+
+    let loss = policy.loss(&paths).expect("shapes");
+    assert_close(
+        "loss",
+        &to_f64_vec(loss.clone()),
+        &[fx.0["loss"].as_f64().expect("loss")],
+        1e-12,
+    );
+    let grads = loss.backward();
+    let grad = |p: &Param<Tensor<2>>| to_f64_vec(p.val().grad(&grads).expect("a gradient"));
+    let grad1 = |p: &Param<Tensor<1>>| to_f64_vec(p.val().grad(&grads).expect("a gradient"));
+    let want = |name: &str| fx.array("grads", name);
+    // The reference hands Adam its gradients in the parameters' float32 (f64 for the
+    // log-std), so they carry float32 rounding: ≈ 6e-8 of each value.
+    let tol = 1e-6;
+    for (k, layer) in policy.encoder.dense.iter().enumerate() {
+        let name = format!("encoder/Dense_{k}");
+        assert_close(
+            &name,
+            &grad(&layer.weight),
+            &want(&format!("{name}/kernel")),
+            tol,
+        );
+        let bias = layer.bias.as_ref().expect("bias");
+        assert_close(&name, &grad1(bias), &want(&format!("{name}/bias")), tol);
+        let norm = &policy.encoder.norms[k];
+        let name = format!("encoder/LayerNorm_{k}");
+        assert_close(
+            &name,
+            &grad1(&norm.gamma),
+            &want(&format!("{name}/scale")),
+            tol,
+        );
+        let beta = norm.beta.as_ref().expect("beta");
+        assert_close(&name, &grad1(beta), &want(&format!("{name}/bias")), tol);
+    }
+    for (j, cell) in policy.encoder.cells.iter().enumerate() {
+        let h = cell.d_hidden;
+        let w = |gate: &str, what: &str| want(&format!("encoder/GRUCell_{j}/{gate}/{what}"));
+        let input = grad(&cell.input.weight);
+        let input_bias = grad1(cell.input.bias.as_ref().expect("bias"));
+        let gates = grad(&cell.hidden_gates.weight);
+        for (g, gate) in ["ir", "iz", "in"].iter().enumerate() {
+            let name = format!("GRUCell_{j}/{gate}");
+            assert_close(
+                &name,
+                &columns(&input, 3 * h, g * h, h),
+                &w(gate, "kernel"),
+                tol,
+            );
+            assert_close(
+                &name,
+                &input_bias[g * h..(g + 1) * h],
+                &w(gate, "bias"),
+                tol,
+            );
+        }
+        for (g, gate) in ["hr", "hz"].iter().enumerate() {
+            let name = format!("GRUCell_{j}/{gate}");
+            assert_close(
+                &name,
+                &columns(&gates, 2 * h, g * h, h),
+                &w(gate, "kernel"),
+                tol,
+            );
+        }
+        let name = format!("GRUCell_{j}/hn");
+        assert_close(
+            &name,
+            &grad(&cell.hidden_candidate.weight),
+            &w("hn", "kernel"),
+            tol,
+        );
+        let hn_bias = cell.hidden_candidate.bias.as_ref().expect("bias");
+        assert_close(&name, &grad1(hn_bias), &w("hn", "bias"), tol);
+    }
+    for (k, layer) in policy.decoder.layers.iter().enumerate() {
+        let name = format!("decoder/Dense_{k}");
+        assert_close(
+            &name,
+            &grad(&layer.weight),
+            &want(&format!("{name}/kernel")),
+            tol,
+        );
+        let bias = layer.bias.as_ref().expect("bias");
+        assert_close(&name, &grad1(bias), &want(&format!("{name}/bias")), tol);
+    }
+    assert_close(
+        "log_std",
+        &grad1(&policy.log_std),
+        &want("decoder/log_std"),
+        tol,
+    );
+}
