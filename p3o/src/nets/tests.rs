@@ -1594,3 +1594,131 @@ fn the_recurrent_policy_matches_the_reference_implementation() {
         tol,
     );
 }
+
+/// The attention encoder and its decoder loaded with the reference's parameters: flax's
+/// `SelfAttention_0/{query,key,value}` kernels `[in, heads, D]` are our `[in, heads·D]`
+/// projections (head-major columns), `out` `[heads, D, out]` is `[heads·D, out]`, and the
+/// encoder's `Dense_0`, `Dense_1`, `Dense_2` are the two GELU layers and the final Dense.
+fn reference_attention_modules(
+    fx: &ReferenceFixture,
+    device: &Device,
+) -> (AttentionEncoder, Mlp, Param<Tensor<1>>) {
+    let (d_phi, d_a) = (fx.size("d_feature"), fx.size("d_action"));
+    let (width, hidden) = (fx.size("attention"), fx.size("hidden"));
+    let mut encoder = AttentionEncoderConfig::new(d_phi)
+        .with_d_attention(width)
+        .with_n_heads(fx.size("heads"))
+        .with_d_hidden(hidden)
+        .with_d_output(fx.size("output"))
+        .init(device);
+    let p = |name: &str| fx.array("params", name);
+    let dense = |name: &str, d_in: usize| {
+        linear_with(
+            p(&format!("{name}/kernel")),
+            Some(p(&format!("{name}/bias"))),
+            d_in,
+            device,
+        )
+    };
+    let attention = "encoder/SelfAttention_0";
+    encoder.query = dense(&format!("{attention}/query"), d_phi);
+    encoder.key = dense(&format!("{attention}/key"), d_phi);
+    encoder.value = dense(&format!("{attention}/value"), d_phi);
+    encoder.out = dense(&format!("{attention}/out"), width);
+    encoder.hidden = vec![
+        dense("encoder/Dense_0", width),
+        dense("encoder/Dense_1", hidden),
+    ];
+    encoder.final_dense = dense("encoder/Dense_2", hidden);
+    let mut decoder = MlpConfig::new(fx.size("output"), fx.sizes("decoder"), d_a).init(device);
+    let mut d_in = fx.size("output");
+    for (k, layer) in decoder.layers.iter_mut().enumerate() {
+        *layer = dense(&format!("decoder/Dense_{k}"), d_in);
+        d_in = layer.weight.val().dims()[1];
+    }
+    let log_std = init::param(f32s(p("decoder/log_std")), [d_a], device);
+    (encoder, decoder, log_std)
+}
+
+/// The attention encoder, decoder and tanh head against the authors' JAX implementation
+/// on the same (perturbed) parameters and weighted particle sets: the embeddings, the
+/// log-probs (actions past the clip included), the deterministic actions, the f32
+/// snapshot's embeddings, and the gradient of −mean log-prob for every parameter.
+#[test]
+fn the_attention_policy_matches_the_reference_implementation() {
+    let fx = ReferenceFixture::load("attention_reference.json");
+    let (d_phi, d_a) = (fx.size("d_feature"), fx.size("d_action"));
+    let (b, m) = (fx.size("beliefs"), fx.size("particles"));
+    let (particles, weights) = (fx.field("particles"), fx.field("weights"));
+
+    let (encoder, decoder, log_std) = reference_attention_modules(&fx, &dev());
+    let frozen = FrozenAttentionEncoder::new(&encoder);
+    let embedding = frozen.forward(&f32s(particles.clone()), &f32s(weights.clone()), b, m);
+    let embedding: Vec<f64> = embedding.into_iter().map(f64::from).collect();
+    assert_close(
+        "snapshot's embeddings",
+        &embedding,
+        &fx.field("embedding"),
+        1e-5,
+    );
+
+    let ad = dev().autodiff();
+    let encoder = encoder.map(&mut ToF64(ad.clone()));
+    let decoder = decoder.map(&mut ToF64(ad.clone()));
+    let log_std = Param::from_tensor(
+        Tensor::<1>::from_data(
+            TensorData::new(to_f64_vec(log_std.val()), [d_a]),
+            (&ad, DType::F64),
+        )
+        .require_grad(),
+    );
+    let like = log_std.val();
+    let x = tensor_like(&particles, [b, m, d_phi], &like);
+    let w = tensor_like(&weights, [b, m], &like);
+    let e = encoder.forward(x, w);
+    assert_close(
+        "embeddings",
+        &to_f64_vec(e.clone()),
+        &fx.field("embedding"),
+        1e-10,
+    );
+    let mean = decoder.forward(e);
+    let means: Vec<f64> = to_f64_vec(mean.clone()).iter().map(|v| v.tanh()).collect();
+    assert_close("deterministic actions", &means, &fx.field("means"), 1e-12);
+    let targets = ActionTargets::new(&fx.field("actions"), d_a, true).expect("actions");
+    let log_prob = targets.log_prob(mean, log_std.val());
+    assert_close(
+        "log-probs",
+        &to_f64_vec(log_prob.clone()),
+        &fx.field("log_probs"),
+        1e-10,
+    );
+
+    let grads = log_prob.mean().neg().backward();
+    let grad = |p: &Param<Tensor<2>>| to_f64_vec(p.val().grad(&grads).expect("a gradient"));
+    let grad1 = |p: &Param<Tensor<1>>| to_f64_vec(p.val().grad(&grads).expect("a gradient"));
+    let want = |name: &str| fx.array("grads", name);
+    let tol = 1e-6; // the reference's gradients are rounded to the parameters' float32
+    let check = |name: &str, layer: &burn::nn::Linear| {
+        assert_close(
+            name,
+            &grad(&layer.weight),
+            &want(&format!("{name}/kernel")),
+            tol,
+        );
+        let bias = layer.bias.as_ref().expect("bias");
+        assert_close(name, &grad1(bias), &want(&format!("{name}/bias")), tol);
+    };
+    let attention = "encoder/SelfAttention_0";
+    check(&format!("{attention}/query"), &encoder.query);
+    check(&format!("{attention}/key"), &encoder.key);
+    check(&format!("{attention}/value"), &encoder.value);
+    check(&format!("{attention}/out"), &encoder.out);
+    check("encoder/Dense_0", &encoder.hidden[0]);
+    check("encoder/Dense_1", &encoder.hidden[1]);
+    check("encoder/Dense_2", &encoder.final_dense);
+    for (k, layer) in decoder.layers.iter().enumerate() {
+        check(&format!("decoder/Dense_{k}"), layer);
+    }
+    assert_close("log_std", &grad1(&log_std), &want("decoder/log_std"), tol);
+}
