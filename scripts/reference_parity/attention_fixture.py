@@ -17,7 +17,6 @@ port against the JSON this writes. Needs the authors' package importable, as for
 
     PYTHONPATH=/path/to/particle-pomdp JAX_PLATFORMS=cpu python3 attention_fixture.py OUT.json
 """
-import json
 import sys
 
 import jax
@@ -33,19 +32,10 @@ from ppomdp.bijector import Tanh
 from ppomdp.policy.arch import AttentionEncoder, NeuralGaussDecoder
 from ppomdp.policy.attention import create_attention_policy
 
+from common import perturb, write
+
 D_PHI, D_A, B, M = 3, 2, 4, 5  # 4 beliefs of 5 particles with 3 features, 2 actions
 HIDDEN, ATTENTION, OUTPUT, HEADS, DECODER, INIT_STD = 12, 8, 10, 2, (16, 10), 0.7
-
-
-def flat(tree, prefix=""):
-    out = {}
-    for k, v in tree.items():
-        name = f"{prefix}/{k}" if prefix else k
-        if isinstance(v, dict):
-            out.update(flat(v, name))
-        else:
-            out[name] = v
-    return out
 
 
 def main(path):
@@ -59,12 +49,7 @@ def main(path):
     params = policy.init(rng_key=init_key, particle_dim=D_PHI, action_dim=D_A,
                          batch_size=B, num_particles=M)
 
-    # Perturb every leaf, keeping values a float32 can hold (see recurrent_fixture.py).
-    leaves, treedef = jax.tree.flatten(params)
-    keys = random.split(perturb_key, len(leaves))
-    leaves = [(x + 0.1 * random.normal(k, x.shape)).astype(jnp.float32).astype(x.dtype)
-              for x, k in zip(leaves, keys)]
-    params = jax.tree.unflatten(treedef, leaves)
+    params = perturb(params, perturb_key, 0.1)
 
     particles = random.normal(x_key, (B, M, D_PHI))
     weights = jnp.exp(random.normal(w_key, (B, M)))  # positive, not normalised
@@ -80,32 +65,20 @@ def main(path):
 
     loss, grads = jax.value_and_grad(loss_fn)(params)
 
-    def arrays(tree):
-        return {k: {"shape": list(np.shape(v)), "data": np.asarray(v, np.float64).ravel().tolist()}
-                for k, v in flat(tree).items()}
-
     out = {
         "source": "github.com/Sahel13/particle-pomdp (MIT): AttentionEncoder, NeuralGaussDecoder, "
                   "Tanh bijector, create_attention_policy; jax " + jax.__version__,
         "sizes": {"d_feature": D_PHI, "d_action": D_A, "beliefs": B, "particles": M,
                   "hidden": HIDDEN, "attention": ATTENTION, "output": OUTPUT, "heads": HEADS,
                   "decoder": DECODER},
-        "params": arrays(params),
         "particles": np.asarray(particles).ravel().tolist(),
         "weights": np.asarray(weights).ravel().tolist(),
         "actions": np.asarray(actions).ravel().tolist(),
         "embedding": np.asarray(embedding).ravel().tolist(),
         "log_probs": np.asarray(log_probs).tolist(),
         "means": np.asarray(means).ravel().tolist(),
-        "loss": float(loss),
-        "grads": arrays(grads),
     }
-    with open(path, "w") as f:
-        json.dump(out, f)
-    print(f"wrote {path}: loss {float(loss):.6f}, log-probs {np.asarray(log_probs)}")
-    for k, v in flat(params).items():
-        print(k, np.shape(v), v.dtype)
-
+    write(path, out, params, loss, grads)
 
 if __name__ == "__main__":
     main(sys.argv[1])

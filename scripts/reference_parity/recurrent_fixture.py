@@ -18,7 +18,6 @@ port against it. This script only calls the authors' library; it needs their pac
 
     PYTHONPATH=/path/to/particle-pomdp JAX_PLATFORMS=cpu python3 recurrent_fixture.py OUT.json
 """
-import json
 import sys
 
 import jax
@@ -34,19 +33,10 @@ from ppomdp.bijector import Tanh
 from ppomdp.policy.arch import GRUEncoder, NeuralGaussDecoder
 from ppomdp.policy.gauss import create_recurrent_neural_gauss_policy
 
+from common import perturb, write
+
 D_Z, D_A, B, SLOTS = 2, 2, 5, 7  # light-dark's dimensions; 5 paths of T + 1 = 7 slots
 DENSE, RECURRENT, DECODER, INIT_STD = (16, 12), (8, 6), (16, 10), 0.7
-
-
-def flat(tree, prefix=""):
-    out = {}
-    for k, v in tree.items():
-        name = f"{prefix}/{k}" if prefix else k
-        if isinstance(v, dict):
-            out.update(flat(v, name))
-        else:
-            out[name] = v
-    return out
 
 
 def main(path):
@@ -59,14 +49,7 @@ def main(path):
     key, init_key, perturb_key, z_key, a_key = random.split(key, 5)
     params = policy.init(rng_key=init_key, obs_dim=D_Z, action_dim=D_A, batch_dim=B)
 
-    # Perturb every leaf, so that zero biases and unit scales do not hide a layout error,
-    # keeping values a float32 can hold (the reference stores parameters in float32,
-    # except the float64 log-std): the port then holds exactly the same parameters.
-    leaves, treedef = jax.tree.flatten(params)
-    keys = random.split(perturb_key, len(leaves))
-    leaves = [(x + 0.3 * random.normal(k, x.shape)).astype(jnp.float32).astype(x.dtype)
-              for x, k in zip(leaves, keys)]
-    params = jax.tree.unflatten(treedef, leaves)
+    params = perturb(params, perturb_key, 0.3)
 
     observations = 1.5 * random.normal(z_key, (SLOTS, B, D_Z))
     actions = jnp.tanh(1.2 * random.normal(a_key, (SLOTS, B, D_A)))
@@ -87,29 +70,17 @@ def main(path):
 
     loss, grads = jax.value_and_grad(loss_fn)(params)
 
-    def arrays(tree):
-        return {k: {"shape": list(np.shape(v)), "data": np.asarray(v, np.float64).ravel().tolist()}
-                for k, v in flat(tree).items()}
-
     out = {
         "source": "github.com/Sahel13/particle-pomdp (MIT): GRUEncoder, NeuralGaussDecoder, "
                   "Tanh bijector, create_recurrent_neural_gauss_policy; jax " + jax.__version__,
         "sizes": {"d_obs": D_Z, "d_action": D_A, "paths": B, "slots": SLOTS,
                   "dense": DENSE, "recurrent": RECURRENT, "decoder": DECODER},
-        "params": arrays(params),
         "observations": np.asarray(observations).ravel().tolist(),
         "actions": np.asarray(actions).ravel().tolist(),
         "log_probs": np.asarray(log_probs).tolist(),
         "means": np.asarray(means).ravel().tolist(),
-        "loss": float(loss),
-        "grads": arrays(grads),
     }
-    with open(path, "w") as f:
-        json.dump(out, f)
-    print(f"wrote {path}: loss {float(loss):.6f}, log-probs {np.asarray(log_probs)}")
-    for k, v in flat(params).items():
-        print(k, np.shape(v), v.dtype)
-
+    write(path, out, params, loss, grads)
 
 if __name__ == "__main__":
     main(sys.argv[1])

@@ -1312,6 +1312,12 @@ impl ReferenceFixture {
             .collect()
     }
 
+    /// The Dense layer `name` (`{name}/kernel`, `{name}/bias`) with `d_in` inputs.
+    fn dense(&self, name: &str, d_in: usize, device: &Device) -> burn::nn::Linear {
+        let p = |what: &str| self.array("params", &format!("{name}/{what}"));
+        linear_with(p("kernel"), Some(p("bias")), d_in, device)
+    }
+
     /// Parameter (`group = "params"`) or gradient (`"grads"`) `name`, flattened row-major.
     fn array(&self, group: &str, name: &str) -> Vec<f64> {
         let entry = &self.0[group][name];
@@ -1374,13 +1380,7 @@ fn reference_recurrent_policy(fx: &ReferenceFixture, device: &Device) -> Recurre
     let p = |name: &str| fx.array("params", name);
     let mut d_in = d_z;
     for (k, layer) in policy.encoder.dense.iter_mut().enumerate() {
-        let name = format!("encoder/Dense_{k}");
-        *layer = linear_with(
-            p(&format!("{name}/kernel")),
-            Some(p(&format!("{name}/bias"))),
-            d_in,
-            device,
-        );
+        *layer = fx.dense(&format!("encoder/Dense_{k}"), d_in, device);
         d_in = layer.weight.val().dims()[1];
         let norm = &mut policy.encoder.norms[k];
         norm.gamma = init::param(
@@ -1413,13 +1413,7 @@ fn reference_recurrent_policy(fx: &ReferenceFixture, device: &Device) -> Recurre
         d_in = h;
     }
     for (k, layer) in policy.decoder.layers.iter_mut().enumerate() {
-        let name = format!("decoder/Dense_{k}");
-        *layer = linear_with(
-            p(&format!("{name}/kernel")),
-            Some(p(&format!("{name}/bias"))),
-            d_in,
-            device,
-        );
+        *layer = fx.dense(&format!("decoder/Dense_{k}"), d_in, device);
         d_in = layer.weight.val().dims()[1];
     }
     policy.log_std = init::param(f32s(p("decoder/log_std")), [d_a], device);
@@ -1435,6 +1429,36 @@ fn assert_close(what: &str, got: &[f64], want: &[f64], tol: f64) {
         err <= tol * scale,
         "{what}: max error {err:e} (scale {scale}), got {got:?}, want {want:?}"
     );
+}
+
+/// Compares autodiff gradients with a fixture's `grads` group. The reference hands Adam its
+/// gradients in the parameters' float32 (f64 for the log-std), so they carry float32
+/// rounding, ≈ 6e-8 of each value: the tolerance is 1e-6 of the largest.
+struct GradCheck<'a> {
+    fx: &'a ReferenceFixture,
+    grads: &'a burn::tensor::Gradients,
+}
+
+impl GradCheck<'_> {
+    const TOL: f64 = 1e-6;
+
+    fn of<const D: usize>(&self, p: &Param<Tensor<D>>) -> Vec<f64> {
+        to_f64_vec(p.val().grad(self.grads).expect("a gradient"))
+    }
+
+    fn values(&self, name: &str, got: &[f64]) {
+        assert_close(name, got, &self.fx.array("grads", name), Self::TOL);
+    }
+
+    fn param<const D: usize>(&self, name: &str, p: &Param<Tensor<D>>) {
+        self.values(name, &self.of(p));
+    }
+
+    /// A Dense layer: `{name}/kernel` and `{name}/bias`.
+    fn dense(&self, name: &str, layer: &burn::nn::Linear) {
+        self.param(&format!("{name}/kernel"), &layer.weight);
+        self.param(&format!("{name}/bias"), layer.bias.as_ref().expect("bias"));
+    }
 }
 
 /// The recurrent policy against the authors' JAX implementation on the same parameters
@@ -1509,90 +1533,36 @@ fn the_recurrent_policy_matches_the_reference_implementation() {
         1e-12,
     );
     let grads = loss.backward();
-    let grad = |p: &Param<Tensor<2>>| to_f64_vec(p.val().grad(&grads).expect("a gradient"));
-    let grad1 = |p: &Param<Tensor<1>>| to_f64_vec(p.val().grad(&grads).expect("a gradient"));
-    let want = |name: &str| fx.array("grads", name);
-    // The reference hands Adam its gradients in the parameters' float32 (f64 for the
-    // log-std), so they carry float32 rounding: ≈ 6e-8 of each value.
-    let tol = 1e-6;
+    let check = GradCheck {
+        fx: &fx,
+        grads: &grads,
+    };
     for (k, layer) in policy.encoder.dense.iter().enumerate() {
-        let name = format!("encoder/Dense_{k}");
-        assert_close(
-            &name,
-            &grad(&layer.weight),
-            &want(&format!("{name}/kernel")),
-            tol,
-        );
-        let bias = layer.bias.as_ref().expect("bias");
-        assert_close(&name, &grad1(bias), &want(&format!("{name}/bias")), tol);
+        check.dense(&format!("encoder/Dense_{k}"), layer);
         let norm = &policy.encoder.norms[k];
         let name = format!("encoder/LayerNorm_{k}");
-        assert_close(
-            &name,
-            &grad1(&norm.gamma),
-            &want(&format!("{name}/scale")),
-            tol,
-        );
-        let beta = norm.beta.as_ref().expect("beta");
-        assert_close(&name, &grad1(beta), &want(&format!("{name}/bias")), tol);
+        check.param(&format!("{name}/scale"), &norm.gamma);
+        check.param(&format!("{name}/bias"), norm.beta.as_ref().expect("beta"));
     }
     for (j, cell) in policy.encoder.cells.iter().enumerate() {
         let h = cell.d_hidden;
-        let w = |gate: &str, what: &str| want(&format!("encoder/GRUCell_{j}/{gate}/{what}"));
-        let input = grad(&cell.input.weight);
-        let input_bias = grad1(cell.input.bias.as_ref().expect("bias"));
-        let gates = grad(&cell.hidden_gates.weight);
+        let name = |gate: &str, what: &str| format!("encoder/GRUCell_{j}/{gate}/{what}");
+        let input = check.of(&cell.input.weight);
+        let input_bias = check.of(cell.input.bias.as_ref().expect("bias"));
+        let gates = check.of(&cell.hidden_gates.weight);
         for (g, gate) in ["ir", "iz", "in"].iter().enumerate() {
-            let name = format!("GRUCell_{j}/{gate}");
-            assert_close(
-                &name,
-                &columns(&input, 3 * h, g * h, h),
-                &w(gate, "kernel"),
-                tol,
-            );
-            assert_close(
-                &name,
-                &input_bias[g * h..(g + 1) * h],
-                &w(gate, "bias"),
-                tol,
-            );
+            check.values(&name(gate, "kernel"), &columns(&input, 3 * h, g * h, h));
+            check.values(&name(gate, "bias"), &input_bias[g * h..(g + 1) * h]);
         }
         for (g, gate) in ["hr", "hz"].iter().enumerate() {
-            let name = format!("GRUCell_{j}/{gate}");
-            assert_close(
-                &name,
-                &columns(&gates, 2 * h, g * h, h),
-                &w(gate, "kernel"),
-                tol,
-            );
+            check.values(&name(gate, "kernel"), &columns(&gates, 2 * h, g * h, h));
         }
-        let name = format!("GRUCell_{j}/hn");
-        assert_close(
-            &name,
-            &grad(&cell.hidden_candidate.weight),
-            &w("hn", "kernel"),
-            tol,
-        );
-        let hn_bias = cell.hidden_candidate.bias.as_ref().expect("bias");
-        assert_close(&name, &grad1(hn_bias), &w("hn", "bias"), tol);
+        check.dense(&format!("encoder/GRUCell_{j}/hn"), &cell.hidden_candidate);
     }
     for (k, layer) in policy.decoder.layers.iter().enumerate() {
-        let name = format!("decoder/Dense_{k}");
-        assert_close(
-            &name,
-            &grad(&layer.weight),
-            &want(&format!("{name}/kernel")),
-            tol,
-        );
-        let bias = layer.bias.as_ref().expect("bias");
-        assert_close(&name, &grad1(bias), &want(&format!("{name}/bias")), tol);
+        check.dense(&format!("decoder/Dense_{k}"), layer);
     }
-    assert_close(
-        "log_std",
-        &grad1(&policy.log_std),
-        &want("decoder/log_std"),
-        tol,
-    );
+    check.param("decoder/log_std", &policy.log_std);
 }
 
 /// The attention encoder and its decoder loaded with the reference's parameters: flax's
@@ -1612,14 +1582,7 @@ fn reference_attention_modules(
         .with_d_output(fx.size("output"))
         .init(device);
     let p = |name: &str| fx.array("params", name);
-    let dense = |name: &str, d_in: usize| {
-        linear_with(
-            p(&format!("{name}/kernel")),
-            Some(p(&format!("{name}/bias"))),
-            d_in,
-            device,
-        )
-    };
+    let dense = |name: &str, d_in: usize| fx.dense(name, d_in, device);
     let attention = "encoder/SelfAttention_0";
     encoder.query = dense(&format!("{attention}/query"), d_phi);
     encoder.key = dense(&format!("{attention}/key"), d_phi);
@@ -1695,30 +1658,20 @@ fn the_attention_policy_matches_the_reference_implementation() {
     );
 
     let grads = log_prob.mean().neg().backward();
-    let grad = |p: &Param<Tensor<2>>| to_f64_vec(p.val().grad(&grads).expect("a gradient"));
-    let grad1 = |p: &Param<Tensor<1>>| to_f64_vec(p.val().grad(&grads).expect("a gradient"));
-    let want = |name: &str| fx.array("grads", name);
-    let tol = 1e-6; // the reference's gradients are rounded to the parameters' float32
-    let check = |name: &str, layer: &burn::nn::Linear| {
-        assert_close(
-            name,
-            &grad(&layer.weight),
-            &want(&format!("{name}/kernel")),
-            tol,
-        );
-        let bias = layer.bias.as_ref().expect("bias");
-        assert_close(name, &grad1(bias), &want(&format!("{name}/bias")), tol);
+    let check = GradCheck {
+        fx: &fx,
+        grads: &grads,
     };
     let attention = "encoder/SelfAttention_0";
-    check(&format!("{attention}/query"), &encoder.query);
-    check(&format!("{attention}/key"), &encoder.key);
-    check(&format!("{attention}/value"), &encoder.value);
-    check(&format!("{attention}/out"), &encoder.out);
-    check("encoder/Dense_0", &encoder.hidden[0]);
-    check("encoder/Dense_1", &encoder.hidden[1]);
-    check("encoder/Dense_2", &encoder.final_dense);
+    check.dense(&format!("{attention}/query"), &encoder.query);
+    check.dense(&format!("{attention}/key"), &encoder.key);
+    check.dense(&format!("{attention}/value"), &encoder.value);
+    check.dense(&format!("{attention}/out"), &encoder.out);
+    check.dense("encoder/Dense_0", &encoder.hidden[0]);
+    check.dense("encoder/Dense_1", &encoder.hidden[1]);
+    check.dense("encoder/Dense_2", &encoder.final_dense);
     for (k, layer) in decoder.layers.iter().enumerate() {
-        check(&format!("decoder/Dense_{k}"), layer);
+        check.dense(&format!("decoder/Dense_{k}"), layer);
     }
-    assert_close("log_std", &grad1(&log_std), &want("decoder/log_std"), tol);
+    check.param("decoder/log_std", &log_std);
 }
