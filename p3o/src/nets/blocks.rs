@@ -170,18 +170,23 @@ impl GruCellConfig {
             .map(|_| super::init::lecun_normal(rng, d, h))
             .collect();
         let gates_h: Vec<Vec<f32>> = (0..3).map(|_| orthogonal(rng, h, h)).collect();
-        let side_by_side = |blocks: &[Vec<f32>], rows: usize| {
-            let mut out = Vec::with_capacity(rows * h * blocks.len());
-            for r in 0..rows {
-                for b in blocks {
-                    out.extend_from_slice(&b[r * h..(r + 1) * h]);
-                }
-            }
-            out
-        };
+        let gates_in: Vec<&[f32]> = gates_in.iter().map(Vec::as_slice).collect();
+        let gates_h2: Vec<&[f32]> = gates_h[..2].iter().map(Vec::as_slice).collect();
         GruCell {
-            input: linear_from(side_by_side(&gates_in, d), d, 3 * h, true, device),
-            hidden_gates: linear_from(side_by_side(&gates_h[..2], h), h, 2 * h, false, device),
+            input: linear_from(
+                super::init::side_by_side(&gates_in, d),
+                d,
+                3 * h,
+                true,
+                device,
+            ),
+            hidden_gates: linear_from(
+                super::init::side_by_side(&gates_h2, h),
+                h,
+                2 * h,
+                false,
+                device,
+            ),
             hidden_candidate: linear_from(gates_h[2].clone(), h, h, true, device),
             d_hidden: h,
         }

@@ -142,12 +142,8 @@ impl FrozenLinear {
             "FrozenLinear::side_by_side: input widths differ"
         );
         let d_output = layers.iter().map(|l| l.d_output).sum();
-        let mut weight = Vec::with_capacity(d_input * d_output);
-        for r in 0..d_input {
-            for l in layers {
-                weight.extend_from_slice(&l.weight[r * l.d_output..(r + 1) * l.d_output]);
-            }
-        }
+        let weights: Vec<&[f32]> = layers.iter().map(|l| l.weight.as_slice()).collect();
+        let weight = super::init::side_by_side(&weights, d_input);
         Self {
             d_input,
             d_output,

@@ -86,6 +86,32 @@ pub fn param<const D: usize>(
     Param::from_data(TensorData::new(values, shape), device)
 }
 
+/// Row-major matrices `[rows, w_k]` laid side by side as one `[rows, Σ w_k]` (each block's
+/// width is its length over `rows`): flax's per-gate GRU kernels as one fused kernel, or
+/// several layers on one input as one product.
+///
+/// # Panics
+/// If a block's length is not a multiple of `rows`.
+pub fn side_by_side<T: Copy>(blocks: &[&[T]], rows: usize) -> Vec<T> {
+    if rows == 0 {
+        return Vec::new();
+    }
+    let widths: Vec<usize> = blocks
+        .iter()
+        .map(|b| {
+            assert!(b.len().is_multiple_of(rows), "side_by_side: ragged block");
+            b.len() / rows
+        })
+        .collect();
+    let mut out = Vec::with_capacity(blocks.iter().map(|b| b.len()).sum());
+    for r in 0..rows {
+        for (b, &w) in blocks.iter().zip(&widths) {
+            out.extend_from_slice(&b[r * w..(r + 1) * w]);
+        }
+    }
+    out
+}
+
 /// A `Linear(d_in, d_out)` with the given kernel (`[d_in, d_out]`, row-major) and a zero
 /// bias if `bias`.
 pub fn linear_from(

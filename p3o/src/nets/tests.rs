@@ -1278,8 +1278,8 @@ fn the_attention_snapshot_matches_the_module() {
 
 // ----- parity with the reference implementation -----------------------------------------
 
-/// A fixture written by `scripts/reference_parity/recurrent_fixture.py` from the authors'
-/// JAX code: named parameters (flax paths) and their gradients, paths, log-probs, means.
+/// A fixture written by a `scripts/reference_parity/*_fixture.py` script from the authors'
+/// JAX code: sizes, named parameters (flax paths) and their gradients, inputs, outputs.
 struct ReferenceFixture(serde_json::Value);
 
 impl ReferenceFixture {
@@ -1324,18 +1324,6 @@ impl ReferenceFixture {
         assert!(!entry.is_null(), "fixture has no {group} entry {name}");
         Self::numbers(&entry["data"])
     }
-}
-
-/// Row-major `[rows, Σ widths]` from row-major blocks `[rows, width_k]` laid side by side.
-fn side_by_side(blocks: &[Vec<f64>], rows: usize) -> Vec<f64> {
-    let widths: Vec<usize> = blocks.iter().map(|b| b.len() / rows).collect();
-    let mut out = Vec::new();
-    for r in 0..rows {
-        for (b, w) in blocks.iter().zip(&widths) {
-            out.extend_from_slice(&b[r * w..(r + 1) * w]);
-        }
-    }
-    out
 }
 
 /// The columns `[c0, c0 + width)` of a row-major matrix with `cols` columns.
@@ -1397,14 +1385,12 @@ fn reference_recurrent_policy(fx: &ReferenceFixture, device: &Device) -> Recurre
     for (j, cell) in policy.encoder.cells.iter_mut().enumerate() {
         let g = |gate: &str, what: &str| p(&format!("encoder/GRUCell_{j}/{gate}/{what}"));
         let h = cell.d_hidden;
-        let input = side_by_side(
-            &[g("ir", "kernel"), g("iz", "kernel"), g("in", "kernel")],
-            d_in,
-        );
+        let (ir, iz, inn) = (g("ir", "kernel"), g("iz", "kernel"), g("in", "kernel"));
+        let input = init::side_by_side(&[&ir[..], &iz, &inn], d_in);
         let bias = [g("ir", "bias"), g("iz", "bias"), g("in", "bias")].concat();
         cell.input = linear_with(input, Some(bias), d_in, device);
         cell.hidden_gates = linear_with(
-            side_by_side(&[g("hr", "kernel"), g("hz", "kernel")], h),
+            init::side_by_side(&[&g("hr", "kernel")[..], &g("hz", "kernel")], h),
             None,
             h,
             device,
