@@ -12,8 +12,9 @@ fixed batch of observation/action paths:
 * the loss -mean(pathwise_log_prob) and its gradient for every parameter (what their
   `train_recurrent_neural_gauss_policy_pathwise` feeds to Adam).
 
-The Rust test `p3o/tests/reference_parity.rs` loads the JSON this writes and checks the
-port against it. This script only calls the authors' library; it needs their package
+The Rust test `the_recurrent_policy_matches_the_reference_implementation`
+(p3o/src/nets/tests.rs) loads the JSON this writes and checks the port against it. This
+script only calls the authors' library; it needs their package
 (github.com/Sahel13/particle-pomdp, MIT) importable, e.g.
 
     PYTHONPATH=/path/to/particle-pomdp JAX_PLATFORMS=cpu python3 recurrent_fixture.py OUT.json

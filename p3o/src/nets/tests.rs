@@ -1661,3 +1661,139 @@ fn the_attention_policy_matches_the_reference_implementation() {
     }
     check.param("decoder/log_std", &log_std);
 }
+
+/// Welch's t of the difference of two sample means.
+fn welch_t(a: &[f64], b: &[f64]) -> f64 {
+    let moments = |x: &[f64]| {
+        let n = x.len() as f64;
+        let mean = x.iter().sum::<f64>() / n;
+        let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        (mean, var / n)
+    };
+    let ((ma, va), (mb, vb)) = (moments(a), moments(b));
+    (ma - mb) / (va + vb).sqrt()
+}
+
+/// Absolute deviations from the median: their means differ where the spreads do
+/// (the Brown–Forsythe test of equal variances, read through [`welch_t`]).
+fn spread(x: &[f64]) -> Vec<f64> {
+    let mut sorted = x.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    x.iter().map(|v| (v - median).abs()).collect()
+}
+
+/// The nested SMC, both trajectory extractions and the evaluation rollouts against the
+/// authors' JAX implementation in distribution. Random algorithms cannot agree draw for
+/// draw across two random streams, but on the same policy parameters (the recurrent
+/// policy of `smc_reference.json`, every parameter perturbed) and the same light-dark-2d
+/// task, every statistic of a run has one law in both. The fixture
+/// (`scripts/reference_parity/smc_fixture.py`) holds, per independent repetition of their
+/// `smc`: `log Ẑ`; of the paths their `mcmc_backward_sampling` (plain MH, eq. 14 with
+/// unnormalised weights) and `backward_tracing` draw from that run, the mean action over
+/// slots 1..T and the mean squared last observation; and the per-trajectory returns of
+/// their deterministic `policy_evaluation`. The port repeats each (the slow plain MH on a
+/// quarter as many runs); Welch's t compares the means, and for `log Ẑ` the spreads too.
+/// With 400 repetitions a side, a tempering of 0.055 instead of 0.05 moves the mean of
+/// `log Ẑ` (standard deviation ≈ 0.28) by five standard errors. (Here, as §7.4 says, the MH chain does not leave the
+/// genealogical parent, so the MCMC statistics check the draw of the final particles and
+/// the paths, not the move; the enumerated-kernel tests of `smc` check the move.)
+#[test]
+fn the_nested_smc_matches_the_reference_in_distribution() {
+    use crate::smc::{ExtractConfig, Extraction, SmcConfig, TransMargWeights, extract, nested_smc};
+    use envs::Pomdp;
+    use rayon::prelude::*;
+
+    let fx = ReferenceFixture::load("smc_reference.json");
+    let task = Task::from_name("light-dark-2d").expect("a task");
+    let policy = reference_recurrent_policy(&fx, &dev()).snapshot();
+    let setting = |key: &str| fx.0["smc"][key].as_f64().expect("an SMC setting");
+    let smc = SmcConfig {
+        num_history_particles: setting("num_history_particles") as usize,
+        num_belief_particles: setting("num_belief_particles") as usize,
+        tempering: setting("tempering"),
+        slew_rate_penalty: setting("slew_rate_penalty"),
+        ..SmcConfig::default()
+    };
+    let mcmc = ExtractConfig {
+        method: Extraction::Mcmc {
+            mult: setting("mult"),
+        },
+        trans_marg_weights: TransMargWeights::Reference,
+        delayed_acceptance: false,
+    };
+    let tracing = ExtractConfig {
+        method: Extraction::Tracing { resample: true },
+        ..mcmc.clone()
+    };
+    let (t, d_a, d_z) = (task.horizon(), task.action_dim(), task.obs_dim());
+    let stats = |p: &crate::smc::Paths| {
+        let s = p.count();
+        let actions = &p.actions[s * d_a..];
+        let last = &p.observations[t * s * d_z..];
+        (
+            actions.iter().sum::<f64>() / actions.len() as f64,
+            last.iter().map(|z| z * z).sum::<f64>() / s as f64,
+        )
+    };
+    // Plain MH replays the policy for both candidates at every step, so it runs on the
+    // first quarter of the repetitions; the SMC and tracing run on all of them.
+    let runs = fx.field("log_z").len() as u64;
+    let mcmc_runs = runs / 4;
+    let ours: Vec<Vec<f64>> = (0..runs)
+        .into_par_iter()
+        .map(|r| {
+            let run = nested_smc(&task, &policy, &smc, 2026, r).expect("an SMC run");
+            let g =
+                stats(&extract(&task, &policy, &run, &smc, &tracing, 2026, r).expect("tracing"));
+            let mut row = vec![run.log_z(), g.0, g.1];
+            if r < mcmc_runs {
+                let m = stats(&extract(&task, &policy, &run, &smc, &mcmc, 2026, r).expect("MCMC"));
+                row.extend([m.0, m.1]);
+            }
+            row
+        })
+        .collect();
+    let column = |j: usize| {
+        ours.iter()
+            .filter_map(|r| r.get(j).copied())
+            .collect::<Vec<_>>()
+    };
+    let names = [
+        "log_z",
+        "tracing_action",
+        "tracing_obs_sq",
+        "mcmc_action",
+        "mcmc_obs_sq",
+    ];
+    let mut report = Vec::new();
+    for (j, name) in names.iter().enumerate() {
+        report.push((name.to_string(), welch_t(&column(j), &fx.field(name))));
+    }
+    report.push((
+        "log_z spread".into(),
+        welch_t(&spread(&column(0)), &spread(&fx.field("log_z"))),
+    ));
+
+    let reference_returns = fx.field("eval_returns");
+    let eval = envs::rollout::evaluate(
+        &task,
+        &crate::Evaluated(&policy),
+        &envs::rollout::EvalConfig {
+            rollouts: reference_returns.len(),
+            particles: smc.num_belief_particles,
+            ..Default::default()
+        },
+        2026,
+        0,
+    )
+    .expect("an evaluation");
+    report.push((
+        "eval_returns".into(),
+        welch_t(&eval.returns, &reference_returns),
+    ));
+    println!("Welch t, ours against the reference: {report:?}");
+    for (name, t) in &report {
+        assert!(t.abs() < 4.0, "{name}: Welch t = {t:.2} ({report:?})");
+    }
+}
