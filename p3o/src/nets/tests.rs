@@ -1683,73 +1683,67 @@ fn spread(x: &[f64]) -> Vec<f64> {
     x.iter().map(|v| (v - median).abs()).collect()
 }
 
-/// The nested SMC, both trajectory extractions and the evaluation rollouts against the
-/// authors' JAX implementation in distribution. Random algorithms cannot agree draw for
-/// draw across two random streams, but on the same policy parameters (the recurrent
-/// policy of `smc_reference.json`, every parameter perturbed) and the same light-dark-2d
-/// task, every statistic of a run has one law in both. The fixture
-/// (`scripts/reference_parity/smc_fixture.py`) holds, per independent repetition of their
-/// `smc`: `log Ẑ`; of the paths their `mcmc_backward_sampling` (plain MH, eq. 14 with
-/// unnormalised weights) and `backward_tracing` draw from that run, the mean action over
-/// slots 1..T and the mean squared last observation; and the per-trajectory returns of
-/// their deterministic `policy_evaluation`. The port repeats each (the slow plain MH on a
-/// quarter as many runs); Welch's t compares the means, and for `log Ẑ` the spreads too.
-/// With 400 repetitions a side, a tempering of 0.055 instead of 0.05 moves the mean of
-/// `log Ẑ` (standard deviation ≈ 0.28) by five standard errors. (Here, as §7.4 says, the MH chain does not leave the
-/// genealogical parent, so the MCMC statistics check the draw of the final particles and
-/// the paths, not the move; the enumerated-kernel tests of `smc` check the move.)
-#[test]
-fn the_nested_smc_matches_the_reference_in_distribution() {
+/// Runs the port's nested SMC, trajectory extraction and evaluation with `policy` as the
+/// fixture `fx` (`scripts/reference_parity/smc_fixture.py`) says, as many times, and
+/// asserts that Welch's t of every recorded statistic against the reference's is below 4
+/// in magnitude: `log Ẑ` and its spread (Brown–Forsythe); of the paths that genealogy
+/// tracing (final particles resampled) and, where the fixture has them, plain MCMC
+/// backward sampling (eq. 14 in the reference's unnormalised form) draw from each run, the
+/// mean action over slots 1..T and the mean squared last observation; and the returns of
+/// deterministic evaluation rollouts. Plain MH replays the policy for both candidates at
+/// every step, so it runs on the first quarter of the repetitions only.
+fn assert_smc_matches_reference<Pi: SmcPolicy + Sync>(
+    fx: &ReferenceFixture,
+    policy: &Pi,
+    belief_resampler: envs::Resampler,
+) {
     use crate::smc::{ExtractConfig, Extraction, SmcConfig, TransMargWeights, extract, nested_smc};
     use envs::Pomdp;
     use rayon::prelude::*;
 
-    let fx = ReferenceFixture::load("smc_reference.json");
     let task = Task::from_name("light-dark-2d").expect("a task");
-    let policy = reference_recurrent_policy(&fx, &dev()).snapshot();
     let setting = |key: &str| fx.0["smc"][key].as_f64().expect("an SMC setting");
     let smc = SmcConfig {
         num_history_particles: setting("num_history_particles") as usize,
         num_belief_particles: setting("num_belief_particles") as usize,
         tempering: setting("tempering"),
         slew_rate_penalty: setting("slew_rate_penalty"),
+        belief_resampler,
         ..SmcConfig::default()
+    };
+    let tracing = ExtractConfig {
+        method: Extraction::Tracing { resample: true },
+        trans_marg_weights: TransMargWeights::Reference,
+        delayed_acceptance: false,
     };
     let mcmc = ExtractConfig {
         method: Extraction::Mcmc {
             mult: setting("mult"),
         },
-        trans_marg_weights: TransMargWeights::Reference,
-        delayed_acceptance: false,
+        ..tracing.clone()
     };
-    let tracing = ExtractConfig {
-        method: Extraction::Tracing { resample: true },
-        ..mcmc.clone()
-    };
+    let with_mcmc = !fx.0["mcmc_action"].is_null();
     let (t, d_a, d_z) = (task.horizon(), task.action_dim(), task.obs_dim());
     let stats = |p: &crate::smc::Paths| {
         let s = p.count();
         let actions = &p.actions[s * d_a..];
         let last = &p.observations[t * s * d_z..];
-        (
+        [
             actions.iter().sum::<f64>() / actions.len() as f64,
             last.iter().map(|z| z * z).sum::<f64>() / s as f64,
-        )
+        ]
     };
-    // Plain MH replays the policy for both candidates at every step, so it runs on the
-    // first quarter of the repetitions; the SMC and tracing run on all of them.
     let runs = fx.field("log_z").len() as u64;
-    let mcmc_runs = runs / 4;
     let ours: Vec<Vec<f64>> = (0..runs)
         .into_par_iter()
         .map(|r| {
-            let run = nested_smc(&task, &policy, &smc, 2026, r).expect("an SMC run");
-            let g =
-                stats(&extract(&task, &policy, &run, &smc, &tracing, 2026, r).expect("tracing"));
-            let mut row = vec![run.log_z(), g.0, g.1];
-            if r < mcmc_runs {
-                let m = stats(&extract(&task, &policy, &run, &smc, &mcmc, 2026, r).expect("MCMC"));
-                row.extend([m.0, m.1]);
+            let run = nested_smc(&task, policy, &smc, 2026, r).expect("an SMC run");
+            let traced = extract(&task, policy, &run, &smc, &tracing, 2026, r).expect("tracing");
+            let mut row = vec![run.log_z()];
+            row.extend(stats(&traced));
+            if with_mcmc && r < runs / 4 {
+                let sampled = extract(&task, policy, &run, &smc, &mcmc, 2026, r).expect("MCMC");
+                row.extend(stats(&sampled));
             }
             row
         })
@@ -1767,7 +1761,7 @@ fn the_nested_smc_matches_the_reference_in_distribution() {
         "mcmc_obs_sq",
     ];
     let mut report = Vec::new();
-    for (j, name) in names.iter().enumerate() {
+    for (j, name) in names.iter().enumerate().take(if with_mcmc { 5 } else { 3 }) {
         report.push((name.to_string(), welch_t(&column(j), &fx.field(name))));
     }
     report.push((
@@ -1778,7 +1772,7 @@ fn the_nested_smc_matches_the_reference_in_distribution() {
     let reference_returns = fx.field("eval_returns");
     let eval = envs::rollout::evaluate(
         &task,
-        &crate::Evaluated(&policy),
+        &crate::Evaluated(policy),
         &envs::rollout::EvalConfig {
             rollouts: reference_returns.len(),
             particles: smc.num_belief_particles,
@@ -1796,4 +1790,45 @@ fn the_nested_smc_matches_the_reference_in_distribution() {
     for (name, t) in &report {
         assert!(t.abs() < 4.0, "{name}: Welch t = {t:.2} ({report:?})");
     }
+}
+
+/// The nested SMC, both trajectory extractions and the evaluation rollouts with the
+/// recurrent policy against the authors' JAX implementation in distribution. Random
+/// algorithms cannot agree draw for draw across two random streams, but on the same policy
+/// parameters (those of `smc_reference.json`, every one perturbed) and the same
+/// light-dark-2d task, every statistic of a run has one law in both. The fixture holds 400
+/// independent repetitions of their `smc` (multinomial inner resampling, as their driver
+/// with backward sampling), the statistics of the paths their `mcmc_backward_sampling`
+/// (plain MH) and `backward_tracing` draw from each, and 4096 returns of their
+/// deterministic `policy_evaluation`; [`assert_smc_matches_reference`] compares. With 400
+/// repetitions a side, a tempering of 0.055 instead of 0.05 moves the mean of `log Ẑ`
+/// (standard deviation ≈ 0.28) by five standard errors. (Here, as §7.4 says, the MH chain
+/// does not leave the genealogical parent, so the MCMC statistics check the draw of the
+/// final particles and the paths, not the move; the enumerated-kernel tests of `smc`
+/// check the move.)
+#[test]
+fn the_nested_smc_matches_the_reference_in_distribution() {
+    let fx = ReferenceFixture::load("smc_reference.json");
+    let policy = reference_recurrent_policy(&fx, &dev()).snapshot();
+    assert_smc_matches_reference(&fx, &policy, envs::Resampler::Multinomial);
+}
+
+/// As [`the_nested_smc_matches_the_reference_in_distribution`], with the attention
+/// belief-set policy (`smc_attention_reference.json`): the policy reads each outer
+/// particle's inner belief (particles through the task's feature map, and weights), and
+/// the inner filter resamples systematically, as the authors' attention driver does.
+#[test]
+fn the_nested_smc_with_a_belief_policy_matches_the_reference_in_distribution() {
+    let fx = ReferenceFixture::load("smc_attention_reference.json");
+    let (encoder, decoder, log_std) = reference_attention_modules(&fx, &dev());
+    let policy = AttentionPolicy {
+        encoder,
+        decoder,
+        log_std,
+        squashed: true,
+        split_rows: policies::NO_SPLIT,
+        task: Task::from_name("light-dark-2d").expect("a task"),
+    }
+    .snapshot();
+    assert_smc_matches_reference(&fx, &policy, envs::Resampler::Systematic);
 }
