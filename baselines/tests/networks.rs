@@ -1,6 +1,7 @@
 //! Network-level checks of the SAC baselines: parameter counts (BASELINES.md §7.3), the
 //! squashed-Gaussian head (§3.3, §9.4), hand-computed SAC losses on a two-transition
-//! batch, and the Polyak update.
+//! batch, the Polyak update, and the networks and losses against the authors' JAX code on
+//! shared weights (fixtures from `scripts/reference_parity/`).
 
 use baselines::belief_actor::BeliefFeatures;
 use baselines::collect::{RandomActor, collect_episode};
@@ -506,4 +507,232 @@ fn sharded_gradient_steps_equal_the_whole_batch_step() {
             );
         }
     }
+}
+
+/// The fixture `tests/data/dvrl_reference.json`, written by
+/// `scripts/reference_parity/dvrl_fixture.py` from the authors' DVRL networks and steps.
+struct Reference(serde_json::Value);
+
+impl Reference {
+    fn load(name: &str) -> Self {
+        let path = format!("{}/tests/data/{name}", env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        Self(serde_json::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}")))
+    }
+    fn numbers(v: &serde_json::Value) -> Vec<f64> {
+        let v = v.as_array().expect("an array of numbers");
+        v.iter().map(|x| x.as_f64().expect("a number")).collect()
+    }
+    fn field(&self, key: &str) -> Vec<f64> {
+        Self::numbers(&self.0[key])
+    }
+    fn f32s(&self, key: &str) -> Vec<f32> {
+        self.field(key).into_iter().map(|x| x as f32).collect()
+    }
+    fn scalar(&self, key: &str) -> f64 {
+        self.0[key].as_f64().expect("a number")
+    }
+    fn size(&self, key: &str) -> usize {
+        self.0["sizes"][key].as_u64().expect("a size") as usize
+    }
+    /// `{group}/{name}` flattened row-major, and its shape.
+    fn array(&self, group: &str, name: &str) -> (Vec<f64>, Vec<usize>) {
+        let entry = &self.0[group][name];
+        assert!(!entry.is_null(), "fixture has no {group} entry {name}");
+        let shape = Self::numbers(&entry["shape"]);
+        (
+            Self::numbers(&entry["data"]),
+            shape.into_iter().map(|d| d as usize).collect(),
+        )
+    }
+    /// The flax Dense (or DenseGeneral, its input axes flattened) `name` of `group`.
+    fn dense(&self, group: &str, name: &str, device: &Device) -> burn::nn::Linear {
+        let (kernel, shape) = self.array(group, &format!("{name}/kernel"));
+        let (bias, _) = self.array(group, &format!("{name}/bias"));
+        let d_out = *shape.last().expect("a kernel shape");
+        let f32s = |v: Vec<f64>| v.into_iter().map(|x| x as f32).collect::<Vec<_>>();
+        burn::nn::Linear {
+            weight: p3o::nets::init::param(f32s(kernel), [kernel_rows(&shape), d_out], device),
+            bias: Some(p3o::nets::init::param(f32s(bias), [d_out], device)),
+        }
+    }
+}
+
+fn kernel_rows(shape: &[usize]) -> usize {
+    shape[..shape.len() - 1].iter().product()
+}
+
+/// Parameter gradients compared with a fixture group: both sides compute in float32, so
+/// the tolerance is 1e-5 of the largest magnitude.
+fn assert_grads(fx: &Reference, group: &str, name: &str, got: Vec<f64>) {
+    let (want, _) = fx.array(group, name);
+    assert_eq!(got.len(), want.len(), "{group} {name}: lengths");
+    let scale = want.iter().fold(1.0_f64, |m, x| m.max(x.abs()));
+    let err = got
+        .iter()
+        .zip(&want)
+        .map(|(g, w)| (g - w).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        err <= 1e-5 * scale,
+        "{group} {name}: max error {err:e} (scale {scale}): {got:?} vs {want:?}"
+    );
+}
+
+fn grad<const D: usize>(p: &Param<Tensor<D>>, grads: &burn::tensor::Gradients) -> Vec<f64> {
+    values(p.val().grad(grads).expect("a gradient"))
+}
+
+fn grads_of_dense(
+    fx: &Reference,
+    group: &str,
+    name: &str,
+    layer: &burn::nn::Linear,
+    grads: &burn::tensor::Gradients,
+) {
+    assert_grads(
+        fx,
+        group,
+        &format!("{name}/kernel"),
+        grad(&layer.weight, grads),
+    );
+    let bias = layer.bias.as_ref().expect("a bias");
+    assert_grads(fx, group, &format!("{name}/bias"), grad(bias, grads));
+}
+
+/// DVRL against the authors' JAX implementation on shared (perturbed) parameters and one
+/// batch of five light-dark-2d transitions with four-particle beliefs: their
+/// `PolicyNetwork` (a DenseGeneral over particles × [φ(x) ‖ w], the dual-head decoder,
+/// the squashed log-std), their twin `CriticNetwork` (shared encoder, `t/T` input), the
+/// loss of their `critic_train_step` (target critic, soft target, done mask) and of their
+/// `policy_train_step` in its reference form (actor on the next belief, §8.3 Q1), with the
+/// standard normals their samples used, and the gradient of each loss for every
+/// parameter.
+#[test]
+fn dvrl_matches_the_reference_implementation() {
+    let fx = Reference::load("dvrl_reference.json");
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let d = dev();
+    let (b, m, d_a) = (fx.size("batch"), fx.size("particles"), fx.size("d_action"));
+    let (encoding, hidden) = (fx.size("encoding"), fx.size("hidden"));
+    assert_eq!(fx.size("horizon"), task.horizon());
+    let width = BeliefFeatures::Dvrl.width(&task, m);
+    let config = SacConfig {
+        hidden,
+        ..SacConfig::default()
+    };
+    let mut rng = stream(0, &[]);
+    let mut actor =
+        baselines::belief_actor::BeliefActor::new(&mut rng, width, encoding, d_a, &config, &d);
+    let pp = "policy_params";
+    actor.encoder = fx.dense(pp, "DenseGeneral_0", &d);
+    let decoder = "DualHeadMLPDecoder_0";
+    for k in 0..2 {
+        actor.decoder.trunk.layers[k] = fx.dense(pp, &format!("{decoder}/Dense_{k}"), &d);
+    }
+    actor.decoder.mean = fx.dense(pp, &format!("{decoder}/Dense_2"), &d);
+    actor.decoder.log_std = fx.dense(pp, &format!("{decoder}/Dense_3"), &d);
+    let critic_from = |group: &str| {
+        let mut c = baselines::sac::Critic::new(
+            &mut stream(1, &[]),
+            width,
+            Some(encoding),
+            d_a,
+            hidden,
+            2,
+            &d,
+        );
+        c.encoder = Some(fx.dense(group, "DenseGeneral_0", &d));
+        for (j, head) in c.heads.iter_mut().enumerate() {
+            for (k, layer) in head.layers.iter_mut().enumerate() {
+                *layer = fx.dense(group, &format!("MLPDecoder_{j}/Dense_{k}"), &d);
+            }
+        }
+        c
+    };
+    let (critic, target) = (critic_from("critic_params"), critic_from("target_params"));
+
+    let features = |x: &str, w: &str| {
+        let f = BeliefFeatures::Dvrl.build(&task, &fx.f32s(x), &fx.f32s(w), m);
+        tensor2(f, b, width, &d)
+    };
+    let horizon = task.horizon() as f32;
+    let time: Vec<f32> = fx.f32s("time").iter().map(|t| t / horizon).collect();
+    let inputs = DvrlInputs {
+        features: features("particles", "weights"),
+        next_features: features("next_particles", "next_weights"),
+        action: tensor2(fx.f32s("actions"), b, d_a, &d),
+        time: tensor2(time.clone(), b, 1, &d),
+        next_time: tensor2(time.iter().map(|t| t + 1.0 / horizon).collect(), b, 1, &d),
+        reward: baselines::sac::tensor1(fx.f32s("rewards"), &d),
+        done: baselines::sac::tensor1(fx.f32s("done"), &d),
+    };
+
+    let (mean, log_std) = actor.forward(inputs.features.clone());
+    assert_close(&values(mean), &fx.field("mean"), "actor mean");
+    assert_close(&values(log_std), &fx.field("log_std"), "actor log-std");
+    let q = critic.forward(
+        inputs.features.clone(),
+        inputs.action.clone(),
+        inputs.time.clone(),
+    );
+    assert_close(&values(q), &fx.field("q"), "critic values");
+
+    let (alpha, gamma) = (fx.scalar("alpha"), fx.scalar("gamma"));
+    let eps = |key: &str| tensor2(fx.f32s(key), b, d_a, &d);
+    let critic_loss = dvrl_critic_loss(
+        &inputs,
+        &actor,
+        &critic,
+        &target,
+        eps("critic_eps"),
+        gamma,
+        alpha,
+    );
+    assert_close(
+        &[scalar(&critic_loss.loss)],
+        &[fx.scalar("critic_loss")],
+        "critic loss",
+    );
+    let grads = critic_loss.loss.backward();
+    let cg = "critic_grads";
+    grads_of_dense(
+        &fx,
+        cg,
+        "DenseGeneral_0",
+        critic.encoder.as_ref().unwrap(),
+        &grads,
+    );
+    for (j, head) in critic.heads.iter().enumerate() {
+        for (k, layer) in head.layers.iter().enumerate() {
+            grads_of_dense(&fx, cg, &format!("MLPDecoder_{j}/Dense_{k}"), layer, &grads);
+        }
+    }
+
+    let actor_loss = dvrl_actor_loss(&inputs, &actor, &critic, eps("policy_eps"), alpha, true);
+    assert_close(
+        &[scalar(&actor_loss.loss)],
+        &[fx.scalar("policy_loss")],
+        "actor loss",
+    );
+    let grads = actor_loss.loss.backward();
+    let pg = "policy_grads";
+    grads_of_dense(&fx, pg, "DenseGeneral_0", &actor.encoder, &grads);
+    for (k, layer) in actor.decoder.trunk.layers.iter().enumerate() {
+        grads_of_dense(&fx, pg, &format!("{decoder}/Dense_{k}"), layer, &grads);
+    }
+    grads_of_dense(
+        &fx,
+        pg,
+        &format!("{decoder}/Dense_2"),
+        &actor.decoder.mean,
+        &grads,
+    );
+    grads_of_dense(
+        &fx,
+        pg,
+        &format!("{decoder}/Dense_3"),
+        &actor.decoder.log_std,
+        &grads,
+    );
 }

@@ -1,0 +1,151 @@
+#!/usr/bin/env python3
+"""Known answers for DVRL's networks and SAC losses from the authors' JAX implementation.
+
+Builds the authors' DVRL `PolicyNetwork` and twin `CriticNetwork` (light-dark-2d's
+feature map, a small belief of M particles, small widths), perturbs every parameter, gives
+the target critic parameters of its own, and on one batch of B transitions records:
+
+* the actor's `(mean, log_std)` on the current beliefs and the critics' values on the
+  stored actions;
+* their `critic_train_step` (α = 0.2, γ = 0.99): its loss and gradient for every critic
+  parameter, with the standard normals its target action was drawn with;
+* their `policy_train_step`: its loss and gradient for every actor parameter, with its
+  standard normals. This is the reference's form, with the actor reading the next belief
+  and the critic the current one (BASELINES.md §8.3, Q1).
+
+Their step functions run unchanged; the gradients are read back through an optimiser
+that keeps the gradient it is handed as its state and leaves the parameters alone. The
+drivers of the baselines run in float32, as this does.
+
+The Rust test `dvrl_matches_the_reference_implementation` (baselines/tests/networks.rs)
+checks the port against the JSON this writes. This script only calls the authors' library;
+it needs their package (github.com/Sahel13/particle-pomdp, MIT) importable, e.g.
+
+    PYTHONPATH=/path/to/particle-pomdp JAX_PLATFORMS=cpu \\
+        python3 dvrl_fixture.py ../../baselines/tests/data/dvrl_reference.json
+"""
+import sys
+
+import jax
+import numpy as np
+import optax
+from jax import numpy as jnp, random
+from distrax import Block
+from flax.training.train_state import TrainState
+
+from baselines.common import JointTrainState
+from baselines.dvrl.arch import CriticNetwork, PolicyNetwork
+from baselines.dvrl.dvrl import critic_train_step, policy_train_step
+from baselines.dvrl.utils import policy_sample_and_log_prob
+from ppomdp.bijector import Tanh
+from ppomdp.core import BeliefState
+from ppomdp.envs.core import POMDPState
+from ppomdp.envs.pomdps import LightDark2DEnv
+
+from common import arrays, perturb
+
+B, M, ENCODING, HIDDEN, ALPHA, GAMMA = 5, 4, 6, (8, 8), 0.2, 0.99
+
+
+def keep_gradient():
+    """An optax transformation whose state is the last gradient and whose update is 0."""
+    return optax.GradientTransformation(
+        init=lambda params: jax.tree.map(jnp.zeros_like, params),
+        update=lambda grads, state, params=None: (jax.tree.map(jnp.zeros_like, grads),
+                                                  grads))
+
+
+def belief(key):
+    x_key, w_key = random.split(key)
+    particles = 2.0 * random.normal(x_key, (B, M, env.state_dim))
+    log_weights = random.normal(w_key, (B, M))
+    weights = jax.nn.softmax(log_weights, axis=-1)
+    return BeliefState(particles=particles, log_weights=log_weights, weights=weights,
+                       resampling_indices=jnp.zeros((B, M), jnp.int32))
+
+
+env = LightDark2DEnv
+
+
+def main(path):
+    policy = PolicyNetwork(feature_fn=env.feature_fn, encoding_dim=ENCODING,
+                           hidden_sizes=HIDDEN, output_dim=env.action_dim)
+    critic = CriticNetwork(feature_fn=env.feature_fn, time_norm=env.num_time_steps,
+                           encoding_dim=ENCODING, hidden_sizes=HIDDEN, num_critics=2)
+    keys = random.split(random.key(5), 10)
+    dummy = (jnp.empty((1, M, env.state_dim)), jnp.empty((1, M)))
+    policy_params = perturb(policy.init(keys[0], *dummy)["params"], keys[1], 0.3)
+    critic_params = critic.init(keys[2], *dummy, jnp.empty((1, env.action_dim)),
+                                jnp.empty((1,), jnp.int32))
+    critic_params = perturb(critic_params, keys[3], 0.3)
+    target_params = perturb(critic_params, keys[4], 0.1)
+
+    current, following = belief(keys[5]), belief(keys[6])
+    actions = random.uniform(keys[7], (B, env.action_dim), minval=-0.9, maxval=0.9)
+    rewards = random.normal(keys[8], (B,))
+    done = jnp.array([0.0, 0.0, 1.0, 0.0, 1.0])
+    time_idxs = jnp.array([0, 7, 29, 13, 28], jnp.int32)
+    state = POMDPState(states=None, carry=None, observations=None, belief_states=current,
+                       actions=actions, next_states=None, next_carry=None,
+                       next_observations=None, next_belief_states=following,
+                       rewards=rewards, total_rewards=None, time_idxs=time_idxs,
+                       done_flags=done)
+
+    bijector = Block(Tanh(), ndims=1)
+    apply_policy = lambda **kw: policy_sample_and_log_prob(network=policy, bijector=bijector,
+                                                           **kw)
+    train_state = JointTrainState(
+        TrainState.create(apply_fn=apply_policy, params=policy_params, tx=keep_gradient()),
+        TrainState.create(apply_fn=critic.apply, params=critic_params, tx=keep_gradient()),
+        target_params)
+
+    critic_key, policy_key = keys[9], random.fold_in(keys[9], 1)
+    after_critic, critic_loss = critic_train_step(critic_key, train_state, state, ALPHA, GAMMA)
+    after_policy, policy_loss = policy_train_step(policy_key, train_state, state, ALPHA)
+
+    def noise(key, particles, weights):
+        """The standard normals behind their sample: checked against their own action."""
+        eps = random.normal(key, (B, env.action_dim))
+        mean, log_std = policy.apply({"params": policy_params}, particles, weights)
+        action, _, _ = apply_policy(rng_key=key, particles=particles, weights=weights,
+                                    params=policy_params)
+        assert np.allclose(jnp.tanh(mean + jnp.exp(log_std) * eps), action, atol=1e-6)
+        return eps
+
+    critic_eps = noise(critic_key, following.particles, following.weights)
+    policy_eps = noise(policy_key, following.particles, following.weights)
+    mean, log_std = policy.apply({"params": policy_params}, current.particles, current.weights)
+    q = critic.apply(critic_params, current.particles, current.weights, actions, time_idxs)
+
+    flat = lambda x: np.asarray(x, np.float64).ravel().tolist()
+    out = {
+        "source": "github.com/Sahel13/particle-pomdp (MIT): baselines.dvrl PolicyNetwork, "
+                  "CriticNetwork, critic_train_step, policy_train_step; jax " + jax.__version__,
+        "sizes": {"batch": B, "particles": M, "d_state": env.state_dim,
+                  "d_action": env.action_dim, "encoding": ENCODING, "hidden": HIDDEN[0],
+                  "horizon": env.num_time_steps},
+        "alpha": ALPHA, "gamma": GAMMA,
+        "particles": flat(current.particles), "weights": flat(current.weights),
+        "next_particles": flat(following.particles), "next_weights": flat(following.weights),
+        "actions": flat(actions), "rewards": flat(rewards), "done": flat(done),
+        "time": flat(time_idxs),
+        "mean": flat(mean), "log_std": flat(log_std), "q": flat(q),
+        "critic_eps": flat(critic_eps), "critic_loss": float(critic_loss),
+        "policy_eps": flat(policy_eps), "policy_loss": float(policy_loss),
+        "policy_params": arrays(policy_params), "critic_params": arrays(critic_params["params"]),
+        "target_params": arrays(target_params["params"]),
+        "critic_grads": arrays(after_critic.critic_state.opt_state["params"]),
+        "policy_grads": arrays(after_policy.policy_state.opt_state),
+    }
+    import json
+    with open(path, "w") as f:
+        json.dump(out, f)
+    print(f"wrote {path}: critic loss {float(critic_loss):.6f}, "
+          f"policy loss {float(policy_loss):.6f}")
+    for group in ("policy_params", "critic_params"):
+        for k, v in out[group].items():
+            print(group, k, v["shape"])
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
