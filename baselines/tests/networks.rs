@@ -509,63 +509,14 @@ fn sharded_gradient_steps_equal_the_whole_batch_step() {
     }
 }
 
-/// The fixture `tests/data/dvrl_reference.json`, written by
-/// `scripts/reference_parity/dvrl_fixture.py` from the authors' DVRL networks and steps.
-struct Reference(serde_json::Value);
-
-impl Reference {
-    fn load(name: &str) -> Self {
-        let path = format!("{}/tests/data/{name}", env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-        Self(serde_json::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}")))
-    }
-    fn numbers(v: &serde_json::Value) -> Vec<f64> {
-        let v = v.as_array().expect("an array of numbers");
-        v.iter().map(|x| x.as_f64().expect("a number")).collect()
-    }
-    fn field(&self, key: &str) -> Vec<f64> {
-        Self::numbers(&self.0[key])
-    }
-    fn f32s(&self, key: &str) -> Vec<f32> {
-        self.field(key).into_iter().map(|x| x as f32).collect()
-    }
-    fn scalar(&self, key: &str) -> f64 {
-        self.0[key].as_f64().expect("a number")
-    }
-    fn size(&self, key: &str) -> usize {
-        self.0["sizes"][key].as_u64().expect("a size") as usize
-    }
-    /// `{group}/{name}` flattened row-major, and its shape.
-    fn array(&self, group: &str, name: &str) -> (Vec<f64>, Vec<usize>) {
-        let entry = &self.0[group][name];
-        assert!(!entry.is_null(), "fixture has no {group} entry {name}");
-        let shape = Self::numbers(&entry["shape"]);
-        (
-            Self::numbers(&entry["data"]),
-            shape.into_iter().map(|d| d as usize).collect(),
-        )
-    }
-    /// The flax Dense (or DenseGeneral, its input axes flattened) `name` of `group`.
-    fn dense(&self, group: &str, name: &str, device: &Device) -> burn::nn::Linear {
-        let (kernel, shape) = self.array(group, &format!("{name}/kernel"));
-        let (bias, _) = self.array(group, &format!("{name}/bias"));
-        let d_out = *shape.last().expect("a kernel shape");
-        let f32s = |v: Vec<f64>| v.into_iter().map(|x| x as f32).collect::<Vec<_>>();
-        burn::nn::Linear {
-            weight: p3o::nets::init::param(f32s(kernel), [kernel_rows(&shape), d_out], device),
-            bias: Some(p3o::nets::init::param(f32s(bias), [d_out], device)),
-        }
-    }
-}
-
-fn kernel_rows(shape: &[usize]) -> usize {
-    shape[..shape.len() - 1].iter().product()
-}
+#[path = "../../p3o/tests/support/reference_fixture.rs"]
+mod reference_fixture;
+use reference_fixture::ReferenceFixture;
 
 /// Parameter gradients compared with a fixture group: both sides compute in float32, so
 /// the tolerance is 1e-5 of the largest magnitude.
-fn assert_grads(fx: &Reference, group: &str, name: &str, got: Vec<f64>) {
-    let (want, _) = fx.array(group, name);
+fn assert_grads(fx: &ReferenceFixture, group: &str, name: &str, got: Vec<f64>) {
+    let want = fx.array(group, name);
     assert_eq!(got.len(), want.len(), "{group} {name}: lengths");
     let scale = want.iter().fold(1.0_f64, |m, x| m.max(x.abs()));
     let err = got
@@ -584,7 +535,7 @@ fn grad<const D: usize>(p: &Param<Tensor<D>>, grads: &burn::tensor::Gradients) -
 }
 
 fn grads_of_dense(
-    fx: &Reference,
+    fx: &ReferenceFixture,
     group: &str,
     name: &str,
     layer: &burn::nn::Linear,
@@ -610,7 +561,7 @@ fn grads_of_dense(
 /// parameter.
 #[test]
 fn dvrl_matches_the_reference_implementation() {
-    let fx = Reference::load("dvrl_reference.json");
+    let fx = ReferenceFixture::load("dvrl_reference.json");
     let task = Task::from_name("light-dark-2d").unwrap();
     let d = dev();
     let (b, m, d_a) = (fx.size("batch"), fx.size("particles"), fx.size("d_action"));
@@ -624,14 +575,21 @@ fn dvrl_matches_the_reference_implementation() {
     let mut rng = stream(0, &[]);
     let mut actor =
         baselines::belief_actor::BeliefActor::new(&mut rng, width, encoding, d_a, &config, &d);
-    let pp = "policy_params";
-    actor.encoder = fx.dense(pp, "DenseGeneral_0", &d);
-    let decoder = "DualHeadMLPDecoder_0";
-    for k in 0..2 {
-        actor.decoder.trunk.layers[k] = fx.dense(pp, &format!("{decoder}/Dense_{k}"), &d);
+    // Each layer takes the reference's parameters at the shape it was built with.
+    let load = |layer: &mut burn::nn::Linear, group: &str, name: &str| {
+        *layer = fx.dense(group, name, layer.weight.val().dims()[0], &d);
+    };
+    let (pp, decoder) = ("policy_params", "DualHeadMLPDecoder_0");
+    load(&mut actor.encoder, pp, "DenseGeneral_0");
+    for (k, layer) in actor.decoder.trunk.layers.iter_mut().enumerate() {
+        load(layer, pp, &format!("{decoder}/Dense_{k}"));
     }
-    actor.decoder.mean = fx.dense(pp, &format!("{decoder}/Dense_2"), &d);
-    actor.decoder.log_std = fx.dense(pp, &format!("{decoder}/Dense_3"), &d);
+    load(&mut actor.decoder.mean, pp, &format!("{decoder}/Dense_2"));
+    load(
+        &mut actor.decoder.log_std,
+        pp,
+        &format!("{decoder}/Dense_3"),
+    );
     let critic_from = |group: &str| {
         let mut c = baselines::sac::Critic::new(
             &mut stream(1, &[]),
@@ -642,10 +600,14 @@ fn dvrl_matches_the_reference_implementation() {
             2,
             &d,
         );
-        c.encoder = Some(fx.dense(group, "DenseGeneral_0", &d));
+        load(
+            c.encoder.as_mut().expect("an encoder"),
+            group,
+            "DenseGeneral_0",
+        );
         for (j, head) in c.heads.iter_mut().enumerate() {
             for (k, layer) in head.layers.iter_mut().enumerate() {
-                *layer = fx.dense(group, &format!("MLPDecoder_{j}/Dense_{k}"), &d);
+                load(layer, group, &format!("MLPDecoder_{j}/Dense_{k}"));
             }
         }
         c

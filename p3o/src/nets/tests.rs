@@ -1278,53 +1278,9 @@ fn the_attention_snapshot_matches_the_module() {
 
 // ----- parity with the reference implementation -----------------------------------------
 
-/// A fixture written by a `scripts/reference_parity/*_fixture.py` script from the authors'
-/// JAX code: sizes, named parameters (flax paths) and their gradients, inputs, outputs.
-struct ReferenceFixture(serde_json::Value);
-
-impl ReferenceFixture {
-    fn load(name: &str) -> Self {
-        let path = format!("{}/tests/data/{name}", env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-        Self(serde_json::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}")))
-    }
-
-    fn numbers(v: &serde_json::Value) -> Vec<f64> {
-        v.as_array()
-            .expect("an array of numbers")
-            .iter()
-            .map(|x| x.as_f64().expect("a number"))
-            .collect()
-    }
-
-    fn field(&self, key: &str) -> Vec<f64> {
-        Self::numbers(&self.0[key])
-    }
-
-    fn size(&self, key: &str) -> usize {
-        self.0["sizes"][key].as_u64().expect("a size") as usize
-    }
-
-    fn sizes(&self, key: &str) -> Vec<usize> {
-        Self::numbers(&self.0["sizes"][key])
-            .into_iter()
-            .map(|x| x as usize)
-            .collect()
-    }
-
-    /// The Dense layer `name` (`{name}/kernel`, `{name}/bias`) with `d_in` inputs.
-    fn dense(&self, name: &str, d_in: usize, device: &Device) -> burn::nn::Linear {
-        let p = |what: &str| self.array("params", &format!("{name}/{what}"));
-        linear_with(p("kernel"), Some(p("bias")), d_in, device)
-    }
-
-    /// Parameter (`group = "params"`) or gradient (`"grads"`) `name`, flattened row-major.
-    fn array(&self, group: &str, name: &str) -> Vec<f64> {
-        let entry = &self.0[group][name];
-        assert!(!entry.is_null(), "fixture has no {group} entry {name}");
-        Self::numbers(&entry["data"])
-    }
-}
+#[path = "../../tests/support/reference_fixture.rs"]
+mod reference_fixture;
+use reference_fixture::ReferenceFixture;
 
 /// The columns `[c0, c0 + width)` of a row-major matrix with `cols` columns.
 fn columns(m: &[f64], cols: usize, c0: usize, width: usize) -> Vec<f64> {
@@ -1368,7 +1324,7 @@ fn reference_recurrent_policy(fx: &ReferenceFixture, device: &Device) -> Recurre
     let p = |name: &str| fx.array("params", name);
     let mut d_in = d_z;
     for (k, layer) in policy.encoder.dense.iter_mut().enumerate() {
-        *layer = fx.dense(&format!("encoder/Dense_{k}"), d_in, device);
+        *layer = fx.dense("params", &format!("encoder/Dense_{k}"), d_in, device);
         d_in = layer.weight.val().dims()[1];
         let norm = &mut policy.encoder.norms[k];
         norm.gamma = init::param(
@@ -1399,7 +1355,7 @@ fn reference_recurrent_policy(fx: &ReferenceFixture, device: &Device) -> Recurre
         d_in = h;
     }
     for (k, layer) in policy.decoder.layers.iter_mut().enumerate() {
-        *layer = fx.dense(&format!("decoder/Dense_{k}"), d_in, device);
+        *layer = fx.dense("params", &format!("decoder/Dense_{k}"), d_in, device);
         d_in = layer.weight.val().dims()[1];
     }
     policy.log_std = init::param(f32s(p("decoder/log_std")), [d_a], device);
@@ -1515,7 +1471,7 @@ fn the_recurrent_policy_matches_the_reference_implementation() {
     assert_close(
         "loss",
         &to_f64_vec(loss.clone()),
-        &[fx.0["loss"].as_f64().expect("loss")],
+        &[fx.scalar("loss")],
         1e-12,
     );
     let grads = loss.backward();
@@ -1568,7 +1524,7 @@ fn reference_attention_modules(
         .with_d_output(fx.size("output"))
         .init(device);
     let p = |name: &str| fx.array("params", name);
-    let dense = |name: &str, d_in: usize| fx.dense(name, d_in, device);
+    let dense = |name: &str, d_in: usize| fx.dense("params", name, d_in, device);
     let attention = "encoder/SelfAttention_0";
     encoder.query = dense(&format!("{attention}/query"), d_phi);
     encoder.key = dense(&format!("{attention}/key"), d_phi);

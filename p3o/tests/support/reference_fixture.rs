@@ -1,0 +1,87 @@
+//! Reads the reference-parity fixtures (`tests/data/*.json` of the including crate), which
+//! the `scripts/reference_parity/*_fixture.py` scripts write from the authors' JAX code:
+//! sizes, named parameters and gradients (flax module paths, row-major data with shapes),
+//! inputs and outputs. One file for the tests of every crate (`#[path]`-included).
+
+// Each including test crate uses a part of it.
+#![allow(dead_code)]
+
+use burn::module::Param;
+use burn::prelude::*;
+
+/// A parsed fixture.
+pub struct ReferenceFixture(pub serde_json::Value);
+
+impl ReferenceFixture {
+    /// `tests/data/{name}` of the crate being tested.
+    pub fn load(name: &str) -> Self {
+        let path = format!("{}/tests/data/{name}", env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        Self(serde_json::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}")))
+    }
+
+    fn numbers(v: &serde_json::Value) -> Vec<f64> {
+        v.as_array()
+            .expect("an array of numbers")
+            .iter()
+            .map(|x| x.as_f64().expect("a number"))
+            .collect()
+    }
+
+    /// The top-level array `key`.
+    pub fn field(&self, key: &str) -> Vec<f64> {
+        Self::numbers(&self.0[key])
+    }
+
+    /// The top-level array `key` in f32.
+    pub fn f32s(&self, key: &str) -> Vec<f32> {
+        self.field(key).into_iter().map(|x| x as f32).collect()
+    }
+
+    /// The top-level number `key`.
+    pub fn scalar(&self, key: &str) -> f64 {
+        self.0[key].as_f64().expect("a number")
+    }
+
+    /// `sizes.{key}`.
+    pub fn size(&self, key: &str) -> usize {
+        self.0["sizes"][key].as_u64().expect("a size") as usize
+    }
+
+    /// `sizes.{key}`, a list.
+    pub fn sizes(&self, key: &str) -> Vec<usize> {
+        Self::numbers(&self.0["sizes"][key])
+            .into_iter()
+            .map(|x| x as usize)
+            .collect()
+    }
+
+    fn entry(&self, group: &str, name: &str) -> &serde_json::Value {
+        let entry = &self.0[group][name];
+        assert!(!entry.is_null(), "fixture has no {group} entry {name}");
+        entry
+    }
+
+    /// Entry `name` of `group` (`"params"`, `"grads"`, …), flattened row-major.
+    pub fn array(&self, group: &str, name: &str) -> Vec<f64> {
+        Self::numbers(&self.entry(group, name)["data"])
+    }
+
+    /// The flax `Dense` (or `DenseGeneral`, its axes flattened row-major) `name` of `group`
+    /// with `d_in` inputs, as a burn `Linear` (`{name}/kernel`, `{name}/bias`).
+    pub fn dense(&self, group: &str, name: &str, d_in: usize, device: &Device) -> burn::nn::Linear {
+        let f32s = |v: Vec<f64>| v.into_iter().map(|x| x as f32).collect::<Vec<_>>();
+        let kernel = f32s(self.array(group, &format!("{name}/kernel")));
+        let bias = f32s(self.array(group, &format!("{name}/bias")));
+        let d_out = kernel.len() / d_in;
+        assert_eq!(
+            d_out * d_in,
+            kernel.len(),
+            "{name}: kernel of {d_in} inputs"
+        );
+        burn::nn::Linear {
+            weight: Param::from_data(TensorData::new(kernel, [d_in, d_out]), device),
+            bias: Some(Param::from_data(TensorData::new(bias, [d_out]), device)),
+        }
+    }
+}
