@@ -511,7 +511,7 @@ fn sharded_gradient_steps_equal_the_whole_batch_step() {
 
 #[path = "../../p3o/tests/support/reference_fixture.rs"]
 mod reference_fixture;
-use reference_fixture::ReferenceFixture;
+use reference_fixture::{ReferenceFixture, split_gru_cell};
 
 /// Parameter gradients compared with a fixture group: both sides compute in float32, so
 /// the tolerance is 1e-5 of the largest magnitude.
@@ -551,6 +551,63 @@ fn grads_of_dense(
     assert_grads(fx, group, &format!("{name}/bias"), grad(bias, grads));
 }
 
+/// Every layer of `linears` (flax names relative to `group`) takes the fixture's
+/// parameters, at the shape it was built with.
+fn load_linears<'a>(
+    fx: &ReferenceFixture,
+    group: &str,
+    linears: impl IntoIterator<Item = (String, &'a mut burn::nn::Linear)>,
+) {
+    for (name, layer) in linears {
+        let device = layer.weight.val().device();
+        *layer = fx.dense(group, &name, layer.weight.val().dims()[0], &device);
+    }
+}
+
+/// The layers of a squashed-Gaussian decoder under their flax names: the reference's
+/// `DualHeadMLPDecoder` at `prefix` (`Dense_0`, `Dense_1` the trunk, `Dense_2` the mean,
+/// `Dense_3` the log-std).
+fn decoder_layers<'a>(
+    prefix: &str,
+    decoder: &'a mut Decoder,
+) -> Vec<(String, &'a mut burn::nn::Linear)> {
+    let mut out: Vec<(String, &mut burn::nn::Linear)> = (decoder.trunk.layers.iter_mut())
+        .enumerate()
+        .map(|(k, l)| (format!("{prefix}/Dense_{k}"), l))
+        .collect();
+    out.push((format!("{prefix}/Dense_2"), &mut decoder.mean));
+    out.push((format!("{prefix}/Dense_3"), &mut decoder.log_std));
+    out
+}
+
+/// The critic heads under their flax names (`MLPDecoder_j/Dense_k`).
+fn head_layers(critic: &mut baselines::sac::Critic) -> Vec<(String, &mut burn::nn::Linear)> {
+    (critic.heads.iter_mut().enumerate())
+        .flat_map(|(j, head)| {
+            (head.layers.iter_mut().enumerate())
+                .map(move |(k, l)| (format!("MLPDecoder_{j}/Dense_{k}"), l))
+        })
+        .collect()
+}
+
+/// Asserts a loss against the fixture's `key` and back-propagates it.
+fn reference_loss(fx: &ReferenceFixture, key: &str, loss: Tensor<1>) -> burn::tensor::Gradients {
+    assert_close(&[scalar(&loss)], &[fx.scalar(key)], key);
+    loss.backward()
+}
+
+/// Checks the gradients of `layers` against the fixture's `group`.
+fn layer_grads(
+    fx: &ReferenceFixture,
+    group: &str,
+    layers: Vec<(String, &mut burn::nn::Linear)>,
+    grads: &burn::tensor::Gradients,
+) {
+    for (name, layer) in layers {
+        grads_of_dense(fx, group, &name, layer, grads);
+    }
+}
+
 /// DVRL against the authors' JAX implementation on shared (perturbed) parameters and one
 /// batch of five light-dark-2d transitions with four-particle beliefs: their
 /// `PolicyNetwork` (a DenseGeneral over particles × [φ(x) ‖ w], the dual-head decoder,
@@ -575,21 +632,11 @@ fn dvrl_matches_the_reference_implementation() {
     let mut rng = stream(0, &[]);
     let mut actor =
         baselines::belief_actor::BeliefActor::new(&mut rng, width, encoding, d_a, &config, &d);
-    // Each layer takes the reference's parameters at the shape it was built with.
-    let load = |layer: &mut burn::nn::Linear, group: &str, name: &str| {
-        *layer = fx.dense(group, name, layer.weight.val().dims()[0], &d);
-    };
     let (pp, decoder) = ("policy_params", "DualHeadMLPDecoder_0");
-    load(&mut actor.encoder, pp, "DenseGeneral_0");
-    for (k, layer) in actor.decoder.trunk.layers.iter_mut().enumerate() {
-        load(layer, pp, &format!("{decoder}/Dense_{k}"));
-    }
-    load(&mut actor.decoder.mean, pp, &format!("{decoder}/Dense_2"));
-    load(
-        &mut actor.decoder.log_std,
-        pp,
-        &format!("{decoder}/Dense_3"),
-    );
+    let mut head: Vec<(String, &mut burn::nn::Linear)> =
+        vec![("DenseGeneral_0".into(), &mut actor.encoder)];
+    head.extend(decoder_layers(decoder, &mut actor.decoder));
+    load_linears(&fx, pp, head);
     let critic_from = |group: &str| {
         let mut c = baselines::sac::Critic::new(
             &mut stream(1, &[]),
@@ -600,19 +647,12 @@ fn dvrl_matches_the_reference_implementation() {
             2,
             &d,
         );
-        load(
-            c.encoder.as_mut().expect("an encoder"),
-            group,
-            "DenseGeneral_0",
-        );
-        for (j, head) in c.heads.iter_mut().enumerate() {
-            for (k, layer) in head.layers.iter_mut().enumerate() {
-                load(layer, group, &format!("MLPDecoder_{j}/Dense_{k}"));
-            }
-        }
+        let encoder = c.encoder.as_mut().expect("an encoder");
+        load_linears(&fx, group, [("DenseGeneral_0".to_string(), encoder)]);
+        load_linears(&fx, group, head_layers(&mut c));
         c
     };
-    let (critic, target) = (critic_from("critic_params"), critic_from("target_params"));
+    let (mut critic, target) = (critic_from("critic_params"), critic_from("target_params"));
 
     let features = |x: &str, w: &str| {
         let f = BeliefFeatures::Dvrl.build(&task, &fx.f32s(x), &fx.f32s(w), m);
@@ -651,50 +691,149 @@ fn dvrl_matches_the_reference_implementation() {
         gamma,
         alpha,
     );
-    assert_close(
-        &[scalar(&critic_loss.loss)],
-        &[fx.scalar("critic_loss")],
-        "critic loss",
-    );
-    let grads = critic_loss.loss.backward();
-    let cg = "critic_grads";
-    grads_of_dense(
-        &fx,
-        cg,
-        "DenseGeneral_0",
-        critic.encoder.as_ref().unwrap(),
-        &grads,
-    );
-    for (j, head) in critic.heads.iter().enumerate() {
-        for (k, layer) in head.layers.iter().enumerate() {
-            grads_of_dense(&fx, cg, &format!("MLPDecoder_{j}/Dense_{k}"), layer, &grads);
-        }
-    }
+    let grads = reference_loss(&fx, "critic_loss", critic_loss.loss);
+    let encoder = critic.encoder.as_ref().expect("an encoder");
+    grads_of_dense(&fx, "critic_grads", "DenseGeneral_0", encoder, &grads);
+    layer_grads(&fx, "critic_grads", head_layers(&mut critic), &grads);
 
     let actor_loss = dvrl_actor_loss(&inputs, &actor, &critic, eps("policy_eps"), alpha, true);
-    assert_close(
-        &[scalar(&actor_loss.loss)],
-        &[fx.scalar("policy_loss")],
-        "actor loss",
+    let grads = reference_loss(&fx, "policy_loss", actor_loss.loss);
+    grads_of_dense(
+        &fx,
+        "policy_grads",
+        "DenseGeneral_0",
+        &actor.encoder,
+        &grads,
     );
-    let grads = actor_loss.loss.backward();
+    layer_grads(
+        &fx,
+        "policy_grads",
+        decoder_layers(decoder, &mut actor.decoder),
+        &grads,
+    );
+}
+
+/// SLAC against the authors' JAX implementation on shared (perturbed) parameters and a
+/// batch of two whole light-dark-2d episodes (`tests/data/slac_reference.json`, from
+/// `scripts/reference_parity/slac_fixture.py`): their GRU history actor with the dual-head
+/// decoder, their twin state critic, the loss of their `critic_train_step` (target actions
+/// from the actor one observation ahead, a sum over time of per-step means) and of their
+/// `policy_train_step`, with the standard normals their samples used, and the gradient of
+/// each loss for every parameter. The stored beliefs are one-hot, so the hidden-state draws
+/// of both are the hot particle.
+#[test]
+fn slac_matches_the_reference_implementation() {
+    use baselines::replay::Layout;
+    use baselines::slac::{SlacActorPass, SlacNoise, slac_actor_loss, slac_critic_loss};
+    let fx = ReferenceFixture::load("slac_reference.json");
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let d = dev();
+    let (nb, steps, m) = (fx.size("episodes"), fx.size("steps"), fx.size("particles"));
+    let (dz, ds, da) = (fx.size("d_obs"), fx.size("d_state"), fx.size("d_action"));
+    assert_eq!(steps, task.horizon() + 1);
+    let mut config = SlacConfig::default();
+    config.sac.hidden = fx.size("hidden");
+    config.sac.num_belief_particles = m;
+    let mut slac = Slac::new(task.clone(), config, 0, &d).unwrap();
+
+    // The networks at the fixture's sizes, with its parameters.
+    let recurrent = fx.sizes("recurrent");
+    let mut encoder = p3o::nets::GruEncoderConfig::new(dz, da)
+        .with_dense(fx.sizes("dense"))
+        .with_d_embed(recurrent[0])
+        .with_recurrent(recurrent.clone())
+        .init(&d);
+    let pp = "policy_params";
+    encoder.load_flax(|name| fx.array(pp, &format!("encoder/{name}")));
+    let mut rng = stream(0, &[]);
+    let h_out = *recurrent.last().unwrap();
+    let mut decoder = Decoder::new(&mut rng, h_out, config.sac.hidden, da, &config.sac, &d);
+    load_linears(&fx, pp, decoder_layers("decoder", &mut decoder));
+    slac.actor = baselines::slac::RecurrentActor { encoder, decoder };
+    let critic_from = |group: &str| {
+        let hidden = config.sac.hidden;
+        let mut c = baselines::sac::Critic::new(&mut rng.clone(), ds, None, da, hidden, 2, &d);
+        load_linears(&fx, group, head_layers(&mut c));
+        c
+    };
+    slac.critic = critic_from("critic_params");
+    slac.target = critic_from("target_params");
+
+    // The time-major batch: row k·B + b holds slot k of episode b.
+    let (z, x, w) = (
+        fx.f32s("observations"),
+        fx.f32s("particles"),
+        fx.f32s("weights"),
+    );
+    let slot = |v: &[f32], width: usize, k: usize| v[k * nb * width..(k + 1) * nb * width].to_vec();
+    let range = |v: &[f32], width: usize, ks: std::ops::Range<usize>| {
+        ks.flat_map(|k| slot(v, width, k)).collect::<Vec<f32>>()
+    };
+    let batch = Batch {
+        layout: Layout::for_task(&task, m),
+        rows: steps * nb,
+        batch: nb,
+        t: (0..steps)
+            .flat_map(|k| std::iter::repeat_n(k, nb))
+            .collect(),
+        done: fx.f32s("done"),
+        reward: fx.f32s("rewards"),
+        action: fx.f32s("actions"),
+        obs: range(&z, dz, 0..steps),
+        next_obs: range(&z, dz, 1..steps + 1),
+        particles: range(&x, m * ds, 0..steps),
+        weights: range(&w, m, 0..steps),
+        next_particles: range(&x, m * ds, 1..steps + 1),
+        next_weights: range(&w, m, 1..steps + 1),
+    };
+    // The fixture's normals are time-major, the port's episode-major (row b·(T+1) + k).
+    let episode_major = |v: Vec<f32>| {
+        let mut out = vec![0.0; v.len()];
+        for k in 0..steps {
+            for b in 0..nb {
+                let (from, to) = ((k * nb + b) * da, (b * steps + k) * da);
+                out[to..to + da].copy_from_slice(&v[from..from + da]);
+            }
+        }
+        out
+    };
+    let noise = SlacNoise {
+        next: episode_major(fx.f32s("critic_eps")),
+        actor: episode_major(fx.f32s("policy_eps")),
+    };
+    let inputs = slac.inputs(&batch, &noise, &mut stream(1, &[]));
+    let (alpha, gamma) = (fx.scalar("alpha"), fx.scalar("gamma"));
+
+    let pass = SlacActorPass::new(&inputs, &slac.actor);
+    let critic_loss = slac_critic_loss(&inputs, &pass, &slac.critic, &slac.target, gamma, alpha);
+    let grads = reference_loss(&fx, "critic_loss", critic_loss.loss);
+    layer_grads(&fx, "critic_grads", head_layers(&mut slac.critic), &grads);
+
+    let pass = SlacActorPass::new(&inputs, &slac.actor);
+    let actor_loss = slac_actor_loss(&inputs, &pass, &slac.critic, alpha);
+    let grads = reference_loss(&fx, "policy_loss", actor_loss.loss);
     let pg = "policy_grads";
-    grads_of_dense(&fx, pg, "DenseGeneral_0", &actor.encoder, &grads);
-    for (k, layer) in actor.decoder.trunk.layers.iter().enumerate() {
-        grads_of_dense(&fx, pg, &format!("{decoder}/Dense_{k}"), layer, &grads);
+    let encoder = &slac.actor.encoder;
+    for (k, (layer, norm)) in encoder.dense.iter().zip(&encoder.norms).enumerate() {
+        grads_of_dense(&fx, pg, &format!("encoder/Dense_{k}"), layer, &grads);
+        let name = format!("encoder/LayerNorm_{k}");
+        assert_grads(&fx, pg, &format!("{name}/scale"), grad(&norm.gamma, &grads));
+        let beta = norm.beta.as_ref().expect("a LayerNorm bias");
+        assert_grads(&fx, pg, &format!("{name}/bias"), grad(beta, &grads));
     }
-    grads_of_dense(
-        &fx,
-        pg,
-        &format!("{decoder}/Dense_2"),
-        &actor.decoder.mean,
-        &grads,
-    );
-    grads_of_dense(
-        &fx,
-        pg,
-        &format!("{decoder}/Dense_3"),
-        &actor.decoder.log_std,
-        &grads,
-    );
+    for (j, cell) in encoder.cells.iter().enumerate() {
+        let split = split_gru_cell(
+            &grad(&cell.input.weight, &grads),
+            &grad(cell.input.bias.as_ref().expect("a bias"), &grads),
+            &grad(&cell.hidden_gates.weight, &grads),
+            cell.d_hidden,
+        );
+        for (name, got) in split {
+            assert_grads(&fx, pg, &format!("encoder/GRUCell_{j}/{name}"), got);
+        }
+        let hn = format!("encoder/GRUCell_{j}/hn");
+        grads_of_dense(&fx, pg, &hn, &cell.hidden_candidate, &grads);
+    }
+    let decoder = decoder_layers("decoder", &mut slac.actor.decoder);
+    layer_grads(&fx, pg, decoder, &grads);
 }

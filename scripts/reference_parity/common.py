@@ -43,3 +43,39 @@ def write(path, out, params, loss, grads):
     print(f"wrote {path}: loss {out['loss']:.6f}, log-probs {out['log_probs']}")
     for k, v in flat(params).items():
         print(k, np.shape(v), v.dtype)
+
+
+def keep_gradient():
+    """An optax transformation whose state is the last gradient it was handed and whose
+    update is zero: run through it, a reference training step leaves the parameters alone
+    and its gradient can be read back from the optimiser state."""
+    import optax
+    return optax.GradientTransformation(
+        init=lambda params: jax.tree.map(jnp.zeros_like, params),
+        update=lambda grads, state, params=None: (jax.tree.map(jnp.zeros_like, grads),
+                                                  grads))
+
+
+def write_sac_step(path, out, params, critic_step, policy_step, critic_eps, policy_eps):
+    """A SAC fixture: `out` plus the actor, critic and target parameters
+    (`params = (policy, critic, target)`, the critic's as `critic.init` returns them), the
+    loss and gradient of the critic and policy steps (`(train state after, loss)` each,
+    from states built with `keep_gradient`), and the normals of their samples."""
+    (policy_params, critic_params, target_params) = params
+    (after_critic, critic_loss), (after_policy, policy_loss) = critic_step, policy_step
+    flat_values = lambda v: np.asarray(v, np.float64).ravel().tolist()
+    out = dict(
+        out,
+        critic_eps=flat_values(critic_eps), policy_eps=flat_values(policy_eps),
+        critic_loss=float(critic_loss), policy_loss=float(policy_loss),
+        policy_params=arrays(policy_params), critic_params=arrays(critic_params["params"]),
+        target_params=arrays(target_params["params"]),
+        critic_grads=arrays(after_critic.critic_state.opt_state["params"]),
+        policy_grads=arrays(after_policy.policy_state.opt_state))
+    with open(path, "w") as f:
+        json.dump(out, f)
+    print(f"wrote {path}: critic loss {out['critic_loss']:.6f}, "
+          f"policy loss {out['policy_loss']:.6f}")
+    for group in ("policy_params", "critic_params"):
+        for k, v in out[group].items():
+            print(group, k, v["shape"])

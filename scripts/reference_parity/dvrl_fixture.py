@@ -28,7 +28,6 @@ import sys
 
 import jax
 import numpy as np
-import optax
 from jax import numpy as jnp, random
 from distrax import Block
 from flax.training.train_state import TrainState
@@ -42,17 +41,9 @@ from ppomdp.core import BeliefState
 from ppomdp.envs.core import POMDPState
 from ppomdp.envs.pomdps import LightDark2DEnv
 
-from common import arrays, perturb
+from common import keep_gradient, perturb, write_sac_step
 
 B, M, ENCODING, HIDDEN, ALPHA, GAMMA = 5, 4, 6, (8, 8), 0.2, 0.99
-
-
-def keep_gradient():
-    """An optax transformation whose state is the last gradient and whose update is 0."""
-    return optax.GradientTransformation(
-        init=lambda params: jax.tree.map(jnp.zeros_like, params),
-        update=lambda grads, state, params=None: (jax.tree.map(jnp.zeros_like, grads),
-                                                  grads))
 
 
 def belief(key):
@@ -100,8 +91,8 @@ def main(path):
         target_params)
 
     critic_key, policy_key = keys[9], random.fold_in(keys[9], 1)
-    after_critic, critic_loss = critic_train_step(critic_key, train_state, state, ALPHA, GAMMA)
-    after_policy, policy_loss = policy_train_step(policy_key, train_state, state, ALPHA)
+    critic_step = critic_train_step(critic_key, train_state, state, ALPHA, GAMMA)
+    policy_step = policy_train_step(policy_key, train_state, state, ALPHA)
 
     def noise(key, particles, weights):
         """The standard normals behind their sample: checked against their own action."""
@@ -130,21 +121,9 @@ def main(path):
         "actions": flat(actions), "rewards": flat(rewards), "done": flat(done),
         "time": flat(time_idxs),
         "mean": flat(mean), "log_std": flat(log_std), "q": flat(q),
-        "critic_eps": flat(critic_eps), "critic_loss": float(critic_loss),
-        "policy_eps": flat(policy_eps), "policy_loss": float(policy_loss),
-        "policy_params": arrays(policy_params), "critic_params": arrays(critic_params["params"]),
-        "target_params": arrays(target_params["params"]),
-        "critic_grads": arrays(after_critic.critic_state.opt_state["params"]),
-        "policy_grads": arrays(after_policy.policy_state.opt_state),
     }
-    import json
-    with open(path, "w") as f:
-        json.dump(out, f)
-    print(f"wrote {path}: critic loss {float(critic_loss):.6f}, "
-          f"policy loss {float(policy_loss):.6f}")
-    for group in ("policy_params", "critic_params"):
-        for k, v in out[group].items():
-            print(group, k, v["shape"])
+    write_sac_step(path, out, (policy_params, critic_params, target_params), critic_step,
+                   policy_step, critic_eps, policy_eps)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@
 //! `config.init_with(&mut rng, &device)` draws them from a caller's stream (composite
 //! networks pass one stream through their parts in a fixed order).
 
-use super::init::{NETS, dense, layer_norm, linear_from, orthogonal};
+use super::init::{NETS, dense, layer_norm, linear_from, orthogonal, param, side_by_side};
 use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, sigmoid, softmax};
@@ -320,6 +320,80 @@ impl GruEncoderConfig {
 }
 
 impl GruEncoder {
+    /// Overwrite every parameter with those of the authors' flax `GRUEncoder` of the same
+    /// sizes (reference layout): `get(path)` returns the row-major values at the flax path
+    /// relative to the encoder, `Dense_k/{kernel,bias}` and `LayerNorm_k/{scale,bias}`
+    /// for the Dense layers, and per GRU cell `GRUCell_j/{ir,iz,in,hn}/{kernel,bias}` and
+    /// `GRUCell_j/{hr,hz}/kernel`, whose gate kernels are laid side by side into the fused
+    /// `input` (`ir | iz | in`) and `hidden_gates` (`hr | hz`) kernels. Used to check the
+    /// port against the reference on shared weights, and to start from weights trained
+    /// with it.
+    ///
+    /// # Panics
+    /// On the appendix layout (which the reference does not build), or when a value count
+    /// does not fit this encoder's sizes.
+    pub fn load_flax(&mut self, get: impl Fn(&str) -> Vec<f64>) {
+        assert!(
+            self.output.is_none(),
+            "the reference GRUEncoder has no output layer (appendix layout)"
+        );
+        let device = self.dense[0].weight.val().device();
+        let values = |path: &str, len: usize| {
+            let v: Vec<f32> = get(path).into_iter().map(|x| x as f32).collect();
+            assert_eq!(v.len(), len, "{path}: {} values where {len} fit", v.len());
+            v
+        };
+        let linear = |kernel: Vec<f32>, bias: Option<Vec<f32>>, [d_in, d_out]: [usize; 2]| Linear {
+            weight: param(kernel, [d_in, d_out], &device),
+            bias: bias.map(|b| param(b, [d_out], &device)),
+        };
+        for (k, (layer, norm)) in self.dense.iter_mut().zip(&mut self.norms).enumerate() {
+            let [d_in, d_out] = layer.weight.val().dims();
+            let kernel = values(&format!("Dense_{k}/kernel"), d_in * d_out);
+            let bias = values(&format!("Dense_{k}/bias"), d_out);
+            *layer = linear(kernel, Some(bias), [d_in, d_out]);
+            norm.gamma = param(
+                values(&format!("LayerNorm_{k}/scale"), d_out),
+                [d_out],
+                &device,
+            );
+            norm.beta = Some(param(
+                values(&format!("LayerNorm_{k}/bias"), d_out),
+                [d_out],
+                &device,
+            ));
+        }
+        for (j, cell) in self.cells.iter_mut().enumerate() {
+            let h = cell.d_hidden;
+            let d_in = cell.input.weight.val().dims()[0];
+            let gate = |name: &str, what: &str, len: usize| {
+                values(&format!("GRUCell_{j}/{name}/{what}"), len)
+            };
+            let (ir, iz, inn) = (
+                gate("ir", "kernel", d_in * h),
+                gate("iz", "kernel", d_in * h),
+                gate("in", "kernel", d_in * h),
+            );
+            let bias = [
+                gate("ir", "bias", h),
+                gate("iz", "bias", h),
+                gate("in", "bias", h),
+            ];
+            cell.input = linear(
+                side_by_side(&[&ir[..], &iz, &inn], d_in),
+                Some(bias.concat()),
+                [d_in, 3 * h],
+            );
+            let (hr, hz) = (gate("hr", "kernel", h * h), gate("hz", "kernel", h * h));
+            cell.hidden_gates = linear(side_by_side(&[&hr[..], &hz], h), None, [h, 2 * h]);
+            cell.hidden_candidate = linear(
+                gate("hn", "kernel", h * h),
+                Some(gate("hn", "bias", h)),
+                [h, h],
+            );
+        }
+    }
+
     /// Floats of carry per row: the sum of the GRU hidden sizes.
     pub fn carry_dim(&self) -> usize {
         self.cells.iter().map(|c| c.d_hidden).sum()

@@ -1280,36 +1280,15 @@ fn the_attention_snapshot_matches_the_module() {
 
 #[path = "../../tests/support/reference_fixture.rs"]
 mod reference_fixture;
-use reference_fixture::ReferenceFixture;
-
-/// The columns `[c0, c0 + width)` of a row-major matrix with `cols` columns.
-fn columns(m: &[f64], cols: usize, c0: usize, width: usize) -> Vec<f64> {
-    m.chunks(cols)
-        .flat_map(|row| row[c0..c0 + width].iter().copied())
-        .collect()
-}
+use reference_fixture::{ReferenceFixture, split_gru_cell};
 
 fn f32s(v: Vec<f64>) -> Vec<f32> {
     v.into_iter().map(|x| x as f32).collect()
 }
 
-fn linear_with(
-    kernel: Vec<f64>,
-    bias: Option<Vec<f64>>,
-    d_in: usize,
-    device: &Device,
-) -> burn::nn::Linear {
-    let d_out = kernel.len() / d_in;
-    burn::nn::Linear {
-        weight: init::param(f32s(kernel), [d_in, d_out], device),
-        bias: bias.map(|b| init::param(f32s(b), [d_out], device)),
-    }
-}
-
-/// The reference's parameters loaded into a [`RecurrentPolicy`] of the same sizes: flax's
-/// `Dense_k` → `dense[k]` / `layers[k]`, `LayerNorm_k` → `norms[k]`, and per GRU cell the
-/// gate kernels `ir | iz | in` side by side in `input`, `hr | hz` in `hidden_gates`, `hn`
-/// in `hidden_candidate`.
+/// The reference's parameters loaded into a [`RecurrentPolicy`] of the same sizes: the
+/// encoder's through [`GruEncoder::load_flax`], the decoder's `Dense_k` into `layers[k]`,
+/// and the log-std.
 fn reference_recurrent_policy(fx: &ReferenceFixture, device: &Device) -> RecurrentPolicy {
     let (d_z, d_a) = (fx.size("d_obs"), fx.size("d_action"));
     let (dense, recurrent) = (fx.sizes("dense"), fx.sizes("recurrent"));
@@ -1321,44 +1300,15 @@ fn reference_recurrent_policy(fx: &ReferenceFixture, device: &Device) -> Recurre
     )
     .with_decoder_hidden(fx.sizes("decoder"));
     let mut policy = config.init(device);
-    let p = |name: &str| fx.array("params", name);
-    let mut d_in = d_z;
-    for (k, layer) in policy.encoder.dense.iter_mut().enumerate() {
-        *layer = fx.dense("params", &format!("encoder/Dense_{k}"), d_in, device);
-        d_in = layer.weight.val().dims()[1];
-        let norm = &mut policy.encoder.norms[k];
-        norm.gamma = init::param(
-            f32s(p(&format!("encoder/LayerNorm_{k}/scale"))),
-            [d_in],
-            device,
-        );
-        norm.beta = Some(init::param(
-            f32s(p(&format!("encoder/LayerNorm_{k}/bias"))),
-            [d_in],
-            device,
-        ));
-    }
-    for (j, cell) in policy.encoder.cells.iter_mut().enumerate() {
-        let g = |gate: &str, what: &str| p(&format!("encoder/GRUCell_{j}/{gate}/{what}"));
-        let h = cell.d_hidden;
-        let (ir, iz, inn) = (g("ir", "kernel"), g("iz", "kernel"), g("in", "kernel"));
-        let input = init::side_by_side(&[&ir[..], &iz, &inn], d_in);
-        let bias = [g("ir", "bias"), g("iz", "bias"), g("in", "bias")].concat();
-        cell.input = linear_with(input, Some(bias), d_in, device);
-        cell.hidden_gates = linear_with(
-            init::side_by_side(&[&g("hr", "kernel")[..], &g("hz", "kernel")], h),
-            None,
-            h,
-            device,
-        );
-        cell.hidden_candidate = linear_with(g("hn", "kernel"), Some(g("hn", "bias")), h, device);
-        d_in = h;
-    }
+    policy
+        .encoder
+        .load_flax(|name| fx.array("params", &format!("encoder/{name}")));
+    let mut d_in = policy.encoder.output_dim();
     for (k, layer) in policy.decoder.layers.iter_mut().enumerate() {
         *layer = fx.dense("params", &format!("decoder/Dense_{k}"), d_in, device);
         d_in = layer.weight.val().dims()[1];
     }
-    policy.log_std = init::param(f32s(p("decoder/log_std")), [d_a], device);
+    policy.log_std = init::param(f32s(fx.array("params", "decoder/log_std")), [d_a], device);
     policy
 }
 
@@ -1487,17 +1437,14 @@ fn the_recurrent_policy_matches_the_reference_implementation() {
         check.param(&format!("{name}/bias"), norm.beta.as_ref().expect("beta"));
     }
     for (j, cell) in policy.encoder.cells.iter().enumerate() {
-        let h = cell.d_hidden;
-        let name = |gate: &str, what: &str| format!("encoder/GRUCell_{j}/{gate}/{what}");
-        let input = check.of(&cell.input.weight);
-        let input_bias = check.of(cell.input.bias.as_ref().expect("bias"));
-        let gates = check.of(&cell.hidden_gates.weight);
-        for (g, gate) in ["ir", "iz", "in"].iter().enumerate() {
-            check.values(&name(gate, "kernel"), &columns(&input, 3 * h, g * h, h));
-            check.values(&name(gate, "bias"), &input_bias[g * h..(g + 1) * h]);
-        }
-        for (g, gate) in ["hr", "hz"].iter().enumerate() {
-            check.values(&name(gate, "kernel"), &columns(&gates, 2 * h, g * h, h));
+        let split = split_gru_cell(
+            &check.of(&cell.input.weight),
+            &check.of(cell.input.bias.as_ref().expect("bias")),
+            &check.of(&cell.hidden_gates.weight),
+            cell.d_hidden,
+        );
+        for (name, got) in split {
+            check.values(&format!("encoder/GRUCell_{j}/{name}"), &got);
         }
         check.dense(&format!("encoder/GRUCell_{j}/hn"), &cell.hidden_candidate);
     }

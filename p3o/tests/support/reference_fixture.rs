@@ -85,3 +85,34 @@ impl ReferenceFixture {
         }
     }
 }
+
+/// The columns `[c0, c0 + width)` of a row-major matrix with `cols` columns.
+pub fn columns(m: &[f64], cols: usize, c0: usize, width: usize) -> Vec<f64> {
+    m.chunks(cols)
+        .flat_map(|row| row[c0..c0 + width].iter().copied())
+        .collect()
+}
+
+/// A GRU cell's values in the port's fused layout (the input kernel `[d_in, 3H]` laid out
+/// `ir | iz | in`, its bias `[3H]`, the hidden-gate kernel `[H, 2H]` laid out `hr | hz`),
+/// split into the reference's per-gate entries: `(flax path relative to the cell, values)`.
+/// The candidate's hidden transform `hn` is a plain Dense in both.
+pub fn split_gru_cell(
+    input: &[f64],
+    input_bias: &[f64],
+    gates: &[f64],
+    h: usize,
+) -> Vec<(String, Vec<f64>)> {
+    let mut out = Vec::new();
+    for (g, gate) in ["ir", "iz", "in"].iter().enumerate() {
+        out.push((format!("{gate}/kernel"), columns(input, 3 * h, g * h, h)));
+        out.push((
+            format!("{gate}/bias"),
+            input_bias[g * h..(g + 1) * h].to_vec(),
+        ));
+    }
+    for (g, gate) in ["hr", "hz"].iter().enumerate() {
+        out.push((format!("{gate}/kernel"), columns(gates, 2 * h, g * h, h)));
+    }
+    out
+}
