@@ -19,11 +19,11 @@ use crate::belief_actor::{BeliefActor, BeliefEval, BeliefFeatures, FrozenBeliefA
 use crate::collect::Actor;
 use crate::config::{DsmcConfig, SacConfig};
 use crate::error::BaselineError;
-use crate::features::{dsmc_features, resample_stored, sampled_state_features, time_column};
+use crate::features::{dsmc_features, resample_stored, sampled_state_features};
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, FrozenCritic, SacCore, StepStats, actor_loss, critic_loss,
-    normals, rows, scalar, shard_rows, soft_target, squashed_sample, tensor1, tensor2,
+    ActorLoss, Critic, CriticLoss, FrozenCritic, SacCore, StepStats, Transitions, normals, rows,
+    shard_rows, soft_policy_loss, soft_q_loss, tensor2,
 };
 use crate::train::Method;
 use burn::prelude::*;
@@ -529,14 +529,18 @@ impl<P: Pomdp> Dsmc<P> {
             &dev,
         );
         let noise = crate::sac::StepNoise::draw(batch, da, rng);
-        let eps_next = tensor2(noise.next, n, da, &dev);
-        let eps_actor = tensor2(noise.actor, n, da, &dev);
-        let horizon = task.horizon();
-        let time = tensor2(time_column(&batch.t, 0, horizon), n, 1, &dev);
-        let next_time = tensor2(time_column(&batch.t, 1, horizon), n, 1, &dev);
-        let action = tensor2(batch.action.clone(), n, da, &dev);
-        let reward = tensor1(batch.reward.clone(), &dev);
-        let done = tensor1(batch.done.clone(), &dev);
+        let inputs = DsmcInputs {
+            policy_features: f_now,
+            next_policy_features: f_next,
+            state: s_now,
+            next_state: s_next,
+            actor_state: s_actor,
+            transitions: Transitions::new(task, batch, &dev),
+        };
+        let (eps_next, eps_actor) = (
+            tensor2(noise.next, n, da, &dev),
+            tensor2(noise.actor, n, da, &dev),
+        );
         let gamma = self.config.sac.gamma;
         let (ranges, weights) = shard_rows(n, self.config.sac.gradient_shards);
         self.core.update(
@@ -546,42 +550,105 @@ impl<P: Pomdp> Dsmc<P> {
             &weights,
             |k, actor, critic, target, alpha| {
                 let r = &ranges[k];
-                // No gradient through the target: inference copies, no autodiff graph.
-                let (actor_v, target_v) = (actor.valid(), target.valid());
-                let (a_next, logp_next) =
-                    actor_v.sample(rows(&f_next, r).inner(), rows(&eps_next, r).inner());
-                let q_next = target_v.min_q(
-                    rows(&s_next, r).inner(),
-                    a_next,
-                    rows(&next_time, r).inner(),
-                );
-                let y = soft_target(
-                    rows(&reward, r).inner(),
-                    rows(&done, r).inner(),
-                    q_next,
-                    logp_next,
+                Ok(dsmc_critic_loss(
+                    &inputs.rows(r),
+                    actor,
+                    critic,
+                    target,
+                    rows(&eps_next, r),
                     gamma,
                     alpha,
-                );
-                let q = critic.forward(rows(&s_now, r), rows(&action, r), rows(&time, r));
-                let mean_q = scalar(&q.clone().mean());
-                Ok(CriticLoss {
-                    loss: critic_loss(q, y),
-                    mean_q,
-                })
+                ))
             },
             |k, actor, critic, alpha| {
                 let r = &ranges[k];
-                let (m_, log_std) = actor.forward(rows(&f_now, r));
-                let (a, logp) = squashed_sample(m_, log_std, rows(&eps_actor, r));
-                let q = critic.min_q(rows(&s_actor, r), a, rows(&time, r));
-                Ok(ActorLoss {
-                    loss: actor_loss(logp.clone(), q, alpha),
-                    log_prob: logp,
-                })
+                Ok(dsmc_actor_loss(
+                    &inputs.rows(r),
+                    actor,
+                    critic,
+                    rows(&eps_actor, r),
+                    alpha,
+                ))
             },
         )
     }
+}
+
+/// The tensors of a DualSMC batch (§6.2).
+pub struct DsmcInputs {
+    /// The policy's features of `(X, w)`: `[B, (M+1)·d_φ]`.
+    pub policy_features: Tensor<2>,
+    /// The policy's features of `(X', w')`.
+    pub next_policy_features: Tensor<2>,
+    /// `φ(s)` of a state drawn from `(X, w)`: `[B, d_φ]` (the critic's input).
+    pub state: Tensor<2>,
+    /// `φ(s')` of a state drawn from `(X', w')` (the target's input).
+    pub next_state: Tensor<2>,
+    /// `φ` of a fresh draw from `(X, w)` (the actor loss's critic input).
+    pub actor_state: Tensor<2>,
+    /// Actions, times, rewards and done flags.
+    pub transitions: Transitions,
+}
+
+impl DsmcInputs {
+    /// The rows `range` of every tensor (a data-parallel shard of the batch).
+    pub fn rows(&self, range: &std::ops::Range<usize>) -> Self {
+        Self {
+            policy_features: rows(&self.policy_features, range),
+            next_policy_features: rows(&self.next_policy_features, range),
+            state: rows(&self.state, range),
+            next_state: rows(&self.next_state, range),
+            actor_state: rows(&self.actor_state, range),
+            transitions: self.transitions.rows(range),
+        }
+    }
+}
+
+/// DualSMC's critic loss (§6.2) with explicit target-action noise `eps [B, d_a]`: the
+/// target critic at a state drawn from the next belief, the critic at one drawn from the
+/// current belief.
+pub fn dsmc_critic_loss(
+    inp: &DsmcInputs,
+    actor: &BeliefActor,
+    critic: &Critic,
+    target: &Critic,
+    eps: Tensor<2>,
+    gamma: f64,
+    alpha: f64,
+) -> CriticLoss {
+    // The target action needs no gradient: the actor's inference copy, detached inputs.
+    let next = actor
+        .valid()
+        .sample(inp.next_policy_features.clone().inner(), eps.inner());
+    let (input, next_input) = (inp.state.clone(), inp.next_state.clone());
+    soft_q_loss(
+        &inp.transitions,
+        critic,
+        target,
+        input,
+        next_input,
+        next,
+        gamma,
+        alpha,
+    )
+}
+
+/// DualSMC's actor loss (§6.2) with explicit noise `eps [B, d_a]`.
+pub fn dsmc_actor_loss(
+    inp: &DsmcInputs,
+    actor: &BeliefActor,
+    critic: &Critic,
+    eps: Tensor<2>,
+    alpha: f64,
+) -> ActorLoss {
+    let sample = actor.sample(inp.policy_features.clone(), eps);
+    soft_policy_loss(
+        &inp.transitions,
+        critic,
+        inp.actor_state.clone(),
+        sample,
+        alpha,
+    )
 }
 
 impl<P: Pomdp + Clone + 'static> Method for Dsmc<P> {

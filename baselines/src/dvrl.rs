@@ -17,11 +17,10 @@ use crate::belief_actor::{
 };
 use crate::config::{DvrlConfig, SacConfig};
 use crate::error::BaselineError;
-use crate::features::time_column;
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, SacCore, StepStats, actor_loss, critic_loss, rows, scalar,
-    shard_rows, soft_target, tensor1, tensor2,
+    ActorLoss, Critic, CriticLoss, SacCore, StepStats, Transitions, rows, shard_rows,
+    soft_policy_loss, soft_q_loss, tensor2,
 };
 use crate::train::Method;
 use burn::prelude::*;
@@ -173,16 +172,8 @@ pub struct DvrlInputs {
     pub features: Tensor<2>,
     /// Features of `(X', w')`.
     pub next_features: Tensor<2>,
-    /// Stored actions `[B, d_a]`.
-    pub action: Tensor<2>,
-    /// `t/T`: `[B, 1]`.
-    pub time: Tensor<2>,
-    /// `(t+1)/T`: `[B, 1]`.
-    pub next_time: Tensor<2>,
-    /// Rewards `[B]`.
-    pub reward: Tensor<1>,
-    /// Done flags `[B]`.
-    pub done: Tensor<1>,
+    /// Actions, times, rewards and done flags.
+    pub transitions: Transitions,
 }
 
 impl DvrlInputs {
@@ -191,28 +182,20 @@ impl DvrlInputs {
         Self {
             features: rows(&self.features, range),
             next_features: rows(&self.next_features, range),
-            action: rows(&self.action, range),
-            time: rows(&self.time, range),
-            next_time: rows(&self.next_time, range),
-            reward: rows(&self.reward, range),
-            done: rows(&self.done, range),
+            transitions: self.transitions.rows(range),
         }
     }
 
     /// Build the tensors of `batch` on `device`.
     pub fn new<P: Pomdp + ?Sized>(task: &P, batch: &Batch, device: &Device) -> Self {
-        let (n, m, horizon) = (batch.rows, batch.layout.particles, task.horizon());
+        let (n, m) = (batch.rows, batch.layout.particles);
         let f = BeliefFeatures::Dvrl.build(task, &batch.particles, &batch.weights, m);
         let fnext = BeliefFeatures::Dvrl.build(task, &batch.next_particles, &batch.next_weights, m);
         let width = f.len() / n;
         Self {
             features: tensor2(f, n, width, device),
             next_features: tensor2(fnext, n, width, device),
-            action: tensor2(batch.action.clone(), n, batch.layout.action_dim, device),
-            time: tensor2(time_column(&batch.t, 0, horizon), n, 1, device),
-            next_time: tensor2(time_column(&batch.t, 1, horizon), n, 1, device),
-            reward: tensor1(batch.reward.clone(), device),
-            done: tensor1(batch.done.clone(), device),
+            transitions: Transitions::new(task, batch, device),
         }
     }
 }
@@ -227,25 +210,21 @@ pub fn dvrl_critic_loss(
     gamma: f64,
     alpha: f64,
 ) -> CriticLoss {
-    // The target needs no gradient: evaluate it on inference copies (no autodiff graph).
-    let (actor_v, target_v) = (actor.valid(), target.valid());
-    let next_features = inp.next_features.clone().inner();
-    let (a_next, logp_next) = actor_v.sample(next_features.clone(), eps.inner());
-    let q_next = target_v.min_q(next_features, a_next, inp.next_time.clone().inner());
-    let y = soft_target(
-        inp.reward.clone().inner(),
-        inp.done.clone().inner(),
-        q_next,
-        logp_next,
+    // The target action needs no gradient: the actor's inference copy, detached inputs.
+    let next = actor
+        .valid()
+        .sample(inp.next_features.clone().inner(), eps.inner());
+    let (input, next_input) = (inp.features.clone(), inp.next_features.clone());
+    soft_q_loss(
+        &inp.transitions,
+        critic,
+        target,
+        input,
+        next_input,
+        next,
         gamma,
         alpha,
-    );
-    let q = critic.forward(inp.features.clone(), inp.action.clone(), inp.time.clone());
-    let mean_q = scalar(&q.clone().mean());
-    CriticLoss {
-        loss: critic_loss(q, y),
-        mean_q,
-    }
+    )
 }
 
 /// DVRL's actor loss (§5.3) with explicit noise; `next_belief` reproduces Q1.
@@ -262,12 +241,14 @@ pub fn dvrl_actor_loss(
     } else {
         inp.features.clone()
     };
-    let (a, logp) = actor.sample(policy_input, eps);
-    let q = critic.min_q(inp.features.clone(), a, inp.time.clone());
-    ActorLoss {
-        loss: actor_loss(logp.clone(), q, alpha),
-        log_prob: logp,
-    }
+    let sample = actor.sample(policy_input, eps);
+    soft_policy_loss(
+        &inp.transitions,
+        critic,
+        inp.features.clone(),
+        sample,
+        alpha,
+    )
 }
 
 impl<P: Pomdp + Clone + 'static> Method for Dvrl<P> {

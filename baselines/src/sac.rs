@@ -18,6 +18,7 @@
 
 use crate::config::SacConfig;
 use crate::error::BaselineError;
+use crate::features::time_column;
 use burn::module::{ModuleVisitor, Param, ParamId};
 use burn::nn::Linear;
 use burn::optim::GradientsParams;
@@ -314,6 +315,100 @@ pub fn soft_target(
 ) -> Tensor<1> {
     let not_done = done.neg() + 1.0;
     (reward + not_done * (q_next - log_prob_next * alpha) * gamma).detach()
+}
+
+/// The stored per-transition tensors every SAC loss reads: actions, `t/T`, `(t+1)/T`,
+/// rewards and done flags of a batch's rows.
+pub struct Transitions {
+    /// Stored actions `[B, d_a]`.
+    pub action: Tensor<2>,
+    /// `t/T`: `[B, 1]`.
+    pub time: Tensor<2>,
+    /// `(t+1)/T`: `[B, 1]`.
+    pub next_time: Tensor<2>,
+    /// Rewards `[B]`.
+    pub reward: Tensor<1>,
+    /// Done flags `[B]`.
+    pub done: Tensor<1>,
+}
+
+impl Transitions {
+    /// The rows of `batch`, in its order, on `device`.
+    pub fn new<P: envs::Pomdp + ?Sized>(
+        task: &P,
+        batch: &crate::replay::Batch,
+        device: &Device,
+    ) -> Self {
+        let (n, horizon) = (batch.rows, task.horizon());
+        Self {
+            action: tensor2(batch.action.clone(), n, batch.layout.action_dim, device),
+            time: tensor2(time_column(&batch.t, 0, horizon), n, 1, device),
+            next_time: tensor2(time_column(&batch.t, 1, horizon), n, 1, device),
+            reward: tensor1(batch.reward.clone(), device),
+            done: tensor1(batch.done.clone(), device),
+        }
+    }
+
+    /// The rows `range` of every tensor (a data-parallel shard of the batch).
+    pub fn rows(&self, range: &std::ops::Range<usize>) -> Self {
+        Self {
+            action: rows(&self.action, range),
+            time: rows(&self.time, range),
+            next_time: rows(&self.next_time, range),
+            reward: rows(&self.reward, range),
+            done: rows(&self.done, range),
+        }
+    }
+}
+
+/// The soft Q loss of a batch (§3.5): `½ mean_{b,j}(Q_j(input, a) − y)²` with
+/// `y = r + γ(1−d)(min_j Q̄_j(next_input, a') − α log π(a'))` from the target critic, given
+/// the target action's sample `(a', log π(a'))` drawn without a graph. Nothing flows into
+/// the target.
+#[allow(clippy::too_many_arguments)]
+pub fn soft_q_loss(
+    tr: &Transitions,
+    critic: &Critic,
+    target: &Critic,
+    input: Tensor<2>,
+    next_input: Tensor<2>,
+    (a_next, log_prob_next): (Tensor<2>, Tensor<1>),
+    gamma: f64,
+    alpha: f64,
+) -> CriticLoss {
+    let q_next = target
+        .valid()
+        .min_q(next_input.inner(), a_next, tr.next_time.clone().inner());
+    let y = soft_target(
+        tr.reward.clone().inner(),
+        tr.done.clone().inner(),
+        q_next,
+        log_prob_next,
+        gamma,
+        alpha,
+    );
+    let q = critic.forward(input, tr.action.clone(), tr.time.clone());
+    let mean_q = scalar(&q.clone().mean());
+    CriticLoss {
+        loss: critic_loss(q, y),
+        mean_q,
+    }
+}
+
+/// The policy loss of a batch (§3.5): `mean_b(α log π(ã) − min_j Q_j(input, ã))` for the
+/// reparameterised sample `(ã, log π(ã))`.
+pub fn soft_policy_loss(
+    tr: &Transitions,
+    critic: &Critic,
+    input: Tensor<2>,
+    (action, log_prob): (Tensor<2>, Tensor<1>),
+    alpha: f64,
+) -> ActorLoss {
+    let q = critic.min_q(input, action, tr.time.clone());
+    ActorLoss {
+        loss: actor_loss(log_prob.clone(), q, alpha),
+        log_prob,
+    }
 }
 
 /// `½ · mean over (batch × heads) of (Q_j − y)²`: `q [B, n_Q]`, `y [B]` → scalar `[1]`.

@@ -17,8 +17,8 @@ use crate::error::BaselineError;
 use crate::features::sampled_state_features;
 use crate::replay::{Batch, Episode, EpisodeBuffer, Layout};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, Decoder, FrozenDecoder, SacCore, StepStats, actor_loss,
-    critic_loss, eval_actions, normals, rows, scalar, shard_rows, soft_target, squashed_sample,
+    ActorLoss, Critic, CriticLoss, Decoder, FrozenDecoder, SacCore, StepStats, Transitions,
+    eval_actions, normals, rows, shard_rows, soft_policy_loss, soft_q_loss, squashed_sample,
     squashed_sample_values, tensor1, tensor2,
 };
 use crate::train::Method;
@@ -96,11 +96,7 @@ pub type SlacNoise = crate::sac::StepNoise;
 pub struct SlacInputs {
     /// `[z_0, …, z_{T+1}]`: `[B, T+2, d_z]`.
     obs_ext: Tensor<3>,
-    action: Tensor<2>,
-    time: Tensor<2>,
-    next_time: Tensor<2>,
-    reward: Tensor<1>,
-    done: Tensor<1>,
+    transitions: Transitions,
     state: Tensor<2>,
     next_state: Tensor<2>,
     actor_state: Tensor<2>,
@@ -117,11 +113,7 @@ impl SlacInputs {
         let r = (range.start * steps)..(range.end * steps);
         SlacInputs {
             obs_ext: rows(&self.obs_ext, range),
-            action: rows(&self.action, &r),
-            time: rows(&self.time, &r),
-            next_time: rows(&self.next_time, &r),
-            reward: rows(&self.reward, &r),
-            done: rows(&self.done, &r),
+            transitions: self.transitions.rows(&r),
             state: rows(&self.state, &r),
             next_state: rows(&self.next_state, &r),
             actor_state: rows(&self.actor_state, &r),
@@ -246,11 +238,13 @@ impl<P: Pomdp> Slac<P> {
         SlacInputs {
             obs_ext: Tensor::<1>::from_data(TensorData::new(obs_ext, [nb * (steps + 1) * dz]), dev)
                 .reshape([nb, steps + 1, dz]),
-            action: tensor2(pick(&batch.action, da), n, da, dev),
-            time: tensor2(t, n, 1, dev),
-            next_time: tensor2(tn, n, 1, dev),
-            reward: tensor1(pick(&batch.reward, 1), dev),
-            done: tensor1(pick(&batch.done, 1), dev),
+            transitions: Transitions {
+                action: tensor2(pick(&batch.action, da), n, da, dev),
+                time: tensor2(t, n, 1, dev),
+                next_time: tensor2(tn, n, 1, dev),
+                reward: tensor1(pick(&batch.reward, 1), dev),
+                done: tensor1(pick(&batch.done, 1), dev),
+            },
             state: tensor2(state, n, df, dev),
             next_state: tensor2(next_state, n, df, dev),
             actor_state: tensor2(actor_state, n, df, dev),
@@ -333,31 +327,23 @@ pub fn slac_critic_loss(
     gamma: f64,
     alpha: f64,
 ) -> CriticLoss {
-    let steps = inp.steps;
-    // The target needs no gradient: the target critic's inference copy, detached inputs.
-    let target_v = target.valid();
     let (mu, log_std) = pass.window(1);
-    let (a_next, logp_next) =
-        squashed_sample(mu.inner(), log_std.inner(), inp.eps_next.clone().inner());
-    let q_next = target_v.min_q(
-        inp.next_state.clone().inner(),
-        a_next,
-        inp.next_time.clone().inner(),
-    );
-    let y = soft_target(
-        inp.reward.clone().inner(),
-        inp.done.clone().inner(),
-        q_next,
-        logp_next,
+    let next = squashed_sample(mu.inner(), log_std.inner(), inp.eps_next.clone().inner());
+    let (input, next_input) = (inp.state.clone(), inp.next_state.clone());
+    let loss = soft_q_loss(
+        &inp.transitions,
+        critic,
+        target,
+        input,
+        next_input,
+        next,
         gamma,
         alpha,
     );
-    let q = critic.forward(inp.state.clone(), inp.action.clone(), inp.time.clone());
-    let mean_q = scalar(&q.clone().mean());
     // Every time step has B rows, so Σ_t of per-time means = (T+1) × the overall mean.
     CriticLoss {
-        loss: critic_loss(q, y) * steps as f64,
-        mean_q,
+        loss: loss.loss * inp.steps as f64,
+        mean_q: loss.mean_q,
     }
 }
 
@@ -370,11 +356,17 @@ pub fn slac_actor_loss(
     alpha: f64,
 ) -> ActorLoss {
     let (mu, log_std) = pass.window(0);
-    let (a, logp) = squashed_sample(mu, log_std, inp.eps_actor.clone());
-    let q = critic.min_q(inp.actor_state.clone(), a, inp.time.clone());
+    let sample = squashed_sample(mu, log_std, inp.eps_actor.clone());
+    let loss = soft_policy_loss(
+        &inp.transitions,
+        critic,
+        inp.actor_state.clone(),
+        sample,
+        alpha,
+    );
     ActorLoss {
-        loss: actor_loss(logp.clone(), q, alpha) * inp.steps as f64,
-        log_prob: logp,
+        loss: loss.loss * inp.steps as f64,
+        log_prob: loss.log_prob,
     }
 }
 

@@ -608,6 +608,26 @@ fn layer_grads(
     }
 }
 
+/// The fixture's transitions (`actions`, `time`, `rewards`, `done` of `b` rows) as the
+/// losses read them.
+fn reference_transitions(
+    fx: &ReferenceFixture,
+    task: &Task,
+    b: usize,
+    da: usize,
+    d: &Device,
+) -> baselines::sac::Transitions {
+    let horizon = task.horizon() as f32;
+    let time: Vec<f32> = fx.f32s("time").iter().map(|t| t / horizon).collect();
+    baselines::sac::Transitions {
+        action: tensor2(fx.f32s("actions"), b, da, d),
+        time: tensor2(time.clone(), b, 1, d),
+        next_time: tensor2(time.iter().map(|t| t + 1.0 / horizon).collect(), b, 1, d),
+        reward: baselines::sac::tensor1(fx.f32s("rewards"), d),
+        done: baselines::sac::tensor1(fx.f32s("done"), d),
+    }
+}
+
 /// DVRL against the authors' JAX implementation on shared (perturbed) parameters and one
 /// batch of five light-dark-2d transitions with four-particle beliefs: their
 /// `PolicyNetwork` (a DenseGeneral over particles × [φ(x) ‖ w], the dual-head decoder,
@@ -658,16 +678,10 @@ fn dvrl_matches_the_reference_implementation() {
         let f = BeliefFeatures::Dvrl.build(&task, &fx.f32s(x), &fx.f32s(w), m);
         tensor2(f, b, width, &d)
     };
-    let horizon = task.horizon() as f32;
-    let time: Vec<f32> = fx.f32s("time").iter().map(|t| t / horizon).collect();
     let inputs = DvrlInputs {
         features: features("particles", "weights"),
         next_features: features("next_particles", "next_weights"),
-        action: tensor2(fx.f32s("actions"), b, d_a, &d),
-        time: tensor2(time.clone(), b, 1, &d),
-        next_time: tensor2(time.iter().map(|t| t + 1.0 / horizon).collect(), b, 1, &d),
-        reward: baselines::sac::tensor1(fx.f32s("rewards"), &d),
-        done: baselines::sac::tensor1(fx.f32s("done"), &d),
+        transitions: reference_transitions(&fx, &task, b, d_a, &d),
     };
 
     let (mean, log_std) = actor.forward(inputs.features.clone());
@@ -675,8 +689,8 @@ fn dvrl_matches_the_reference_implementation() {
     assert_close(&values(log_std), &fx.field("log_std"), "actor log-std");
     let q = critic.forward(
         inputs.features.clone(),
-        inputs.action.clone(),
-        inputs.time.clone(),
+        inputs.transitions.action.clone(),
+        inputs.transitions.time.clone(),
     );
     assert_close(&values(q), &fx.field("q"), "critic values");
 
@@ -836,4 +850,105 @@ fn slac_matches_the_reference_implementation() {
     }
     let decoder = decoder_layers("decoder", &mut slac.actor.decoder);
     layer_grads(&fx, pg, decoder, &grads);
+}
+
+/// DualSMC against the authors' JAX implementation on shared (perturbed) parameters and one
+/// batch of five light-dark-2d transitions with one-hot four-particle beliefs
+/// (`tests/data/dsmc_reference.json`, from `scripts/reference_parity/dsmc_fixture.py`):
+/// their `PolicyNetwork` (a DenseGeneral over the particles and their unweighted mean, fed
+/// the raw particles as the reference does, §8.3 Q3), their single state critic, the losses
+/// of their `critic_train_step` and `policy_train_step` with the standard normals their
+/// samples used, and the gradient of each loss for every parameter.
+#[test]
+fn dsmc_matches_the_reference_implementation() {
+    use baselines::dsmc::{DsmcInputs, dsmc_actor_loss, dsmc_critic_loss};
+    let fx = ReferenceFixture::load("dsmc_reference.json");
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let d = dev();
+    let (b, m, ds, da) = (
+        fx.size("batch"),
+        fx.size("particles"),
+        fx.size("d_state"),
+        fx.size("d_action"),
+    );
+    let (encoding, hidden) = (fx.size("encoding"), fx.size("hidden"));
+    let width = BeliefFeatures::Dsmc.width(&task, m);
+    let config = SacConfig {
+        hidden,
+        ..SacConfig::default()
+    };
+    let mut rng = stream(0, &[]);
+    let mut actor =
+        baselines::belief_actor::BeliefActor::new(&mut rng, width, encoding, da, &config, &d);
+    let (pp, decoder) = ("policy_params", "DualHeadMLPDecoder_0");
+    let mut layers: Vec<(String, &mut burn::nn::Linear)> =
+        vec![("DenseGeneral_0".into(), &mut actor.encoder)];
+    layers.extend(decoder_layers(decoder, &mut actor.decoder));
+    load_linears(&fx, pp, layers);
+    let critic_from = |group: &str| {
+        let mut c = baselines::sac::Critic::new(&mut rng.clone(), ds, None, da, hidden, 1, &d);
+        load_linears(&fx, group, head_layers(&mut c));
+        c
+    };
+    let (mut critic, target) = (critic_from("critic_params"), critic_from("target_params"));
+
+    // One-hot beliefs: every state draw is the hot particle.
+    let hot_states = |x: &str, w: &str| {
+        let (x, w) = (fx.f32s(x), fx.f32s(w));
+        let rows = (0..b).flat_map(|i| {
+            let hot = (0..m)
+                .find(|&j| w[i * m + j] == 1.0)
+                .expect("a one-hot belief");
+            x[(i * m + hot) * ds..(i * m + hot + 1) * ds].to_vec()
+        });
+        tensor2(rows.collect(), b, ds, &d)
+    };
+    let features = |x: &str| {
+        let f = BeliefFeatures::Dsmc.build(&task, &fx.f32s(x), &[], m);
+        tensor2(f, b, width, &d)
+    };
+    let inputs = DsmcInputs {
+        policy_features: features("particles"),
+        next_policy_features: features("next_particles"),
+        state: hot_states("particles", "weights"),
+        next_state: hot_states("next_particles", "next_weights"),
+        actor_state: hot_states("particles", "weights"),
+        transitions: reference_transitions(&fx, &task, b, da, &d),
+    };
+
+    let (mean, log_std) = actor.forward(inputs.policy_features.clone());
+    assert_close(&values(mean), &fx.field("mean"), "actor mean");
+    assert_close(&values(log_std), &fx.field("log_std"), "actor log-std");
+    let q = critic.forward(
+        inputs.state.clone(),
+        inputs.transitions.action.clone(),
+        inputs.transitions.time.clone(),
+    );
+    assert_close(&values(q), &fx.field("q"), "critic values");
+
+    let (alpha, gamma) = (fx.scalar("alpha"), fx.scalar("gamma"));
+    let eps = |key: &str| tensor2(fx.f32s(key), b, da, &d);
+    let critic_loss = dsmc_critic_loss(
+        &inputs,
+        &actor,
+        &critic,
+        &target,
+        eps("critic_eps"),
+        gamma,
+        alpha,
+    );
+    let grads = reference_loss(&fx, "critic_loss", critic_loss.loss);
+    layer_grads(&fx, "critic_grads", head_layers(&mut critic), &grads);
+
+    let actor_loss = dsmc_actor_loss(&inputs, &actor, &critic, eps("policy_eps"), alpha);
+    let grads = reference_loss(&fx, "policy_loss", actor_loss.loss);
+    grads_of_dense(
+        &fx,
+        "policy_grads",
+        "DenseGeneral_0",
+        &actor.encoder,
+        &grads,
+    );
+    let decoder = decoder_layers(decoder, &mut actor.decoder);
+    layer_grads(&fx, "policy_grads", decoder, &grads);
 }
