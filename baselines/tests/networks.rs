@@ -628,6 +628,24 @@ fn reference_transitions(
     }
 }
 
+/// The belief actor's `(mean, log σ)` on `policy_input` and the critic's values on
+/// `critic_input` with the stored actions and times, against the fixture's `mean`,
+/// `log_std` and `q`.
+fn assert_reference_outputs(
+    fx: &ReferenceFixture,
+    actor: &baselines::belief_actor::BeliefActor,
+    critic: &baselines::sac::Critic,
+    policy_input: Tensor<2>,
+    critic_input: Tensor<2>,
+    tr: &baselines::sac::Transitions,
+) {
+    let (mean, log_std) = actor.forward(policy_input);
+    assert_close(&values(mean), &fx.field("mean"), "actor mean");
+    assert_close(&values(log_std), &fx.field("log_std"), "actor log-std");
+    let q = critic.forward(critic_input, tr.action.clone(), tr.time.clone());
+    assert_close(&values(q), &fx.field("q"), "critic values");
+}
+
 /// DVRL against the authors' JAX implementation on shared (perturbed) parameters and one
 /// batch of five light-dark-2d transitions with four-particle beliefs: their
 /// `PolicyNetwork` (a DenseGeneral over particles × [φ(x) ‖ w], the dual-head decoder,
@@ -684,15 +702,15 @@ fn dvrl_matches_the_reference_implementation() {
         transitions: reference_transitions(&fx, &task, b, d_a, &d),
     };
 
-    let (mean, log_std) = actor.forward(inputs.features.clone());
-    assert_close(&values(mean), &fx.field("mean"), "actor mean");
-    assert_close(&values(log_std), &fx.field("log_std"), "actor log-std");
-    let q = critic.forward(
-        inputs.features.clone(),
-        inputs.transitions.action.clone(),
-        inputs.transitions.time.clone(),
+    let (policy_input, critic_input) = (inputs.features.clone(), inputs.features.clone());
+    assert_reference_outputs(
+        &fx,
+        &actor,
+        &critic,
+        policy_input,
+        critic_input,
+        &inputs.transitions,
     );
-    assert_close(&values(q), &fx.field("q"), "critic values");
 
     let (alpha, gamma) = (fx.scalar("alpha"), fx.scalar("gamma"));
     let eps = |key: &str| tensor2(fx.f32s(key), b, d_a, &d);
@@ -916,15 +934,15 @@ fn dsmc_matches_the_reference_implementation() {
         transitions: reference_transitions(&fx, &task, b, da, &d),
     };
 
-    let (mean, log_std) = actor.forward(inputs.policy_features.clone());
-    assert_close(&values(mean), &fx.field("mean"), "actor mean");
-    assert_close(&values(log_std), &fx.field("log_std"), "actor log-std");
-    let q = critic.forward(
-        inputs.state.clone(),
-        inputs.transitions.action.clone(),
-        inputs.transitions.time.clone(),
+    let (policy_input, critic_input) = (inputs.policy_features.clone(), inputs.state.clone());
+    assert_reference_outputs(
+        &fx,
+        &actor,
+        &critic,
+        policy_input,
+        critic_input,
+        &inputs.transitions,
     );
-    assert_close(&values(q), &fx.field("q"), "critic values");
 
     let (alpha, gamma) = (fx.scalar("alpha"), fx.scalar("gamma"));
     let eps = |key: &str| tensor2(fx.f32s(key), b, da, &d);

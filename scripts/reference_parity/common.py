@@ -79,3 +79,20 @@ def write_sac_step(path, out, params, critic_step, policy_step, critic_eps, poli
     for group in ("policy_params", "critic_params"):
         for k, v in out[group].items():
             print(group, k, v["shape"])
+
+
+def transition_batch(keys, current, following, action_dim):
+    """A batch of B = 5 stored transitions for the SAC fixtures of DVRL and DualSMC: the
+    beliefs `current` and `following` (BeliefStates of B rows), uniform actions in
+    (-0.9, 0.9) and normal rewards from `keys[0]`, `keys[1]`, two done flags and times
+    spread over 0..T-1, as their `POMDPState` (the fields the losses read)."""
+    from ppomdp.envs.core import POMDPState
+    batch = current.weights.shape[0]
+    assert batch == 5, "the done flags and times below are for five transitions"
+    return POMDPState(
+        states=None, carry=None, observations=None, belief_states=current,
+        actions=random.uniform(keys[0], (batch, action_dim), minval=-0.9, maxval=0.9),
+        next_states=None, next_carry=None, next_observations=None,
+        next_belief_states=following, rewards=random.normal(keys[1], (batch,)),
+        total_rewards=None, time_idxs=jnp.array([0, 7, 29, 13, 28], jnp.int32),
+        done_flags=jnp.array([0.0, 0.0, 1.0, 0.0, 1.0]))

@@ -40,10 +40,9 @@ from baselines.dsmc.dsmc import critic_train_step, policy_train_step
 from baselines.dsmc.utils import policy_sample_and_log_prob
 from ppomdp.bijector import Tanh
 from ppomdp.core import BeliefState
-from ppomdp.envs.core import POMDPState
 from ppomdp.envs.pomdps import LightDark2DEnv
 
-from common import keep_gradient, perturb, write_sac_step
+from common import keep_gradient, perturb, transition_batch, write_sac_step
 
 env = LightDark2DEnv
 B, M, ENCODING, HIDDEN, ALPHA, GAMMA = 5, 4, 6, (8, 8), 0.2, 0.99
@@ -72,15 +71,9 @@ def main(path):
     target_params = perturb(critic_params, keys[4], 0.1)
 
     current, following = one_hot_belief(keys[5]), one_hot_belief(keys[6])
-    actions = random.uniform(keys[7], (B, env.action_dim), minval=-0.9, maxval=0.9)
-    rewards = random.normal(keys[8], (B,))
-    done = jnp.array([0.0, 0.0, 1.0, 0.0, 1.0])
-    time_idxs = jnp.array([0, 7, 29, 13, 28], jnp.int32)
-    state = POMDPState(states=None, carry=None, observations=None, belief_states=current,
-                       actions=actions, next_states=None, next_carry=None,
-                       next_observations=None, next_belief_states=following,
-                       rewards=rewards, total_rewards=None, time_idxs=time_idxs,
-                       done_flags=done)
+    state = transition_batch(keys[7:9], current, following, env.action_dim)
+    actions, rewards, done, time_idxs = (state.actions, state.rewards, state.done_flags,
+                                         state.time_idxs)
 
     apply_policy = partial(policy_sample_and_log_prob, network=policy,
                            bijector=Block(Tanh(), ndims=1))
