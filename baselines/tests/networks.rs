@@ -511,7 +511,7 @@ fn sharded_gradient_steps_equal_the_whole_batch_step() {
 
 #[path = "../../p3o/tests/support/reference_fixture.rs"]
 mod reference_fixture;
-use reference_fixture::{ReferenceFixture, split_gru_cell};
+use reference_fixture::{ReferenceFixture, split_gru_cell, spread, welch_t};
 
 /// Parameter gradients compared with a fixture group: both sides compute in float32, so
 /// the tolerance is 1e-5 of the largest magnitude.
@@ -870,6 +870,49 @@ fn slac_matches_the_reference_implementation() {
     layer_grads(&fx, pg, decoder, &grads);
 }
 
+/// The DualSMC policy, critic and target critic of a fixture written with
+/// `dsmc_fixture.py`'s networks (`policy_params`, `critic_params`, `target_params`: their
+/// `PolicyNetwork` with a `DenseGeneral_0` encoder and `DualHeadMLPDecoder_0`, their
+/// single-head `CriticNetwork`).
+fn reference_dsmc_networks(
+    fx: &ReferenceFixture,
+    task: &Task,
+    d: &Device,
+) -> (
+    baselines::belief_actor::BeliefActor,
+    baselines::sac::Critic,
+    baselines::sac::Critic,
+) {
+    let (m, ds, da) = (
+        fx.size("particles"),
+        fx.size("d_state"),
+        fx.size("d_action"),
+    );
+    let (encoding, hidden) = (fx.size("encoding"), fx.size("hidden"));
+    let width = BeliefFeatures::Dsmc.width(task, m);
+    let config = SacConfig {
+        hidden,
+        ..SacConfig::default()
+    };
+    let mut rng = stream(0, &[]);
+    let mut actor =
+        baselines::belief_actor::BeliefActor::new(&mut rng, width, encoding, da, &config, d);
+    let mut layers: Vec<(String, &mut burn::nn::Linear)> =
+        vec![("DenseGeneral_0".into(), &mut actor.encoder)];
+    layers.extend(decoder_layers("DualHeadMLPDecoder_0", &mut actor.decoder));
+    load_linears(fx, "policy_params", layers);
+    let critic_from = |group: &str| {
+        let mut c = baselines::sac::Critic::new(&mut rng.clone(), ds, None, da, hidden, 1, d);
+        load_linears(fx, group, head_layers(&mut c));
+        c
+    };
+    (
+        actor,
+        critic_from("critic_params"),
+        critic_from("target_params"),
+    )
+}
+
 /// DualSMC against the authors' JAX implementation on shared (perturbed) parameters and one
 /// batch of five light-dark-2d transitions with one-hot four-particle beliefs
 /// (`tests/data/dsmc_reference.json`, from `scripts/reference_parity/dsmc_fixture.py`):
@@ -889,26 +932,8 @@ fn dsmc_matches_the_reference_implementation() {
         fx.size("d_state"),
         fx.size("d_action"),
     );
-    let (encoding, hidden) = (fx.size("encoding"), fx.size("hidden"));
     let width = BeliefFeatures::Dsmc.width(&task, m);
-    let config = SacConfig {
-        hidden,
-        ..SacConfig::default()
-    };
-    let mut rng = stream(0, &[]);
-    let mut actor =
-        baselines::belief_actor::BeliefActor::new(&mut rng, width, encoding, da, &config, &d);
-    let (pp, decoder) = ("policy_params", "DualHeadMLPDecoder_0");
-    let mut layers: Vec<(String, &mut burn::nn::Linear)> =
-        vec![("DenseGeneral_0".into(), &mut actor.encoder)];
-    layers.extend(decoder_layers(decoder, &mut actor.decoder));
-    load_linears(&fx, pp, layers);
-    let critic_from = |group: &str| {
-        let mut c = baselines::sac::Critic::new(&mut rng.clone(), ds, None, da, hidden, 1, &d);
-        load_linears(&fx, group, head_layers(&mut c));
-        c
-    };
-    let (mut critic, target) = (critic_from("critic_params"), critic_from("target_params"));
+    let (mut actor, mut critic, target) = reference_dsmc_networks(&fx, &task, &d);
 
     // One-hot beliefs: every state draw is the hot particle.
     let hot_states = |x: &str, w: &str| {
@@ -967,6 +992,113 @@ fn dsmc_matches_the_reference_implementation() {
         &actor.encoder,
         &grads,
     );
-    let decoder = decoder_layers(decoder, &mut actor.decoder);
+    let decoder = decoder_layers("DualHeadMLPDecoder_0", &mut actor.decoder);
     layer_grads(&fx, "policy_grads", decoder, &grads);
+}
+
+/// DualSMC's SMC planner (§6.3) against the authors' `planner_run`, in distribution
+/// (`tests/data/dsmc_planner_reference.json`, from
+/// `scripts/reference_parity/dsmc_planner_fixture.py`): the networks of the DualSMC
+/// fixture, one four-particle light-dark-2d belief whose weights trigger the adaptive
+/// resampling at depth 0, P = 8 planner particles, K = 3 depths, and three cases:
+/// their planner as it is (W⁰ = 1, the collapse of §6.4) against
+/// `dsmc_unnormalised_planner_init`, and §6.4's fix W⁰ = 1/P (their `planner_init`
+/// wrapped) from t = 10, from t = 28, where depth 3 meets the horizon and freezes, and
+/// from t = T, where their done test `τ == T` never fires and the planner runs on the
+/// terminal cost. The port runs with `past_horizon` (Q10) as the reference does; the
+/// port's default done test `τ ≥ T` agrees with it from every start before T. The
+/// port's `plan` runs as often as theirs did; for each action component, the mean and the
+/// spread (Brown–Forsythe) of the returned actions must agree to Welch's |t| < 4. The
+/// planner must also be visible: with the fix, the returned actions must differ from the
+/// collapsed planner's (|t| > 4 on some statistic). The critics' output layers are
+/// scaled by 10 in the fixture, so the advantages move the weights; light-dark's rewards
+/// differ too little between planner particles over three depths to be seen here (the
+/// `envs` tests check them).
+#[test]
+fn dsmc_planner_matches_the_reference_in_distribution() {
+    use baselines::belief_actor::FrozenBeliefActor;
+    use baselines::dsmc::{DsmcNets, PlannerConfig, plan};
+    use baselines::sac::FrozenCritic;
+    use rayon::prelude::*;
+    let fx = ReferenceFixture::load("dsmc_planner_reference.json");
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let d = dev();
+    let (m, ds, da) = (
+        fx.size("particles"),
+        fx.size("d_state"),
+        fx.size("d_action"),
+    );
+    let (actor, critic, target) = reference_dsmc_networks(&fx, &task, &d);
+    let nets = DsmcNets {
+        task: &task,
+        actor: FrozenBeliefActor::new(&actor),
+        critic: FrozenCritic::new(&critic),
+        target: FrozenCritic::new(&target),
+        m,
+    };
+    let mut belief = envs::Beliefs::new(1, m, ds);
+    {
+        let b = belief.get_mut(0);
+        b.particles.copy_from_slice(&fx.field("belief_particles"));
+        for (lw, w) in b.log_weights.iter_mut().zip(fx.field("belief_weights")) {
+            *lw = w.ln();
+        }
+    }
+    let runs = fx.size("runs");
+    let cases = fx.0["cases"].as_array().expect("the planner cases");
+    let mut ours_by_case = Vec::new();
+    for (c, case) in cases.iter().enumerate() {
+        let start = case["start"].as_u64().expect("a start time") as usize;
+        let normalised = case["normalised_init"].as_bool().expect("a flag");
+        let cfg = PlannerConfig {
+            particles: fx.size("planner_particles"),
+            steps: fx.size("planner_steps"),
+            gamma: fx.scalar("gamma"),
+            alpha: fx.scalar("alpha"),
+            unnormalised_init: !normalised,
+            past_horizon: true,
+            skip_collapsed: false,
+        };
+        let ours: Vec<Vec<f64>> = (0..runs as u64)
+            .into_par_iter()
+            .map(|k| {
+                let mut rng = stream(17, &[c as u64, k]);
+                plan(&task, belief.get(0), start, &nets, &cfg, &mut rng).action
+            })
+            .collect();
+        let theirs = ReferenceFixture::numbers(&case["actions"]);
+        assert_eq!(theirs.len(), runs * da, "case {c}: actions");
+        for j in 0..da {
+            let a: Vec<f64> = ours.iter().map(|x| x[j]).collect();
+            let b: Vec<f64> = theirs.iter().skip(j).step_by(da).copied().collect();
+            let (t_mean, t_spread) = (welch_t(&a, &b), welch_t(&spread(&a), &spread(&b)));
+            eprintln!(
+                "t = {start}, W⁰ normalised {normalised}, a[{j}]: Welch t of the mean {t_mean:.2}, of the spread {t_spread:.2}"
+            );
+            assert!(
+                t_mean.abs() < 4.0 && t_spread.abs() < 4.0,
+                "planner from t = {start} (W⁰ normalised: {normalised}), action {j}: Welch t {t_mean:.2} (mean), {t_spread:.2} (spread)"
+            );
+        }
+        ours_by_case.push((start, normalised, ours));
+    }
+    // The fix must change what the planner returns (same start, same belief).
+    let (_, _, collapsed) = (ours_by_case.iter())
+        .find(|(s, n, _)| *s == 10 && !n)
+        .expect("the collapsed case");
+    let (_, _, planned) = (ours_by_case.iter())
+        .find(|(s, n, _)| *s == 10 && *n)
+        .expect("the planned case");
+    let visible = (0..da)
+        .flat_map(|j| {
+            let a: Vec<f64> = planned.iter().map(|x| x[j]).collect();
+            let b: Vec<f64> = collapsed.iter().map(|x| x[j]).collect();
+            [welch_t(&a, &b), welch_t(&spread(&a), &spread(&b))]
+        })
+        .fold(0.0_f64, |m, t| m.max(t.abs()));
+    eprintln!("planned against collapsed, largest |t|: {visible:.2}");
+    assert!(
+        visible > 4.0,
+        "with W⁰ = 1/P the planner's actions should differ from the collapsed planner's (largest |t| {visible:.2})"
+    );
 }

@@ -56,31 +56,48 @@ def one_hot_belief(key):
                        resampling_indices=jnp.zeros((B, M), jnp.int32))
 
 
-def main(path):
+def networks(keys):
+    """Their policy and critic at the small sizes above, each parameter perturbed, and a
+    target critic of its own, from `keys[0..5]`: `(policy, critic, (policy_params,
+    critic_params, target_params))`. The planner fixture (`dsmc_planner_fixture.py`)
+    builds the same networks."""
     policy = PolicyNetwork(feature_fn=env.feature_fn, time_norm=env.num_time_steps,
                            encoding_dim=ENCODING, hidden_sizes=HIDDEN,
                            output_dim=env.action_dim)
     critic = CriticNetwork(feature_fn=env.feature_fn, time_norm=env.num_time_steps,
                            hidden_sizes=HIDDEN)
-    keys = random.split(random.key(13), 10)
     policy_params = policy.init(keys[0], jnp.empty((1, M, env.state_dim)))["params"]
     policy_params = perturb(policy_params, keys[1], 0.3)
     critic_params = critic.init(keys[2], jnp.empty((1, env.state_dim)),
                                 jnp.empty((1, env.action_dim)), jnp.empty((1,), jnp.int32))
     critic_params = perturb(critic_params, keys[3], 0.3)
     target_params = perturb(critic_params, keys[4], 0.1)
+    return policy, critic, (policy_params, critic_params, target_params)
+
+
+def joint_state(policy, critic, params):
+    """Their sampler of the squashed policy and their `JointTrainState` over `params`,
+    with optimisers that keep the gradients they are handed (`keep_gradient`)."""
+    policy_params, critic_params, target_params = params
+    apply_policy = partial(policy_sample_and_log_prob, network=policy,
+                           bijector=Block(Tanh(), ndims=1))
+    return apply_policy, JointTrainState(
+        TrainState.create(apply_fn=apply_policy, params=policy_params, tx=keep_gradient()),
+        TrainState.create(apply_fn=critic.apply, params=critic_params, tx=keep_gradient()),
+        target_params)
+
+
+def main(path):
+    keys = random.split(random.key(13), 10)
+    policy, critic, networks_params = networks(keys)
+    policy_params, critic_params, target_params = networks_params
 
     current, following = one_hot_belief(keys[5]), one_hot_belief(keys[6])
     state = transition_batch(keys[7:9], current, following, env.action_dim)
     actions, rewards, done, time_idxs = (state.actions, state.rewards, state.done_flags,
                                          state.time_idxs)
 
-    apply_policy = partial(policy_sample_and_log_prob, network=policy,
-                           bijector=Block(Tanh(), ndims=1))
-    train_state = JointTrainState(
-        TrainState.create(apply_fn=apply_policy, params=policy_params, tx=keep_gradient()),
-        TrainState.create(apply_fn=critic.apply, params=critic_params, tx=keep_gradient()),
-        target_params)
+    apply_policy, train_state = joint_state(policy, critic, networks_params)
     critic_key, policy_key = random.split(keys[9])
     critic_step = critic_train_step(critic_key, train_state, state, ALPHA, GAMMA)
     policy_step = policy_train_step(policy_key, train_state, state, ALPHA)

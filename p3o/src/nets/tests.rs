@@ -1280,7 +1280,7 @@ fn the_attention_snapshot_matches_the_module() {
 
 #[path = "../../tests/support/reference_fixture.rs"]
 mod reference_fixture;
-use reference_fixture::{ReferenceFixture, split_gru_cell};
+use reference_fixture::{ReferenceFixture, split_gru_cell, spread, welch_t};
 
 fn f32s(v: Vec<f64>) -> Vec<f32> {
     v.into_iter().map(|x| x as f32).collect()
@@ -1563,27 +1563,6 @@ fn the_attention_policy_matches_the_reference_implementation() {
         check.dense(&format!("decoder/Dense_{k}"), layer);
     }
     check.param("decoder/log_std", &log_std);
-}
-
-/// Welch's t of the difference of two sample means.
-fn welch_t(a: &[f64], b: &[f64]) -> f64 {
-    let moments = |x: &[f64]| {
-        let n = x.len() as f64;
-        let mean = x.iter().sum::<f64>() / n;
-        let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
-        (mean, var / n)
-    };
-    let ((ma, va), (mb, vb)) = (moments(a), moments(b));
-    (ma - mb) / (va + vb).sqrt()
-}
-
-/// Absolute deviations from the median: their means differ where the spreads do
-/// (the Brown–Forsythe test of equal variances, read through [`welch_t`]).
-fn spread(x: &[f64]) -> Vec<f64> {
-    let mut sorted = x.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    x.iter().map(|v| (v - median).abs()).collect()
 }
 
 /// Runs the port's nested SMC, trajectory extraction and evaluation with `policy` as the

@@ -1,7 +1,8 @@
 //! Reads the reference-parity fixtures (`tests/data/*.json` of the including crate), which
 //! the `scripts/reference_parity/*_fixture.py` scripts write from the authors' JAX code:
 //! sizes, named parameters and gradients (flax module paths, row-major data with shapes),
-//! inputs and outputs. One file for the tests of every crate (`#[path]`-included).
+//! inputs and outputs; and the two-sample statistics of the in-distribution checks. One
+//! file for the tests of every crate (`#[path]`-included).
 
 // Each including test crate uses a part of it.
 #![allow(dead_code)]
@@ -20,7 +21,7 @@ impl ReferenceFixture {
         Self(serde_json::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}")))
     }
 
-    fn numbers(v: &serde_json::Value) -> Vec<f64> {
+    pub fn numbers(v: &serde_json::Value) -> Vec<f64> {
         v.as_array()
             .expect("an array of numbers")
             .iter()
@@ -115,4 +116,25 @@ pub fn split_gru_cell(
         out.push((format!("{gate}/kernel"), columns(gates, 2 * h, g * h, h)));
     }
     out
+}
+
+/// Welch's t of the difference of two sample means.
+pub fn welch_t(a: &[f64], b: &[f64]) -> f64 {
+    let moments = |x: &[f64]| {
+        let n = x.len() as f64;
+        let mean = x.iter().sum::<f64>() / n;
+        let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        (mean, var / n)
+    };
+    let ((ma, va), (mb, vb)) = (moments(a), moments(b));
+    (ma - mb) / (va + vb).sqrt()
+}
+
+/// Absolute deviations from the median: their means differ where the spreads do
+/// (the Brown–Forsythe test of equal variances, read through [`welch_t`]).
+pub fn spread(x: &[f64]) -> Vec<f64> {
+    let mut sorted = x.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    x.iter().map(|v| (v - median).abs()).collect()
 }
