@@ -1,7 +1,8 @@
 //! Network-level checks of the SAC baselines: parameter counts (BASELINES.md §7.3), the
 //! squashed-Gaussian head (§3.3, §9.4), hand-computed SAC losses on a two-transition
-//! batch, the Polyak update, and the networks and losses against the authors' JAX code on
-//! shared weights (fixtures from `scripts/reference_parity/`).
+//! batch, the Polyak update, the networks and losses against the authors' JAX code on
+//! shared weights, and DualSMC's planner and the three evaluations against theirs in
+//! distribution (fixtures from `scripts/reference_parity/`).
 
 use baselines::belief_actor::BeliefFeatures;
 use baselines::collect::{RandomActor, collect_episode};
@@ -646,6 +647,69 @@ fn assert_reference_outputs(
     assert_close(&values(q), &fx.field("q"), "critic values");
 }
 
+/// SLAC with the networks of a fixture written by `slac_fixture.py` (their GRU history
+/// policy, `encoder` and `decoder`, and twin state critics), at its sizes, on `config`
+/// otherwise.
+fn reference_slac(
+    fx: &ReferenceFixture,
+    mut config: SlacConfig,
+    task: &Task,
+    d: &Device,
+) -> Slac<Task> {
+    let (dz, ds, da) = (fx.size("d_obs"), fx.size("d_state"), fx.size("d_action"));
+    config.sac.hidden = fx.size("hidden");
+    config.sac.num_belief_particles = fx.size("particles");
+    let hidden = config.sac.hidden;
+    let mut slac = Slac::new(task.clone(), config, 0, d).unwrap();
+    let recurrent = fx.sizes("recurrent");
+    let mut encoder = p3o::nets::GruEncoderConfig::new(dz, da)
+        .with_dense(fx.sizes("dense"))
+        .with_d_embed(recurrent[0])
+        .with_recurrent(recurrent.clone())
+        .init(d);
+    let pp = "policy_params";
+    encoder.load_flax(|name| fx.array(pp, &format!("encoder/{name}")));
+    let mut rng = stream(0, &[]);
+    let h_out = *recurrent.last().unwrap();
+    let mut decoder = Decoder::new(&mut rng, h_out, hidden, da, &config.sac, d);
+    load_linears(fx, pp, decoder_layers("decoder", &mut decoder));
+    slac.actor = baselines::slac::RecurrentActor { encoder, decoder };
+    let critic_from = |group: &str| {
+        let mut c = baselines::sac::Critic::new(&mut rng.clone(), ds, None, da, hidden, 2, d);
+        load_linears(fx, group, head_layers(&mut c));
+        c
+    };
+    slac.critic = critic_from("critic_params");
+    slac.target = critic_from("target_params");
+    slac
+}
+
+/// A belief actor (`features` of `particles`-particle beliefs) at the sizes of a fixture
+/// written by `dvrl_fixture.py` or `dsmc_fixture.py`, with its `policy_params` (their
+/// `PolicyNetwork`: the `DenseGeneral_0` encoder and `DualHeadMLPDecoder_0`).
+fn reference_belief_actor(
+    fx: &ReferenceFixture,
+    task: &Task,
+    features: BeliefFeatures,
+    d: &Device,
+) -> baselines::belief_actor::BeliefActor {
+    let (m, da) = (fx.size("particles"), fx.size("d_action"));
+    let config = SacConfig {
+        hidden: fx.size("hidden"),
+        ..SacConfig::default()
+    };
+    let width = features.width(task, m);
+    let mut rng = stream(0, &[]);
+    let encoding = fx.size("encoding");
+    let mut actor =
+        baselines::belief_actor::BeliefActor::new(&mut rng, width, encoding, da, &config, d);
+    let mut layers: Vec<(String, &mut burn::nn::Linear)> =
+        vec![("DenseGeneral_0".into(), &mut actor.encoder)];
+    layers.extend(decoder_layers("DualHeadMLPDecoder_0", &mut actor.decoder));
+    load_linears(fx, "policy_params", layers);
+    actor
+}
+
 /// DVRL against the authors' JAX implementation on shared (perturbed) parameters and one
 /// batch of five light-dark-2d transitions with four-particle beliefs: their
 /// `PolicyNetwork` (a DenseGeneral over particles × [φ(x) ‖ w], the dual-head decoder,
@@ -663,18 +727,8 @@ fn dvrl_matches_the_reference_implementation() {
     let (encoding, hidden) = (fx.size("encoding"), fx.size("hidden"));
     assert_eq!(fx.size("horizon"), task.horizon());
     let width = BeliefFeatures::Dvrl.width(&task, m);
-    let config = SacConfig {
-        hidden,
-        ..SacConfig::default()
-    };
-    let mut rng = stream(0, &[]);
-    let mut actor =
-        baselines::belief_actor::BeliefActor::new(&mut rng, width, encoding, d_a, &config, &d);
-    let (pp, decoder) = ("policy_params", "DualHeadMLPDecoder_0");
-    let mut head: Vec<(String, &mut burn::nn::Linear)> =
-        vec![("DenseGeneral_0".into(), &mut actor.encoder)];
-    head.extend(decoder_layers(decoder, &mut actor.decoder));
-    load_linears(&fx, pp, head);
+    let mut actor = reference_belief_actor(&fx, &task, BeliefFeatures::Dvrl, &d);
+    let decoder = "DualHeadMLPDecoder_0";
     let critic_from = |group: &str| {
         let mut c = baselines::sac::Critic::new(
             &mut stream(1, &[]),
@@ -763,33 +817,7 @@ fn slac_matches_the_reference_implementation() {
     let (nb, steps, m) = (fx.size("episodes"), fx.size("steps"), fx.size("particles"));
     let (dz, ds, da) = (fx.size("d_obs"), fx.size("d_state"), fx.size("d_action"));
     assert_eq!(steps, task.horizon() + 1);
-    let mut config = SlacConfig::default();
-    config.sac.hidden = fx.size("hidden");
-    config.sac.num_belief_particles = m;
-    let mut slac = Slac::new(task.clone(), config, 0, &d).unwrap();
-
-    // The networks at the fixture's sizes, with its parameters.
-    let recurrent = fx.sizes("recurrent");
-    let mut encoder = p3o::nets::GruEncoderConfig::new(dz, da)
-        .with_dense(fx.sizes("dense"))
-        .with_d_embed(recurrent[0])
-        .with_recurrent(recurrent.clone())
-        .init(&d);
-    let pp = "policy_params";
-    encoder.load_flax(|name| fx.array(pp, &format!("encoder/{name}")));
-    let mut rng = stream(0, &[]);
-    let h_out = *recurrent.last().unwrap();
-    let mut decoder = Decoder::new(&mut rng, h_out, config.sac.hidden, da, &config.sac, &d);
-    load_linears(&fx, pp, decoder_layers("decoder", &mut decoder));
-    slac.actor = baselines::slac::RecurrentActor { encoder, decoder };
-    let critic_from = |group: &str| {
-        let hidden = config.sac.hidden;
-        let mut c = baselines::sac::Critic::new(&mut rng.clone(), ds, None, da, hidden, 2, &d);
-        load_linears(&fx, group, head_layers(&mut c));
-        c
-    };
-    slac.critic = critic_from("critic_params");
-    slac.target = critic_from("target_params");
+    let mut slac = reference_slac(&fx, SlacConfig::default(), &task, &d);
 
     // The time-major batch: row k·B + b holds slot k of episode b.
     let (z, x, w) = (
@@ -883,24 +911,9 @@ fn reference_dsmc_networks(
     baselines::sac::Critic,
     baselines::sac::Critic,
 ) {
-    let (m, ds, da) = (
-        fx.size("particles"),
-        fx.size("d_state"),
-        fx.size("d_action"),
-    );
-    let (encoding, hidden) = (fx.size("encoding"), fx.size("hidden"));
-    let width = BeliefFeatures::Dsmc.width(task, m);
-    let config = SacConfig {
-        hidden,
-        ..SacConfig::default()
-    };
-    let mut rng = stream(0, &[]);
-    let mut actor =
-        baselines::belief_actor::BeliefActor::new(&mut rng, width, encoding, da, &config, d);
-    let mut layers: Vec<(String, &mut burn::nn::Linear)> =
-        vec![("DenseGeneral_0".into(), &mut actor.encoder)];
-    layers.extend(decoder_layers("DualHeadMLPDecoder_0", &mut actor.decoder));
-    load_linears(fx, "policy_params", layers);
+    let (ds, da, hidden) = (fx.size("d_state"), fx.size("d_action"), fx.size("hidden"));
+    let actor = reference_belief_actor(fx, task, BeliefFeatures::Dsmc, d);
+    let rng = stream(0, &[]);
     let critic_from = |group: &str| {
         let mut c = baselines::sac::Critic::new(&mut rng.clone(), ds, None, da, hidden, 1, d);
         load_linears(fx, group, head_layers(&mut c));
@@ -1101,4 +1114,82 @@ fn dsmc_planner_matches_the_reference_in_distribution() {
         visible > 4.0,
         "with W⁰ = 1/P the planner's actions should differ from the collapsed planner's (largest |t| {visible:.2})"
     );
+}
+
+/// The three baselines' evaluations against the authors' `policy_evaluation`, in
+/// distribution (`tests/data/baseline_eval_reference.json`, from
+/// `scripts/reference_parity/baseline_eval_fixture.py`): deterministic light-dark-2d
+/// rollouts of the SLAC, DVRL and DualSMC policies of the parity fixtures above (the
+/// belief filter with as many particles as those policies read), T + 1 actions each and the
+/// returns summed in the baselines' convention. Each method's own evaluation runs as many
+/// rollouts as theirs did; the mean and the spread (Brown–Forsythe) of the returns must
+/// agree to Welch's |t| < 4. DualSMC evaluates on the raw particles as the reference does
+/// (`dsmc_raw_policy_input`, Q3).
+#[test]
+fn baseline_evaluations_match_the_reference_in_distribution() {
+    use baselines::Method;
+    let fx = ReferenceFixture::load("baseline_eval_reference.json");
+    let task = Task::from_name("light-dark-2d").unwrap();
+    assert_eq!(fx.scalar("horizon") as usize, task.horizon());
+    let d = dev();
+    let runs = fx.scalar("runs") as usize;
+    let returns = |name: &str| {
+        let entry = &fx.0["methods"][name];
+        (
+            ReferenceFixture::load(entry["fixture"].as_str().expect("a fixture name")),
+            ReferenceFixture::numbers(&entry["returns"]),
+        )
+    };
+    let sac_for = |net: &ReferenceFixture| SacConfig {
+        hidden: net.size("hidden"),
+        num_belief_particles: net.size("particles"),
+        eval_rollouts: runs,
+        ..SacConfig::default()
+    };
+    let mut report = Vec::new();
+
+    let (net, theirs) = returns("slac");
+    let mut config = SlacConfig::default();
+    config.sac.eval_rollouts = runs;
+    let slac = reference_slac(&net, config, &task, &d);
+    report.push(("SLAC", slac.evaluate(3, 0).unwrap().returns, theirs));
+
+    let (net, theirs) = returns("dvrl");
+    let config = DvrlConfig {
+        sac: sac_for(&net),
+        encoder_dim: net.size("encoding"),
+        ..DvrlConfig::default()
+    };
+    let mut dvrl = Dvrl::new(task.clone(), config, 0, &d).unwrap();
+    dvrl.actor = reference_belief_actor(&net, &task, BeliefFeatures::Dvrl, &d);
+    report.push(("DVRL", dvrl.evaluate(3, 1).unwrap().returns, theirs));
+
+    let (net, theirs) = returns("dsmc");
+    let mut config = DsmcConfig {
+        sac: sac_for(&net),
+        encoder_dim: net.size("encoding"),
+        ..DsmcConfig::default()
+    };
+    config.quirks.dsmc_raw_policy_input = true;
+    let mut dsmc = Dsmc::new(task.clone(), config, 0, &d).unwrap();
+    dsmc.actor = reference_belief_actor(&net, &task, BeliefFeatures::Dsmc, &d);
+    report.push(("DualSMC", dsmc.evaluate(3, 2).unwrap().returns, theirs));
+
+    for (name, ours, theirs) in report {
+        assert_eq!(ours.len(), theirs.len(), "{name}: rollouts");
+        let (t_mean, t_spread) = (
+            welch_t(&ours, &theirs),
+            welch_t(&spread(&ours), &spread(&theirs)),
+        );
+        let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+        eprintln!(
+            "{name}: mean return {:.3} (theirs {:.3}); Welch t of the mean {t_mean:.2}, of the spread {t_spread:.2}",
+            mean(&ours),
+            mean(&theirs)
+        );
+        assert!(
+            t_mean.abs() < 4.0 && t_spread.abs() < 4.0,
+            "{name}'s evaluation: Welch t {t_mean:.2} (mean), {t_spread:.2} (spread) against the reference's returns"
+        );
+    }
 }

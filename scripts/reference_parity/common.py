@@ -96,3 +96,21 @@ def transition_batch(keys, current, following, action_dim):
         next_belief_states=following, rewards=random.normal(keys[1], (batch,)),
         total_rewards=None, time_idxs=jnp.array([0, 7, 29, 13, 28], jnp.int32),
         done_flags=jnp.array([0.0, 0.0, 1.0, 0.0, 1.0]))
+
+
+def joint_state(sample_and_log_prob, policy, critic, params):
+    """Their squashed-policy sampler (`sample_and_log_prob` from a method's utils, bound to
+    `policy` and the tanh bijector) and their `JointTrainState` over `params = (policy,
+    critic, target)`, with optimisers that keep the gradients they are handed."""
+    from functools import partial
+    from distrax import Block
+    from flax.training.train_state import TrainState
+    from baselines.common import JointTrainState
+    from ppomdp.bijector import Tanh
+    policy_params, critic_params, target_params = params
+    apply_policy = partial(sample_and_log_prob, network=policy,
+                           bijector=Block(Tanh(), ndims=1))
+    return apply_policy, JointTrainState(
+        TrainState.create(apply_fn=apply_policy, params=policy_params, tx=keep_gradient()),
+        TrainState.create(apply_fn=critic.apply, params=critic_params, tx=keep_gradient()),
+        target_params)

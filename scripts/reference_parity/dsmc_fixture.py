@@ -26,23 +26,18 @@ it needs their package (github.com/Sahel13/particle-pomdp, MIT) importable, e.g.
         python3 dsmc_fixture.py ../../baselines/tests/data/dsmc_reference.json
 """
 import sys
-from functools import partial
 
 import jax
 import numpy as np
 from jax import numpy as jnp, random
-from distrax import Block
-from flax.training.train_state import TrainState
 
-from baselines.common import JointTrainState
 from baselines.dsmc.arch import CriticNetwork, PolicyNetwork
 from baselines.dsmc.dsmc import critic_train_step, policy_train_step
 from baselines.dsmc.utils import policy_sample_and_log_prob
-from ppomdp.bijector import Tanh
 from ppomdp.core import BeliefState
 from ppomdp.envs.pomdps import LightDark2DEnv
 
-from common import keep_gradient, perturb, transition_batch, write_sac_step
+from common import joint_state, perturb, transition_batch, write_sac_step
 
 env = LightDark2DEnv
 B, M, ENCODING, HIDDEN, ALPHA, GAMMA = 5, 4, 6, (8, 8), 0.2, 0.99
@@ -75,20 +70,13 @@ def networks(keys):
     return policy, critic, (policy_params, critic_params, target_params)
 
 
-def joint_state(policy, critic, params):
-    """Their sampler of the squashed policy and their `JointTrainState` over `params`,
-    with optimisers that keep the gradients they are handed (`keep_gradient`)."""
-    policy_params, critic_params, target_params = params
-    apply_policy = partial(policy_sample_and_log_prob, network=policy,
-                           bijector=Block(Tanh(), ndims=1))
-    return apply_policy, JointTrainState(
-        TrainState.create(apply_fn=apply_policy, params=policy_params, tx=keep_gradient()),
-        TrainState.create(apply_fn=critic.apply, params=critic_params, tx=keep_gradient()),
-        target_params)
+def fixture_keys():
+    """The keys of this fixture: `networks` takes the first five."""
+    return random.split(random.key(13), 10)
 
 
 def main(path):
-    keys = random.split(random.key(13), 10)
+    keys = fixture_keys()
     policy, critic, networks_params = networks(keys)
     policy_params, critic_params, target_params = networks_params
 
@@ -97,7 +85,8 @@ def main(path):
     actions, rewards, done, time_idxs = (state.actions, state.rewards, state.done_flags,
                                          state.time_idxs)
 
-    apply_policy, train_state = joint_state(policy, critic, networks_params)
+    apply_policy, train_state = joint_state(policy_sample_and_log_prob, policy, critic,
+                                            networks_params)
     critic_key, policy_key = random.split(keys[9])
     critic_step = critic_train_step(critic_key, train_state, state, ALPHA, GAMMA)
     policy_step = policy_train_step(policy_key, train_state, state, ALPHA)

@@ -35,10 +35,11 @@ import numpy as np
 from jax import numpy as jnp, random
 
 import baselines.dsmc.dsmc as reference
+from baselines.dsmc.utils import policy_sample_and_log_prob
 from ppomdp.core import BeliefState
 
-from common import arrays
-from dsmc_fixture import ALPHA, ENCODING, GAMMA, HIDDEN, M, env, joint_state, networks
+from common import arrays, joint_state
+from dsmc_fixture import ALPHA, ENCODING, GAMMA, HIDDEN, M, env, fixture_keys, networks
 
 P, K, RUNS = 8, 3, 4000
 CRITIC_SCALE = 10.0  # the critics' output layer ×10: advantages that move the weights
@@ -62,10 +63,10 @@ def scaled_output(critic_params):
 
 
 def main(path):
-    keys = random.split(random.key(13), 10)
+    keys = fixture_keys()
     policy, critic, (policy_params, critic_params, target_params) = networks(keys)
     params = (policy_params, scaled_output(critic_params), scaled_output(target_params))
-    _, train_state = joint_state(policy, critic, params)
+    _, train_state = joint_state(policy_sample_and_log_prob, policy, critic, params)
     particles = jnp.array([[0.1, 0.2, 0.02, -0.04], [0.6, 0.5, -0.06, 0.0],
                            [0.3, -0.2, 0.0, 0.08], [0.9, 0.1, 0.04, 0.02]])
     belief = BeliefState(particles=particles, log_weights=jnp.log(WEIGHTS), weights=WEIGHTS,

@@ -29,18 +29,14 @@ import sys
 import jax
 import numpy as np
 from jax import numpy as jnp, random
-from distrax import Block
-from flax.training.train_state import TrainState
 
-from baselines.common import JointTrainState
 from baselines.dvrl.arch import CriticNetwork, PolicyNetwork
 from baselines.dvrl.dvrl import critic_train_step, policy_train_step
 from baselines.dvrl.utils import policy_sample_and_log_prob
-from ppomdp.bijector import Tanh
 from ppomdp.core import BeliefState
 from ppomdp.envs.pomdps import LightDark2DEnv
 
-from common import keep_gradient, perturb, transition_batch, write_sac_step
+from common import joint_state, perturb, transition_batch, write_sac_step
 
 B, M, ENCODING, HIDDEN, ALPHA, GAMMA = 5, 4, 6, (8, 8), 0.2, 0.99
 
@@ -57,31 +53,39 @@ def belief(key):
 env = LightDark2DEnv
 
 
-def main(path):
+def fixture_keys():
+    """The keys of this fixture: `networks` takes the first five."""
+    return random.split(random.key(5), 10)
+
+
+def networks(keys):
+    """Their policy and twin critic at the small sizes above, each parameter perturbed, and
+    a target critic of its own, from `keys[0..5]`: `(policy, critic, (policy_params,
+    critic_params, target_params))`. `baseline_eval_fixture.py` evaluates the policy."""
     policy = PolicyNetwork(feature_fn=env.feature_fn, encoding_dim=ENCODING,
                            hidden_sizes=HIDDEN, output_dim=env.action_dim)
     critic = CriticNetwork(feature_fn=env.feature_fn, time_norm=env.num_time_steps,
                            encoding_dim=ENCODING, hidden_sizes=HIDDEN, num_critics=2)
-    keys = random.split(random.key(5), 10)
     dummy = (jnp.empty((1, M, env.state_dim)), jnp.empty((1, M)))
     policy_params = perturb(policy.init(keys[0], *dummy)["params"], keys[1], 0.3)
     critic_params = critic.init(keys[2], *dummy, jnp.empty((1, env.action_dim)),
                                 jnp.empty((1,), jnp.int32))
     critic_params = perturb(critic_params, keys[3], 0.3)
     target_params = perturb(critic_params, keys[4], 0.1)
+    return policy, critic, (policy_params, critic_params, target_params)
+
+
+def main(path):
+    keys = fixture_keys()
+    policy, critic, params = networks(keys)
+    policy_params, critic_params, target_params = params
 
     current, following = belief(keys[5]), belief(keys[6])
     state = transition_batch(keys[7:9], current, following, env.action_dim)
     actions, rewards, done, time_idxs = (state.actions, state.rewards, state.done_flags,
                                          state.time_idxs)
 
-    bijector = Block(Tanh(), ndims=1)
-    apply_policy = lambda **kw: policy_sample_and_log_prob(network=policy, bijector=bijector,
-                                                           **kw)
-    train_state = JointTrainState(
-        TrainState.create(apply_fn=apply_policy, params=policy_params, tx=keep_gradient()),
-        TrainState.create(apply_fn=critic.apply, params=critic_params, tx=keep_gradient()),
-        target_params)
+    apply_policy, train_state = joint_state(policy_sample_and_log_prob, policy, critic, params)
 
     critic_key, policy_key = keys[9], random.fold_in(keys[9], 1)
     critic_step = critic_train_step(critic_key, train_state, state, ALPHA, GAMMA)

@@ -29,25 +29,20 @@ it needs their package (github.com/Sahel13/particle-pomdp, MIT) importable, e.g.
         python3 slac_fixture.py ../../baselines/tests/data/slac_reference.json
 """
 import sys
-from functools import partial
 
 import jax
 import numpy as np
 from jax import numpy as jnp, random
-from distrax import Block
-from flax.training.train_state import TrainState
 
-from baselines.common import JointTrainState
 from baselines.slac.arch import CriticNetwork, PolicyNetwork
 from baselines.slac.slac import critic_train_step, policy_train_step
 from baselines.slac.utils import policy_sample_and_log_prob
-from ppomdp.bijector import Tanh
 from ppomdp.core import BeliefState
 from ppomdp.envs.core import POMDPState
 from ppomdp.envs.pomdps import LightDark2DEnv
 from ppomdp.policy.arch import DualHeadMLPDecoder, GRUEncoder
 
-from common import keep_gradient, perturb, write_sac_step
+from common import joint_state, perturb, write_sac_step
 
 env = LightDark2DEnv
 B, M, ALPHA, GAMMA = 2, 3, 0.2, 0.99
@@ -55,20 +50,35 @@ DENSE, RECURRENT, HIDDEN = (16, 12), (8, 6), (8, 8)
 S = env.num_time_steps + 1  # steps per stored episode, t = 0..T
 
 
-def main(path):
+def fixture_keys():
+    """The keys of this fixture: `networks` takes the first five."""
+    return random.split(random.key(9), 12)
+
+
+def networks(keys):
+    """Their GRU history policy and twin state critic at the small sizes above, each
+    parameter perturbed, and a target critic of its own, from `keys[0..5]`: `(policy,
+    critic, (policy_params, critic_params, target_params))`. `baseline_eval_fixture.py`
+    evaluates the policy."""
     policy = PolicyNetwork(
         encoder=GRUEncoder(feature_fn=lambda x: x, dense_sizes=DENSE, recurr_sizes=RECURRENT,
                            use_layer_norm=True),
         decoder=DualHeadMLPDecoder(decoder_sizes=HIDDEN, output_dim=env.action_dim))
     critic = CriticNetwork(feature_fn=env.feature_fn, time_norm=env.num_time_steps,
                            hidden_sizes=HIDDEN, num_critics=2)
-    keys = random.split(random.key(9), 12)
     policy_params = policy.init(keys[0], policy.reset(B), jnp.empty((B, env.obs_dim)))["params"]
     policy_params = perturb(policy_params, keys[1], 0.3)
     critic_params = critic.init(keys[2], jnp.empty((1, env.state_dim)),
                                 jnp.empty((1, env.action_dim)), jnp.empty((1,), jnp.int32))
     critic_params = perturb(critic_params, keys[3], 0.3)
     target_params = perturb(critic_params, keys[4], 0.1)
+    return policy, critic, (policy_params, critic_params, target_params)
+
+
+def main(path):
+    keys = fixture_keys()
+    policy, critic, params = networks(keys)
+    policy_params, critic_params, target_params = params
 
     # Slot k = 0..S of every episode: z_k, X_k with one-hot weights on particle hot[k].
     z = 2.0 * random.normal(keys[5], (S + 1, B, env.obs_dim))
@@ -87,12 +97,7 @@ def main(path):
                        next_belief_states=beliefs(slice(1, S + 1)), rewards=rewards,
                        total_rewards=None, time_idxs=time_idxs, done_flags=done)
 
-    apply_policy = partial(policy_sample_and_log_prob, network=policy,
-                           bijector=Block(Tanh(), ndims=1))
-    train_state = JointTrainState(
-        TrainState.create(apply_fn=apply_policy, params=policy_params, tx=keep_gradient()),
-        TrainState.create(apply_fn=critic.apply, params=critic_params, tx=keep_gradient()),
-        target_params)
+    apply_policy, train_state = joint_state(policy_sample_and_log_prob, policy, critic, params)
     critic_key, policy_key = random.split(keys[10])
     critic_step = critic_train_step(critic_key, train_state, policy, state,
                                                   ALPHA, GAMMA)
