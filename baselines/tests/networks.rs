@@ -512,7 +512,9 @@ fn sharded_gradient_steps_equal_the_whole_batch_step() {
 
 #[path = "../../p3o/tests/support/reference_fixture.rs"]
 mod reference_fixture;
-use reference_fixture::{ReferenceFixture, split_gru_cell, spread, welch_t};
+use reference_fixture::{
+    ReferenceFixture, mean_and_se2, split_gru_cell, spread, welch_t, welch_t_against,
+};
 
 /// Parameter gradients compared with a fixture group: both sides compute in float32, so
 /// the tolerance is 1e-5 of the largest magnitude.
@@ -1079,12 +1081,13 @@ fn dsmc_planner_matches_the_reference_in_distribution() {
                 plan(&task, belief.get(0), start, &nets, &cfg, &mut rng).action
             })
             .collect();
-        let theirs = ReferenceFixture::numbers(&case["actions"]);
-        assert_eq!(theirs.len(), runs * da, "case {c}: actions");
-        for j in 0..da {
+        let theirs = case["actions"]
+            .as_array()
+            .expect("one summary per component");
+        assert_eq!(theirs.len(), da, "case {c}: action components");
+        for (j, summary) in theirs.iter().enumerate() {
             let a: Vec<f64> = ours.iter().map(|x| x[j]).collect();
-            let b: Vec<f64> = theirs.iter().skip(j).step_by(da).copied().collect();
-            let (t_mean, t_spread) = (welch_t(&a, &b), welch_t(&spread(&a), &spread(&b)));
+            let (t_mean, t_spread) = welch_t_against(&a, summary);
             eprintln!(
                 "t = {start}, W⁰ normalised {normalised}, a[{j}]: Welch t of the mean {t_mean:.2}, of the spread {t_spread:.2}"
             );
@@ -1137,7 +1140,7 @@ fn baseline_evaluations_match_the_reference_in_distribution() {
         let entry = &fx.0["methods"][name];
         (
             ReferenceFixture::load(entry["fixture"].as_str().expect("a fixture name")),
-            ReferenceFixture::numbers(&entry["returns"]),
+            entry["returns"].clone(),
         )
     };
     let sac_for = |net: &ReferenceFixture| SacConfig {
@@ -1176,20 +1179,165 @@ fn baseline_evaluations_match_the_reference_in_distribution() {
     report.push(("DualSMC", dsmc.evaluate(3, 2).unwrap().returns, theirs));
 
     for (name, ours, theirs) in report {
-        assert_eq!(ours.len(), theirs.len(), "{name}: rollouts");
-        let (t_mean, t_spread) = (
-            welch_t(&ours, &theirs),
-            welch_t(&spread(&ours), &spread(&theirs)),
-        );
-        let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+        assert_eq!(ours.len(), runs, "{name}: rollouts");
+        let (t_mean, t_spread) = welch_t_against(&ours, &theirs);
         eprintln!(
             "{name}: mean return {:.3} (theirs {:.3}); Welch t of the mean {t_mean:.2}, of the spread {t_spread:.2}",
-            mean(&ours),
-            mean(&theirs)
+            mean_and_se2(&ours).0,
+            theirs["mean"].as_f64().expect("a mean")
         );
         assert!(
             t_mean.abs() < 4.0 && t_spread.abs() < 4.0,
             "{name}'s evaluation: Welch t {t_mean:.2} (mean), {t_spread:.2} (spread) against the reference's returns"
         );
+    }
+}
+
+/// The three baselines' episode collection against the authors' `pomdp_rollout`, in
+/// distribution (`tests/data/baseline_collect_reference.json`, from
+/// `scripts/reference_parity/baseline_collect_fixture.py`): light-dark-2d episodes of the
+/// behaviour policies of the parity fixtures (SLAC's GRU on the observations, DVRL's policy
+/// on the belief, DualSMC's planner as the reference runs it: W⁰ = 1, P = M, K = 2). Each
+/// method's own behaviour actor collects as many episodes on the same weights; per episode
+/// the return, the terminal reward, each action component's mean, the stored belief's mean
+/// position, the stored weights' Σ w² and the first observation component's mean, each
+/// averaged over the episode, must agree with theirs in mean and spread (Brown–Forsythe)
+/// to Welch's |t| < 4. The stored times
+/// and done flags must be `0..=T` and `1[t = T]` exactly, as the script checks theirs.
+#[test]
+fn baseline_collection_matches_the_reference_in_distribution() {
+    use baselines::Method;
+    use baselines::collect::collect_episode;
+    use baselines::replay::Episode;
+    let fx = ReferenceFixture::load("baseline_collect_reference.json");
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let horizon = task.horizon();
+    assert_eq!(fx.scalar("horizon") as usize, horizon);
+    let d = dev();
+    let runs = fx.scalar("runs") as usize;
+    let entry = |name: &str| {
+        let entry = &fx.0["methods"][name];
+        let net = ReferenceFixture::load(entry["fixture"].as_str().expect("a fixture name"));
+        (net, entry["statistics"].clone())
+    };
+    let sac_for = |net: &ReferenceFixture| SacConfig {
+        hidden: net.size("hidden"),
+        num_belief_particles: net.size("particles"),
+        ..SacConfig::default()
+    };
+    // Per-episode statistics, named as in the fixture.
+    let statistics = |episode: &Episode| -> Vec<(&'static str, f64)> {
+        let steps = episode.len();
+        assert_eq!(steps, horizon + 1, "records per episode");
+        let mean_over = |f: &dyn Fn(usize) -> f64| (0..steps).map(f).sum::<f64>() / steps as f64;
+        let record = |t: usize| episode.record(t);
+        for t in 0..steps {
+            assert_eq!(record(t).t, t, "stored time");
+            assert_eq!(
+                record(t).done,
+                if t == horizon { 1.0 } else { 0.0 },
+                "done flag"
+            );
+        }
+        let belief_mean = |t: usize, j: usize| {
+            let r = record(t);
+            let ds = r.particles.len() / r.weights.len();
+            (r.weights.iter().enumerate())
+                .map(|(m, &w)| f64::from(w) * f64::from(r.particles[m * ds + j]))
+                .sum::<f64>()
+        };
+        vec![
+            (
+                "return",
+                (0..steps).map(|t| f64::from(record(t).reward)).sum(),
+            ),
+            ("terminal_reward", f64::from(record(horizon).reward)),
+            ("action_0", mean_over(&|t| f64::from(record(t).action[0]))),
+            ("action_1", mean_over(&|t| f64::from(record(t).action[1]))),
+            ("belief_x", mean_over(&|t| belief_mean(t, 0))),
+            ("belief_y", mean_over(&|t| belief_mean(t, 1))),
+            (
+                "weight_concentration",
+                mean_over(&|t| {
+                    record(t)
+                        .weights
+                        .iter()
+                        .map(|&w| f64::from(w).powi(2))
+                        .sum()
+                }),
+            ),
+            ("observation_0", mean_over(&|t| f64::from(record(t).obs[0]))),
+        ]
+    };
+    let collect = |name: &str, method: &dyn Fn(&mut envs::Rng, &mut envs::Rng) -> Episode| {
+        let episodes: Vec<Vec<(&'static str, f64)>> = (0..runs as u64)
+            .map(|k| {
+                let (mut env_rng, mut act_rng) = (stream(41, &[k]), stream(43, &[k]));
+                statistics(&method(&mut env_rng, &mut act_rng))
+            })
+            .collect();
+        (name.to_string(), episodes)
+    };
+    let mut report = Vec::new();
+
+    let (net, theirs) = entry("slac");
+    let m = net.size("particles");
+    let slac = reference_slac(&net, SlacConfig::default(), &task, &d);
+    report.push((
+        collect("SLAC", &|e, a| {
+            collect_episode(&task, m, &mut slac.behaviour(), e, a).unwrap()
+        }),
+        theirs,
+    ));
+
+    let (net, theirs) = entry("dvrl");
+    let m = net.size("particles");
+    let config = DvrlConfig {
+        sac: sac_for(&net),
+        encoder_dim: net.size("encoding"),
+        ..DvrlConfig::default()
+    };
+    let mut dvrl = Dvrl::new(task.clone(), config, 0, &d).unwrap();
+    dvrl.actor = reference_belief_actor(&net, &task, BeliefFeatures::Dvrl, &d);
+    report.push((
+        collect("DVRL", &|e, a| {
+            collect_episode(&task, m, &mut dvrl.behaviour(), e, a).unwrap()
+        }),
+        theirs,
+    ));
+
+    let (net, theirs) = entry("dsmc");
+    let m = net.size("particles");
+    let config = DsmcConfig {
+        sac: sac_for(&net),
+        encoder_dim: net.size("encoding"),
+        num_planner_particles: net.size("particles"),
+        num_planner_steps: fx.scalar("planner_steps") as usize,
+        quirks: baselines::Quirks::reference(),
+        ..DsmcConfig::default()
+    };
+    let mut dsmc = Dsmc::new(task.clone(), config, 0, &d).unwrap();
+    (dsmc.actor, dsmc.critic, dsmc.target) = reference_dsmc_networks(&net, &task, &d);
+    report.push((
+        collect("DualSMC", &|e, a| {
+            collect_episode(&task, m, &mut dsmc.behaviour(), e, a).unwrap()
+        }),
+        theirs,
+    ));
+
+    for ((name, episodes), theirs) in report {
+        for (k, (stat, _)) in episodes[0].iter().enumerate() {
+            let ours: Vec<f64> = episodes.iter().map(|e| e[k].1).collect();
+            let (t, t_spread) = welch_t_against(&ours, &theirs[*stat]);
+            eprintln!(
+                "{name} {stat}: ours {:.4}, theirs {:.4}; Welch t of the mean {t:.2}, of the spread {t_spread:.2}",
+                mean_and_se2(&ours).0,
+                theirs[*stat]["mean"].as_f64().expect("a mean")
+            );
+            assert!(
+                t.abs() < 4.0 && t_spread.abs() < 4.0,
+                "{name}'s collection, {stat}: Welch t {t:.2} (mean), {t_spread:.2} (spread) against the reference's episodes"
+            );
+        }
     }
 }

@@ -5,11 +5,11 @@ Each baseline reports the mean return of deterministic rollouts in the true simu
 (EVALUATION.md §2; BASELINES.md §3.8): T + 1 actions `tanh(m(·))` from t = 0 to T, each
 rewarded with r(s_t, a_t, t), the last with the terminal cost, while the known-model
 belief filter follows the observations. The rollouts are random, so this script records
-the law of their returns: `RUNS` returns of each method's `policy_evaluation` on
-light-dark-2d, run unchanged on the small perturbed policies of `slac_fixture.py` (the GRU
-history policy on observations), `dvrl_fixture.py` (particles and weights) and
-`dsmc_fixture.py` (the raw particles and their mean, §8.3 Q3), with the number of belief
-particles those policies were built for.
+the law of their returns (`common.summary` of `RUNS` of them) from each method's
+`policy_evaluation` on light-dark-2d, run unchanged on the small perturbed policies of
+`slac_fixture.py` (the GRU history policy on observations), `dvrl_fixture.py` (particles
+and weights) and `dsmc_fixture.py` (the raw particles and their mean, §8.3 Q3), with the
+number of belief particles those policies were built for.
 
 The Rust test `baseline_evaluations_match_the_reference_in_distribution`
 (baselines/tests/networks.rs) loads the same policies from those scripts' fixtures, runs
@@ -33,7 +33,7 @@ import slac_fixture
 from baselines.dsmc import utils as dsmc_utils
 from baselines.dvrl import utils as dvrl_utils
 from baselines.slac import utils as slac_utils
-from common import joint_state
+from common import joint_state, summary
 
 RUNS = 4096
 METHODS = (("slac", slac_fixture, slac_utils), ("dvrl", dvrl_fixture, dvrl_utils),
@@ -59,7 +59,7 @@ def main(path):
         assert rewards.shape == (env.num_time_steps + 1, RUNS), rewards.shape
         returns = np.asarray(jnp.sum(rewards, axis=0), np.float64)
         out["methods"][name] = {"fixture": f"{name}_reference.json", "particles": fixture.M,
-                                "returns": [float(f"{r:.7g}") for r in returns]}
+                                "returns": summary(returns)}
         print(f"{name}: {RUNS} returns, mean {returns.mean():.4f}, SD {returns.std():.4f}")
     with open(path, "w") as f:
         json.dump(out, f)

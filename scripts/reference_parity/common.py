@@ -114,3 +114,14 @@ def joint_state(sample_and_log_prob, policy, critic, params):
         TrainState.create(apply_fn=apply_policy, params=policy_params, tx=keep_gradient()),
         TrainState.create(apply_fn=critic.apply, params=critic_params, tx=keep_gradient()),
         target_params)
+
+
+def summary(x):
+    """The moments of a sample that a two-sample comparison needs: its size, mean and
+    variance (ddof = 1), and the mean and variance of its absolute deviations from its
+    median (the Brown–Forsythe test of equal spreads reads those through Welch's t)."""
+    x = np.asarray(x, np.float64)
+    deviations = np.abs(x - np.sort(x)[len(x) // 2])
+    return {"n": len(x), "mean": float(x.mean()), "var": float(x.var(ddof=1)),
+            "spread_mean": float(deviations.mean()),
+            "spread_var": float(deviations.var(ddof=1))}

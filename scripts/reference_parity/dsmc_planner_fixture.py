@@ -8,8 +8,8 @@ of `dsmc_fixture.py` (light-dark-2d, small perturbed policy and critic, a target
 of its own; both critics' output layers scaled by 10, so that the advantages spread the
 planner's weights and its selection shows) and one fixed four-particle belief near the
 origin (where the policy's actions are not saturated), whose weights are uneven enough
-that the adaptive resampling at depth 0 fires. It records every returned action (six
-significant digits) in three cases:
+that the adaptive resampling at depth 0 fires. It records the moments of each component
+of the returned actions (`common.summary`) in four cases:
 
 * start t = 10, their planner as it is (W⁰ = 1, unnormalised: it collapses to the first
   policy sample, BASELINES.md §6.4), against the port's `dsmc_unnormalised_planner_init`;
@@ -38,7 +38,7 @@ import baselines.dsmc.dsmc as reference
 from baselines.dsmc.utils import policy_sample_and_log_prob
 from ppomdp.core import BeliefState
 
-from common import arrays, joint_state
+from common import arrays, joint_state, summary
 from dsmc_fixture import ALPHA, ENCODING, GAMMA, HIDDEN, M, env, fixture_keys, networks
 
 P, K, RUNS = 8, 3, 4000
@@ -80,7 +80,7 @@ def main(path):
             key, env, train_state, belief, jnp.int32(start), K, P, M, ALPHA, GAMMA)))
         actions = np.asarray(run(random.split(random.fold_in(keys[9], c), RUNS)))
         cases.append({"start": start, "normalised_init": normalised,
-                      "actions": [float(f"{a:.6g}") for a in actions.ravel()]})
+                      "actions": [summary(actions[:, j]) for j in range(env.action_dim)]})
         print(f"t = {start}, normalised {normalised}: mean action {actions.mean(0)}, "
               f"SD {actions.std(0)}")
     reference.planner_init = original_init

@@ -118,16 +118,23 @@ pub fn split_gru_cell(
     out
 }
 
+/// The mean of `x` and its squared standard error (variance with ddof = 1, over `n`).
+pub fn mean_and_se2(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let mean = x.iter().sum::<f64>() / n;
+    let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, var / n)
+}
+
+/// Welch's t of the difference of two means, from each one's `(mean, squared standard
+/// error)`.
+pub fn welch_t_of(a: (f64, f64), b: (f64, f64)) -> f64 {
+    (a.0 - b.0) / (a.1 + b.1).sqrt()
+}
+
 /// Welch's t of the difference of two sample means.
 pub fn welch_t(a: &[f64], b: &[f64]) -> f64 {
-    let moments = |x: &[f64]| {
-        let n = x.len() as f64;
-        let mean = x.iter().sum::<f64>() / n;
-        let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
-        (mean, var / n)
-    };
-    let ((ma, va), (mb, vb)) = (moments(a), moments(b));
-    (ma - mb) / (va + vb).sqrt()
+    welch_t_of(mean_and_se2(a), mean_and_se2(b))
 }
 
 /// Absolute deviations from the median: their means differ where the spreads do
@@ -137,4 +144,24 @@ pub fn spread(x: &[f64]) -> Vec<f64> {
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
     x.iter().map(|v| (v - median).abs()).collect()
+}
+
+/// Welch's t of `ours` against a reference sample known by its moments (`summary` of
+/// `scripts/reference_parity/common.py`: `n`, `mean`, `var`, `spread_mean`, `spread_var`):
+/// `(t of the means, t of the spreads)`, the second the Brown–Forsythe comparison of
+/// [`spread`].
+pub fn welch_t_against(ours: &[f64], reference: &serde_json::Value) -> (f64, f64) {
+    let get = |key: &str| {
+        reference[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("summary {key}"))
+    };
+    let n = get("n");
+    (
+        welch_t_of(mean_and_se2(ours), (get("mean"), get("var") / n)),
+        welch_t_of(
+            mean_and_se2(&spread(ours)),
+            (get("spread_mean"), get("spread_var") / n),
+        ),
+    )
 }
