@@ -1119,6 +1119,53 @@ fn dsmc_planner_matches_the_reference_in_distribution() {
     );
 }
 
+/// SLAC, DVRL and DualSMC with the networks of their parity fixtures
+/// (`{slac,dvrl,dsmc}_reference.json`), at those fixtures' sizes, `eval_rollouts` rollouts
+/// per evaluation, and DualSMC in reference mode (every quirk on: raw policy input,
+/// collapsed planner with P = M, `planner_steps` depths): what the reference's evaluation
+/// and collection run on the same weights.
+fn reference_methods(
+    task: &Task,
+    eval_rollouts: usize,
+    planner_steps: usize,
+    d: &Device,
+) -> (Slac<Task>, Dvrl<Task>, Dsmc<Task>) {
+    let mut config = SlacConfig::default();
+    config.sac.eval_rollouts = eval_rollouts;
+    let slac = reference_slac(
+        &ReferenceFixture::load("slac_reference.json"),
+        config,
+        task,
+        d,
+    );
+    let sac_for = |net: &ReferenceFixture| SacConfig {
+        hidden: net.size("hidden"),
+        num_belief_particles: net.size("particles"),
+        eval_rollouts,
+        ..SacConfig::default()
+    };
+    let net = ReferenceFixture::load("dvrl_reference.json");
+    let config = DvrlConfig {
+        sac: sac_for(&net),
+        encoder_dim: net.size("encoding"),
+        ..DvrlConfig::default()
+    };
+    let mut dvrl = Dvrl::new(task.clone(), config, 0, d).unwrap();
+    dvrl.actor = reference_belief_actor(&net, task, BeliefFeatures::Dvrl, d);
+    let net = ReferenceFixture::load("dsmc_reference.json");
+    let config = DsmcConfig {
+        sac: sac_for(&net),
+        encoder_dim: net.size("encoding"),
+        num_planner_particles: net.size("particles"),
+        num_planner_steps: planner_steps,
+        quirks: baselines::Quirks::reference(),
+        ..DsmcConfig::default()
+    };
+    let mut dsmc = Dsmc::new(task.clone(), config, 0, d).unwrap();
+    (dsmc.actor, dsmc.critic, dsmc.target) = reference_dsmc_networks(&net, task, d);
+    (slac, dvrl, dsmc)
+}
+
 /// The three baselines' evaluations against the authors' `policy_evaluation`, in
 /// distribution (`tests/data/baseline_eval_reference.json`, from
 /// `scripts/reference_parity/baseline_eval_fixture.py`): deterministic light-dark-2d
@@ -1136,48 +1183,17 @@ fn baseline_evaluations_match_the_reference_in_distribution() {
     assert_eq!(fx.scalar("horizon") as usize, task.horizon());
     let d = dev();
     let runs = fx.scalar("runs") as usize;
-    let returns = |name: &str| {
-        let entry = &fx.0["methods"][name];
+    let theirs = |name: &str| fx.0["methods"][name]["returns"].clone();
+    let (slac, dvrl, dsmc) = reference_methods(&task, runs, 1, &d);
+    let report = [
+        ("SLAC", slac.evaluate(3, 0).unwrap().returns, theirs("slac")),
+        ("DVRL", dvrl.evaluate(3, 1).unwrap().returns, theirs("dvrl")),
         (
-            ReferenceFixture::load(entry["fixture"].as_str().expect("a fixture name")),
-            entry["returns"].clone(),
-        )
-    };
-    let sac_for = |net: &ReferenceFixture| SacConfig {
-        hidden: net.size("hidden"),
-        num_belief_particles: net.size("particles"),
-        eval_rollouts: runs,
-        ..SacConfig::default()
-    };
-    let mut report = Vec::new();
-
-    let (net, theirs) = returns("slac");
-    let mut config = SlacConfig::default();
-    config.sac.eval_rollouts = runs;
-    let slac = reference_slac(&net, config, &task, &d);
-    report.push(("SLAC", slac.evaluate(3, 0).unwrap().returns, theirs));
-
-    let (net, theirs) = returns("dvrl");
-    let config = DvrlConfig {
-        sac: sac_for(&net),
-        encoder_dim: net.size("encoding"),
-        ..DvrlConfig::default()
-    };
-    let mut dvrl = Dvrl::new(task.clone(), config, 0, &d).unwrap();
-    dvrl.actor = reference_belief_actor(&net, &task, BeliefFeatures::Dvrl, &d);
-    report.push(("DVRL", dvrl.evaluate(3, 1).unwrap().returns, theirs));
-
-    let (net, theirs) = returns("dsmc");
-    let mut config = DsmcConfig {
-        sac: sac_for(&net),
-        encoder_dim: net.size("encoding"),
-        ..DsmcConfig::default()
-    };
-    config.quirks.dsmc_raw_policy_input = true;
-    let mut dsmc = Dsmc::new(task.clone(), config, 0, &d).unwrap();
-    dsmc.actor = reference_belief_actor(&net, &task, BeliefFeatures::Dsmc, &d);
-    report.push(("DualSMC", dsmc.evaluate(3, 2).unwrap().returns, theirs));
-
+            "DualSMC",
+            dsmc.evaluate(3, 2).unwrap().returns,
+            theirs("dsmc"),
+        ),
+    ];
     for (name, ours, theirs) in report {
         assert_eq!(ours.len(), runs, "{name}: rollouts");
         let (t_mean, t_spread) = welch_t_against(&ours, &theirs);
@@ -1215,16 +1231,6 @@ fn baseline_collection_matches_the_reference_in_distribution() {
     assert_eq!(fx.scalar("horizon") as usize, horizon);
     let d = dev();
     let runs = fx.scalar("runs") as usize;
-    let entry = |name: &str| {
-        let entry = &fx.0["methods"][name];
-        let net = ReferenceFixture::load(entry["fixture"].as_str().expect("a fixture name"));
-        (net, entry["statistics"].clone())
-    };
-    let sac_for = |net: &ReferenceFixture| SacConfig {
-        hidden: net.size("hidden"),
-        num_belief_particles: net.size("particles"),
-        ..SacConfig::default()
-    };
     // Per-episode statistics, named as in the fixture.
     let statistics = |episode: &Episode| -> Vec<(&'static str, f64)> {
         let steps = episode.len();
@@ -1269,63 +1275,26 @@ fn baseline_collection_matches_the_reference_in_distribution() {
             ("observation_0", mean_over(&|t| f64::from(record(t).obs[0]))),
         ]
     };
-    let collect = |name: &str, method: &dyn Fn(&mut envs::Rng, &mut envs::Rng) -> Episode| {
-        let episodes: Vec<Vec<(&'static str, f64)>> = (0..runs as u64)
+    fn episodes<M: Method>(method: &M, runs: usize) -> Vec<Episode> {
+        let m = method.sac_config().num_belief_particles;
+        (0..runs as u64)
             .map(|k| {
                 let (mut env_rng, mut act_rng) = (stream(41, &[k]), stream(43, &[k]));
-                statistics(&method(&mut env_rng, &mut act_rng))
+                let mut actor = method.behaviour();
+                collect_episode(method.task(), m, &mut actor, &mut env_rng, &mut act_rng).unwrap()
             })
-            .collect();
-        (name.to_string(), episodes)
-    };
-    let mut report = Vec::new();
-
-    let (net, theirs) = entry("slac");
-    let m = net.size("particles");
-    let slac = reference_slac(&net, SlacConfig::default(), &task, &d);
-    report.push((
-        collect("SLAC", &|e, a| {
-            collect_episode(&task, m, &mut slac.behaviour(), e, a).unwrap()
-        }),
-        theirs,
-    ));
-
-    let (net, theirs) = entry("dvrl");
-    let m = net.size("particles");
-    let config = DvrlConfig {
-        sac: sac_for(&net),
-        encoder_dim: net.size("encoding"),
-        ..DvrlConfig::default()
-    };
-    let mut dvrl = Dvrl::new(task.clone(), config, 0, &d).unwrap();
-    dvrl.actor = reference_belief_actor(&net, &task, BeliefFeatures::Dvrl, &d);
-    report.push((
-        collect("DVRL", &|e, a| {
-            collect_episode(&task, m, &mut dvrl.behaviour(), e, a).unwrap()
-        }),
-        theirs,
-    ));
-
-    let (net, theirs) = entry("dsmc");
-    let m = net.size("particles");
-    let config = DsmcConfig {
-        sac: sac_for(&net),
-        encoder_dim: net.size("encoding"),
-        num_planner_particles: net.size("particles"),
-        num_planner_steps: fx.scalar("planner_steps") as usize,
-        quirks: baselines::Quirks::reference(),
-        ..DsmcConfig::default()
-    };
-    let mut dsmc = Dsmc::new(task.clone(), config, 0, &d).unwrap();
-    (dsmc.actor, dsmc.critic, dsmc.target) = reference_dsmc_networks(&net, &task, &d);
-    report.push((
-        collect("DualSMC", &|e, a| {
-            collect_episode(&task, m, &mut dsmc.behaviour(), e, a).unwrap()
-        }),
-        theirs,
-    ));
-
-    for ((name, episodes), theirs) in report {
+            .collect()
+    }
+    let planner_steps = fx.scalar("planner_steps") as usize;
+    let (slac, dvrl, dsmc) = reference_methods(&task, 1, planner_steps, &d);
+    let theirs = |name: &str| fx.0["methods"][name]["statistics"].clone();
+    let report = [
+        ("SLAC", episodes(&slac, runs), theirs("slac")),
+        ("DVRL", episodes(&dvrl, runs), theirs("dvrl")),
+        ("DualSMC", episodes(&dsmc, runs), theirs("dsmc")),
+    ];
+    for (name, episodes, theirs) in report {
+        let episodes: Vec<_> = episodes.iter().map(statistics).collect();
         for (k, (stat, _)) in episodes[0].iter().enumerate() {
             let ours: Vec<f64> = episodes.iter().map(|e| e[k].1).collect();
             let (t, t_spread) = welch_t_against(&ours, &theirs[*stat]);
