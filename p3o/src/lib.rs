@@ -19,4 +19,7 @@ pub mod study;
 pub mod train;
 
 pub use policy::{Evaluated, InputKind, SmcPolicy};
-pub use train::{FitMethod, P3oConfig, P3oError, PolicyKind, TrainSummary, train, train_linear};
+pub use train::{
+    FitMethod, Iteration, P3oConfig, P3oError, PolicyKind, TrainSummary, iterate, train,
+    train_linear,
+};

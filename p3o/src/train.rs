@@ -549,16 +549,7 @@ pub fn train(
                 seed,
                 &mut Trainer::new(policy, &trainer_config),
                 reporter,
-                |paths, _| {
-                    nets::Paths::new(
-                        paths.count(),
-                        task.horizon() + 1,
-                        task.obs_dim(),
-                        task.action_dim(),
-                        paths.observations,
-                        paths.actions,
-                    )
-                },
+                recurrent_paths(task),
             )
         }
         PolicyKind::Attention => {
@@ -615,8 +606,26 @@ pub fn train_linear(
     Ok((summary, trainer.inference()))
 }
 
-/// Per-step (belief, action) training pairs of a belief policy (§9.2).
-fn belief_pairs(
+/// The extracted paths as the recurrent policy's training data (§9.1): observation and
+/// action sequences over the `T + 1` slots.
+pub fn recurrent_paths(
+    task: &Task,
+) -> impl Fn(smc::Paths, (u64, u64)) -> Result<nets::Paths, NetError> + '_ {
+    move |paths, _| {
+        nets::Paths::new(
+            paths.count(),
+            task.horizon() + 1,
+            task.obs_dim(),
+            task.action_dim(),
+            paths.observations,
+            paths.actions,
+        )
+    }
+}
+
+/// Per-step (belief, action) training pairs of a belief policy (§9.2), from the beliefs
+/// along the extracted paths of iteration `iteration` of the run with `seed`.
+pub fn belief_pairs(
     task: &Task,
 ) -> impl Fn(smc::Paths, (u64, u64)) -> Result<nets::BeliefPairs, NetError> + '_ {
     move |paths, (seed, iteration)| {
@@ -722,76 +731,26 @@ where
     let mut steps: u64 = 0;
     let mut iteration: u64 = 0;
     while steps <= config.total_time_steps {
-        let clock = Instant::now();
-        let run = smc::nested_smc(task, &policy, &config.smc, seed, iteration)
-            .map_err(|source| P3oError::Smc { iteration, source })?;
-        steps += per_iteration;
-        let smc_time = clock.elapsed().as_secs_f64();
-        let clock = Instant::now();
-        let paths = smc::extract(
+        let Iteration {
+            run,
+            stats,
+            distinct_paths,
+            loss_mean,
+            smc_time,
+            extract_time,
+            fit_time,
+        } = iterate(
             task,
-            &policy,
-            &run,
-            &config.smc,
+            config,
             &extraction,
+            trainer,
+            &policy,
+            &make_batch,
             seed,
             iteration,
-        )
-        .map_err(|source| P3oError::Smc { iteration, source })?;
-        let stats = paths.stats.clone();
-        let distinct_paths = paths.distinct() as f64;
-        let data = make_batch(paths, (seed, iteration))
-            .map_err(|source| P3oError::Fit { iteration, source })?;
-        let extract_time = clock.elapsed().as_secs_f64();
-        let clock = Instant::now();
-
-        // `fit_epochs` passes of shuffled minibatches, each dropping the incomplete last
-        // batch (§9.3); the first pass's shuffle is the reference's single pass.
-        let batches = data.len() / config.batch_size;
-        if batches == 0 {
-            return Err(P3oError::InvalidConfig(format!(
-                "batch_size {} exceeds the {} training items of an iteration",
-                config.batch_size,
-                data.len()
-            )));
-        }
-        // The `loss` diagnostic: the mean over the Adam steps (each step's loss before it),
-        // or the whole data's loss before a closed-form fit.
-        let loss_mean = match config.fit_method {
-            FitMethod::Adam => {
-                let mut loss_sum = 0.0;
-                for epoch in 0..config.fit_epochs as u64 {
-                    let mut order: Vec<usize> = (0..data.len()).collect();
-                    let mut rng = if epoch == 0 {
-                        envs::stream(seed, &[BATCH, iteration])
-                    } else {
-                        envs::stream(seed, &[BATCH, iteration, epoch])
-                    };
-                    order.shuffle(&mut rng);
-                    for chunk in order.chunks_exact(config.batch_size) {
-                        let (ranges, weights) =
-                            nets::train::shard_rows(chunk.len(), config.fit_shards);
-                        let shards: Vec<Pol::Batch> =
-                            ranges.into_iter().map(|r| data.subset(&chunk[r])).collect();
-                        loss_sum += trainer
-                            .step_shards(&shards, &weights)
-                            .map_err(|source| P3oError::Fit { iteration, source })?;
-                    }
-                }
-                loss_sum / (batches * config.fit_epochs) as f64
-            }
-            closed => trainer
-                .fit_closed_form(&data, closed == FitMethod::LeastSquares)
-                .map_err(|source| P3oError::Fit { iteration, source })?
-                .ok_or_else(|| {
-                    P3oError::InvalidConfig(format!(
-                        "fit_method `{}`: this policy's fit has no closed form",
-                        closed.name()
-                    ))
-                })?,
-        };
+        )?;
+        steps += per_iteration;
         iteration += 1;
-        let fit_time = clock.elapsed().as_secs_f64();
 
         policy = trainer.snapshot();
         let clock = Instant::now();
@@ -851,6 +810,121 @@ where
         wall_time_s: start.elapsed().as_secs_f64(),
         reports,
         final_evaluation: Arc::unwrap_or_clone(last_eval),
+    })
+}
+
+/// What one iteration of Algorithm 1 ([`iterate`]) produced.
+pub struct Iteration {
+    /// The nested SMC run under the policy before the fit.
+    pub run: smc::NestedRun,
+    /// The MCMC backward chain's acceptance statistics (MCMC extraction only).
+    pub stats: Option<smc::BackwardStats>,
+    /// Number of distinct extracted paths.
+    pub distinct_paths: f64,
+    /// The mean over the fit's Adam steps of each step's loss before it (or the whole
+    /// data's loss before a closed-form fit).
+    pub loss_mean: f64,
+    /// Seconds in the nested SMC.
+    pub smc_time: f64,
+    /// Seconds extracting paths and building the training data.
+    pub extract_time: f64,
+    /// Seconds fitting.
+    pub fit_time: f64,
+}
+
+/// One iteration of Algorithm 1 (P3O.md §9.5): the nested SMC under `policy` (the snapshot
+/// of `trainer`'s current parameters), the extraction of `config.smc`'s paths by
+/// `extraction`, the training data that `make_batch` builds from them, and the fit of
+/// `trainer` on it (`fit_epochs` passes of shuffled minibatches of `batch_size`, the
+/// incomplete last one dropped, or the closed form). Iteration `iteration` of the run
+/// with `seed` draws from its own streams. [`train`] runs it until the budget is spent,
+/// evaluating after each.
+///
+/// # Errors
+/// The SMC's and the fit's errors, and a batch size larger than the training data.
+#[allow(clippy::too_many_arguments)]
+pub fn iterate<Pol, F>(
+    task: &Task,
+    config: &P3oConfig,
+    extraction: &ExtractConfig,
+    trainer: &mut Trainer<Pol>,
+    policy: &Pol::Snapshot,
+    make_batch: &F,
+    seed: u64,
+    iteration: u64,
+) -> Result<Iteration, P3oError>
+where
+    Pol: Fit + Sync,
+    Pol::Batch: Subset + Sync,
+    F: Fn(smc::Paths, (u64, u64)) -> Result<Pol::Batch, NetError>,
+{
+    let clock = Instant::now();
+    let run = smc::nested_smc(task, policy, &config.smc, seed, iteration)
+        .map_err(|source| P3oError::Smc { iteration, source })?;
+    let smc_time = clock.elapsed().as_secs_f64();
+    let clock = Instant::now();
+    let paths = smc::extract(task, policy, &run, &config.smc, extraction, seed, iteration)
+        .map_err(|source| P3oError::Smc { iteration, source })?;
+    let stats = paths.stats.clone();
+    let distinct_paths = paths.distinct() as f64;
+    let data = make_batch(paths, (seed, iteration))
+        .map_err(|source| P3oError::Fit { iteration, source })?;
+    let extract_time = clock.elapsed().as_secs_f64();
+    let clock = Instant::now();
+
+    // `fit_epochs` passes of shuffled minibatches, each dropping the incomplete last
+    // batch (§9.3); the first pass's shuffle is the reference's single pass.
+    let batches = data.len() / config.batch_size;
+    if batches == 0 {
+        return Err(P3oError::InvalidConfig(format!(
+            "batch_size {} exceeds the {} training items of an iteration",
+            config.batch_size,
+            data.len()
+        )));
+    }
+    // The `loss` diagnostic: the mean over the Adam steps (each step's loss before it),
+    // or the whole data's loss before a closed-form fit.
+    let loss_mean = match config.fit_method {
+        FitMethod::Adam => {
+            let mut loss_sum = 0.0;
+            for epoch in 0..config.fit_epochs as u64 {
+                let mut order: Vec<usize> = (0..data.len()).collect();
+                let mut rng = if epoch == 0 {
+                    envs::stream(seed, &[BATCH, iteration])
+                } else {
+                    envs::stream(seed, &[BATCH, iteration, epoch])
+                };
+                order.shuffle(&mut rng);
+                for chunk in order.chunks_exact(config.batch_size) {
+                    let (ranges, weights) = nets::train::shard_rows(chunk.len(), config.fit_shards);
+                    let shards: Vec<Pol::Batch> =
+                        ranges.into_iter().map(|r| data.subset(&chunk[r])).collect();
+                    loss_sum += trainer
+                        .step_shards(&shards, &weights)
+                        .map_err(|source| P3oError::Fit { iteration, source })?;
+                }
+            }
+            loss_sum / (batches * config.fit_epochs) as f64
+        }
+        closed => trainer
+            .fit_closed_form(&data, closed == FitMethod::LeastSquares)
+            .map_err(|source| P3oError::Fit { iteration, source })?
+            .ok_or_else(|| {
+                P3oError::InvalidConfig(format!(
+                    "fit_method `{}`: this policy's fit has no closed form",
+                    closed.name()
+                ))
+            })?,
+    };
+    let fit_time = clock.elapsed().as_secs_f64();
+    Ok(Iteration {
+        run,
+        stats,
+        distinct_paths,
+        loss_mean,
+        smc_time,
+        extract_time,
+        fit_time,
     })
 }
 

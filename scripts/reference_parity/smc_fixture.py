@@ -60,7 +60,11 @@ DENSE, RECURRENT, DECODER, INIT_STD = (16, 12), (8, 6), (16, 10), 0.7
 HIDDEN, ATTENTION, OUTPUT, HEADS = 12, 8, 10, 2
 
 
-def main(kind, path):
+def reference_policy(kind):
+    """Their recurrent or attention policy at the small sizes above, every parameter
+    perturbed: `(policy, params, sizes, belief_resample_fn, (run_key, eval_key))`, the
+    inner resampler being their driver's for that policy. `p3o_iteration_fixture.py`
+    trains the recurrent one."""
     env = LightDark2DEnv
     decoder = NeuralGaussDecoder(decoder_sizes=DECODER, output_dim=env.action_dim,
                                  init_log_std=constant(np.log(INIT_STD)))
@@ -87,6 +91,12 @@ def main(kind, path):
     # A mild perturbation and tempering keep the outer weights alive (final ESS ≈ 10 of 32),
     # so that the extracted paths are not one path repeated.
     params = perturb(params, perturb_key, 0.1)
+    return policy, params, sizes, belief_resample_fn, (run_key, eval_key)
+
+
+def main(kind, path):
+    env = LightDark2DEnv
+    policy, params, sizes, belief_resample_fn, (run_key, eval_key) = reference_policy(kind)
 
     def one_run(key):
         smc_key, mcmc_key, trace_key = random.split(key, 3)

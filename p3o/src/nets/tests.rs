@@ -1280,7 +1280,7 @@ fn the_attention_snapshot_matches_the_module() {
 
 #[path = "../../tests/support/reference_fixture.rs"]
 mod reference_fixture;
-use reference_fixture::{ReferenceFixture, split_gru_cell, spread, welch_t};
+use reference_fixture::{ReferenceFixture, split_gru_cell, spread, welch_t, welch_t_against};
 
 fn f32s(v: Vec<f64>) -> Vec<f32> {
     v.into_iter().map(|x| x as f32).collect()
@@ -1693,6 +1693,121 @@ fn the_nested_smc_matches_the_reference_in_distribution() {
     let fx = ReferenceFixture::load("smc_reference.json");
     let policy = reference_recurrent_policy(&fx, &dev()).snapshot();
     assert_smc_matches_reference(&fx, &policy, envs::Resampler::Multinomial);
+}
+
+/// One whole P3O iteration against the body of the authors' recurrent driver, in
+/// distribution (`tests/data/p3o_iteration_reference.json`, from
+/// `scripts/reference_parity/p3o_iteration_fixture.py`): from the perturbed recurrent
+/// policy of the SMC fixture, with its SMC settings, [`crate::train::iterate`] runs the
+/// nested SMC, MCMC backward sampling of N·mult paths (their driver's multinomial inner
+/// resampling, eq. 14 in their form) and one pass of Adam steps on minibatches of 16
+/// (lr 1e-3, fresh moments), as often as their loop body ran. Per iteration: the mean of
+/// the steps' losses, the fitted policy's entropy, and its loss on a fixed set of 16 paths
+/// stored in the fixture; each must agree with theirs in mean and spread (Brown–Forsythe)
+/// to Welch's |t| < 4. The initial policy's entropy and fixed-path loss must equal theirs.
+#[test]
+fn a_p3o_iteration_matches_the_reference_in_distribution() {
+    use crate::smc::{ExtractConfig, Extraction, SmcConfig, TransMargWeights};
+    use crate::train::{P3oConfig, iterate, recurrent_paths};
+    use envs::Pomdp;
+    use rayon::prelude::*;
+    let fx = ReferenceFixture::load("p3o_iteration_reference.json");
+    let policy_fx = ReferenceFixture::load(fx.0["policy_fixture"].as_str().expect("a name"));
+    let task = Task::from_name("light-dark-2d").expect("a task");
+    let setting = |key: &str| policy_fx.0["smc"][key].as_f64().expect("an SMC setting");
+    let fit = |key: &str| fx.0["fit"][key].as_f64().expect("a fit setting");
+    let config = P3oConfig {
+        smc: SmcConfig {
+            num_history_particles: setting("num_history_particles") as usize,
+            num_belief_particles: setting("num_belief_particles") as usize,
+            tempering: setting("tempering"),
+            slew_rate_penalty: setting("slew_rate_penalty"),
+            belief_resampler: envs::Resampler::Multinomial,
+            ..SmcConfig::default()
+        },
+        learning_rate: fit("learning_rate"),
+        batch_size: fit("batch_size") as usize,
+        ..P3oConfig::default()
+    };
+    let extraction = ExtractConfig {
+        method: Extraction::Mcmc {
+            mult: setting("mult"),
+        },
+        trans_marg_weights: TransMargWeights::Reference,
+        ..ExtractConfig::default()
+    };
+    let trainer_config = TrainerConfig::new().with_learning_rate(config.learning_rate);
+    let fixed = &fx.0["fixed_paths"];
+    let fixed = Paths::new(
+        fixed["count"].as_u64().expect("a count") as usize,
+        task.horizon() + 1,
+        task.obs_dim(),
+        task.action_dim(),
+        ReferenceFixture::numbers(&fixed["observations"]),
+        ReferenceFixture::numbers(&fixed["actions"]),
+    )
+    .expect("the fixed paths");
+    let entropy =
+        |trainer: &Trainer<RecurrentPolicy>| head::base_entropy(&trainer.snapshot().log_std());
+    let fresh = || {
+        let policy = reference_recurrent_policy(&policy_fx, &dev().autodiff());
+        Trainer::new(policy, &trainer_config)
+    };
+    let initial = fresh();
+    let want = |key: &str| fx.0["initial"][key].as_f64().expect("an initial value");
+    let (h0, l0) = (entropy(&initial), initial.loss(&fixed).expect("a loss"));
+    assert!(
+        (h0 - want("entropy")).abs() < 1e-9,
+        "initial entropy {h0} vs {}",
+        want("entropy")
+    );
+    assert!(
+        (l0 - want("fixed_loss")).abs() < 1e-5 * want("fixed_loss").abs().max(1.0),
+        "initial fixed-path loss {l0} vs {}",
+        want("fixed_loss")
+    );
+
+    let make_batch = recurrent_paths(&task);
+    let runs = fit("runs") as u64;
+    let ours: Vec<[f64; 3]> = (0..runs)
+        .into_par_iter()
+        .map(|k| {
+            let mut trainer = fresh();
+            let policy = trainer.snapshot();
+            let it = iterate(
+                &task,
+                &config,
+                &extraction,
+                &mut trainer,
+                &policy,
+                &make_batch,
+                k,
+                0,
+            )
+            .expect("an iteration");
+            [
+                it.loss_mean,
+                entropy(&trainer),
+                trainer.loss(&fixed).expect("a loss"),
+            ]
+        })
+        .collect();
+    for (j, name) in ["loss_mean", "entropy_after", "fixed_loss_after"]
+        .iter()
+        .enumerate()
+    {
+        let column: Vec<f64> = ours.iter().map(|r| r[j]).collect();
+        let (t_mean, t_spread) = welch_t_against(&column, &fx.0[*name]);
+        eprintln!(
+            "{name}: ours {:.6}, theirs {:.6}; Welch t of the mean {t_mean:.2}, of the spread {t_spread:.2}",
+            column.iter().sum::<f64>() / column.len() as f64,
+            fx.0[*name]["mean"].as_f64().expect("a mean")
+        );
+        assert!(
+            t_mean.abs() < 4.0 && t_spread.abs() < 4.0,
+            "{name}: Welch t {t_mean:.2} (mean), {t_spread:.2} (spread) against the reference"
+        );
+    }
 }
 
 /// As [`the_nested_smc_matches_the_reference_in_distribution`], with the attention
