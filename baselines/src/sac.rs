@@ -422,19 +422,35 @@ pub fn actor_loss(log_prob: Tensor<1>, q_min: Tensor<1>, alpha: f64) -> Tensor<1
     (log_prob * alpha - q_min).mean()
 }
 
-/// Polyak update `target ← τ·online + (1−τ)·target` over every float parameter,
-/// matched by parameter id (the target starts as a clone of the online module and
-/// keeps its ids), in parallel over the parameters.
+/// Polyak update `target ← τ·online + (1−τ)·target` over every float parameter, in
+/// parallel over the parameters. The two modules' parameters are matched by position
+/// (the same module type visits its parameters in one order), not by parameter id: the
+/// target the methods make is a clone of the online critic and shares its ids, but a
+/// target built or loaded on its own must blend as well.
+///
+/// # Panics
+/// If the two modules do not have the same parameters in number and shape.
 pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
-    struct Collect(HashMap<ParamId, Tensor<1>>);
+    /// Every float parameter's id, in visiting order, and its flattened values if asked.
+    struct Collect(Vec<(ParamId, Option<Tensor<1>>)>, bool);
     impl ModuleVisitor for Collect {
         fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-            self.0.insert(p.id, flatten(p.val()));
+            let values = self.1.then(|| flatten(p.val()));
+            self.0.push((p.id, values));
         }
     }
-    let mut c = Collect(HashMap::new());
-    online.visit(&mut c);
-    let (blended, _) = update_parameters(target, c.0, |id, online, values| {
+    let (mut from, mut to) = (Collect(Vec::new(), true), Collect(Vec::new(), false));
+    online.visit(&mut from);
+    target.visit(&mut to);
+    assert_eq!(
+        from.0.len(),
+        to.0.len(),
+        "polyak: the target and online modules have different numbers of parameters"
+    );
+    let jobs: HashMap<ParamId, Tensor<1>> = (to.0.into_iter().zip(from.0))
+        .map(|((id, _), (_, values))| (id, values.expect("the online values")))
+        .collect();
+    let (blended, _) = update_parameters(target, jobs, |id, online, values| {
         // `t·(1−τ) + s·τ` in the parameter's type, as the tensor expression computes it.
         match (values, Flat::of(online.into_data(), "online value", id)) {
             (Flat::F32(t), Flat::F32(s)) => {
@@ -907,6 +923,16 @@ pub(crate) mod tests {
             k
         };
         assert_eq!(ids(&blended), ids(&target));
+
+        // A target built on its own (other parameter ids) blends position by position.
+        let separate = Critic::new(&mut envs::stream(24, &[]), 6, Some(8), 2, 32, 2, &d)
+            .map(&mut Randomise(envs::stream(25, &[])));
+        assert_ne!(ids(&separate), ids(&online));
+        let (keep, take) = ((1.0 - tau) as f32, tau as f32);
+        let want: Vec<f64> = (flat(&separate).iter().zip(flat(&online)))
+            .map(|(&t, s)| f64::from(t as f32 * keep + s as f32 * take))
+            .collect();
+        assert_eq!(flat(&polyak(separate, &online, tau)), want);
     }
 
     #[test]

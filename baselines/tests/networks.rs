@@ -712,6 +712,35 @@ fn reference_belief_actor(
     actor
 }
 
+/// The DVRL policy, twin critic and target critic of `dvrl_reference.json` (their
+/// `PolicyNetwork`, and their `CriticNetwork` with its `DenseGeneral_0` encoder).
+fn reference_dvrl_networks(
+    fx: &ReferenceFixture,
+    task: &Task,
+    d: &Device,
+) -> (
+    baselines::belief_actor::BeliefActor,
+    baselines::sac::Critic,
+    baselines::sac::Critic,
+) {
+    let (m, da) = (fx.size("particles"), fx.size("d_action"));
+    let (encoding, hidden) = (fx.size("encoding"), fx.size("hidden"));
+    let width = BeliefFeatures::Dvrl.width(task, m);
+    let critic_from = |group: &str| {
+        let mut rng = stream(1, &[]);
+        let mut c = baselines::sac::Critic::new(&mut rng, width, Some(encoding), da, hidden, 2, d);
+        let encoder = c.encoder.as_mut().expect("an encoder");
+        load_linears(fx, group, [("DenseGeneral_0".to_string(), encoder)]);
+        load_linears(fx, group, head_layers(&mut c));
+        c
+    };
+    (
+        reference_belief_actor(fx, task, BeliefFeatures::Dvrl, d),
+        critic_from("critic_params"),
+        critic_from("target_params"),
+    )
+}
+
 /// DVRL against the authors' JAX implementation on shared (perturbed) parameters and one
 /// batch of five light-dark-2d transitions with four-particle beliefs: their
 /// `PolicyNetwork` (a DenseGeneral over particles × [φ(x) ‖ w], the dual-head decoder,
@@ -726,27 +755,10 @@ fn dvrl_matches_the_reference_implementation() {
     let task = Task::from_name("light-dark-2d").unwrap();
     let d = dev();
     let (b, m, d_a) = (fx.size("batch"), fx.size("particles"), fx.size("d_action"));
-    let (encoding, hidden) = (fx.size("encoding"), fx.size("hidden"));
     assert_eq!(fx.size("horizon"), task.horizon());
     let width = BeliefFeatures::Dvrl.width(&task, m);
-    let mut actor = reference_belief_actor(&fx, &task, BeliefFeatures::Dvrl, &d);
+    let (mut actor, mut critic, target) = reference_dvrl_networks(&fx, &task, &d);
     let decoder = "DualHeadMLPDecoder_0";
-    let critic_from = |group: &str| {
-        let mut c = baselines::sac::Critic::new(
-            &mut stream(1, &[]),
-            width,
-            Some(encoding),
-            d_a,
-            hidden,
-            2,
-            &d,
-        );
-        let encoder = c.encoder.as_mut().expect("an encoder");
-        load_linears(&fx, group, [("DenseGeneral_0".to_string(), encoder)]);
-        load_linears(&fx, group, head_layers(&mut c));
-        c
-    };
-    let (mut critic, target) = (critic_from("critic_params"), critic_from("target_params"));
 
     let features = |x: &str, w: &str| {
         let f = BeliefFeatures::Dvrl.build(&task, &fx.f32s(x), &fx.f32s(w), m);
@@ -1309,4 +1321,114 @@ fn baseline_collection_matches_the_reference_in_distribution() {
             );
         }
     }
+}
+
+/// Three whole DVRL gradient steps against the authors' `gradient_step`
+/// (`dvrl_reference.json`'s `steps`, from `dvrl_fixture.py`): on the DVRL fixture's
+/// networks and batch, each step takes the critic's Adam step, then the actor's on the
+/// just-updated critic, then the Polyak blend of the target (BASELINES.md §3.5), with
+/// their optimisers (`optax.adam` at 3e-4 and 1e-3, ε = 1e-8; τ = 0.005) and the normals
+/// their keys drew. After the three steps every parameter of the policy, the critic and
+/// the target must equal theirs to float32 rounding, and must have moved.
+#[test]
+fn dvrl_gradient_steps_match_the_reference_implementation() {
+    use baselines::dvrl::DvrlNoise;
+    use baselines::replay::Layout;
+    let fx = ReferenceFixture::load("dvrl_reference.json");
+    let steps = ReferenceFixture(fx.0["steps"].clone());
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let d = dev();
+    let (b, m, da) = (fx.size("batch"), fx.size("particles"), fx.size("d_action"));
+    let mut config = DvrlConfig {
+        encoder_dim: fx.size("encoding"),
+        ..DvrlConfig::default()
+    };
+    config.sac.hidden = fx.size("hidden");
+    config.sac.num_belief_particles = m;
+    config.sac.policy_lr = steps.scalar("policy_lr");
+    config.sac.critic_lr = steps.scalar("critic_lr");
+    config.sac.tau = steps.scalar("tau");
+    config.sac.alpha = fx.scalar("alpha");
+    config.sac.gamma = fx.scalar("gamma");
+    config.quirks.dvrl_actor_next_belief = true; // the reference's actor loss (Q1)
+    let mut dvrl = Dvrl::new(task.clone(), config, 0, &d).unwrap();
+    (dvrl.actor, dvrl.critic, dvrl.target) = reference_dvrl_networks(&fx, &task, &d);
+    let before = (flat(&dvrl.actor), flat(&dvrl.critic), flat(&dvrl.target));
+
+    let dz = task.obs_dim();
+    let batch = Batch {
+        layout: Layout::for_task(&task, m),
+        rows: b,
+        batch: b,
+        t: fx.field("time").iter().map(|&t| t as usize).collect(),
+        done: fx.f32s("done"),
+        reward: fx.f32s("rewards"),
+        action: fx.f32s("actions"),
+        obs: vec![0.0; b * dz], // DVRL reads beliefs only
+        next_obs: vec![0.0; b * dz],
+        particles: fx.f32s("particles"),
+        weights: fx.f32s("weights"),
+        next_particles: fx.f32s("next_particles"),
+        next_weights: fx.f32s("next_weights"),
+    };
+    let (critic_eps, policy_eps) = (steps.f32s("critic_eps"), steps.f32s("policy_eps"));
+    let per_step = b * da;
+    for k in 0..steps.scalar("count") as usize {
+        let noise = DvrlNoise {
+            next: critic_eps[k * per_step..(k + 1) * per_step].to_vec(),
+            actor: policy_eps[k * per_step..(k + 1) * per_step].to_vec(),
+        };
+        dvrl.update_with(&batch, &noise).unwrap();
+    }
+
+    let check = |group: &str, name: &str, got: Vec<f64>| {
+        let want = steps.array(group, name);
+        assert_eq!(got.len(), want.len(), "{group} {name}: lengths");
+        let err = got
+            .iter()
+            .zip(&want)
+            .map(|(g, w)| (g - w).abs() / (1.0 + w.abs()))
+            .fold(0.0, f64::max);
+        assert!(
+            err <= 2e-6,
+            "{group} {name} after the steps: max error {err:e}"
+        );
+    };
+    let dense = |group: &str, name: &str, layer: &burn::nn::Linear| {
+        check(group, &format!("{name}/kernel"), values(layer.weight.val()));
+        let bias = layer.bias.as_ref().expect("a bias");
+        check(group, &format!("{name}/bias"), values(bias.val()));
+    };
+    dense("policy_params", "DenseGeneral_0", &dvrl.actor.encoder);
+    for (name, layer) in decoder_layers("DualHeadMLPDecoder_0", &mut dvrl.actor.decoder) {
+        dense("policy_params", &name, layer);
+    }
+    for (group, critic) in [
+        ("critic_params", &mut dvrl.critic),
+        ("target_params", &mut dvrl.target),
+    ] {
+        dense(
+            group,
+            "DenseGeneral_0",
+            critic.encoder.as_ref().expect("an encoder"),
+        );
+        for (name, layer) in head_layers(critic) {
+            dense(group, &name, layer);
+        }
+    }
+    let moved = |a: &[f64], b: Vec<f64>| {
+        a.iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    };
+    let (actor_moved, critic_moved, target_moved) = (
+        moved(&before.0, flat(&dvrl.actor)),
+        moved(&before.1, flat(&dvrl.critic)),
+        moved(&before.2, flat(&dvrl.target)),
+    );
+    eprintln!(
+        "largest moves: actor {actor_moved:e}, critic {critic_moved:e}, target {target_moved:e}"
+    );
+    assert!(actor_moved > 1e-4 && critic_moved > 1e-3 && target_moved > 1e-4);
 }

@@ -11,14 +11,18 @@ the target critic parameters of its own, and on one batch of B transitions recor
   parameter, with the standard normals its target action was drawn with;
 * their `policy_train_step`: its loss and gradient for every actor parameter, with its
   standard normals. This is the reference's form, with the actor reading the next belief
-  and the critic the current one (BASELINES.md §8.3, Q1).
+  and the critic the current one (BASELINES.md §8.3, Q1);
+* `steps`: three whole `gradient_step`s on that batch with their optimisers
+  (`optax.adam` at the policy's and the critic's learning rates; τ = 0.005): the normals
+  of each and every parameter of the policy, the critic and the target critic after them.
 
 Their step functions run unchanged; the gradients are read back through an optimiser
 that keeps the gradient it is handed as its state and leaves the parameters alone. The
 drivers of the baselines run in float32, as this does.
 
-The Rust test `dvrl_matches_the_reference_implementation` (baselines/tests/networks.rs)
-checks the port against the JSON this writes. This script only calls the authors' library;
+The Rust tests `dvrl_matches_the_reference_implementation` and
+`dvrl_gradient_steps_match_the_reference_implementation` (baselines/tests/networks.rs)
+check the port against the JSON this writes. This script only calls the authors' library;
 it needs their package (github.com/Sahel13/particle-pomdp, MIT) importable, e.g.
 
     PYTHONPATH=/path/to/particle-pomdp JAX_PLATFORMS=cpu \\
@@ -28,17 +32,21 @@ import sys
 
 import jax
 import numpy as np
+import optax
+from flax.training.train_state import TrainState
 from jax import numpy as jnp, random
 
+from baselines.common import JointTrainState
 from baselines.dvrl.arch import CriticNetwork, PolicyNetwork
-from baselines.dvrl.dvrl import critic_train_step, policy_train_step
+from baselines.dvrl.dvrl import critic_train_step, gradient_step, policy_train_step
 from baselines.dvrl.utils import policy_sample_and_log_prob
 from ppomdp.core import BeliefState
 from ppomdp.envs.pomdps import LightDark2DEnv
 
-from common import joint_state, perturb, transition_batch, write_sac_step
+from common import arrays, joint_state, perturb, transition_batch, write_sac_step
 
 B, M, ENCODING, HIDDEN, ALPHA, GAMMA = 5, 4, 6, (8, 8), 0.2, 0.99
+POLICY_LR, CRITIC_LR, TAU, STEPS = 3e-4, 1e-3, 0.005, 3
 
 
 def belief(key):
@@ -91,12 +99,12 @@ def main(path):
     critic_step = critic_train_step(critic_key, train_state, state, ALPHA, GAMMA)
     policy_step = policy_train_step(policy_key, train_state, state, ALPHA)
 
-    def noise(key, particles, weights):
+    def noise(key, particles, weights, params=policy_params):
         """The standard normals behind their sample: checked against their own action."""
         eps = random.normal(key, (B, env.action_dim))
-        mean, log_std = policy.apply({"params": policy_params}, particles, weights)
+        mean, log_std = policy.apply({"params": params}, particles, weights)
         action, _, _ = apply_policy(rng_key=key, particles=particles, weights=weights,
-                                    params=policy_params)
+                                    params=params)
         assert np.allclose(jnp.tanh(mean + jnp.exp(log_std) * eps), action, atol=1e-6)
         return eps
 
@@ -119,6 +127,31 @@ def main(path):
         "time": flat(time_idxs),
         "mean": flat(mean), "log_std": flat(log_std), "q": flat(q),
     }
+    # Whole gradient steps as their training loop runs them (`gradient_step`: the critic's
+    # Adam step, the actor's Adam step on the updated critic, the Polyak blend), with
+    # their optimisers (optax.adam at the two learning rates), on the same batch.
+    train = JointTrainState(
+        TrainState.create(apply_fn=apply_policy, params=policy_params,
+                          tx=optax.adam(POLICY_LR)),
+        TrainState.create(apply_fn=critic.apply, params=critic_params,
+                          tx=optax.adam(CRITIC_LR)),
+        target_params)
+    step_eps = {"critic_eps": [], "policy_eps": []}
+    for k in range(STEPS):
+        step_key = random.fold_in(keys[9], 100 + k)
+        step_critic_key, step_policy_key = random.split(step_key)  # as gradient_step splits
+        params_now = train.policy_state.params
+        step_eps["critic_eps"] += flat(noise(step_critic_key, following.particles,
+                                             following.weights, params_now))
+        train, _, _ = gradient_step(step_key, train, state, ALPHA, GAMMA, TAU)
+        # Their actor step samples with the policy before its update: the same parameters.
+        step_eps["policy_eps"] += flat(noise(step_policy_key, following.particles,
+                                             following.weights, params_now))
+    out["steps"] = dict(
+        step_eps, count=STEPS, policy_lr=POLICY_LR, critic_lr=CRITIC_LR, tau=TAU,
+        policy_params=arrays(train.policy_state.params),
+        critic_params=arrays(train.critic_state.params["params"]),
+        target_params=arrays(train.critic_target_params["params"]))
     write_sac_step(path, out, (policy_params, critic_params, target_params), critic_step,
                    policy_step, critic_eps, policy_eps)
 
