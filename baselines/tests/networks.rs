@@ -512,9 +512,7 @@ fn sharded_gradient_steps_equal_the_whole_batch_step() {
 
 #[path = "../../p3o/tests/support/reference_fixture.rs"]
 mod reference_fixture;
-use reference_fixture::{
-    ReferenceFixture, mean_and_se2, split_gru_cell, spread, welch_t, welch_t_against,
-};
+use reference_fixture::{ReferenceFixture, assert_agrees_with, split_gru_cell, spread, welch_t};
 
 /// Parameter gradients compared with a fixture group: both sides compute in float32, so
 /// the tolerance is 1e-5 of the largest magnitude.
@@ -712,35 +710,6 @@ fn reference_belief_actor(
     actor
 }
 
-/// The DVRL policy, twin critic and target critic of `dvrl_reference.json` (their
-/// `PolicyNetwork`, and their `CriticNetwork` with its `DenseGeneral_0` encoder).
-fn reference_dvrl_networks(
-    fx: &ReferenceFixture,
-    task: &Task,
-    d: &Device,
-) -> (
-    baselines::belief_actor::BeliefActor,
-    baselines::sac::Critic,
-    baselines::sac::Critic,
-) {
-    let (m, da) = (fx.size("particles"), fx.size("d_action"));
-    let (encoding, hidden) = (fx.size("encoding"), fx.size("hidden"));
-    let width = BeliefFeatures::Dvrl.width(task, m);
-    let critic_from = |group: &str| {
-        let mut rng = stream(1, &[]);
-        let mut c = baselines::sac::Critic::new(&mut rng, width, Some(encoding), da, hidden, 2, d);
-        let encoder = c.encoder.as_mut().expect("an encoder");
-        load_linears(fx, group, [("DenseGeneral_0".to_string(), encoder)]);
-        load_linears(fx, group, head_layers(&mut c));
-        c
-    };
-    (
-        reference_belief_actor(fx, task, BeliefFeatures::Dvrl, d),
-        critic_from("critic_params"),
-        critic_from("target_params"),
-    )
-}
-
 /// DVRL against the authors' JAX implementation on shared (perturbed) parameters and one
 /// batch of five light-dark-2d transitions with four-particle beliefs: their
 /// `PolicyNetwork` (a DenseGeneral over particles × [φ(x) ‖ w], the dual-head decoder,
@@ -757,7 +726,8 @@ fn dvrl_matches_the_reference_implementation() {
     let (b, m, d_a) = (fx.size("batch"), fx.size("particles"), fx.size("d_action"));
     assert_eq!(fx.size("horizon"), task.horizon());
     let width = BeliefFeatures::Dvrl.width(&task, m);
-    let (mut actor, mut critic, target) = reference_dvrl_networks(&fx, &task, &d);
+    let (mut actor, mut critic, target) =
+        reference_belief_networks(&fx, &task, BeliefFeatures::Dvrl, &d);
     let decoder = "DualHeadMLPDecoder_0";
 
     let features = |x: &str, w: &str| {
@@ -912,29 +882,42 @@ fn slac_matches_the_reference_implementation() {
     layer_grads(&fx, pg, decoder, &grads);
 }
 
-/// The DualSMC policy, critic and target critic of a fixture written with
-/// `dsmc_fixture.py`'s networks (`policy_params`, `critic_params`, `target_params`: their
-/// `PolicyNetwork` with a `DenseGeneral_0` encoder and `DualHeadMLPDecoder_0`, their
-/// single-head `CriticNetwork`).
-fn reference_dsmc_networks(
+/// The policy, critic and target critic of a DVRL or DualSMC parity fixture
+/// (`features` says which: `dvrl_fixture.py`'s twin `CriticNetwork` with its own
+/// `DenseGeneral_0` encoder of the belief, or `dsmc_fixture.py`'s single-head state
+/// critic), at the fixture's sizes, with its `policy_params`, `critic_params` and
+/// `target_params`.
+fn reference_belief_networks(
     fx: &ReferenceFixture,
     task: &Task,
+    features: BeliefFeatures,
     d: &Device,
 ) -> (
     baselines::belief_actor::BeliefActor,
     baselines::sac::Critic,
     baselines::sac::Critic,
 ) {
-    let (ds, da, hidden) = (fx.size("d_state"), fx.size("d_action"), fx.size("hidden"));
-    let actor = reference_belief_actor(fx, task, BeliefFeatures::Dsmc, d);
-    let rng = stream(0, &[]);
+    let (m, ds, da) = (
+        fx.size("particles"),
+        fx.size("d_state"),
+        fx.size("d_action"),
+    );
+    let (encoding, hidden) = (fx.size("encoding"), fx.size("hidden"));
+    let (input, encoder, heads) = match features {
+        BeliefFeatures::Dvrl => (features.width(task, m), Some(encoding), 2),
+        BeliefFeatures::Dsmc => (ds, None, 1),
+    };
     let critic_from = |group: &str| {
-        let mut c = baselines::sac::Critic::new(&mut rng.clone(), ds, None, da, hidden, 1, d);
+        let mut rng = stream(1, &[]);
+        let mut c = baselines::sac::Critic::new(&mut rng, input, encoder, da, hidden, heads, d);
+        if let Some(encoder) = c.encoder.as_mut() {
+            load_linears(fx, group, [("DenseGeneral_0".to_string(), encoder)]);
+        }
         load_linears(fx, group, head_layers(&mut c));
         c
     };
     (
-        actor,
+        reference_belief_actor(fx, task, features, d),
         critic_from("critic_params"),
         critic_from("target_params"),
     )
@@ -960,7 +943,8 @@ fn dsmc_matches_the_reference_implementation() {
         fx.size("d_action"),
     );
     let width = BeliefFeatures::Dsmc.width(&task, m);
-    let (mut actor, mut critic, target) = reference_dsmc_networks(&fx, &task, &d);
+    let (mut actor, mut critic, target) =
+        reference_belief_networks(&fx, &task, BeliefFeatures::Dsmc, &d);
 
     // One-hot beliefs: every state draw is the hot particle.
     let hot_states = |x: &str, w: &str| {
@@ -1055,7 +1039,7 @@ fn dsmc_planner_matches_the_reference_in_distribution() {
         fx.size("d_state"),
         fx.size("d_action"),
     );
-    let (actor, critic, target) = reference_dsmc_networks(&fx, &task, &d);
+    let (actor, critic, target) = reference_belief_networks(&fx, &task, BeliefFeatures::Dsmc, &d);
     let nets = DsmcNets {
         task: &task,
         actor: FrozenBeliefActor::new(&actor),
@@ -1099,14 +1083,8 @@ fn dsmc_planner_matches_the_reference_in_distribution() {
         assert_eq!(theirs.len(), da, "case {c}: action components");
         for (j, summary) in theirs.iter().enumerate() {
             let a: Vec<f64> = ours.iter().map(|x| x[j]).collect();
-            let (t_mean, t_spread) = welch_t_against(&a, summary);
-            eprintln!(
-                "t = {start}, W⁰ normalised {normalised}, a[{j}]: Welch t of the mean {t_mean:.2}, of the spread {t_spread:.2}"
-            );
-            assert!(
-                t_mean.abs() < 4.0 && t_spread.abs() < 4.0,
-                "planner from t = {start} (W⁰ normalised: {normalised}), action {j}: Welch t {t_mean:.2} (mean), {t_spread:.2} (spread)"
-            );
+            let what = format!("planner from t = {start}, W⁰ normalised {normalised}, a[{j}]");
+            assert_agrees_with(&what, &a, summary);
         }
         ours_by_case.push((start, normalised, ours));
     }
@@ -1174,7 +1152,8 @@ fn reference_methods(
         ..DsmcConfig::default()
     };
     let mut dsmc = Dsmc::new(task.clone(), config, 0, d).unwrap();
-    (dsmc.actor, dsmc.critic, dsmc.target) = reference_dsmc_networks(&net, task, d);
+    (dsmc.actor, dsmc.critic, dsmc.target) =
+        reference_belief_networks(&net, task, BeliefFeatures::Dsmc, d);
     (slac, dvrl, dsmc)
 }
 
@@ -1208,16 +1187,7 @@ fn baseline_evaluations_match_the_reference_in_distribution() {
     ];
     for (name, ours, theirs) in report {
         assert_eq!(ours.len(), runs, "{name}: rollouts");
-        let (t_mean, t_spread) = welch_t_against(&ours, &theirs);
-        eprintln!(
-            "{name}: mean return {:.3} (theirs {:.3}); Welch t of the mean {t_mean:.2}, of the spread {t_spread:.2}",
-            mean_and_se2(&ours).0,
-            theirs["mean"].as_f64().expect("a mean")
-        );
-        assert!(
-            t_mean.abs() < 4.0 && t_spread.abs() < 4.0,
-            "{name}'s evaluation: Welch t {t_mean:.2} (mean), {t_spread:.2} (spread) against the reference's returns"
-        );
+        assert_agrees_with(&format!("{name}'s evaluation returns"), &ours, &theirs);
     }
 }
 
@@ -1309,15 +1279,10 @@ fn baseline_collection_matches_the_reference_in_distribution() {
         let episodes: Vec<_> = episodes.iter().map(statistics).collect();
         for (k, (stat, _)) in episodes[0].iter().enumerate() {
             let ours: Vec<f64> = episodes.iter().map(|e| e[k].1).collect();
-            let (t, t_spread) = welch_t_against(&ours, &theirs[*stat]);
-            eprintln!(
-                "{name} {stat}: ours {:.4}, theirs {:.4}; Welch t of the mean {t:.2}, of the spread {t_spread:.2}",
-                mean_and_se2(&ours).0,
-                theirs[*stat]["mean"].as_f64().expect("a mean")
-            );
-            assert!(
-                t.abs() < 4.0 && t_spread.abs() < 4.0,
-                "{name}'s collection, {stat}: Welch t {t:.2} (mean), {t_spread:.2} (spread) against the reference's episodes"
+            assert_agrees_with(
+                &format!("{name}'s collection, {stat}"),
+                &ours,
+                &theirs[*stat],
             );
         }
     }
@@ -1352,7 +1317,8 @@ fn dvrl_gradient_steps_match_the_reference_implementation() {
     config.sac.gamma = fx.scalar("gamma");
     config.quirks.dvrl_actor_next_belief = true; // the reference's actor loss (Q1)
     let mut dvrl = Dvrl::new(task.clone(), config, 0, &d).unwrap();
-    (dvrl.actor, dvrl.critic, dvrl.target) = reference_dvrl_networks(&fx, &task, &d);
+    (dvrl.actor, dvrl.critic, dvrl.target) =
+        reference_belief_networks(&fx, &task, BeliefFeatures::Dvrl, &d);
     let before = (flat(&dvrl.actor), flat(&dvrl.critic), flat(&dvrl.target));
 
     let dz = task.obs_dim();

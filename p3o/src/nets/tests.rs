@@ -1280,7 +1280,7 @@ fn the_attention_snapshot_matches_the_module() {
 
 #[path = "../../tests/support/reference_fixture.rs"]
 mod reference_fixture;
-use reference_fixture::{ReferenceFixture, split_gru_cell, spread, welch_t, welch_t_against};
+use reference_fixture::{ReferenceFixture, assert_agrees_with, split_gru_cell, spread, welch_t};
 
 fn f32s(v: Vec<f64>) -> Vec<f32> {
     v.into_iter().map(|x| x as f32).collect()
@@ -1797,16 +1797,7 @@ fn a_p3o_iteration_matches_the_reference_in_distribution() {
         .enumerate()
     {
         let column: Vec<f64> = ours.iter().map(|r| r[j]).collect();
-        let (t_mean, t_spread) = welch_t_against(&column, &fx.0[*name]);
-        eprintln!(
-            "{name}: ours {:.6}, theirs {:.6}; Welch t of the mean {t_mean:.2}, of the spread {t_spread:.2}",
-            column.iter().sum::<f64>() / column.len() as f64,
-            fx.0[*name]["mean"].as_f64().expect("a mean")
-        );
-        assert!(
-            t_mean.abs() < 4.0 && t_spread.abs() < 4.0,
-            "{name}: Welch t {t_mean:.2} (mean), {t_spread:.2} (spread) against the reference"
-        );
+        assert_agrees_with(name, &column, &fx.0[*name]);
     }
 }
 

@@ -165,3 +165,19 @@ pub fn welch_t_against(ours: &[f64], reference: &serde_json::Value) -> (f64, f64
         ),
     )
 }
+
+/// Asserts that `ours` agrees with a reference sample known by its moments
+/// ([`welch_t_against`]) in mean and in spread, to Welch's |t| < 4; prints both means and
+/// both t values under `what`.
+pub fn assert_agrees_with(what: &str, ours: &[f64], reference: &serde_json::Value) {
+    let (t_mean, t_spread) = welch_t_against(ours, reference);
+    eprintln!(
+        "{what}: ours {:.6}, theirs {:.6}; Welch t of the mean {t_mean:.2}, of the spread {t_spread:.2}",
+        mean_and_se2(ours).0,
+        reference["mean"].as_f64().unwrap_or(f64::NAN)
+    );
+    assert!(
+        t_mean.abs() < 4.0 && t_spread.abs() < 4.0,
+        "{what}: Welch t {t_mean:.2} (mean), {t_spread:.2} (spread) against the reference"
+    );
+}
