@@ -125,3 +125,26 @@ def summary(x):
     return {"n": len(x), "mean": float(x.mean()), "var": float(x.var(ddof=1)),
             "spread_mean": float(deviations.mean()),
             "spread_var": float(deviations.var(ddof=1))}
+
+
+def perturbed_critics(critic_params, keys):
+    """A critic's initial parameters perturbed (scale 0.3, `keys[0]`) and a target critic
+    of its own, perturbed again from it (scale 0.1, `keys[1]`), so that the online and
+    target critics differ in every parameter: `(critic_params, target_params)`."""
+    critic_params = perturb(critic_params, keys[0], 0.3)
+    return critic_params, perturb(critic_params, keys[1], 0.1)
+
+
+def belief_batch_fields(current, following, state, mean, log_std, q):
+    """The fixture entries of a batch of belief transitions (DVRL's and DualSMC's): the
+    current and next beliefs, the stored transitions of `state` (`transition_batch`), and
+    the actor's `(mean, log_std)` and the critic's `q` on them (float64, row-major)."""
+    values = lambda x: np.asarray(x, np.float64).ravel().tolist()
+    return {
+        "particles": values(current.particles), "weights": values(current.weights),
+        "next_particles": values(following.particles),
+        "next_weights": values(following.weights),
+        "actions": values(state.actions), "rewards": values(state.rewards),
+        "done": values(state.done_flags), "time": values(state.time_idxs),
+        "mean": values(mean), "log_std": values(log_std), "q": values(q),
+    }

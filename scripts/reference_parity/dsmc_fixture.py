@@ -37,7 +37,8 @@ from baselines.dsmc.utils import policy_sample_and_log_prob
 from ppomdp.core import BeliefState
 from ppomdp.envs.pomdps import LightDark2DEnv
 
-from common import joint_state, perturb, transition_batch, write_sac_step
+from common import (belief_batch_fields, joint_state, perturb, perturbed_critics,
+                    transition_batch, write_sac_step)
 
 env = LightDark2DEnv
 B, M, ENCODING, HIDDEN, ALPHA, GAMMA = 5, 4, 6, (8, 8), 0.2, 0.99
@@ -65,8 +66,7 @@ def networks(keys):
     policy_params = perturb(policy_params, keys[1], 0.3)
     critic_params = critic.init(keys[2], jnp.empty((1, env.state_dim)),
                                 jnp.empty((1, env.action_dim)), jnp.empty((1,), jnp.int32))
-    critic_params = perturb(critic_params, keys[3], 0.3)
-    target_params = perturb(critic_params, keys[4], 0.1)
+    critic_params, target_params = perturbed_critics(critic_params, keys[3:5])
     return policy, critic, (policy_params, critic_params, target_params)
 
 
@@ -82,8 +82,7 @@ def main(path):
 
     current, following = one_hot_belief(keys[5]), one_hot_belief(keys[6])
     state = transition_batch(keys[7:9], current, following, env.action_dim)
-    actions, rewards, done, time_idxs = (state.actions, state.rewards, state.done_flags,
-                                         state.time_idxs)
+    actions, time_idxs = state.actions, state.time_idxs
 
     apply_policy, train_state = joint_state(policy_sample_and_log_prob, policy, critic,
                                             networks_params)
@@ -108,7 +107,6 @@ def main(path):
     q = critic.apply(critic_params, current.particles[jnp.arange(B), hot], actions,
                      time_idxs)
 
-    flat = lambda x: np.asarray(x, np.float64).ravel().tolist()
     out = {
         "source": "github.com/Sahel13/particle-pomdp (MIT): baselines.dsmc PolicyNetwork, "
                   "CriticNetwork, critic_train_step, policy_train_step; jax " + jax.__version__,
@@ -116,10 +114,7 @@ def main(path):
                   "d_action": env.action_dim, "encoding": ENCODING, "hidden": HIDDEN[0],
                   "horizon": env.num_time_steps},
         "alpha": ALPHA, "gamma": GAMMA,
-        "particles": flat(current.particles), "weights": flat(current.weights),
-        "next_particles": flat(following.particles), "next_weights": flat(following.weights),
-        "actions": flat(actions), "rewards": flat(rewards), "done": flat(done),
-        "time": flat(time_idxs), "mean": flat(mean), "log_std": flat(log_std), "q": flat(q),
+        **belief_batch_fields(current, following, state, mean, log_std, q),
     }
     write_sac_step(path, out, (policy_params, critic_params, target_params), critic_step,
                    policy_step, critic_eps, policy_eps)

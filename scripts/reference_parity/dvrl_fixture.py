@@ -43,7 +43,8 @@ from baselines.dvrl.utils import policy_sample_and_log_prob
 from ppomdp.core import BeliefState
 from ppomdp.envs.pomdps import LightDark2DEnv
 
-from common import arrays, joint_state, perturb, transition_batch, write_sac_step
+from common import (arrays, belief_batch_fields, joint_state, perturb, perturbed_critics,
+                    transition_batch, write_sac_step)
 
 B, M, ENCODING, HIDDEN, ALPHA, GAMMA = 5, 4, 6, (8, 8), 0.2, 0.99
 POLICY_LR, CRITIC_LR, TAU, STEPS = 3e-4, 1e-3, 0.005, 3
@@ -78,8 +79,7 @@ def networks(keys):
     policy_params = perturb(policy.init(keys[0], *dummy)["params"], keys[1], 0.3)
     critic_params = critic.init(keys[2], *dummy, jnp.empty((1, env.action_dim)),
                                 jnp.empty((1,), jnp.int32))
-    critic_params = perturb(critic_params, keys[3], 0.3)
-    target_params = perturb(critic_params, keys[4], 0.1)
+    critic_params, target_params = perturbed_critics(critic_params, keys[3:5])
     return policy, critic, (policy_params, critic_params, target_params)
 
 
@@ -90,8 +90,7 @@ def main(path):
 
     current, following = belief(keys[5]), belief(keys[6])
     state = transition_batch(keys[7:9], current, following, env.action_dim)
-    actions, rewards, done, time_idxs = (state.actions, state.rewards, state.done_flags,
-                                         state.time_idxs)
+    actions, time_idxs = state.actions, state.time_idxs
 
     apply_policy, train_state = joint_state(policy_sample_and_log_prob, policy, critic, params)
 
@@ -121,11 +120,7 @@ def main(path):
                   "d_action": env.action_dim, "encoding": ENCODING, "hidden": HIDDEN[0],
                   "horizon": env.num_time_steps},
         "alpha": ALPHA, "gamma": GAMMA,
-        "particles": flat(current.particles), "weights": flat(current.weights),
-        "next_particles": flat(following.particles), "next_weights": flat(following.weights),
-        "actions": flat(actions), "rewards": flat(rewards), "done": flat(done),
-        "time": flat(time_idxs),
-        "mean": flat(mean), "log_std": flat(log_std), "q": flat(q),
+        **belief_batch_fields(current, following, state, mean, log_std, q),
     }
     # Whole gradient steps as their training loop runs them (`gradient_step`: the critic's
     # Adam step, the actor's Adam step on the updated critic, the Polyak blend), with

@@ -42,7 +42,7 @@ from ppomdp.envs.core import POMDPState
 from ppomdp.envs.pomdps import LightDark2DEnv
 from ppomdp.policy.arch import DualHeadMLPDecoder, GRUEncoder
 
-from common import joint_state, perturb, write_sac_step
+from common import joint_state, perturb, perturbed_critics, write_sac_step
 
 env = LightDark2DEnv
 B, M, ALPHA, GAMMA = 2, 3, 0.2, 0.99
@@ -70,8 +70,7 @@ def networks(keys):
     policy_params = perturb(policy_params, keys[1], 0.3)
     critic_params = critic.init(keys[2], jnp.empty((1, env.state_dim)),
                                 jnp.empty((1, env.action_dim)), jnp.empty((1,), jnp.int32))
-    critic_params = perturb(critic_params, keys[3], 0.3)
-    target_params = perturb(critic_params, keys[4], 0.1)
+    critic_params, target_params = perturbed_critics(critic_params, keys[3:5])
     return policy, critic, (policy_params, critic_params, target_params)
 
 
