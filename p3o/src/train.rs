@@ -543,7 +543,7 @@ pub fn train(
                 .with_init_std(config.init_std)
                 .with_seed(seed)
                 .init(&device);
-            run_loop(
+            train_from(
                 task,
                 config,
                 seed,
@@ -558,7 +558,7 @@ pub fn train(
                 .with_seed(seed);
             cfg.encoder.n_heads = config.attention_heads;
             let policy = cfg.init(task, &device);
-            run_loop(
+            train_from(
                 task,
                 config,
                 seed,
@@ -595,7 +595,7 @@ pub fn train_linear(
         .with_seed(seed)
         .init(&device);
     let mut trainer = Trainer::new(policy, &trainer_config);
-    let summary = run_loop(
+    let summary = train_from(
         task,
         &config,
         seed,
@@ -666,7 +666,13 @@ impl Subset for nets::BeliefPairs {
     }
 }
 
-fn run_loop<Pol, F>(
+/// [`train`] from a trainer built elsewhere: the policy it holds (given weights, or a run
+/// to continue) is the starting point, and its optimiser state carries on from where it
+/// is. `make_batch` turns each iteration's extracted paths into the policy's training data:
+/// [`recurrent_paths`] for the recurrent policy, [`belief_pairs`] for belief policies.
+/// The seed picks the random streams of the SMC, the extraction, the fit's minibatches and
+/// the evaluations, as in [`train`] (the policy's initial weights are the trainer's).
+pub fn train_from<Pol, F>(
     task: &Task,
     config: &P3oConfig,
     seed: u64,
@@ -679,6 +685,7 @@ where
     Pol::Batch: Subset + Sync,
     F: Fn(smc::Paths, (u64, u64)) -> Result<Pol::Batch, NetError>,
 {
+    config.validate()?;
     let start = Instant::now();
     let (n, t) = (config.smc.num_history_particles, task.horizon());
     let per_iteration = (n as u64) * (t as u64 + 1);

@@ -50,48 +50,76 @@ from smc_fixture import ETA, LAMBDA, M, MULT, N, reference_policy
 LR, BATCH, RUNS, CHUNK, FIXED = 1e-3, 16, 200, 50, 16
 
 
-def main(path):
+def run_smc(policy, params, belief_resample_fn, key):
+    """Their `smc` on light-dark-2d at `smc_fixture.py`'s settings, as their driver calls it."""
     env = LightDark2DEnv
+    return smc(rng_key=key, num_time_steps=env.num_time_steps, num_history_particles=N,
+               num_belief_particles=M, belief_prior=env.belief_prior,
+               policy_prior=policy, policy_prior_params=params,
+               trans_model=env.trans_model, obs_model=env.obs_model,
+               reward_fn=env.reward_fn, slew_rate_penalty=LAMBDA, tempering=ETA,
+               history_resample_fn=systematic_resampling,
+               belief_resample_fn=belief_resample_fn)
+
+
+def backward_sampled(policy, params, history_states, belief_states, key):
+    """The N·MULT paths their `mcmc_backward_sampling` draws from one SMC run."""
+    env = LightDark2DEnv
+    sampled, _ = mcmc_backward_sampling(
+        rng_key=key, num_samples=N * MULT, policy_prior=policy,
+        policy_prior_params=params, trans_model=env.trans_model,
+        reward_fn=env.reward_fn, slew_rate_penalty=LAMBDA, tempering=ETA,
+        history_states=history_states, belief_states=belief_states)
+    return sampled
+
+
+def fit_pass(policy, learner, sampled, key):
+    """One pass of their driver's fit: `batch_data` minibatches of BATCH paths, each a step
+    of `train_recurrent_neural_gauss_policy_pathwise`: `(learner, mean of the losses)`."""
+    losses = []
+    for batch in batch_data(key, N * MULT, BATCH):
+        learner, step_loss = train_recurrent_neural_gauss_policy_pathwise(
+            learner=learner, policy=policy, actions=sampled.actions[:, batch],
+            observations=sampled.observations[:, batch])
+        losses.append(step_loss)
+    return learner, jnp.mean(jnp.stack(losses))
+
+
+def adam(params):
+    """A fresh `optax.adam(LR)` train state on `params`."""
+    return TrainState.create(params=params, apply_fn=lambda *_: None, tx=optax.adam(LR))
+
+
+def setup():
+    """The initial policy, the runs' key, the fixed paths (traced from one extra SMC run of
+    the initial policy: `(actions, observations)`, each `(T + 1, FIXED, d)`) and the
+    pathwise loss on them: `(policy, params, belief_resample_fn, run_key, fixed, loss)`."""
     policy, params, _, belief_resample_fn, _ = reference_policy("recurrent")
     key = random.key(23)
     run_key, fixed_key = random.split(key)
-
-    def run_smc(key):
-        return smc(rng_key=key, num_time_steps=env.num_time_steps, num_history_particles=N,
-                   num_belief_particles=M, belief_prior=env.belief_prior,
-                   policy_prior=policy, policy_prior_params=params,
-                   trans_model=env.trans_model, obs_model=env.obs_model,
-                   reward_fn=env.reward_fn, slew_rate_penalty=LAMBDA, tempering=ETA,
-                   history_resample_fn=systematic_resampling,
-                   belief_resample_fn=belief_resample_fn)
-
     smc_key, trace_key = random.split(fixed_key)
-    history_states, belief_states, belief_infos, _ = run_smc(smc_key)
+    history_states, belief_states, belief_infos, _ = run_smc(
+        policy, params, belief_resample_fn, smc_key)
     traced, _, _ = backward_tracing(trace_key, history_states, belief_states, belief_infos)
-    fixed_actions = traced.actions[:, :FIXED]  # (T + 1, FIXED, d_a)
-    fixed_observations = traced.observations[:, :FIXED]
+    fixed = (traced.actions[:, :FIXED], traced.observations[:, :FIXED])
 
-    def loss(p, actions, observations):
-        return -jnp.mean(policy.pathwise_log_prob(actions, observations, p))
+    def loss(p):
+        return -jnp.mean(policy.pathwise_log_prob(fixed[0], fixed[1], p))
+
+    return policy, params, belief_resample_fn, run_key, fixed, loss
+
+
+def main(path):
+    policy, params, belief_resample_fn, run_key, fixed, loss = setup()
+    fixed_actions, fixed_observations = fixed
 
     def one_run(key):
         smc_key, mcmc_key, batch_key = random.split(key, 3)
-        history_states, belief_states, _, _ = run_smc(smc_key)
-        sampled, _ = mcmc_backward_sampling(
-            rng_key=mcmc_key, num_samples=N * MULT, policy_prior=policy,
-            policy_prior_params=params, trans_model=env.trans_model,
-            reward_fn=env.reward_fn, slew_rate_penalty=LAMBDA, tempering=ETA,
-            history_states=history_states, belief_states=belief_states)
-        learner = TrainState.create(params=params, apply_fn=lambda *_: None,
-                                    tx=optax.adam(LR))
-        losses = []
-        for batch in batch_data(batch_key, N * MULT, BATCH):
-            learner, step_loss = train_recurrent_neural_gauss_policy_pathwise(
-                learner=learner, policy=policy, actions=sampled.actions[:, batch],
-                observations=sampled.observations[:, batch])
-            losses.append(step_loss)
-        return (jnp.mean(jnp.stack(losses)), policy.entropy(learner.params),
-                loss(learner.params, fixed_actions, fixed_observations))
+        history_states, belief_states, _, _ = run_smc(policy, params, belief_resample_fn,
+                                                      smc_key)
+        sampled = backward_sampled(policy, params, history_states, belief_states, mcmc_key)
+        learner, loss_mean = fit_pass(policy, adam(params), sampled, batch_key)
+        return loss_mean, policy.entropy(learner.params), loss(learner.params)
 
     chunk = jax.jit(jax.vmap(one_run))
     runs = [chunk(keys) for keys in random.split(run_key, RUNS).reshape(-1, CHUNK)]
@@ -103,7 +131,7 @@ def main(path):
         "policy_fixture": "smc_reference.json",
         "fit": {"learning_rate": LR, "batch_size": BATCH, "runs": RUNS},
         "initial": {"entropy": float(policy.entropy(params)),
-                    "fixed_loss": float(loss(params, fixed_actions, fixed_observations))},
+                    "fixed_loss": float(loss(params))},
         "fixed_paths": {"count": FIXED,  # slot-major: (T + 1, count, d), as the port's Paths
                         "actions": np.asarray(fixed_actions, np.float64).ravel().tolist(),
                         "observations": np.asarray(fixed_observations,

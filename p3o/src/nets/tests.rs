@@ -1707,77 +1707,21 @@ fn the_nested_smc_matches_the_reference_in_distribution() {
 /// to Welch's |t| < 4. The initial policy's entropy and fixed-path loss must equal theirs.
 #[test]
 fn a_p3o_iteration_matches_the_reference_in_distribution() {
-    use crate::smc::{ExtractConfig, Extraction, SmcConfig, TransMargWeights};
-    use crate::train::{P3oConfig, iterate, recurrent_paths};
-    use envs::Pomdp;
+    use crate::train::{iterate, recurrent_paths};
     use rayon::prelude::*;
     let fx = ReferenceFixture::load("p3o_iteration_reference.json");
-    let policy_fx = ReferenceFixture::load(fx.0["policy_fixture"].as_str().expect("a name"));
-    let task = Task::from_name("light-dark-2d").expect("a task");
-    let setting = |key: &str| policy_fx.0["smc"][key].as_f64().expect("an SMC setting");
-    let fit = |key: &str| fx.0["fit"][key].as_f64().expect("a fit setting");
-    let config = P3oConfig {
-        smc: SmcConfig {
-            num_history_particles: setting("num_history_particles") as usize,
-            num_belief_particles: setting("num_belief_particles") as usize,
-            tempering: setting("tempering"),
-            slew_rate_penalty: setting("slew_rate_penalty"),
-            belief_resampler: envs::Resampler::Multinomial,
-            ..SmcConfig::default()
-        },
-        learning_rate: fit("learning_rate"),
-        batch_size: fit("batch_size") as usize,
-        ..P3oConfig::default()
-    };
-    let extraction = ExtractConfig {
-        method: Extraction::Mcmc {
-            mult: setting("mult"),
-        },
-        trans_marg_weights: TransMargWeights::Reference,
-        ..ExtractConfig::default()
-    };
-    let trainer_config = TrainerConfig::new().with_learning_rate(config.learning_rate);
-    let fixed = &fx.0["fixed_paths"];
-    let fixed = Paths::new(
-        fixed["count"].as_u64().expect("a count") as usize,
-        task.horizon() + 1,
-        task.obs_dim(),
-        task.action_dim(),
-        ReferenceFixture::numbers(&fixed["observations"]),
-        ReferenceFixture::numbers(&fixed["actions"]),
-    )
-    .expect("the fixed paths");
-    let entropy =
-        |trainer: &Trainer<RecurrentPolicy>| head::base_entropy(&trainer.snapshot().log_std());
-    let fresh = || {
-        let policy = reference_recurrent_policy(&policy_fx, &dev().autodiff());
-        Trainer::new(policy, &trainer_config)
-    };
-    let initial = fresh();
-    let want = |key: &str| fx.0["initial"][key].as_f64().expect("an initial value");
-    let (h0, l0) = (entropy(&initial), initial.loss(&fixed).expect("a loss"));
-    assert!(
-        (h0 - want("entropy")).abs() < 1e-9,
-        "initial entropy {h0} vs {}",
-        want("entropy")
-    );
-    assert!(
-        (l0 - want("fixed_loss")).abs() < 1e-5 * want("fixed_loss").abs().max(1.0),
-        "initial fixed-path loss {l0} vs {}",
-        want("fixed_loss")
-    );
-
-    let make_batch = recurrent_paths(&task);
-    let runs = fit("runs") as u64;
+    let fit = FitFixture::new(&fx);
+    let make_batch = recurrent_paths(&fit.task);
+    let runs = fx.0["fit"]["runs"].as_u64().expect("a run count");
     let ours: Vec<[f64; 3]> = (0..runs)
         .into_par_iter()
         .map(|k| {
-            let mut trainer = fresh();
+            let mut trainer = fit.fresh();
             let policy = trainer.snapshot();
             let it = iterate(
-                &task,
-                &config,
-                &extraction,
+                &fit.task,
+                &fit.config,
+                &fit.config.extraction,
                 &mut trainer,
                 &policy,
                 &make_batch,
@@ -1787,8 +1731,8 @@ fn a_p3o_iteration_matches_the_reference_in_distribution() {
             .expect("an iteration");
             [
                 it.loss_mean,
-                entropy(&trainer),
-                trainer.loss(&fixed).expect("a loss"),
+                fit.entropy(&trainer),
+                fit.fixed_loss(&trainer),
             ]
         })
         .collect();
@@ -1799,6 +1743,301 @@ fn a_p3o_iteration_matches_the_reference_in_distribution() {
         let column: Vec<f64> = ours.iter().map(|r| r[j]).collect();
         assert_agrees_with(name, &column, &fx.0[*name]);
     }
+}
+
+/// A whole short P3O run against the authors' recurrent driver's training loop, in
+/// distribution (`tests/data/p3o_run_reference.json`, from
+/// `scripts/reference_parity/p3o_run_fixture.py recurrent`): from the SMC fixture's
+/// perturbed recurrent policy with the settings of
+/// [`a_p3o_iteration_matches_the_reference_in_distribution`], [`crate::train::train_from`]
+/// runs four iterations with one Adam state for the whole run (lr 1e-3; the moments and
+/// step count carry over), each iteration's SMC and backward sampling using the policy the
+/// previous one fitted, and evaluates after each (256 deterministic rollouts). The
+/// statistics are those of [`assert_short_runs_match`]; the fixed data are the iteration
+/// fixture's 16 paths.
+#[test]
+fn a_short_p3o_run_matches_the_reference_in_distribution() {
+    use crate::train::recurrent_paths;
+    let fx = ReferenceFixture::load("p3o_run_reference.json");
+    let fit = FitFixture::new(&ReferenceFixture::load(
+        fx.0["fixed_paths_fixture"].as_str().expect("a name"),
+    ));
+    assert_short_runs_match(
+        &fx,
+        &fit.task,
+        &fit.config,
+        || fit.fresh(),
+        || recurrent_paths(&fit.task),
+        &fit.fixed,
+    );
+}
+
+/// [`a_short_p3o_run_matches_the_reference_in_distribution`] with the attention belief-set
+/// policy (`tests/data/p3o_attention_run_reference.json`, from `p3o_run_fixture.py
+/// attention`), as the authors' attention driver trains it: from the attention SMC
+/// fixture's perturbed policy and settings (systematic inner resampling), each iteration
+/// traces the genealogy, pairs each traced belief, resampled afresh, with the action that
+/// follows it (their `prepare_trajectories`: T·N pairs, P3O.md §9.2), and takes one pass of
+/// Adam steps on minibatches of 32 pairs; one Adam state for the run. The fixed data are
+/// 16 of their pairs spread over the time steps of one traced run; the initial policy's
+/// entropy and loss on them must equal theirs.
+#[test]
+fn a_short_p3o_run_with_the_attention_policy_matches_the_reference_in_distribution() {
+    use crate::smc::SmcConfig;
+    use crate::train::{P3oConfig, belief_pairs};
+    use envs::Pomdp;
+    let fx = ReferenceFixture::load("p3o_attention_run_reference.json");
+    let policy_fx = ReferenceFixture::load(fx.0["policy_fixture"].as_str().expect("a name"));
+    let task = Task::from_name("light-dark-2d").expect("a task");
+    let setting = |key: &str| policy_fx.0["smc"][key].as_f64().expect("an SMC setting");
+    let run = |key: &str| fx.0["run"][key].as_f64().expect("a run setting");
+    let config = P3oConfig {
+        policy: crate::train::PolicyKind::Attention,
+        smc: SmcConfig {
+            num_history_particles: setting("num_history_particles") as usize,
+            num_belief_particles: setting("num_belief_particles") as usize,
+            tempering: setting("tempering"),
+            slew_rate_penalty: setting("slew_rate_penalty"),
+            belief_resampler: envs::Resampler::Systematic,
+            ..SmcConfig::default()
+        },
+        learning_rate: run("learning_rate"),
+        batch_size: run("batch_size") as usize,
+        ..P3oConfig::default()
+    };
+    let trainer_config = TrainerConfig::new().with_learning_rate(config.learning_rate);
+    let fresh = || {
+        let (encoder, decoder, log_std) =
+            reference_attention_modules(&policy_fx, &dev().autodiff());
+        let policy = AttentionPolicy {
+            encoder,
+            decoder,
+            log_std,
+            squashed: true,
+            split_rows: policies::NO_SPLIT,
+            task: task.clone(),
+        };
+        Trainer::new(policy, &trainer_config)
+    };
+    let pairs = &fx.0["fixed_pairs"];
+    let fixed = BeliefPairs {
+        count: pairs["count"].as_u64().expect("a count") as usize,
+        particles_per_belief: config.smc.num_belief_particles,
+        state_dim: task.state_dim(),
+        action_dim: task.action_dim(),
+        particles: ReferenceFixture::numbers(&pairs["particles"]),
+        weights: ReferenceFixture::numbers(&pairs["weights"]),
+        actions: ReferenceFixture::numbers(&pairs["actions"]),
+    };
+    let initial = fresh();
+    let want = |key: &str| fx.0["initial"][key].as_f64().expect("an initial value");
+    let h0 = head::base_entropy(&initial.snapshot().log_std());
+    let l0 = initial.loss(&fixed).expect("a loss");
+    assert!((h0 - want("entropy")).abs() < 1e-9, "initial entropy {h0}");
+    assert!(
+        (l0 - want("fixed_loss")).abs() < 1e-5 * want("fixed_loss").abs().max(1.0),
+        "initial fixed-pair loss {l0} vs {}",
+        want("fixed_loss")
+    );
+    assert_short_runs_match(&fx, &task, &config, fresh, || belief_pairs(&task), &fixed);
+}
+
+/// Runs 64 short P3O runs (the fixture `fx` holds 200 of theirs), each [`crate::train::train_from`]
+/// on a `fresh()` trainer for the fixture's iterations and evaluation size, and compares
+/// with theirs: each iteration's log Ẑ and evaluation return, the final entropy, the final
+/// loss on `fixed`, and the squared distance the parameters moved; each must agree in mean
+/// and spread to Welch's |t| < 4 (the t accounts for the two sample sizes).
+fn assert_short_runs_match<Pol, F>(
+    fx: &ReferenceFixture,
+    task: &Task,
+    config: &crate::train::P3oConfig,
+    fresh: impl Fn() -> Trainer<Pol> + Sync,
+    make_batch: impl Fn() -> F + Sync,
+    fixed: &Pol::Batch,
+) where
+    Pol: train::Fit + Sync,
+    Pol::Batch: crate::train::Subset + Sync,
+    F: Fn(crate::smc::Paths, (u64, u64)) -> Result<Pol::Batch, NetError>,
+{
+    use crate::train::{P3oConfig, budget_for_iterations, train_from};
+    use envs::Pomdp;
+    use rayon::prelude::*;
+    let setting = |key: &str| fx.0["run"][key].as_f64().expect("a run setting");
+    assert_eq!(setting("learning_rate"), config.learning_rate);
+    assert_eq!(setting("batch_size") as usize, config.batch_size);
+    let iterations = setting("iterations") as usize;
+    let mut config = P3oConfig {
+        total_time_steps: budget_for_iterations(
+            iterations as u64,
+            config.smc.num_history_particles,
+            task.horizon(),
+        ),
+        ..config.clone()
+    };
+    config.eval.rollouts = setting("eval_trajectories") as usize;
+    let initial = parameter_values(fresh().policy());
+    let runs = 64;
+    let ours: Vec<Vec<f64>> = (0..runs)
+        .into_par_iter()
+        .map(|k| {
+            let mut trainer = fresh();
+            let summary = train_from(
+                task,
+                &config,
+                k,
+                &mut trainer,
+                &mut |_: &envs::Report| {},
+                make_batch(),
+            )
+            .expect("a run");
+            assert_eq!(
+                summary.reports.len(),
+                iterations + 1,
+                "evaluations of a run"
+            );
+            let after = &summary.reports[1..];
+            let log_z = |r: &envs::Report| {
+                r.diagnostics
+                    .iter()
+                    .find(|(name, _)| *name == "log_z")
+                    .map(|(_, v)| *v)
+                    .expect("a log_z column")
+            };
+            let moved: f64 = parameter_values(trainer.policy())
+                .iter()
+                .zip(&initial)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum();
+            after
+                .iter()
+                .map(log_z)
+                .chain(after.iter().map(|r| r.average_return))
+                .chain([
+                    head::base_entropy(&trainer.snapshot().log_std()),
+                    trainer.loss(fixed).expect("a loss"),
+                    moved,
+                ])
+                .collect()
+        })
+        .collect();
+    let names: Vec<String> = (1..=iterations)
+        .map(|k| format!("log_z_{k}"))
+        .chain((1..=iterations).map(|k| format!("return_{k}")))
+        .chain([
+            "entropy_final".into(),
+            "fixed_loss_final".into(),
+            "displacement_final".into(),
+        ])
+        .collect();
+    for (j, name) in names.iter().enumerate() {
+        let column: Vec<f64> = ours.iter().map(|r| r[j]).collect();
+        assert_agrees_with(name, &column, &fx.0[name.as_str()]);
+    }
+}
+
+/// The set-up of the fit checks against the authors' driver (`p3o_iteration_reference.json`
+/// and the SMC fixture it names): their SMC settings and fit (Adam at their learning rate,
+/// their minibatch size; MCMC backward sampling with eq. 14 in their form, their driver's
+/// multinomial inner resampling), their initial policy, and the 16 fixed paths on which the
+/// fitted policies are scored. Building it checks that the initial policy's entropy and
+/// fixed-path loss equal theirs.
+struct FitFixture {
+    task: Task,
+    config: crate::train::P3oConfig,
+    policy: ReferenceFixture,
+    trainer_config: TrainerConfig,
+    fixed: Paths,
+}
+
+impl FitFixture {
+    fn new(fx: &ReferenceFixture) -> Self {
+        use crate::smc::{ExtractConfig, Extraction, SmcConfig, TransMargWeights};
+        use crate::train::P3oConfig;
+        use envs::Pomdp;
+        let policy = ReferenceFixture::load(fx.0["policy_fixture"].as_str().expect("a name"));
+        let task = Task::from_name("light-dark-2d").expect("a task");
+        let setting = |key: &str| policy.0["smc"][key].as_f64().expect("an SMC setting");
+        let fit = |key: &str| fx.0["fit"][key].as_f64().expect("a fit setting");
+        let config = P3oConfig {
+            smc: SmcConfig {
+                num_history_particles: setting("num_history_particles") as usize,
+                num_belief_particles: setting("num_belief_particles") as usize,
+                tempering: setting("tempering"),
+                slew_rate_penalty: setting("slew_rate_penalty"),
+                belief_resampler: envs::Resampler::Multinomial,
+                ..SmcConfig::default()
+            },
+            extraction: ExtractConfig {
+                method: Extraction::Mcmc {
+                    mult: setting("mult"),
+                },
+                trans_marg_weights: TransMargWeights::Reference,
+                ..ExtractConfig::default()
+            },
+            learning_rate: fit("learning_rate"),
+            batch_size: fit("batch_size") as usize,
+            ..P3oConfig::default()
+        };
+        let trainer_config = TrainerConfig::new().with_learning_rate(config.learning_rate);
+        let paths = &fx.0["fixed_paths"];
+        let fixed = Paths::new(
+            paths["count"].as_u64().expect("a count") as usize,
+            task.horizon() + 1,
+            task.obs_dim(),
+            task.action_dim(),
+            ReferenceFixture::numbers(&paths["observations"]),
+            ReferenceFixture::numbers(&paths["actions"]),
+        )
+        .expect("the fixed paths");
+        let out = Self {
+            task,
+            config,
+            policy,
+            trainer_config,
+            fixed,
+        };
+        let initial = out.fresh();
+        let want = |key: &str| fx.0["initial"][key].as_f64().expect("an initial value");
+        let (h0, l0) = (out.entropy(&initial), out.fixed_loss(&initial));
+        assert!(
+            (h0 - want("entropy")).abs() < 1e-9,
+            "initial entropy {h0} vs {}",
+            want("entropy")
+        );
+        assert!(
+            (l0 - want("fixed_loss")).abs() < 1e-5 * want("fixed_loss").abs().max(1.0),
+            "initial fixed-path loss {l0} vs {}",
+            want("fixed_loss")
+        );
+        out
+    }
+
+    /// A trainer on their initial policy, with fresh Adam moments.
+    fn fresh(&self) -> Trainer<RecurrentPolicy> {
+        let policy = reference_recurrent_policy(&self.policy, &dev().autodiff());
+        Trainer::new(policy, &self.trainer_config)
+    }
+
+    fn entropy(&self, trainer: &Trainer<RecurrentPolicy>) -> f64 {
+        head::base_entropy(&trainer.snapshot().log_std())
+    }
+
+    fn fixed_loss(&self, trainer: &Trainer<RecurrentPolicy>) -> f64 {
+        trainer.loss(&self.fixed).expect("a loss")
+    }
+}
+
+/// Every float parameter of `module`, flattened in visiting order.
+fn parameter_values<M: Module>(module: &M) -> Vec<f64> {
+    struct Values(Vec<f64>);
+    impl burn::module::ModuleVisitor for Values {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.0.extend(to_f64_vec(param.val()));
+        }
+    }
+    let mut values = Values(Vec::new());
+    module.visit(&mut values);
+    values.0
 }
 
 /// As [`the_nested_smc_matches_the_reference_in_distribution`], with the attention
