@@ -1,34 +1,47 @@
 #!/usr/bin/env python3
-"""Known answers in distribution for a whole short P3O run from the authors' JAX code.
+"""Known answers in distribution for whole short P3O runs from the authors' JAX code.
 
 `p3o_iteration_fixture.py` pins the law of one iteration of Algorithm 1 from a fixed policy
-and fresh Adam moments. This script runs ITERATIONS iterations in a row, as their recurrent
-driver's training loop does (`experiments/p3o_recurrent_experiment.py`): one `TrainState`
-(`optax.adam(LR)`) for the whole run, so the Adam moments and step count carry over from one
-iteration to the next, and each iteration's `smc` and `mcmc_backward_sampling` run with the
-policy the previous one fitted; after every iteration, `policy_evaluation` of the fitted
-policy with deterministic actions (their driver's evaluation, EVAL_TRAJECTORIES
-trajectories in place of 1024). It starts every run from the perturbed small recurrent
-policy of `smc_fixture.py`, on light-dark-2d with that fixture's SMC settings, and records
-for each of RUNS independent runs:
+and fresh Adam moments. This script runs ITERATIONS iterations in a row, as the training
+loops of their drivers do: one `TrainState` (`optax.adam(LR)`) for the whole run, so the
+Adam moments and step count carry over from one iteration to the next; each iteration's
+`smc` runs with the policy the previous one fitted; after every iteration,
+`policy_evaluation` of the fitted policy with deterministic actions (their drivers'
+evaluation, EVAL_TRAJECTORIES trajectories in place of 1024). It starts every run from the
+perturbed small policy of `smc_fixture.py`, on light-dark-2d with that fixture's SMC
+settings:
+
+* `recurrent` (`experiments/p3o_recurrent_experiment.py`): the iteration fixture's loop
+  body (multinomial inner resampling, `mcmc_backward_sampling`, minibatches of BATCH
+  paths);
+* `attention` (`experiments/p3o_attention_experiment.py`): systematic inner resampling,
+  `backward_tracing`, `prepare_trajectories` (every traced belief resampled afresh and
+  paired with the action that follows it) and `train_attention_policy` on minibatches of
+  ATTENTION_BATCH pairs.
+
+For each of RUNS independent runs it records:
 
 * `log_z_K` (K = 1..ITERATIONS): iteration K's log-normalising constant;
 * `return_K`: the average return of the evaluation after iteration K;
 * `entropy_final`: their `policy.entropy` of the final parameters;
-* `fixed_loss_final`: the final policy's loss on the 16 fixed paths that
-  `p3o_iteration_fixture.py` stores (the same paths, rebuilt by its `setup`);
+* `fixed_loss_final`: the final policy's loss on fixed data: for `recurrent` the 16 paths
+  that `p3o_iteration_fixture.py` stores (rebuilt by its `setup`), for `attention`
+  FIXED_PAIRS (belief, action) pairs spread over the time steps of one extra traced run,
+  stored here;
 * `displacement_final`: the squared distance the parameters moved from the initial
   policy's, summed over every parameter (this one tells an Adam state kept for the run
   from fresh moments every iteration).
 
-It writes each statistic's moments (`common.summary`). The Rust test
-`a_short_p3o_run_matches_the_reference_in_distribution` (p3o/src/nets/tests.rs) runs
-`p3o::train::train_from` as many times from the same policy and compares them by Welch's t.
-This script only calls the authors' library; it needs their package
+It writes each statistic's moments (`common.summary`). The Rust tests
+`a_short_p3o_run_matches_the_reference_in_distribution` and
+`a_short_p3o_run_with_the_attention_policy_matches_the_reference_in_distribution`
+(p3o/src/nets/tests.rs) run `p3o::train::train_from` from the same policy and compare
+them by Welch's t. This script only calls the authors' library; it needs their package
 (github.com/Sahel13/particle-pomdp, MIT) importable, e.g.
 
     PYTHONPATH=/path/to/particle-pomdp JAX_PLATFORMS=cpu \\
-        python3 p3o_run_fixture.py ../../p3o/tests/data/p3o_run_reference.json
+        python3 p3o_run_fixture.py recurrent ../../p3o/tests/data/p3o_run_reference.json
+    (likewise `attention` → p3o_attention_run_reference.json)
 """
 import sys
 

@@ -1492,6 +1492,20 @@ fn reference_attention_modules(
     (encoder, decoder, log_std)
 }
 
+/// [`reference_attention_modules`] as the light-dark attention policy (tanh-squashed,
+/// never split).
+fn reference_attention_policy(fx: &ReferenceFixture, device: &Device) -> AttentionPolicy {
+    let (encoder, decoder, log_std) = reference_attention_modules(fx, device);
+    AttentionPolicy {
+        encoder,
+        decoder,
+        log_std,
+        squashed: true,
+        split_rows: policies::NO_SPLIT,
+        task: Task::from_name("light-dark-2d").expect("a task"),
+    }
+}
+
 /// The attention encoder, decoder and tanh head against the authors' JAX implementation
 /// on the same (perturbed) parameters and weighted particle sets: the embeddings, the
 /// log-probs (actions past the clip included), the deterministic actions, the f32
@@ -1565,6 +1579,23 @@ fn the_attention_policy_matches_the_reference_implementation() {
     check.param("decoder/log_std", &log_std);
 }
 
+/// The SMC settings an SMC fixture `fx` (`smc_fixture.py`) ran with, and the inner
+/// resampler of the driver it stands for.
+fn reference_smc_config(
+    fx: &ReferenceFixture,
+    belief_resampler: envs::Resampler,
+) -> crate::smc::SmcConfig {
+    let setting = |key: &str| fx.0["smc"][key].as_f64().expect("an SMC setting");
+    crate::smc::SmcConfig {
+        num_history_particles: setting("num_history_particles") as usize,
+        num_belief_particles: setting("num_belief_particles") as usize,
+        tempering: setting("tempering"),
+        slew_rate_penalty: setting("slew_rate_penalty"),
+        belief_resampler,
+        ..crate::smc::SmcConfig::default()
+    }
+}
+
 /// Runs the port's nested SMC, trajectory extraction and evaluation with `policy` as the
 /// fixture `fx` (`scripts/reference_parity/smc_fixture.py`) says, as many times, and
 /// asserts that Welch's t of every recorded statistic against the reference's is below 4
@@ -1579,20 +1610,13 @@ fn assert_smc_matches_reference<Pi: SmcPolicy + Sync>(
     policy: &Pi,
     belief_resampler: envs::Resampler,
 ) {
-    use crate::smc::{ExtractConfig, Extraction, SmcConfig, TransMargWeights, extract, nested_smc};
+    use crate::smc::{ExtractConfig, Extraction, TransMargWeights, extract, nested_smc};
     use envs::Pomdp;
     use rayon::prelude::*;
 
     let task = Task::from_name("light-dark-2d").expect("a task");
     let setting = |key: &str| fx.0["smc"][key].as_f64().expect("an SMC setting");
-    let smc = SmcConfig {
-        num_history_particles: setting("num_history_particles") as usize,
-        num_belief_particles: setting("num_belief_particles") as usize,
-        tempering: setting("tempering"),
-        slew_rate_penalty: setting("slew_rate_penalty"),
-        belief_resampler,
-        ..SmcConfig::default()
-    };
+    let smc = reference_smc_config(fx, belief_resampler);
     let tracing = ExtractConfig {
         method: Extraction::Tracing { resample: true },
         trans_marg_weights: TransMargWeights::Reference,
@@ -1783,41 +1807,25 @@ fn a_short_p3o_run_matches_the_reference_in_distribution() {
 /// entropy and loss on them must equal theirs.
 #[test]
 fn a_short_p3o_run_with_the_attention_policy_matches_the_reference_in_distribution() {
-    use crate::smc::SmcConfig;
     use crate::train::{P3oConfig, belief_pairs};
     use envs::Pomdp;
     let fx = ReferenceFixture::load("p3o_attention_run_reference.json");
     let policy_fx = ReferenceFixture::load(fx.0["policy_fixture"].as_str().expect("a name"));
     let task = Task::from_name("light-dark-2d").expect("a task");
-    let setting = |key: &str| policy_fx.0["smc"][key].as_f64().expect("an SMC setting");
     let run = |key: &str| fx.0["run"][key].as_f64().expect("a run setting");
     let config = P3oConfig {
         policy: crate::train::PolicyKind::Attention,
-        smc: SmcConfig {
-            num_history_particles: setting("num_history_particles") as usize,
-            num_belief_particles: setting("num_belief_particles") as usize,
-            tempering: setting("tempering"),
-            slew_rate_penalty: setting("slew_rate_penalty"),
-            belief_resampler: envs::Resampler::Systematic,
-            ..SmcConfig::default()
-        },
+        smc: reference_smc_config(&policy_fx, envs::Resampler::Systematic),
         learning_rate: run("learning_rate"),
         batch_size: run("batch_size") as usize,
         ..P3oConfig::default()
     };
     let trainer_config = TrainerConfig::new().with_learning_rate(config.learning_rate);
     let fresh = || {
-        let (encoder, decoder, log_std) =
-            reference_attention_modules(&policy_fx, &dev().autodiff());
-        let policy = AttentionPolicy {
-            encoder,
-            decoder,
-            log_std,
-            squashed: true,
-            split_rows: policies::NO_SPLIT,
-            task: task.clone(),
-        };
-        Trainer::new(policy, &trainer_config)
+        Trainer::new(
+            reference_attention_policy(&policy_fx, &dev().autodiff()),
+            &trainer_config,
+        )
     };
     let pairs = &fx.0["fixed_pairs"];
     let fixed = BeliefPairs {
@@ -1951,7 +1959,7 @@ struct FitFixture {
 
 impl FitFixture {
     fn new(fx: &ReferenceFixture) -> Self {
-        use crate::smc::{ExtractConfig, Extraction, SmcConfig, TransMargWeights};
+        use crate::smc::{ExtractConfig, Extraction, TransMargWeights};
         use crate::train::P3oConfig;
         use envs::Pomdp;
         let policy = ReferenceFixture::load(fx.0["policy_fixture"].as_str().expect("a name"));
@@ -1959,14 +1967,7 @@ impl FitFixture {
         let setting = |key: &str| policy.0["smc"][key].as_f64().expect("an SMC setting");
         let fit = |key: &str| fx.0["fit"][key].as_f64().expect("a fit setting");
         let config = P3oConfig {
-            smc: SmcConfig {
-                num_history_particles: setting("num_history_particles") as usize,
-                num_belief_particles: setting("num_belief_particles") as usize,
-                tempering: setting("tempering"),
-                slew_rate_penalty: setting("slew_rate_penalty"),
-                belief_resampler: envs::Resampler::Multinomial,
-                ..SmcConfig::default()
-            },
+            smc: reference_smc_config(&policy, envs::Resampler::Multinomial),
             extraction: ExtractConfig {
                 method: Extraction::Mcmc {
                     mult: setting("mult"),
@@ -2047,15 +2048,6 @@ fn parameter_values<M: Module>(module: &M) -> Vec<f64> {
 #[test]
 fn the_nested_smc_with_a_belief_policy_matches_the_reference_in_distribution() {
     let fx = ReferenceFixture::load("smc_attention_reference.json");
-    let (encoder, decoder, log_std) = reference_attention_modules(&fx, &dev());
-    let policy = AttentionPolicy {
-        encoder,
-        decoder,
-        log_std,
-        squashed: true,
-        split_rows: policies::NO_SPLIT,
-        task: Task::from_name("light-dark-2d").expect("a task"),
-    }
-    .snapshot();
+    let policy = reference_attention_policy(&fx, &dev()).snapshot();
     assert_smc_matches_reference(&fx, &policy, envs::Resampler::Systematic);
 }
