@@ -1755,7 +1755,7 @@ fn a_p3o_iteration_matches_the_reference_in_distribution() {
             .expect("an iteration");
             [
                 it.loss_mean,
-                fit.entropy(&trainer),
+                policy_entropy(&trainer),
                 fit.fixed_loss(&trainer),
             ]
         })
@@ -1837,16 +1837,7 @@ fn a_short_p3o_run_with_the_attention_policy_matches_the_reference_in_distributi
         weights: ReferenceFixture::numbers(&pairs["weights"]),
         actions: ReferenceFixture::numbers(&pairs["actions"]),
     };
-    let initial = fresh();
-    let want = |key: &str| fx.0["initial"][key].as_f64().expect("an initial value");
-    let h0 = head::base_entropy(&initial.snapshot().log_std());
-    let l0 = initial.loss(&fixed).expect("a loss");
-    assert!((h0 - want("entropy")).abs() < 1e-9, "initial entropy {h0}");
-    assert!(
-        (l0 - want("fixed_loss")).abs() < 1e-5 * want("fixed_loss").abs().max(1.0),
-        "initial fixed-pair loss {l0} vs {}",
-        want("fixed_loss")
-    );
+    assert_initial_matches(&fx, &fresh(), &fixed);
     assert_short_runs_match(&fx, &task, &config, fresh, || belief_pairs(&task), &fixed);
 }
 
@@ -1921,7 +1912,7 @@ fn assert_short_runs_match<Pol, F>(
                 .map(log_z)
                 .chain(after.iter().map(|r| r.average_return))
                 .chain([
-                    head::base_entropy(&trainer.snapshot().log_std()),
+                    policy_entropy(&trainer),
                     trainer.loss(fixed).expect("a loss"),
                     moved,
                 ])
@@ -1997,19 +1988,7 @@ impl FitFixture {
             trainer_config,
             fixed,
         };
-        let initial = out.fresh();
-        let want = |key: &str| fx.0["initial"][key].as_f64().expect("an initial value");
-        let (h0, l0) = (out.entropy(&initial), out.fixed_loss(&initial));
-        assert!(
-            (h0 - want("entropy")).abs() < 1e-9,
-            "initial entropy {h0} vs {}",
-            want("entropy")
-        );
-        assert!(
-            (l0 - want("fixed_loss")).abs() < 1e-5 * want("fixed_loss").abs().max(1.0),
-            "initial fixed-path loss {l0} vs {}",
-            want("fixed_loss")
-        );
+        assert_initial_matches(fx, &out.fresh(), &out.fixed);
         out
     }
 
@@ -2019,13 +1998,38 @@ impl FitFixture {
         Trainer::new(policy, &self.trainer_config)
     }
 
-    fn entropy(&self, trainer: &Trainer<RecurrentPolicy>) -> f64 {
-        head::base_entropy(&trainer.snapshot().log_std())
-    }
-
     fn fixed_loss(&self, trainer: &Trainer<RecurrentPolicy>) -> f64 {
         trainer.loss(&self.fixed).expect("a loss")
     }
+}
+
+/// The entropy of the trainer's policy (of the pre-squash Gaussian, as the reports carry it).
+fn policy_entropy<Pol: train::Fit>(trainer: &Trainer<Pol>) -> f64 {
+    head::base_entropy(&trainer.snapshot().log_std())
+}
+
+/// The initial policy's entropy and loss on the fixed data `fixed` equal the fixture's
+/// `initial` values (to 1e-9, and to 1e-5 relative).
+fn assert_initial_matches<Pol: train::Fit>(
+    fx: &ReferenceFixture,
+    initial: &Trainer<Pol>,
+    fixed: &Pol::Batch,
+) {
+    let want = |key: &str| fx.0["initial"][key].as_f64().expect("an initial value");
+    let (h0, l0) = (
+        policy_entropy(initial),
+        initial.loss(fixed).expect("a loss"),
+    );
+    assert!(
+        (h0 - want("entropy")).abs() < 1e-9,
+        "initial entropy {h0} vs {}",
+        want("entropy")
+    );
+    assert!(
+        (l0 - want("fixed_loss")).abs() < 1e-5 * want("fixed_loss").abs().max(1.0),
+        "initial loss on the fixed data {l0} vs {}",
+        want("fixed_loss")
+    );
 }
 
 /// Every float parameter of `module`, flattened in visiting order.
