@@ -1,8 +1,9 @@
 //! Network-level checks of the SAC baselines: parameter counts (BASELINES.md §7.3), the
 //! squashed-Gaussian head (§3.3, §9.4), hand-computed SAC losses on a two-transition
 //! batch, the Polyak update, the networks and losses against the authors' JAX code on
-//! shared weights, and DualSMC's planner and the three evaluations against theirs in
-//! distribution (fixtures from `scripts/reference_parity/`).
+//! shared weights, and DualSMC's planner, the three evaluations, their episode collection
+//! and whole short training runs against theirs in distribution (fixtures from
+//! `scripts/reference_parity/`).
 
 use baselines::belief_actor::BeliefFeatures;
 use baselines::collect::{RandomActor, collect_episode};
@@ -923,6 +924,20 @@ fn reference_belief_networks(
     )
 }
 
+/// The hot particle of each of a fixture's one-hot beliefs (particles `x`, weights `w`):
+/// `[B, d_s]`, what every state draw from such a belief returns.
+fn one_hot_states(fx: &ReferenceFixture, x: &str, w: &str, d: &Device) -> Tensor<2> {
+    let (b, m, ds) = (fx.size("batch"), fx.size("particles"), fx.size("d_state"));
+    let (x, w) = (fx.f32s(x), fx.f32s(w));
+    let rows = (0..b).flat_map(|i| {
+        let hot = (0..m)
+            .find(|&j| w[i * m + j] == 1.0)
+            .expect("a one-hot belief");
+        x[(i * m + hot) * ds..(i * m + hot + 1) * ds].to_vec()
+    });
+    tensor2(rows.collect(), b, ds, d)
+}
+
 /// DualSMC against the authors' JAX implementation on shared (perturbed) parameters and one
 /// batch of five light-dark-2d transitions with one-hot four-particle beliefs
 /// (`tests/data/dsmc_reference.json`, from `scripts/reference_parity/dsmc_fixture.py`):
@@ -936,27 +951,13 @@ fn dsmc_matches_the_reference_implementation() {
     let fx = ReferenceFixture::load("dsmc_reference.json");
     let task = Task::from_name("light-dark-2d").unwrap();
     let d = dev();
-    let (b, m, ds, da) = (
-        fx.size("batch"),
-        fx.size("particles"),
-        fx.size("d_state"),
-        fx.size("d_action"),
-    );
+    let (b, m, da) = (fx.size("batch"), fx.size("particles"), fx.size("d_action"));
     let width = BeliefFeatures::Dsmc.width(&task, m);
     let (mut actor, mut critic, target) =
         reference_belief_networks(&fx, &task, BeliefFeatures::Dsmc, &d);
 
     // One-hot beliefs: every state draw is the hot particle.
-    let hot_states = |x: &str, w: &str| {
-        let (x, w) = (fx.f32s(x), fx.f32s(w));
-        let rows = (0..b).flat_map(|i| {
-            let hot = (0..m)
-                .find(|&j| w[i * m + j] == 1.0)
-                .expect("a one-hot belief");
-            x[(i * m + hot) * ds..(i * m + hot + 1) * ds].to_vec()
-        });
-        tensor2(rows.collect(), b, ds, &d)
-    };
+    let hot_states = |x: &str, w: &str| one_hot_states(&fx, x, w, &d);
     let features = |x: &str| {
         let f = BeliefFeatures::Dsmc.build(&task, &fx.f32s(x), &[], m);
         tensor2(f, b, width, &d)
@@ -1397,4 +1398,309 @@ fn dvrl_gradient_steps_match_the_reference_implementation() {
         "largest moves: actor {actor_moved:e}, critic {critic_moved:e}, target {target_moved:e}"
     );
     assert!(actor_moved > 1e-4 && critic_moved > 1e-3 && target_moved > 1e-4);
+}
+
+/// The settings of a run fixture written by `baseline_run_fixture.py` (`fx`) for the
+/// networks of the parity fixture it names (`net`): sizes, loop counters, learning
+/// rates, τ, α, γ, and one evaluation after the last counted episode, as theirs.
+fn run_fixture_sac(fx: &ReferenceFixture, net: &ReferenceFixture, horizon: u64) -> SacConfig {
+    let total = fx.scalar("total_time_steps") as u64;
+    SacConfig {
+        hidden: net.size("hidden"),
+        num_belief_particles: fx.size("particles"),
+        total_time_steps: total,
+        buffer_size: fx.size("buffer_size"),
+        learning_starts: fx.scalar("learning_starts") as u64,
+        policy_lr: fx.scalar("policy_lr"),
+        critic_lr: fx.scalar("critic_lr"),
+        tau: fx.scalar("tau"),
+        alpha: fx.scalar("alpha"),
+        gamma: fx.scalar("gamma"),
+        eval_rollouts: fx.size("eval_rollouts"),
+        eval_every_episodes: (total - 1) / horizon, // counted episodes g = T, 2T, … < total
+        ..SacConfig::default()
+    }
+}
+
+/// `runs` short training runs of `baselines::train::train` on fresh methods from `fresh`
+/// (seeds 500…) against the run fixture `fx` of the authors' driver loop, in
+/// distribution: the final evaluation's mean return, the counted episodes' mean return,
+/// the critic and actor losses averaged over the run, what `fixed` reads from the trained
+/// method on the parity fixture's fixed transitions (the online and target critics' mean
+/// value, the policy's mean `mean` and `log σ`), and the squared distance each network
+/// moved (`parameters`: the policy's, the critic's and the target's flat parameters) must
+/// agree with theirs in mean and spread (Brown–Forsythe) to Welch's |t| < 4. The reports must come at step 0 and
+/// after the last episode, and the gradient steps must number `G` per learning episode.
+fn assert_short_runs_match<M: baselines::Method>(
+    what: &str,
+    fx: &ReferenceFixture,
+    runs: u64,
+    fresh: impl Fn() -> M,
+    parameters: impl Fn(&mut M) -> [Vec<f64>; 3],
+    fixed: impl Fn(&mut M) -> [f64; 4],
+) {
+    let names = [
+        "return_final",
+        "train_return",
+        "critic_loss",
+        "actor_loss",
+        "q_fixed",
+        "target_q_fixed",
+        "policy_mean_fixed",
+        "policy_log_std_fixed",
+        "displacement_policy",
+        "displacement_critic",
+        "displacement_target",
+    ];
+    let squared_distance =
+        |a: &[f64], b: &[f64]| -> f64 { a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum() };
+    let mut ours: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
+    for seed in 0..runs {
+        let mut method = fresh();
+        let (horizon, sac) = (method.horizon() as u64, *method.sac_config());
+        let before = parameters(&mut method);
+        let summary = baselines::train(&mut method, 500 + seed, &mut |_| {}).unwrap();
+        let steps: Vec<u64> = summary.reports.iter().map(|r| r.step).collect();
+        let last_episode = sac.eval_every_episodes;
+        assert_eq!(
+            steps,
+            vec![0, last_episode * horizon],
+            "{what}: evaluation steps"
+        );
+        let learning = (1..=last_episode)
+            .filter(|e| e * horizon > sac.learning_starts)
+            .count();
+        let g = method.gradient_steps_per_episode();
+        assert_eq!(
+            summary.gradient_steps,
+            (learning * g) as u64,
+            "{what}: steps"
+        );
+        let last = summary.reports.last().unwrap();
+        let diag = |k: &str| last.diagnostics.iter().find(|(n, _)| *n == k).unwrap().1;
+        let after = parameters(&mut method);
+        let run = [
+            [
+                last.average_return,
+                diag("train_return"),
+                diag("critic_loss"),
+                diag("actor_loss"),
+            ],
+            fixed(&mut method),
+        ];
+        let moved = (0..3).map(|k| squared_distance(&before[k], &after[k]));
+        for (k, v) in run.into_iter().flatten().chain(moved).enumerate() {
+            ours[k].push(v);
+        }
+    }
+    let theirs = &fx.0["statistics"];
+    for (name, ours) in names.iter().zip(&ours) {
+        assert_agrees_with(&format!("{what} run, {name}"), ours, &theirs[*name]);
+    }
+}
+
+/// The mean of a tensor's values.
+fn mean_value(t: Tensor<2>) -> f64 {
+    let v = values(t);
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// The three networks of DVRL or DualSMC, for loading and reading them.
+type BeliefNetworks<'a> = (
+    &'a mut baselines::belief_actor::BeliefActor,
+    &'a mut baselines::sac::Critic,
+    &'a mut baselines::sac::Critic,
+);
+
+/// A short-run check of DVRL or DualSMC (`features` says which) against the run fixture
+/// `fixture` ([`assert_short_runs_match`], 64 runs): `new` builds the method from the run
+/// settings and the parity fixture's networks; `networks` opens its policy, critic and
+/// target, which are replaced by the parity fixture's and read after the run, on the
+/// parity fixture's five fixed transitions (the critics on the belief features for
+/// DVRL, on the one-hot beliefs' hot particles for DualSMC).
+fn assert_short_belief_runs_match<M: baselines::Method<Task = Task>>(
+    what: &str,
+    fixture: &str,
+    features: BeliefFeatures,
+    new: impl Fn(&ReferenceFixture, &ReferenceFixture, SacConfig) -> M,
+    networks: fn(&mut M) -> BeliefNetworks<'_>,
+) {
+    let fx = ReferenceFixture::load(fixture);
+    let net = ReferenceFixture::load(fx.0["fixture"].as_str().expect("a fixture name"));
+    let task = Task::from_name("light-dark-2d").unwrap();
+    assert_eq!(fx.size("horizon"), task.horizon());
+    let d = dev();
+    let (m, da, b) = (
+        fx.size("particles"),
+        net.size("d_action"),
+        net.size("batch"),
+    );
+    assert_eq!(net.size("particles"), m);
+    let sac = run_fixture_sac(&fx, &net, task.horizon() as u64);
+    let width = features.width(&task, m);
+    let built = features.build(&task, &net.f32s("particles"), &net.f32s("weights"), m);
+    let policy_input = tensor2(built, b, width, &d);
+    let critic_input = match features {
+        BeliefFeatures::Dvrl => policy_input.clone(),
+        BeliefFeatures::Dsmc => one_hot_states(&net, "particles", "weights", &d),
+    };
+    let tr = reference_transitions(&net, &task, b, da, &d);
+    let parameters = |method: &mut M| {
+        let (actor, critic, target) = networks(method);
+        [flat(&*actor), flat(&*critic), flat(&*target)]
+    };
+    let fixed = |method: &mut M| {
+        let (actor, critic, target) = networks(method);
+        let q = |c: &baselines::sac::Critic| {
+            mean_value(c.forward(critic_input.clone(), tr.action.clone(), tr.time.clone()))
+        };
+        let (mean, log_std) = actor.forward(policy_input.clone());
+        [
+            q(&*critic),
+            q(&*target),
+            mean_value(mean),
+            mean_value(log_std),
+        ]
+    };
+    let fresh = || {
+        let mut method = new(&fx, &net, sac);
+        let (actor, critic, target) = reference_belief_networks(&net, &task, features, &d);
+        let opened = networks(&mut method);
+        (*opened.0, *opened.1, *opened.2) = (actor, critic, target);
+        method
+    };
+    assert_short_runs_match(what, &fx, 64, fresh, parameters, fixed);
+}
+
+/// Whole short DVRL runs against the authors' driver loop, in distribution
+/// (`tests/data/dvrl_run_reference.json`, from
+/// `scripts/reference_parity/baseline_run_fixture.py dvrl`: 200 of their runs of
+/// `experiments/dvrl_experiment.py`'s loop). From the DVRL fixture's networks, at the run
+/// fixture's settings (a 100-transition queue that wraps, three random then four learning
+/// light-dark-2d episodes of `G` steps each, large learning rates and τ, the reference's
+/// actor loss), 64 runs must agree with theirs ([`assert_short_belief_runs_match`]).
+#[test]
+fn a_short_dvrl_run_matches_the_reference_in_distribution() {
+    let new = |fx: &ReferenceFixture, net: &ReferenceFixture, sac| {
+        let config = DvrlConfig {
+            sac,
+            encoder_dim: net.size("encoding"),
+            batch_size: fx.size("batch_size"),
+            num_batches: fx.size("num_batches"),
+            quirks: baselines::Quirks::reference(), // the reference's actor loss (Q1)
+        };
+        let task = Task::from_name("light-dark-2d").unwrap();
+        Dvrl::new(task, config, 0, &dev()).unwrap()
+    };
+    assert_short_belief_runs_match(
+        "DVRL",
+        "dvrl_run_reference.json",
+        BeliefFeatures::Dvrl,
+        new,
+        |m| (&mut m.actor, &mut m.critic, &mut m.target),
+    );
+}
+
+/// Whole short DualSMC runs against the authors' driver loop, in distribution
+/// (`tests/data/dsmc_run_reference.json`, from
+/// `scripts/reference_parity/baseline_run_fixture.py dsmc`: 200 of their runs of
+/// `experiments/dsmc_experiment.py`'s loop), at the DVRL run's settings, from the
+/// DualSMC fixture's networks, in reference mode as their code runs it (the collapsed
+/// planner with P = M and K = 2 collects the learning episodes; the policy reads the raw
+/// particles). 64 runs must agree with theirs ([`assert_short_belief_runs_match`]).
+#[test]
+fn a_short_dsmc_run_matches_the_reference_in_distribution() {
+    let new = |fx: &ReferenceFixture, net: &ReferenceFixture, sac| {
+        let config = DsmcConfig {
+            sac,
+            encoder_dim: net.size("encoding"),
+            batch_size: fx.size("batch_size"),
+            num_batches: fx.size("num_batches"),
+            num_planner_particles: fx.size("planner_particles"),
+            num_planner_steps: fx.size("planner_steps"),
+            quirks: baselines::Quirks::reference(),
+            skip_collapsed_planner: false,
+        };
+        let task = Task::from_name("light-dark-2d").unwrap();
+        Dsmc::new(task, config, 0, &dev()).unwrap()
+    };
+    assert_short_belief_runs_match(
+        "DualSMC",
+        "dsmc_run_reference.json",
+        BeliefFeatures::Dsmc,
+        new,
+        |m| (&mut m.actor, &mut m.critic, &mut m.target),
+    );
+}
+
+/// Whole short SLAC runs against the authors' driver loop, in distribution
+/// (`tests/data/slac_run_reference.json`, from
+/// `scripts/reference_parity/baseline_run_fixture.py slac`: 200 of their runs of
+/// `experiments/slac_experiment.py`'s loop): from the SLAC fixture's networks, a queue of
+/// ⌊100 / T⌋ = 3 whole episodes (it wraps), batches of 4 episodes, one random then twelve
+/// learning light-dark-2d episodes of one gradient step each (their driver's), the DVRL
+/// run's learning rates and τ. 64 runs must agree with theirs
+/// ([`assert_short_runs_match`]); the networks are read on the SLAC fixture's two
+/// episodes (the policy over their observation histories from the zero carry, the
+/// critics on the hot particles of their one-hot beliefs with the stored actions).
+#[test]
+fn a_short_slac_run_matches_the_reference_in_distribution() {
+    let fx = ReferenceFixture::load("slac_run_reference.json");
+    let net = ReferenceFixture::load(fx.0["fixture"].as_str().expect("a fixture name"));
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let horizon = task.horizon();
+    assert_eq!(fx.size("horizon"), horizon);
+    let d = dev();
+    let (nb, steps, m) = (
+        net.size("episodes"),
+        net.size("steps"),
+        net.size("particles"),
+    );
+    let (dz, ds, da) = (net.size("d_obs"), net.size("d_state"), net.size("d_action"));
+    assert_eq!(fx.size("particles"), m);
+    let config = SlacConfig {
+        sac: run_fixture_sac(&fx, &net, horizon as u64),
+        batch_size: fx.size("batch_size"),
+        num_batches: fx.size("num_batches"),
+    };
+    // The fixture is time-major: row k·B + b holds slot k of episode b.
+    let (z, x, w) = (
+        net.f32s("observations"),
+        net.f32s("particles"),
+        net.f32s("weights"),
+    );
+    let obs: Vec<f32> = (0..nb)
+        .flat_map(|b| (0..steps).flat_map(move |k| (0..dz).map(move |j| (k, b, j))))
+        .map(|(k, b, j)| z[(k * nb + b) * dz + j])
+        .collect();
+    let obs = Tensor::<1>::from_data(TensorData::new(obs, [nb * steps * dz]), &d)
+        .reshape([nb, steps, dz]);
+    let hot: Vec<f32> = (0..steps * nb)
+        .flat_map(|row| {
+            let h = (0..m).find(|&j| w[row * m + j] == 1.0).expect("one-hot");
+            x[(row * m + h) * ds..(row * m + h + 1) * ds].to_vec()
+        })
+        .collect();
+    let state = tensor2(hot, steps * nb, ds, &d);
+    let action = tensor2(net.f32s("actions"), steps * nb, da, &d);
+    let time: Vec<f32> = (0..steps * nb)
+        .map(|row| (row / nb) as f32 / horizon as f32)
+        .collect();
+    let time = tensor2(time, steps * nb, 1, &d);
+    let parameters =
+        |slac: &mut Slac<Task>| [flat(&slac.actor), flat(&slac.critic), flat(&slac.target)];
+    let fixed = |slac: &mut Slac<Task>| {
+        let q = |c: &baselines::sac::Critic| {
+            mean_value(c.forward(state.clone(), action.clone(), time.clone()))
+        };
+        let (mean, log_std) = slac.actor.forward_sequence(obs.clone());
+        [
+            q(&slac.critic),
+            q(&slac.target),
+            mean_value(mean),
+            mean_value(log_std),
+        ]
+    };
+    let fresh = || reference_slac(&net, config, &task, &d);
+    assert_short_runs_match("SLAC", &fx, 64, fresh, parameters, fixed);
 }

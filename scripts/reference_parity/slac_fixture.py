@@ -74,11 +74,11 @@ def networks(keys):
     return policy, critic, (policy_params, critic_params, target_params)
 
 
-def main(path):
-    keys = fixture_keys()
-    policy, critic, params = networks(keys)
-    policy_params, critic_params, target_params = params
-
+def batch(keys):
+    """The fixture's batch of B episodes from `keys[5:10]`, time-major: `(z, x, w,
+    state)`, the observations and the particles and one-hot weights of slots 0..S, and
+    the stored transitions of slots 0..S−1 as their `POMDPState`.
+    `baseline_run_fixture.py` reads the networks on it."""
     # Slot k = 0..S of every episode: z_k, X_k with one-hot weights on particle hot[k].
     z = 2.0 * random.normal(keys[5], (S + 1, B, env.obs_dim))
     x = 2.0 * random.normal(keys[6], (S + 1, B, M, env.state_dim))
@@ -95,6 +95,15 @@ def main(path):
                        next_carry=None, next_observations=z[1:],
                        next_belief_states=beliefs(slice(1, S + 1)), rewards=rewards,
                        total_rewards=None, time_idxs=time_idxs, done_flags=done)
+    return z, x, w, state
+
+
+def main(path):
+    keys = fixture_keys()
+    policy, critic, params = networks(keys)
+    policy_params, critic_params, target_params = params
+    z, x, w, state = batch(keys)
+    actions, rewards, done = state.actions, state.rewards, state.done_flags
 
     apply_policy, train_state = joint_state(policy_sample_and_log_prob, policy, critic, params)
     critic_key, policy_key = random.split(keys[10])
