@@ -1429,8 +1429,9 @@ fn run_fixture_sac(fx: &ReferenceFixture, net: &ReferenceFixture, horizon: u64) 
 /// method on the parity fixture's fixed transitions (the online and target critics' mean
 /// value, the policy's mean `mean` and `log σ`), and the squared distance each network
 /// moved (`parameters`: the policy's, the critic's and the target's flat parameters) must
-/// agree with theirs in mean and spread (Brown–Forsythe) to Welch's |t| < 4. The reports must come at step 0 and
-/// after the last episode, and the gradient steps must number `G` per learning episode.
+/// agree with theirs in mean and spread (Brown–Forsythe) to Welch's |t| < 4. The reports
+/// must come at step 0 and after the last episode, and the gradient steps must number `G`
+/// per learning episode.
 fn assert_short_runs_match<M: baselines::Method>(
     what: &str,
     fx: &ReferenceFixture,
