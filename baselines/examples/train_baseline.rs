@@ -69,9 +69,6 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
             let mut c = DsmcConfig::paper();
             shrink(&mut c.sac, steps);
             c.quirks.reference_compat = reference;
-            // The collapsed reference planner returns the first policy sample: skip
-            // its simulations (same actions).
-            c.skip_collapsed_planner = reference;
             train(&mut Dsmc::new(task, c, seed, &device)?, seed, &mut print)?
         }
         other => return Err(format!("unknown method `{other}`; use slac, dvrl or dsmc").into()),

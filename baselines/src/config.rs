@@ -292,8 +292,12 @@ pub struct DsmcConfig {
     /// Reference quirks (Q2, Q3, Q4 and Q10 apply to DualSMC).
     pub quirks: Quirks,
     /// When the Q2 quirk is on, skip the planner's simulations, whose result is known
-    /// (the first policy sample): same actions, a fraction of the time. Off by default,
-    /// so reference mode also matches the reference's wall-clock cost.
+    /// (the first policy sample, §6.4): the same action from the same random stream, a
+    /// fraction of the time (light-dark-2d at the README settings: 4.0 s per 1000 steps in
+    /// place of 23.8, `harness bench`, 2026-12-17). On by default, as §6.4 allows; the
+    /// skipped simulations draw no random numbers, so later draws differ from a run
+    /// without the skip (the same law). Turn it off only to reproduce the reference's
+    /// wall-clock cost. No effect without Q2 (the planner then really plans).
     pub skip_collapsed_planner: bool,
 }
 
@@ -307,7 +311,7 @@ impl Default for DsmcConfig {
             num_planner_particles: 32,
             num_planner_steps: 10,
             quirks: Quirks::default(),
-            skip_collapsed_planner: false,
+            skip_collapsed_planner: true,
         }
     }
 }

@@ -1608,7 +1608,10 @@ fn a_short_dvrl_run_matches_the_reference_in_distribution() {
 /// `experiments/dsmc_experiment.py`'s loop), at the DVRL run's settings, from the
 /// DualSMC fixture's networks, in reference mode as their code runs it (the collapsed
 /// planner with P = M and K = 2 collects the learning episodes; the policy reads the raw
-/// particles). 64 runs must agree with theirs ([`assert_short_belief_runs_match`]).
+/// particles). Theirs runs the planner's simulations; ours skips them by default
+/// (`skip_collapsed_planner`, BASELINES.md §6.4), so this also checks that the skip
+/// leaves the training's law unchanged. 64 runs must agree with theirs
+/// ([`assert_short_belief_runs_match`]).
 #[test]
 fn a_short_dsmc_run_matches_the_reference_in_distribution() {
     let new = |fx: &ReferenceFixture, net: &ReferenceFixture, sac| {
@@ -1620,7 +1623,7 @@ fn a_short_dsmc_run_matches_the_reference_in_distribution() {
             num_planner_particles: fx.size("planner_particles"),
             num_planner_steps: fx.size("planner_steps"),
             quirks: baselines::Quirks::reference(),
-            skip_collapsed_planner: false,
+            ..DsmcConfig::default() // the collapsed planner's simulations skipped (§6.4)
         };
         let task = Task::from_name("light-dark-2d").unwrap();
         Dsmc::new(task, config, 0, &dev()).unwrap()
