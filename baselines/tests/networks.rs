@@ -924,18 +924,24 @@ fn reference_belief_networks(
     )
 }
 
-/// The hot particle of each of a fixture's one-hot beliefs (particles `x`, weights `w`):
-/// `[B, d_s]`, what every state draw from such a belief returns.
+/// The hot particle of each of the first `rows` one-hot beliefs (particles `x`, `m × d_s`
+/// per row; weights `w`, `m` per row): `rows × d_s` values, what every state draw from such
+/// a belief returns.
+fn hot_particles(x: &[f32], w: &[f32], rows: usize, m: usize, ds: usize) -> Vec<f32> {
+    (0..rows)
+        .flat_map(|i| {
+            let hot = (0..m)
+                .find(|&j| w[i * m + j] == 1.0)
+                .expect("a one-hot belief");
+            x[(i * m + hot) * ds..(i * m + hot + 1) * ds].to_vec()
+        })
+        .collect()
+}
+
+/// [`hot_particles`] of a fixture's batch of one-hot beliefs: `[B, d_s]`.
 fn one_hot_states(fx: &ReferenceFixture, x: &str, w: &str, d: &Device) -> Tensor<2> {
     let (b, m, ds) = (fx.size("batch"), fx.size("particles"), fx.size("d_state"));
-    let (x, w) = (fx.f32s(x), fx.f32s(w));
-    let rows = (0..b).flat_map(|i| {
-        let hot = (0..m)
-            .find(|&j| w[i * m + j] == 1.0)
-            .expect("a one-hot belief");
-        x[(i * m + hot) * ds..(i * m + hot + 1) * ds].to_vec()
-    });
-    tensor2(rows.collect(), b, ds, d)
+    tensor2(hot_particles(&fx.f32s(x), &fx.f32s(w), b, m, ds), b, ds, d)
 }
 
 /// DualSMC against the authors' JAX implementation on shared (perturbed) parameters and one
@@ -1679,12 +1685,7 @@ fn a_short_slac_run_matches_the_reference_in_distribution() {
         .collect();
     let obs = Tensor::<1>::from_data(TensorData::new(obs, [nb * steps * dz]), &d)
         .reshape([nb, steps, dz]);
-    let hot: Vec<f32> = (0..steps * nb)
-        .flat_map(|row| {
-            let h = (0..m).find(|&j| w[row * m + j] == 1.0).expect("one-hot");
-            x[(row * m + h) * ds..(row * m + h + 1) * ds].to_vec()
-        })
-        .collect();
+    let hot = hot_particles(&x, &w, steps * nb, m, ds);
     let state = tensor2(hot, steps * nb, ds, &d);
     let action = tensor2(net.f32s("actions"), steps * nb, da, &d);
     let time: Vec<f32> = (0..steps * nb)
