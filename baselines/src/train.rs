@@ -153,6 +153,7 @@ pub fn train<M: Method + ?Sized>(
     seed: u64,
     reporter: &mut Reporter<'_>,
 ) -> Result<TrainSummary, BaselineError> {
+    envs::pomdp::check_dimensions(method.task())?;
     let cfg = *method.sac_config();
     let schedule = Schedule {
         horizon: method.horizon() as u64,

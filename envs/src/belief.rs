@@ -422,6 +422,10 @@ impl Beliefs {
                 b.step(pomdp, a, z, resampler, rng)
                     .map_err(|e| e.at(|| format!("belief {i}")))
             })
+            // Every result first, then the first error in belief order: rayon's own
+            // `collect` into a `Result` returns whichever error a thread met first.
+            .collect::<Vec<_>>()
+            .into_iter()
             .collect()
     }
 
@@ -482,6 +486,29 @@ mod tests {
             );
             assert_eq!(v.as_ref().particles.len(), before.len());
         }
+    }
+
+    /// The threshold is strict (ENVIRONMENTS.md §2.5, EVALUATION.md §7.2.3): M = 4 with
+    /// log-weights (0, 0, 0, −∞) has ESS exactly 3 = 0.75·M, which does not resample; with
+    /// the third weight e^{−0.1} the ESS is 2.994, which does.
+    #[test]
+    fn the_ess_threshold_is_strict() {
+        let mut rng = stream(9, &[]);
+        let mut b = Beliefs::new(1, 4, 1);
+        let mut v = b.get_mut(0);
+        v.log_weights
+            .copy_from_slice(&[0.0, 0.0, 0.0, f64::NEG_INFINITY]);
+        assert_eq!(v.as_ref().ess(), 3.0);
+        assert!(!v.resample_if_needed(Resampler::Systematic, &mut rng));
+        assert_eq!(v.ancestors, &[0, 1, 2, 3]);
+        v.log_weights
+            .copy_from_slice(&[0.0, 0.0, -0.1, f64::NEG_INFINITY]);
+        assert!(v.as_ref().ess() < 3.0);
+        assert!(v.resample_if_needed(Resampler::Systematic, &mut rng));
+        assert!(
+            v.ancestors.iter().all(|&a| a < 3),
+            "the −∞ particle is never picked"
+        );
     }
 
     #[test]

@@ -15,7 +15,7 @@ pub enum EnvError {
     },
     /// Every particle of a belief got zero (or NaN) likelihood: the filter cannot continue.
     #[error(
-        "degenerate belief{}: the observation log-likelihoods of all {particles} particles sum to {log_normaliser} (non-finite), so the belief has no valid weights; check the task's observation model and the states/actions that led here",
+        "degenerate belief{}: the log-sum-exp of all {particles} particles' log-weights after the observation is {log_normaliser} (non-finite), so the belief has no valid weights; check the task's observation model and the states/actions that led here",
         context_suffix(.context)
     )]
     DegenerateBelief {

@@ -204,7 +204,16 @@ pub struct LqgController {
 impl LqgController {
     /// The controller for `linear-2d` with the given initialisation and gain schedule.
     pub fn linear_2d(init: KalmanInit, schedule: GainSchedule) -> Result<Self, EnvError> {
-        let system = Linear2dSystem::linear_2d();
+        Self::new(Linear2dSystem::linear_2d(), init, schedule)
+    }
+
+    /// The controller for another system of the same shape (costs, noise, prior or horizon
+    /// changed), with LQR gains computed for it.
+    pub fn new(
+        system: Linear2dSystem,
+        init: KalmanInit,
+        schedule: GainSchedule,
+    ) -> Result<Self, EnvError> {
         let t = system.horizon;
         let gains = match schedule {
             GainSchedule::Stationary => vec![system.lqr_infinite(1e-8, 1000)?.k; t],

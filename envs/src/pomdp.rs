@@ -25,6 +25,26 @@ use rand_distr::StandardNormal;
 /// derived samplers use stack buffers of this size).
 pub const MAX_DIM: usize = 8;
 
+/// `Err` naming the dimension if any of the task's state, action or observation
+/// dimensions is 0 or above [`MAX_DIM`] (the derived samplers' stack buffers). The
+/// evaluator and the training loops check this before they start.
+pub fn check_dimensions<P: Pomdp + ?Sized>(task: &P) -> Result<(), crate::EnvError> {
+    for (what, d) in [
+        ("state", task.state_dim()),
+        ("action", task.action_dim()),
+        ("observation", task.obs_dim()),
+    ] {
+        if d == 0 || d > MAX_DIM {
+            return Err(crate::EnvError::InvalidConfig(format!(
+                "task {}: its {what} dimension is {d}, outside the supported 1..={MAX_DIM} \
+                 (envs::pomdp::MAX_DIM)",
+                task.name()
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// `½·log(2π)`.
 pub const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 

@@ -144,7 +144,12 @@ pub fn categorical(weights: &[f64], rng: &mut Rng) -> usize {
             return i;
         }
     }
-    weights.len() - 1
+    // The weights summed to a little under 1 by rounding and `r` was above the sum: the
+    // last index with positive weight (never a particle of weight zero).
+    weights
+        .iter()
+        .rposition(|&w| w > 0.0)
+        .unwrap_or(weights.len() - 1)
 }
 
 #[cfg(test)]
@@ -223,6 +228,16 @@ mod tests {
         assert!((v - (-1e6 + 2f64.ln())).abs() < 1e-9);
         let v = log_sum_exp(&[800.0, 800.0]);
         assert!((v - (800.0 + 2f64.ln())).abs() < 1e-9);
+    }
+
+    /// Weights that sum to less than 1 (rounding, here exaggerated) never make the draw
+    /// fall through to a trailing particle of weight zero.
+    #[test]
+    fn categorical_never_picks_a_zero_weight_particle() {
+        let mut rng = stream(4, &[]);
+        for _ in 0..1000 {
+            assert!(categorical(&[0.3, 0.3, 0.0], &mut rng) < 2);
+        }
     }
 
     /// Chi-square goodness of fit of multinomial draws against the weights.

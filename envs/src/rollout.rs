@@ -105,8 +105,18 @@ impl Policy for ConstantPolicy {
         PolicyInput::History
     }
     fn start(&self, _batch: usize) -> Self::State {}
+    /// # Panics
+    /// If the action's length is not the task's action dimension (as far as the batch
+    /// shows it: zero, or not dividing the batch's `K·d_a` actions).
     fn act(&self, _state: &mut (), _ctx: &ActContext<'_>, actions: &mut [f64]) {
-        for row in actions.chunks_exact_mut(self.action.len()) {
+        let d = self.action.len();
+        assert!(
+            d > 0 && actions.len().is_multiple_of(d),
+            "ConstantPolicy: its action has length {d}, which does not fit the batch's {} \
+             action values (it must have the task's action dimension)",
+            actions.len()
+        );
+        for row in actions.chunks_exact_mut(d) {
             row.copy_from_slice(&self.action);
         }
     }
@@ -284,6 +294,7 @@ where
             "evaluation needs at least one rollout and one particle (got rollouts = {k}, particles = {m})"
         )));
     }
+    crate::pomdp::check_dimensions(task)?;
     let (ds, da, dz, horizon) = (
         task.state_dim(),
         task.action_dim(),

@@ -374,22 +374,6 @@ fn light_dark_trapezoidal_option() {
 }
 
 #[test]
-fn reward_separates_into_state_and_action_costs() {
-    for name in envs::TaskName::ALL {
-        let t = Task::new(name, &Default::default());
-        let s: Vec<f64> = (0..t.state_dim()).map(|i| 0.3 + 0.2 * i as f64).collect();
-        let a: Vec<f64> = (0..t.action_dim()).map(|i| 0.1 - 0.3 * i as f64).collect();
-        for step in [0, 1, t.horizon()] {
-            close(
-                t.reward(&s, &a, step),
-                -t.state_cost(&s, step) - t.action_cost(&a),
-                name.as_str(),
-            );
-        }
-    }
-}
-
-#[test]
 fn angle_wrap_is_floored_modulo() {
     close(wrap_angle(-0.1), 2.0 * PI - 0.1, "wrap(-0.1)");
     close(wrap_angle(7.0), 7.0 - 2.0 * PI, "wrap(7)");

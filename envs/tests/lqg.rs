@@ -3,7 +3,7 @@
 use envs::lqg::{
     GainSchedule, Gaussian, KalmanInit, Linear2dSystem, LinearGaussian, LqgController,
 };
-use envs::rollout::{EvalConfig, evaluate};
+use envs::rollout::{ActContext, ActionMode, EvalConfig, Policy, evaluate};
 use envs::{Pomdp, Task};
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 
@@ -47,7 +47,8 @@ fn finite_horizon_gains() {
     close(gains[49][(0, 1)], 5.0, 1e-12, "K_49[1]");
 }
 
-/// The reference's test_lqg.py checks 1–4, on the double integrator with R = 0.01.
+/// The reference's test_lqg.py checks 1–4 (EVALUATION.md §7.1), on the double integrator with
+/// R = 0.01.
 #[test]
 fn reference_lqg_unit_checks() {
     let mut sys = Linear2dSystem::linear_2d();
@@ -77,6 +78,30 @@ fn reference_lqg_unit_checks() {
     let (post, loglik) = kf.update(&pred, &SVector::<f64, 1>::new(1.1)).unwrap();
     assert!(post.cov[(0, 0)] < pred.cov[(0, 0)]);
     assert!(loglik.is_finite());
+    // The LQG policy with prior mean (2, 0.5): observation 1.8 gives one finite, negative
+    // action, and the next step (after the Kalman predict) gives one action again.
+    let mut ctl_sys = sys.clone();
+    ctl_sys.init_mean = Vector2::new(2.0, 0.5);
+    let ctl = LqgController::new(ctl_sys, KalmanInit::PriorMean, GainSchedule::Stationary).unwrap();
+    let beliefs = envs::Beliefs::new(1, 1, 2);
+    let mut state = ctl.start(1);
+    let mut act = |step: usize, z: f64, prev: f64| {
+        let mut a = [f64::NAN];
+        let ctx = ActContext {
+            step,
+            observations: &[z],
+            prev_actions: &[prev],
+            beliefs: &beliefs,
+            mode: ActionMode::Deterministic,
+            noise: None,
+        };
+        ctl.act(&mut state, &ctx, &mut a);
+        a[0]
+    };
+    let first = act(0, 1.8, 0.0);
+    assert!(first.is_finite() && first < 0.0, "first action {first}");
+    let second = act(1, 1.7, first);
+    assert!(second.is_finite(), "second action {second}");
     // Stability: W = 1e-6·I, V = 1e-6, start (5, 1) known to 1e-6·I, noise-free steps.
     let mut st = sys.clone();
     st.w = Matrix2::identity() * 1e-6;
@@ -138,6 +163,55 @@ fn lqg_optimum_matches_reference() {
         assert!(
             (mean - reference).abs() < tol,
             "{init:?}/{gains:?}: {mean:.4} ± {sem:.4} vs reference {reference} (tol {tol:.4})"
+        );
+    }
+}
+
+/// The four variants' optima lie within 0.008 of one another, closer than the Monte-Carlo
+/// tolerance of [`lqg_optimum_matches_reference`], so that test alone would pass with the
+/// Kalman start or the gain schedule ignored. One seed draws the same noise for all four,
+/// so their paired differences are exact to a few 1e-5: an independent numpy run of 10⁶
+/// paired trajectories gives finite − stationary gains = +0.00072 (paired SE 2e-6) and
+/// prior-mean − oracle start = −0.00652 (SE 1.3e-5); at 32 768 trajectories their paired
+/// SEs are 1e-5 and 7e-5, and the tolerances below are five of those.
+#[test]
+fn lqg_variants_differ_as_the_paired_oracle_says() {
+    let value = |init, gains| {
+        let ctrl = LqgController::linear_2d(init, gains).unwrap();
+        ctrl.expected_return(32_768, 42).unwrap().0
+    };
+    let (os, of) = (
+        value(KalmanInit::Oracle, GainSchedule::Stationary),
+        value(KalmanInit::Oracle, GainSchedule::FiniteHorizon),
+    );
+    let (ps, pf) = (
+        value(KalmanInit::PriorMean, GainSchedule::Stationary),
+        value(KalmanInit::PriorMean, GainSchedule::FiniteHorizon),
+    );
+    for (what, got, want, tol) in [
+        ("finite - stationary (oracle start)", of - os, 0.00072, 5e-5),
+        (
+            "finite - stationary (prior-mean start)",
+            pf - ps,
+            0.00072,
+            5e-5,
+        ),
+        (
+            "prior-mean - oracle (stationary gains)",
+            ps - os,
+            -0.00652,
+            3.5e-4,
+        ),
+        (
+            "prior-mean - oracle (finite gains)",
+            pf - of,
+            -0.00652,
+            3.5e-4,
+        ),
+    ] {
+        assert!(
+            (got - want).abs() <= tol,
+            "{what}: {got:.6}, want {want} ± {tol}"
         );
     }
 }

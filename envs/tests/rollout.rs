@@ -463,3 +463,74 @@ fn belief_policies_get_a_resampled_copy_on_request() {
         );
     }
 }
+
+/// A task whose observation dimension exceeds the samplers' stack buffers is refused with
+/// an error naming that dimension, before any rollout runs (not a slice-index panic).
+#[test]
+fn a_task_too_wide_for_the_samplers_is_a_clear_error() {
+    struct WideObs(Task);
+    impl Pomdp for WideObs {
+        fn name(&self) -> &'static str {
+            "wide-obs"
+        }
+        fn state_dim(&self) -> usize {
+            self.0.state_dim()
+        }
+        fn action_dim(&self) -> usize {
+            self.0.action_dim()
+        }
+        fn obs_dim(&self) -> usize {
+            envs::pomdp::MAX_DIM + 1
+        }
+        fn feature_dim(&self) -> usize {
+            self.0.feature_dim()
+        }
+        fn horizon(&self) -> usize {
+            self.0.horizon()
+        }
+        fn init_mean(&self) -> &[f64] {
+            self.0.init_mean()
+        }
+        fn init_std(&self) -> &[f64] {
+            self.0.init_std()
+        }
+        fn trans_mean(&self, s: &[f64], a: &[f64], out: &mut [f64]) {
+            self.0.trans_mean(s, a, out)
+        }
+        fn trans_std(&self, s: &[f64], a: &[f64], out: &mut [f64]) {
+            self.0.trans_std(s, a, out)
+        }
+        fn obs_mean(&self, _s: &[f64], out: &mut [f64]) {
+            out.fill(0.0)
+        }
+        fn obs_std(&self, _s: &[f64], out: &mut [f64]) {
+            out.fill(1.0)
+        }
+        fn state_cost(&self, s: &[f64], t: usize) -> f64 {
+            self.0.state_cost(s, t)
+        }
+        fn action_cost(&self, a: &[f64]) -> f64 {
+            self.0.action_cost(a)
+        }
+        fn features(&self, s: &[f64], out: &mut [f64]) {
+            self.0.features(s, out)
+        }
+        fn action_scale(&self) -> Option<&[f64]> {
+            self.0.action_scale()
+        }
+    }
+    let task = WideObs(Task::from_name("pendulum").unwrap());
+    let policy = ConstantPolicy { action: vec![0.0] };
+    let cfg = EvalConfig {
+        rollouts: 2,
+        particles: 4,
+        ..Default::default()
+    };
+    let msg = evaluate(&task, &policy, &cfg, 0, 0)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("wide-obs") && msg.contains("observation dimension is 9"),
+        "{msg}"
+    );
+}
