@@ -29,6 +29,10 @@ pub trait SmcPolicy: Sync {
     fn input_kind(&self) -> InputKind;
     /// Action dimension `d_a`.
     fn action_dim(&self) -> usize;
+    /// The width of one input row: the observation dimension `d_z` for recurrent
+    /// policies, the belief's state dimension `d_s` for belief policies. The SMC and the
+    /// extraction refuse a policy whose input width is not the task's.
+    fn input_dim(&self) -> usize;
     /// Floats of recurrent state per row (0 for belief policies). The initial carry is
     /// all zeros.
     fn carry_dim(&self) -> usize;

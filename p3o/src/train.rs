@@ -206,8 +206,12 @@ pub struct Preset {
     pub source: &'static str,
 }
 
-/// All presets, in EVALUATION.md's order.
-pub const PRESETS: [Preset; 11] = [
+/// All presets, in EVALUATION.md's order. Every preset evaluates deterministically inside
+/// the loop, as the experiment drivers and every example's final evaluation do; the
+/// examples that evaluate stochastically inside their loop (EVALUATION.md §4.3 and §9.4:
+/// pendulum and triangulation recurrent, both cartpole ones) are reproduced with
+/// `eval.mode = "stochastic"` on top of their preset.
+pub const PRESETS: [Preset; 12] = [
     Preset {
         name: "default",
         task: None,
@@ -257,6 +261,11 @@ pub const PRESETS: [Preset; 11] = [
         name: "triangulation-recurrent",
         task: Some(TaskName::Triangulation),
         source: "examples/ triangulation recurrent (§4.3)",
+    },
+    Preset {
+        name: "triangulation-attention",
+        task: Some(TaskName::Triangulation),
+        source: "examples/ triangulation attention (§4.3)",
     },
     Preset {
         name: "linear-2d-lqg",
@@ -357,6 +366,18 @@ impl P3oConfig {
                 30,
             ),
             "triangulation-recurrent" => recurrent(128, 32, 0.05, 0.1, 4.0, 1e-3, 128, 250, 30),
+            "triangulation-attention" => belief(
+                PolicyKind::Attention,
+                128,
+                32,
+                0.05,
+                0.1,
+                1e-3,
+                256,
+                250,
+                8,
+                30,
+            ),
             "linear-2d-lqg" => belief(
                 PolicyKind::Linear,
                 256,
@@ -393,7 +414,7 @@ impl P3oConfig {
             (TaskName::Cartpole, PolicyKind::Recurrent) => "cartpole-recurrent",
             (TaskName::Cartpole, _) => "cartpole-attention",
             (TaskName::Triangulation, PolicyKind::Recurrent) => "triangulation-recurrent",
-            (TaskName::Triangulation, _) => "attention-default",
+            (TaskName::Triangulation, _) => "triangulation-attention",
             (TaskName::Linear2d, _) => "linear-2d-lqg",
         };
         let mut c = Self::preset(name).expect("every task maps to a registered preset");
@@ -436,6 +457,23 @@ impl P3oConfig {
         }
         if self.eval.rollouts == 0 {
             return bad("eval.rollouts must be positive".into());
+        }
+        for (what, v) in [
+            ("tempering (η)", self.smc.tempering),
+            ("slew_rate_penalty (λ)", self.smc.slew_rate_penalty),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("{what} must be a finite number ≥ 0, got {v}"));
+            }
+        }
+        if let Extraction::Mcmc { mult } | Extraction::Ffbs { mult } = self.extraction.method {
+            // A path costs O(T) policy rows per slot: beyond 1024 paths per particle the
+            // run would not fit in memory anyway (and `n·mult` must stay a `usize`).
+            if !(mult.is_finite() && mult > 0.0 && mult <= 1024.0) {
+                return bad(format!(
+                    "extraction mult must lie in (0, 1024] (paths per outer particle), got {mult}"
+                ));
+            }
         }
         if !self.fit_method.is_adam() && self.policy != PolicyKind::Linear {
             return bad(format!(

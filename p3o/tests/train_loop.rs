@@ -114,6 +114,98 @@ fn presets_and_errors() {
     let mut zero = small(0);
     zero.total_time_steps = 0;
     assert!(train(&task, &zero, 0, &mut |_| {}).is_err());
+    let refused = |edit: &dyn Fn(&mut P3oConfig), want: &str| {
+        let mut c = small(100);
+        edit(&mut c);
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains(want), "{err}");
+    };
+    refused(
+        &|c| c.smc.slew_rate_penalty = -0.1,
+        "slew_rate_penalty (λ) must be",
+    );
+    refused(&|c| c.smc.tempering = f64::NAN, "tempering (η) must be");
+    refused(
+        &|c| c.smc.tempering = f64::INFINITY,
+        "tempering (η) must be",
+    );
+    refused(
+        &|c| c.extraction.method = p3o::smc::Extraction::Mcmc { mult: 1e18 },
+        "extraction mult must lie in (0, 1024]",
+    );
+}
+
+/// Every example row of EVALUATION.md §4.3, as its preset holds it: N, M, the training
+/// set (MCMC backward sampling with `mult` paths per particle, or tracing), λ, η, the
+/// learning rate, the batch, the epochs (as the budget's iteration count), the heads and
+/// the belief resampler; and the task each task/policy pair maps to by default.
+#[test]
+fn presets_hold_the_example_settings() {
+    use envs::Resampler::{Multinomial, Systematic};
+    use p3o::smc::Extraction;
+    type Row = (
+        &'static str,
+        TaskName,
+        PolicyKind,
+        (usize, usize, Option<f64>),
+        (f64, f64, f64, usize),
+        (u64, usize, envs::Resampler),
+    );
+    let (rec, att, lin) = (
+        PolicyKind::Recurrent,
+        PolicyKind::Attention,
+        PolicyKind::Linear,
+    );
+    #[rustfmt::skip]
+    let rows: [Row; 9] = [
+        ("pendulum-recurrent", TaskName::Pendulum, rec, (128, 32, Some(2.0)), (0.05, 0.5, 3e-4, 16), (50, 0, Multinomial)),
+        ("pendulum-attention", TaskName::Pendulum, att, (128, 32, None), (0.05, 0.5, 3e-4, 256), (100, 4, Systematic)),
+        ("cartpole-recurrent", TaskName::Cartpole, rec, (128, 32, Some(2.0)), (0.05, 0.5, 3e-4, 16), (100, 0, Multinomial)),
+        ("cartpole-attention", TaskName::Cartpole, att, (128, 32, None), (0.05, 0.5, 3e-4, 256), (100, 4, Systematic)),
+        ("light-dark-recurrent", TaskName::LightDark2d, rec, (256, 32, Some(2.0)), (0.0, 0.2, 3e-4, 64), (250, 0, Multinomial)),
+        ("light-dark-attention", TaskName::LightDark2d, att, (256, 32, None), (0.001, 0.25, 3e-4, 256), (500, 8, Systematic)),
+        ("triangulation-recurrent", TaskName::Triangulation, rec, (128, 32, Some(4.0)), (0.05, 0.1, 1e-3, 128), (250, 0, Multinomial)),
+        ("triangulation-attention", TaskName::Triangulation, att, (128, 32, None), (0.05, 0.1, 1e-3, 256), (250, 8, Systematic)),
+        ("linear-2d-lqg", TaskName::Linear2d, lin, (256, 256, None), (0.001, 1.0, 1e-3, 64), (100, 0, Systematic)),
+    ];
+    for (name, task, policy, (n, m, mult), (lambda, eta, lr, batch), (epochs, heads, inner)) in rows
+    {
+        let c = P3oConfig::preset(name).unwrap();
+        let t = envs::Pomdp::horizon(&Task::new(task, &Default::default()));
+        assert_eq!(c.policy, policy, "{name}");
+        assert_eq!(
+            (c.smc.num_history_particles, c.smc.num_belief_particles),
+            (n, m),
+            "{name}"
+        );
+        let method = match mult {
+            Some(mult) => Extraction::Mcmc { mult },
+            None => Extraction::Tracing { resample: true },
+        };
+        assert_eq!(c.extraction.method, method, "{name}");
+        assert_eq!(
+            (c.smc.slew_rate_penalty, c.smc.tempering, c.learning_rate),
+            (lambda, eta, lr),
+            "{name}"
+        );
+        assert_eq!(c.batch_size, batch, "{name}");
+        assert_eq!(
+            iterations_for_budget(c.total_time_steps, n, t),
+            epochs,
+            "{name}"
+        );
+        if heads > 0 {
+            assert_eq!(c.attention_heads, heads, "{name}");
+        }
+        assert_eq!(c.smc.belief_resampler, inner, "{name}");
+        if name != "light-dark-recurrent" {
+            // light-dark's default is the README command (§4.2), not its example.
+            assert_eq!(P3oConfig::for_task(task, policy).policy, policy, "{name}");
+            let by_task = P3oConfig::for_task(task, policy);
+            assert_eq!(by_task.smc.tempering, eta, "{name}: for_task");
+            assert_eq!(by_task.batch_size, batch, "{name}: for_task");
+        }
+    }
 }
 
 /// The appendix GRU layout (Table 1: the previous action enters the encoder) trains

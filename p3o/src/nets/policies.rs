@@ -285,6 +285,9 @@ impl SmcPolicy for RecurrentPolicy {
     fn action_dim(&self) -> usize {
         RecurrentPolicy::action_dim(self)
     }
+    fn input_dim(&self) -> usize {
+        self.encoder.d_obs
+    }
     fn carry_dim(&self) -> usize {
         self.encoder.carry_dim()
     }
@@ -413,6 +416,9 @@ impl SmcPolicy for FrozenRecurrentPolicy {
     }
     fn action_dim(&self) -> usize {
         self.log_std.len()
+    }
+    fn input_dim(&self) -> usize {
+        self.encoder.d_obs()
     }
     fn carry_dim(&self) -> usize {
         self.encoder.hidden_sizes().iter().sum()
@@ -626,6 +632,9 @@ macro_rules! belief_policy_impls {
             fn action_dim(&self) -> usize {
                 self.log_std.val().dims()[0]
             }
+            fn input_dim(&self) -> usize {
+                self.belief_state_dim()
+            }
             fn carry_dim(&self) -> usize {
                 0
             }
@@ -715,6 +724,9 @@ impl SmcPolicy for FrozenAttentionPolicy {
     }
     fn action_dim(&self) -> usize {
         self.log_std.len()
+    }
+    fn input_dim(&self) -> usize {
+        self.task.state_dim()
     }
     fn carry_dim(&self) -> usize {
         0

@@ -99,8 +99,17 @@ pub struct ExtractConfig {
     /// Weights in eq. (14) (default normalised, D7).
     pub trans_marg_weights: TransMargWeights,
     /// Delayed acceptance in MCMC backward sampling: accept first on the cheap factor
-    /// (eq. 14 plus the potential), and only then on the policy factor `SEQ_LOGP`. Same
-    /// invariant target as the plain MH step (default on).
+    /// (eq. 14 plus the potential), and only then on the policy factor `SEQ_LOGP`
+    /// (default on, as issue #3 asks of an exact and faster step; `false` is the
+    /// reference's plain MH step, P3O.md §7.4).
+    ///
+    /// Both kernels leave the backward target invariant, but the sampler takes one step
+    /// from the genealogical parent, which is not a draw from that target, so the two do
+    /// not give paths of the same law: the two-stage acceptance `min(1, a)·min(1, b)` is
+    /// never above the plain `min(1, ab)`, and the chain stays at the parent more often.
+    /// On the SMC tests' tiny model (T = 2, N = 3, M = 2, η = λ = 1, 60 000 paths) the
+    /// move rate is 0.193 against plain MH's 0.221; on the paper's tasks both chains
+    /// essentially never leave the parent (§7.4, D10), so training is unaffected there.
     pub delayed_acceptance: bool,
 }
 

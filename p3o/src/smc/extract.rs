@@ -18,7 +18,10 @@
 //! factor (eq. 14 + slew), and only then with `min(1, exp(ΔSEQ_LOGP))` on the policy
 //! factor: the product of two MH ratios of a factorised target is again reversible
 //! with respect to that target, and the policy replays are only run for proposals
-//! that passed the first stage.
+//! that passed the first stage. Being reversible for the same target does not make one
+//! step from the genealogical parent (a start that is not a draw from the target) give
+//! paths of the same law as one plain MH step: the two-stage step accepts less often
+//! (see [`ExtractConfig::delayed_acceptance`]).
 //!
 //! `SEQ_LOGP` is batched: at each slot, all chains and both candidates form the rows of
 //! `T − t` policy calls (one call per replayed slot, not one per chain). For belief
@@ -699,6 +702,7 @@ pub fn extract<P: Pomdp, Pi: SmcPolicy>(
         stage: tag::EXTRACT,
         iteration,
     };
+    super::nested::check_policy_dims(pomdp, policy)?;
     let n = run.num_particles();
     let with_beliefs = policy.input_kind() == InputKind::Belief;
     let count = config.method.num_paths(n);

@@ -62,14 +62,7 @@ impl<'a, P: Pomdp, Pi: SmcPolicy> NestedModel<'a, P, Pi> {
         config: &'a SmcConfig,
         keys: Keys,
     ) -> Result<Self, SmcError> {
-        if policy.action_dim() != pomdp.action_dim() {
-            return Err(SmcError::InvalidConfig(format!(
-                "policy action dimension {} differs from the task's {} ({})",
-                policy.action_dim(),
-                pomdp.action_dim(),
-                pomdp.name()
-            )));
-        }
+        check_policy_dims(pomdp, policy)?;
         if config.num_history_particles == 0 || config.num_belief_particles == 0 {
             return Err(SmcError::InvalidConfig(
                 "num_history_particles and num_belief_particles must be positive".into(),
@@ -91,6 +84,31 @@ impl<'a, P: Pomdp, Pi: SmcPolicy> NestedModel<'a, P, Pi> {
             rho,
         })
     }
+}
+
+/// `Err` unless `policy` reads and writes rows of `pomdp`'s widths: its action dimension,
+/// and its input width (`d_z` for a recurrent policy, `d_s` for a belief policy). A policy
+/// built for another task would otherwise read its rows at the wrong offsets.
+pub(crate) fn check_policy_dims<P: Pomdp + ?Sized, Pi: SmcPolicy + ?Sized>(
+    pomdp: &P,
+    policy: &Pi,
+) -> Result<(), SmcError> {
+    let (what, want) = match policy.input_kind() {
+        InputKind::Recurrent => ("observation", pomdp.obs_dim()),
+        InputKind::Belief => ("belief state", pomdp.state_dim()),
+    };
+    for (what, got, want) in [
+        ("action", policy.action_dim(), pomdp.action_dim()),
+        (what, policy.input_dim(), want),
+    ] {
+        if got != want {
+            return Err(SmcError::InvalidConfig(format!(
+                "the policy's {what} dimension {got} differs from the task's {want} ({})",
+                pomdp.name()
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Rows `indices` of a row-major matrix with `width` columns.

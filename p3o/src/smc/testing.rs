@@ -25,6 +25,9 @@ impl SmcPolicy for LinearBeliefPolicy {
     fn action_dim(&self) -> usize {
         self.b.len()
     }
+    fn input_dim(&self) -> usize {
+        self.w.len() / self.b.len().max(1)
+    }
     fn carry_dim(&self) -> usize {
         0
     }
@@ -83,6 +86,9 @@ impl SmcPolicy for EmaPolicy {
     }
     fn action_dim(&self) -> usize {
         self.rho.len()
+    }
+    fn input_dim(&self) -> usize {
+        self.obs_dim
     }
     fn carry_dim(&self) -> usize {
         self.obs_dim

@@ -115,6 +115,44 @@ fn normaliser_is_unbiased() {
     assert!(sem < 0.002, "sem {sem}");
 }
 
+/// With the slew-rate penalty the normaliser still has a closed form: for `a_t ~ N(0, 1)`,
+/// `R = −a²` and `a_0 = 0` before the first action,
+/// `Z = E exp(−η Σ_t a_t² − ηλ Σ_t (a_t − a_{t−1})²) = det((1 + 2η) I + 2ηλ DᵀD)^{−1/2}`,
+/// with `D` the `T × T` first-difference matrix (`DᵀD` tridiagonal: 2 on the diagonal but
+/// 1 in the last entry, −1 beside it). This checks the potential's ancestor-indexed
+/// previous action, which the λ = 0 oracle does not reach.
+#[test]
+fn normaliser_is_unbiased_with_the_slew_penalty() {
+    let (eta, lambda, horizon) = (0.5, 0.5, 3);
+    let task = ToyPomdp::new(1, 1, 1, horizon, NEG_A2);
+    let cfg = config(16, 4, eta, lambda);
+    // det of the symmetric tridiagonal matrix by its three-term recursion.
+    let diag =
+        |t: usize| 1.0 + 2.0 * eta + 2.0 * eta * lambda * if t + 1 < horizon { 2.0 } else { 1.0 };
+    let off = 2.0 * eta * lambda;
+    let (mut d_prev, mut d) = (1.0, diag(0));
+    for t in 1..horizon {
+        (d_prev, d) = (d, diag(t) * d - off * off * d_prev);
+    }
+    let exact = d.powf(-0.5);
+    assert!((exact - 0.217571).abs() < 1e-6, "{exact}");
+    let runs = 20_000u64;
+    let z: Vec<f64> = (0..runs)
+        .map(|seed| {
+            nested_smc(&task, &null_policy(), &cfg, seed, 7)
+                .unwrap()
+                .log_z()
+                .exp()
+        })
+        .collect();
+    let (mean, sem) = envs::stats::mean_sem(&z);
+    assert!(
+        (mean - exact).abs() < 3.0 * sem,
+        "mean {mean} ± {sem} vs {exact}"
+    );
+    assert!(sem < 0.002, "sem {sem}");
+}
+
 fn belief_1d(particles: &[f64], log_weights: &[f64]) -> Beliefs {
     let mut b = Beliefs::new(1, particles.len(), 1);
     let v = b.get_mut(0);
@@ -310,6 +348,9 @@ impl SmcPolicy for NanPolicy {
         crate::policy::InputKind::Recurrent
     }
     fn action_dim(&self) -> usize {
+        1
+    }
+    fn input_dim(&self) -> usize {
         1
     }
     fn carry_dim(&self) -> usize {
@@ -613,31 +654,76 @@ fn mcmc_step_leaves_the_backward_conditional_invariant() {
     }
 }
 
+/// Each chain starts from its path's genealogical parent (P3O.md §7.4): at every slot, the
+/// paths whose particle is not the parent of their next particle are exactly the moves
+/// the sampler accepted (`accepted` counts only proposals that differ from the parent).
+/// A chain started anywhere else would leave more paths off the genealogy than it
+/// accepted moves.
 #[test]
-fn mcmc_from_the_parent_returns_valid_paths() {
+fn mcmc_chains_start_from_the_genealogical_parent() {
     let tiny = tiny();
+    let horizon = tiny.run.horizon();
     for delayed in [false, true] {
         let cfg = ExtractConfig {
-            method: Extraction::Mcmc { mult: 2.0 },
+            method: Extraction::Mcmc { mult: 400.0 },
             delayed_acceptance: delayed,
             ..ExtractConfig::default()
         };
         let p: Paths =
             extract::extract(&tiny.task, &tiny.policy, &tiny.run, &tiny.smc, &cfg, 0, 0).unwrap();
-        assert_eq!(p.count(), 6);
-        assert_eq!(p.actions.len(), 3 * 6);
+        assert_eq!(p.count(), 1200);
+        assert_eq!(p.actions.len(), (horizon + 1) * 1200);
         assert!(p.indices.indices.iter().all(|&i| i < 3));
-        let stats = p.stats.unwrap();
-        assert_eq!(stats.proposals.len(), 2);
-        // Every chain step either kept its parent or moved to its proposal.
+        let stats = p.stats.clone().unwrap();
+        assert_eq!(stats.accepted.len(), horizon);
+        for t in 0..horizon {
+            let parents = &tiny.run.run.ancestors[t + 1];
+            let off_genealogy = (0..p.count())
+                .filter(|&s| p.indices.get(t, s) != parents[p.indices.get(t + 1, s)])
+                .count();
+            assert_eq!(
+                off_genealogy, stats.accepted[t],
+                "delayed {delayed}, slot {t}: {stats:?}"
+            );
+            assert!(stats.accepted[t] <= stats.proposals[t]);
+        }
         assert!(
-            stats
-                .accepted
-                .iter()
-                .zip(&stats.proposals)
-                .all(|(a, p)| a <= p)
+            stats.accepted.iter().sum::<usize>() > 100,
+            "the check needs moves: {stats:?}"
         );
     }
+}
+
+/// The policy must read rows of the task's widths: a recurrent policy built for another
+/// observation dimension, or a belief policy for another state dimension, is refused by
+/// the SMC and by the extraction instead of reading its rows at the wrong offsets.
+#[test]
+fn a_policy_of_other_input_width_is_refused() {
+    let task = ToyPomdp::new(2, 1, 2, 3, NEG_A2);
+    let err = nested_smc(&task, &ema(1, 1), &config(8, 4, 0.5, 0.0), 0, 0).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("observation dimension 1 differs from the task's 2"),
+        "{err}"
+    );
+    let err = nested_smc(&task, &null_policy(), &config(8, 4, 0.5, 0.0), 0, 0).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("belief state dimension 1 differs from the task's 2"),
+        "{err}"
+    );
+    let run = nested_smc(&task, &ema(2, 1), &config(8, 4, 0.5, 0.0), 0, 0).unwrap();
+    let err = extract::extract(
+        &task,
+        &ema(3, 1),
+        &run,
+        &config(8, 4, 0.5, 0.0),
+        &ExtractConfig::default(),
+        0,
+        0,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("observation dimension 3"), "{err}");
 }
 
 #[test]
@@ -754,6 +840,9 @@ impl SmcPolicy for CheckedInput {
     }
     fn action_dim(&self) -> usize {
         self.0.action_dim()
+    }
+    fn input_dim(&self) -> usize {
+        self.0.input_dim()
     }
     fn carry_dim(&self) -> usize {
         0
