@@ -746,6 +746,11 @@ fn validate(c: &SacConfig) -> Result<(), BaselineError> {
     if c.num_belief_particles == 0 || c.hidden == 0 || c.eval_rollouts == 0 {
         return bad("num_belief_particles, hidden and eval_rollouts must be positive".into());
     }
+    if c.eval_every_episodes == 0 {
+        return bad(
+            "eval_every_episodes must be positive (the reference evaluates every 20)".into(),
+        );
+    }
     if c.gradient_shards == 0 {
         return bad("gradient_shards must be positive (1 computes a step in one pass)".into());
     }

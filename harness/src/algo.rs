@@ -110,6 +110,11 @@ impl Algorithm {
         }
     }
 
+    /// Whether it is one of the SAC baselines (their reward convention, EVALUATION.md §2).
+    pub fn is_baseline(self) -> bool {
+        matches!(self, Algorithm::Slac | Algorithm::Dvrl | Algorithm::Dualsmc)
+    }
+
     /// The registry name (also the output directory name).
     pub fn as_str(self) -> &'static str {
         match self {
@@ -191,6 +196,14 @@ pub trait Learner: Send + Sync + 'static {
     /// light-dark README command line of EVALUATION.md §4.2).
     fn preset(source: PresetSource, task: TaskName) -> Self::Config;
 
+    /// Check a configuration for `task` before any run starts, so that a value the
+    /// learner would refuse is reported once, as bad input, and not as every run's
+    /// failure. The default accepts everything.
+    fn validate(config: &Self::Config, task: &Task) -> Result<(), LearnerError> {
+        let _ = (config, task);
+        Ok(())
+    }
+
     /// Train one run and call `reporter` after every evaluation (including the one at
     /// step 0), in order; return the last evaluation. Never prints and never writes files.
     fn train(spec: &RunSpec, config: &Self::Config, reporter: &mut Reporter<'_>) -> TrainResult;
@@ -209,6 +222,9 @@ pub trait Runner: Send + Sync {
         task: TaskName,
         overrides: &toml::Table,
     ) -> Result<toml::Table, HarnessError>;
+
+    /// [`Learner::validate`] of a configuration produced by [`Runner::resolve`].
+    fn validate(&self, resolved: &toml::Table, task: &Task) -> Result<(), HarnessError>;
 
     /// Train one run with a configuration produced by [`Runner::resolve`].
     fn train(
@@ -268,6 +284,19 @@ impl<L: Learner> Runner for TypedRunner<L> {
         };
         check_known_keys(overrides, &resolved, &[], &what, &omitted_default)?;
         Ok(resolved)
+    }
+
+    fn validate(&self, resolved: &toml::Table, task: &Task) -> Result<(), HarnessError> {
+        let bad = |e: &dyn fmt::Display| HarnessError::BadConfig {
+            what: format!(
+                "algorithm {} on {}",
+                self.algorithm,
+                envs::Pomdp::name(task)
+            ),
+            reason: one_line(&e.to_string()),
+        };
+        let config: L::Config = resolved.clone().try_into().map_err(|e| bad(&e))?;
+        L::validate(&config, task).map_err(|e| bad(&e))
     }
 
     fn train(

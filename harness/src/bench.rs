@@ -284,6 +284,7 @@ pub fn bench(
                 overrides: req.overrides.clone(),
                 shard: Shard::default(),
                 out: runs_out.clone(),
+                dry_run: false,
             };
             let p = plan(&sweep, registry)?;
             let fresh = !p.runs.is_empty();

@@ -263,7 +263,8 @@ pub struct LqgArgs {
     /// LQR gains: `stationary` (K_inf, the reference) or `finite-horizon`.
     #[arg(long, default_value = "stationary")]
     pub schedule: String,
-    /// Rows of the CSV (one per P3O iteration to compare with).
+    /// Rows of the CSV, iterations 0..N−1 (one per P3O iteration to compare with; at
+    /// least one).
     #[arg(long, default_value_t = 100)]
     pub iterations: usize,
     /// Directory to write `lqg_optimal_baseline.csv` into.
@@ -276,7 +277,10 @@ pub struct LqgArgs {
 pub struct FigureArgs {
     /// Results directory (`<dir>/<task>/<algorithm>/seed-<k>.csv`).
     pub dir: PathBuf,
-    /// Smoothing of each run's curve: `none`, `ravg[:W]` or `gauss[:W]`.
+    /// Smoothing of each run's curve: `none`, `ravg[:W]` (trailing mean of W points) or
+    /// `gauss[:W]` (the reference post-processing's Gaussian, σ = W, zero-padded: it pulls
+    /// the first and last W points toward 0, which flatters negative returns on short
+    /// curves; use it to match the paper's plots, not to compare algorithms).
     #[arg(long, default_value = "none")]
     pub smooth: String,
     /// Downsample each curve to this many steps (0: keep all).
@@ -361,6 +365,7 @@ fn sweep_request(
         overrides: overrides(common)?,
         shard,
         out: out_or(common, preset, default_preset),
+        dry_run: common.dry_run,
     })
 }
 
@@ -714,6 +719,15 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
                 bootstrap_resamples: a.bootstrap,
                 light_dark_y: parse_range("--light-dark-y", &a.light_dark_y)?,
             };
+            if let Ok(unfinished) = crate::output::unfinished_runs(&a.dir)
+                && !unfinished.is_empty()
+            {
+                eprintln!(
+                    "note: {} unfinished run(s) left out (only a partial CSV): {}",
+                    unfinished.len(),
+                    unfinished.join(", ")
+                );
+            }
             let written = render_all(&a.dir, &out, &options)?;
             for p in written {
                 println!("wrote {}", p.display());

@@ -100,6 +100,16 @@ pub enum HarnessError {
         /// What differs.
         detail: String,
     },
+    /// A run directory in which another process is running a seed right now.
+    #[error("{} is in use: {what} ({} is held by a running harness); wait for it to finish or use another --out, nothing was changed", dir.display(), lock.display())]
+    RunInProgress {
+        /// The `<out>/<task>/<algorithm>` directory.
+        dir: PathBuf,
+        /// The lock file that is held.
+        lock: PathBuf,
+        /// Why that stops this command.
+        what: String,
+    },
     /// An algorithm whose crate is not merged into this harness yet.
     #[error("algorithm `{0}` is not built into this harness yet")]
     NotBuilt(String),

@@ -2,7 +2,7 @@
 //! mapping the harness's preset sources to the learner crate's own presets and the run's
 //! budget to its step counter.
 
-use crate::algo::{Learner, RunSpec, TrainResult};
+use crate::algo::{Learner, LearnerError, RunSpec, TrainResult};
 use crate::config::PresetSource;
 use envs::{Reporter, TaskName};
 use p3o::train::{P3oConfig, PolicyKind};
@@ -38,6 +38,9 @@ impl Learner for P3oRecurrent {
     fn preset(source: PresetSource, _task: TaskName) -> P3oConfig {
         p3o_preset(source, PolicyKind::Recurrent)
     }
+    fn validate(config: &P3oConfig, _task: &envs::Task) -> Result<(), LearnerError> {
+        Ok(config.validate()?)
+    }
     fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> TrainResult {
         p3o_train(spec, config, reporter)
     }
@@ -47,6 +50,9 @@ impl Learner for P3oAttention {
     type Config = P3oConfig;
     fn preset(source: PresetSource, _task: TaskName) -> P3oConfig {
         p3o_preset(source, PolicyKind::Attention)
+    }
+    fn validate(config: &P3oConfig, _task: &envs::Task) -> Result<(), LearnerError> {
+        Ok(config.validate()?)
     }
     fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> TrainResult {
         p3o_train(spec, config, reporter)
@@ -71,6 +77,12 @@ macro_rules! baseline_learner {
                     PresetSource::ConfigDefaults => <$config>::default(),
                     PresetSource::LightDarkReadme => <$config>::paper(),
                 }
+            }
+            /// Builds the method (networks, buffer), which checks every setting.
+            fn validate(config: &$config, task: &envs::Task) -> Result<(), LearnerError> {
+                let device = burn::prelude::Device::flex().autodiff();
+                <$method>::new(task.clone(), config.clone(), 0, &device)?;
+                Ok(())
             }
             fn train(spec: &RunSpec, config: &$config, reporter: &mut Reporter<'_>) -> TrainResult {
                 let mut config = config.clone();

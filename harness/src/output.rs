@@ -125,13 +125,17 @@ fn row(r: &Report, diagnostics: &[&str]) -> String {
 
 /// Collects the reports of one run: appends them to the partial CSV as they arrive and
 /// writes the final CSV atomically when the run has finished.
+///
+/// The partial CSV is only a record of an interrupted run: if a write to it fails, the
+/// recorder says so once ([`RunRecorder::record`] returns the warning) and goes on with
+/// the reports in memory, so a finished run still gets its CSV.
 #[derive(Debug)]
 pub struct RunRecorder {
     dir: PathBuf,
     seed: u64,
     reports: Vec<Report>,
     columns: Vec<&'static str>,
-    error: Option<HarnessError>,
+    partial_failed: bool,
 }
 
 impl RunRecorder {
@@ -142,7 +146,7 @@ impl RunRecorder {
             seed,
             reports: Vec::new(),
             columns: Vec::new(),
-            error: None,
+            partial_failed: false,
         }
     }
 
@@ -151,16 +155,20 @@ impl RunRecorder {
         &self.reports
     }
 
-    /// Record one report (and append it to the partial CSV). A write failure is kept
-    /// and returned by [`RunRecorder::finish`].
-    pub fn record(&mut self, report: &Report) {
+    /// Record one report and append it to the partial CSV. The first failed write
+    /// returns a warning naming it; the partial CSV is not touched again after that
+    /// (the final CSV is still written by [`RunRecorder::finish`]).
+    pub fn record(&mut self, report: &Report) -> Option<String> {
         self.reports.push(report.clone());
-        if self.error.is_some() {
-            return;
+        if self.partial_failed {
+            return None;
         }
-        if let Err(e) = self.append_partial(report) {
-            self.error = Some(e);
-        }
+        self.append_partial(report).err().map(|e| {
+            self.partial_failed = true;
+            format!(
+                "{e}; the run goes on and its final CSV is still written at the end, but until then an interruption loses it"
+            )
+        })
     }
 
     fn append_partial(&mut self, report: &Report) -> Result<(), HarnessError> {
@@ -190,9 +198,6 @@ impl RunRecorder {
     /// The run has finished: write `seed-<k>.csv` atomically and remove the partial
     /// file. Returns the CSV's path.
     pub fn finish(self) -> Result<PathBuf, HarnessError> {
-        if let Some(e) = self.error {
-            return Err(e);
-        }
         if self.reports.is_empty() {
             return Err(HarnessError::RunFailed {
                 run: format!("{}/seed-{}", self.dir.display(), self.seed),
@@ -209,6 +214,80 @@ impl RunRecorder {
         }
         Ok(path)
     }
+}
+
+/// `<dir>/seed-<k>.lock`: held (an OS advisory lock) by the process running that seed.
+pub fn lock_file(dir: &Path, seed: u64) -> PathBuf {
+    dir.join(format!("seed-{seed}.lock"))
+}
+
+/// The lock a process holds while it runs one seed in a run directory (see
+/// [`RunLock::acquire`]); released, and its file removed, when dropped.
+#[derive(Debug)]
+pub struct RunLock {
+    file: fs::File,
+    path: PathBuf,
+}
+
+impl RunLock {
+    /// Take the lock of seed `seed` in `dir`, creating the directory and the lock file.
+    /// This is also the check that the directory can be written, before any training.
+    ///
+    /// # Errors
+    /// [`HarnessError::RunInProgress`] if another process holds it; an I/O error if the
+    /// file cannot be created.
+    pub fn acquire(dir: &Path, seed: u64) -> Result<Self, HarnessError> {
+        let path = lock_file(dir, seed);
+        fs::create_dir_all(dir).map_err(|e| HarnessError::io("creating", dir, e))?;
+        let file = fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| HarnessError::io("creating", &path, e))?;
+        match file.try_lock() {
+            Ok(()) => Ok(Self { file, path }),
+            Err(fs::TryLockError::WouldBlock) => Err(HarnessError::RunInProgress {
+                dir: dir.to_path_buf(),
+                lock: path,
+                what: format!("seed {seed} is being run by another process"),
+            }),
+            Err(fs::TryLockError::Error(e)) => Err(HarnessError::io("locking", &path, e)),
+        }
+    }
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        // Remove the file while still holding the lock, then release it.
+        let _ = fs::remove_file(&self.path);
+        let _ = self.file.unlock();
+    }
+}
+
+/// The first lock file in `dir` that a running process holds, if any.
+fn held_lock(dir: &Path) -> Result<Option<PathBuf>, HarnessError> {
+    let entries = match fs::read_dir(dir) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(HarnessError::io("reading", dir, e)),
+    };
+    let mut locks: Vec<PathBuf> = entries
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "lock"))
+        .collect();
+    locks.sort();
+    for path in locks {
+        // A file that vanished or cannot be opened is not held by a live run.
+        let Ok(file) = fs::File::open(&path) else {
+            continue;
+        };
+        if let Err(fs::TryLockError::WouldBlock) = file.try_lock_shared() {
+            return Ok(Some(path));
+        }
+    }
+    Ok(None)
 }
 
 /// The CSV files in `dir`: `(finished, partial)`.
@@ -305,31 +384,55 @@ fn table_difference(a: &toml::Table, b: &toml::Table, prefix: &str) -> Option<St
     None
 }
 
-/// Make sure `dir` may receive results of `config`, and write its `config.toml`.
+/// How far [`prepare_run_dir`] goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DirCheck {
+    /// Compare only the learner-independent part (run section, task options), before the
+    /// learners resolve their configurations; write nothing.
+    Preliminary,
+    /// Compare the whole configuration and look for a run in progress; write nothing
+    /// (a dry run, and a sweep's check of every directory before it writes any).
+    Full,
+    /// As [`DirCheck::Full`], then write `config.toml` and, where the configuration
+    /// changed, remove the old configuration's partial files.
+    Write,
+}
+
+/// Make sure `dir` may receive results of `config`, and (with [`DirCheck::Write`]) write
+/// its `config.toml`.
 ///
 /// * no `config.toml` and no CSV: write it;
 /// * an equal `config.toml` (provenance aside): keep the existing file;
 /// * a different one (or CSVs without any `config.toml`): if the directory holds a
-///   finished CSV, [`HarnessError::ConfigConflict`]; otherwise no results are at stake:
-///   the file is replaced and the interrupted runs' partial CSVs of the old
-///   configuration are removed (they would be redone from the start anyway).
+///   finished CSV, [`HarnessError::ConfigConflict`]; if a process is running a seed
+///   there ([`RunLock`]), [`HarnessError::RunInProgress`]; otherwise no results are at
+///   stake: the file is replaced and the interrupted runs' partial CSVs (and partial
+///   belief paths) of the old configuration are removed (they would be redone from the
+///   start anyway). A dry run ([`DirCheck::Full`]) only says that it would.
 ///
-/// With `with_algorithm = false` only the learner-independent part is compared and
-/// nothing is written (the check the harness runs before it needs the learner).
-/// Returns a note when the existing results came from another build.
+/// Returns a note when the existing results came from another build, or when partial
+/// results of the old configuration are (or would be) removed.
 pub fn prepare_run_dir(
     dir: &Path,
     config: &ResolvedConfig,
-    with_algorithm: bool,
+    mode: DirCheck,
 ) -> Result<Option<String>, HarnessError> {
     let path = dir.join("config.toml");
     let existing = match fs::read_to_string(&path) {
         Ok(text) => Some(ResolvedConfig::from_toml(&text, &path)?),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
+            return Err(not_a_directory(dir));
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            if dir.exists() && !dir.is_dir() {
+                return Err(not_a_directory(dir));
+            }
+            None
+        }
         Err(e) => return Err(HarnessError::io("reading", &path, e)),
     };
     let conflict = match &existing {
-        Some(there) => config_difference(there, config, with_algorithm),
+        Some(there) => config_difference(there, config, mode != DirCheck::Preliminary),
         None => Some("it has CSVs but no config.toml".to_string()),
     };
     if let Some(detail) = conflict {
@@ -340,20 +443,35 @@ pub fn prepare_run_dir(
                 detail,
             });
         }
-        if with_algorithm {
-            for p in &partial {
-                fs::remove_file(p).map_err(|e| HarnessError::io("removing", p, e))?;
-            }
-            atomic_write(&path, config.to_toml()?.as_bytes())?;
-            if !partial.is_empty() {
-                return Ok(Some(format!(
-                    "{}: the configuration changed ({detail}); removed {} partial CSV(s) of interrupted runs",
-                    dir.display(),
-                    partial.len()
-                )));
-            }
+        if mode == DirCheck::Preliminary {
+            return Ok(None);
         }
-        return Ok(None);
+        if let Some(lock) = held_lock(dir)? {
+            return Err(HarnessError::RunInProgress {
+                dir: dir.to_path_buf(),
+                lock,
+                what: format!("it runs a different configuration ({detail})"),
+            });
+        }
+        let partial_beliefs = partial_belief_files(dir)?;
+        let removed = partial.len() + partial_beliefs.len();
+        let note = |verb: &str| {
+            (removed > 0).then(|| {
+                format!(
+                    "{}: the configuration changed ({detail}); {verb} {} partial CSV(s) of interrupted runs",
+                    dir.display(),
+                    removed
+                )
+            })
+        };
+        if mode == DirCheck::Full {
+            return Ok(note("would remove"));
+        }
+        for p in partial.iter().chain(&partial_beliefs) {
+            fs::remove_file(p).map_err(|e| HarnessError::io("removing", p, e))?;
+        }
+        atomic_write(&path, config.to_toml()?.as_bytes())?;
+        return Ok(note("removed"));
     }
     Ok(existing.and_then(|there| {
         (there.provenance != config.provenance).then(|| {
@@ -367,6 +485,47 @@ pub fn prepare_run_dir(
             )
         })
     }))
+}
+
+fn not_a_directory(dir: &Path) -> HarnessError {
+    // The first component of `dir` that exists and is not a directory: usually `--out`.
+    let culprit = dir
+        .ancestors()
+        .filter(|a| !a.as_os_str().is_empty())
+        .filter(|a| a.exists() && !a.is_dir())
+        .last()
+        .unwrap_or(dir);
+    HarnessError::BadConfig {
+        what: "the output directory".into(),
+        reason: format!(
+            "{} is a file, not a directory (check --out)",
+            culprit.display()
+        ),
+    }
+}
+
+/// The partial belief paths (`beliefs/seed-<k>/*.partial.csv`) under a run directory.
+fn partial_belief_files(dir: &Path) -> Result<Vec<PathBuf>, HarnessError> {
+    let root = dir.join("beliefs");
+    let seeds = match fs::read_dir(&root) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(vec![]),
+        Err(e) => return Err(HarnessError::io("reading", &root, e)),
+    };
+    let mut out = Vec::new();
+    for seed in seeds.filter_map(Result::ok) {
+        let Ok(files) = fs::read_dir(seed.path()) else {
+            continue;
+        };
+        out.extend(
+            files
+                .filter_map(Result::ok)
+                .map(|f| f.path())
+                .filter(|p| p.to_string_lossy().ends_with(".partial.csv")),
+        );
+    }
+    out.sort();
+    Ok(out)
 }
 
 /// A CSV of numbers with named columns.
@@ -466,6 +625,16 @@ fn order_key<T: Copy + PartialEq>(all: &[T], name: &str, as_str: fn(T) -> &'stat
 /// Every `<dir>/<task>/<algorithm>/seed-<k>.csv`, ordered by task (paper order, then
 /// unknown names alphabetically), algorithm (P3O first) and seed.
 pub fn discover_runs(dir: &Path) -> Result<Vec<RunFile>, HarnessError> {
+    Ok(discover(dir)?.0)
+}
+
+/// The `seed-<k>.partial.csv` files of unfinished runs below `dir` (as
+/// `<task>/<algorithm>/seed-<k>`), which the figures leave out.
+pub fn unfinished_runs(dir: &Path) -> Result<Vec<String>, HarnessError> {
+    Ok(discover(dir)?.1)
+}
+
+fn discover(dir: &Path) -> Result<(Vec<RunFile>, Vec<String>), HarnessError> {
     let list = |d: &Path| -> Result<Vec<PathBuf>, HarnessError> {
         let mut v: Vec<PathBuf> = fs::read_dir(d)
             .map_err(|e| HarnessError::io("reading", d, e))?
@@ -476,10 +645,18 @@ pub fn discover_runs(dir: &Path) -> Result<Vec<RunFile>, HarnessError> {
         Ok(v)
     };
     let mut runs = Vec::new();
+    let mut unfinished = Vec::new();
     for task_dir in list(dir)?.into_iter().filter(|p| p.is_dir()) {
         for algo_dir in list(&task_dir)?.into_iter().filter(|p| p.is_dir()) {
             for file in list(&algo_dir)? {
                 let name = file.file_name().map(|n| n.to_string_lossy().into_owned());
+                if let Some(stem) = name.as_deref().and_then(|n| n.strip_suffix(".partial.csv"))
+                    && !algo_dir.join(format!("{stem}.csv")).exists()
+                {
+                    let rel = algo_dir.strip_prefix(dir).unwrap_or(&algo_dir);
+                    unfinished.push(format!("{}/{stem}", rel.display()));
+                    continue;
+                }
                 let seed = name
                     .as_deref()
                     .and_then(|n| n.strip_prefix("seed-"))
@@ -518,7 +695,7 @@ pub fn discover_runs(dir: &Path) -> Result<Vec<RunFile>, HarnessError> {
         );
         ka.cmp(&kb)
     });
-    Ok(runs)
+    Ok((runs, unfinished))
 }
 
 #[cfg(test)]
@@ -583,6 +760,28 @@ mod tests {
         assert_eq!(t.column("average_return").unwrap(), vec![-10.0, -5.0, -4.0]);
         assert!(t.column("log_z").unwrap()[2].is_nan());
         assert!(t.column("nope").unwrap_err().to_string().contains("log_z"));
+    }
+
+    /// A partial CSV that cannot be written costs only the record of an interruption:
+    /// one warning, and the finished run still gets its CSV with every report.
+    #[test]
+    fn a_failed_partial_write_still_gives_the_final_csv() {
+        let dir = tempfile::tempdir().unwrap();
+        // A directory where the partial file should be makes every write to it fail.
+        fs::create_dir(partial_csv(dir.path(), 3)).unwrap();
+        let mut rec = RunRecorder::new(dir.path(), 3);
+        let warning = rec.record(&report(0, -10.0, vec![]));
+        assert!(
+            warning
+                .as_deref()
+                .is_some_and(|w| w.contains("seed-3.partial.csv") && w.contains("final CSV")),
+            "{warning:?}"
+        );
+        assert_eq!(rec.record(&report(10, -5.0, vec![])), None, "warned once");
+        fs::remove_dir(partial_csv(dir.path(), 3)).unwrap();
+        let path = rec.finish().unwrap();
+        let t = NumericTable::read(&path).unwrap();
+        assert_eq!(t.column("average_return").unwrap(), vec![-10.0, -5.0]);
     }
 
     #[test]

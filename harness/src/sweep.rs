@@ -12,7 +12,9 @@ use crate::config::{
 };
 use crate::error::HarnessError;
 use crate::figures::special::{BeliefTrajectory, belief_figure};
-use crate::output::{RunRecorder, atomic_write, prepare_run_dir, run_csv, run_dir};
+use crate::output::{
+    DirCheck, RunLock, RunRecorder, atomic_write, prepare_run_dir, run_csv, run_dir,
+};
 use crate::progress::Progress;
 use envs::{Task, TaskName};
 use std::fmt;
@@ -148,6 +150,8 @@ pub struct SweepRequest {
     pub shard: Shard,
     /// Output root.
     pub out: PathBuf,
+    /// Plan only: check the directories but write and remove nothing.
+    pub dry_run: bool,
 }
 
 /// A run that is due.
@@ -211,12 +215,13 @@ pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, Harness
                 provenance: Provenance::current(),
             };
             let dir = run_dir(&req.out, task, algorithm);
-            prepare_run_dir(&dir, &pre, false)?;
+            prepare_run_dir(&dir, &pre, DirCheck::Preliminary)?;
             pairs.push((pre, source, dir));
         }
     }
-    // Phase 2: the learners resolve their configurations.
+    // Phase 2: the learners resolve their configurations and check them for the task.
     let mut resolved = Vec::new();
+    let mut notes = Vec::new();
     for (mut config, source, dir) in pairs {
         let runner = registry.runner(config.run.algorithm)?;
         config.algorithm = runner.resolve(
@@ -229,11 +234,43 @@ pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, Harness
             config.run.algorithm,
             config.run.budget,
         );
+        let task = Task::new(config.run.task, &config.task_options);
+        runner.validate(&config.algorithm, &task)?;
         resolved.push((Arc::new(config), runner, dir));
     }
-    // Phase 3: write the configs of this shard's directories, list the due runs.
-    let mut notes = Vec::new();
-    let mut prepared: Vec<(TaskName, Algorithm)> = Vec::new();
+    notes.extend(check_unused_overrides(req, registry)?);
+    if req.tasks.contains(&TaskName::Linear2d)
+        && let Some(a) = req.algorithms.iter().find(|a| a.is_baseline())
+    {
+        notes.push(format!(
+            "{a} on linear-2d: the baselines score T+1 rewards R(s_t, a_t) where P3O scores T \
+             rewards R(s_t, a_(t-1)) (EVALUATION.md §2), which differ a lot on linear-2d; \
+             the reference ran no baseline there, so compare them with P3O elsewhere"
+        ));
+    }
+    // Phase 3: check every directory of this shard, then (unless a dry run) write their
+    // configs, and list the due runs. Nothing is written before all of them pass.
+    let mut dirs: Vec<(Arc<ResolvedConfig>, PathBuf)> = Vec::new();
+    for key in &mine {
+        if let Some((c, _, d)) = resolved
+            .iter()
+            .find(|(c, _, _)| c.run.task == key.task && c.run.algorithm == key.algorithm)
+            && !dirs.iter().any(|(_, dd)| dd == d)
+        {
+            dirs.push((c.clone(), d.clone()));
+        }
+    }
+    for (config, dir) in &dirs {
+        let note = prepare_run_dir(dir, config, DirCheck::Full)?;
+        if req.dry_run {
+            notes.extend(note);
+        }
+    }
+    if !req.dry_run {
+        for (config, dir) in &dirs {
+            notes.extend(prepare_run_dir(dir, config, DirCheck::Write)?);
+        }
+    }
     let mut runs = Vec::new();
     let mut skipped = Vec::new();
     for key in mine {
@@ -245,10 +282,6 @@ pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, Harness
                 what: "sweep".into(),
                 reason: format!("no configuration planned for {key}"),
             })?;
-        if !prepared.contains(&(key.task, key.algorithm)) {
-            notes.extend(prepare_run_dir(&dir, &config, true)?);
-            prepared.push((key.task, key.algorithm));
-        }
         if run_csv(&dir, key.seed).exists() {
             skipped.push(key);
             continue;
@@ -274,6 +307,54 @@ pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, Harness
     })
 }
 
+/// Check the overrides of algorithms that are not in the sweep against their own
+/// configurations (a misspelt key is an error even where it would have no effect), and
+/// say that they are not used.
+fn check_unused_overrides(
+    req: &SweepRequest,
+    registry: &dyn Registry,
+) -> Result<Vec<String>, HarnessError> {
+    let mut notes = Vec::new();
+    for (&algorithm, table) in &req.overrides.algorithms {
+        if req.algorithms.contains(&algorithm) || table.is_empty() {
+            continue;
+        }
+        let task = req.tasks[0];
+        let (source, _) = req.preset.resolve(task)?;
+        if let Ok(runner) = registry.runner(algorithm) {
+            runner.resolve(source, task, table)?;
+        }
+        let used =
+            if algorithm == Algorithm::P3o && req.algorithms.contains(&Algorithm::P3oAttention) {
+                " (`p3o.*` sets only the recurrent p3o; p3o-attention takes `p3o-attention.*`)"
+            } else {
+                ""
+            };
+        notes.push(format!(
+            "`{algorithm}.*` settings are given, but {algorithm} is not in this run: they have no effect{used}"
+        ));
+    }
+    let given = |a: Algorithm| {
+        req.overrides
+            .algorithms
+            .get(&a)
+            .is_some_and(|t| !t.is_empty())
+    };
+    let runs = |a: Algorithm| req.algorithms.contains(&a);
+    if runs(Algorithm::P3o)
+        && runs(Algorithm::P3oAttention)
+        && given(Algorithm::P3o)
+        && !given(Algorithm::P3oAttention)
+    {
+        notes.push(
+            "`p3o.*` settings apply to p3o (the recurrent policy) only; p3o-attention keeps its \
+             preset unless given `p3o-attention.*`"
+                .into(),
+        );
+    }
+    Ok(notes)
+}
+
 /// How a sweep went.
 #[derive(Debug, Default)]
 pub struct SweepOutcome {
@@ -286,16 +367,37 @@ pub struct SweepOutcome {
 /// Run one planned run to completion: train, record every report, write the CSV.
 pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, HarnessError> {
     let label = run.key.to_string();
+    // Held until the run's files are written: another process cannot run this seed here,
+    // nor replace the directory's configuration under it. Taking it also checks, before
+    // any training, that the directory can be written.
+    let _lock = match RunLock::acquire(&run.dir, run.key.seed) {
+        Ok(lock) => lock,
+        Err(e) => {
+            let e = HarnessError::RunFailed {
+                run: label.clone(),
+                reason: e.to_string(),
+            };
+            progress.println(&format!("{label}: FAILED: {e}"));
+            return Err(e);
+        }
+    };
     let bar = progress.start_run(&label, run.spec.budget);
     let mut recorder = RunRecorder::new(&run.dir, run.key.seed);
-    let mut partial_belief: Result<(), HarnessError> = Ok(());
+    let mut partial_belief_ok = true;
     let started = Instant::now();
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         run.runner
             .train(&run.spec, &run.config.algorithm, &mut |r| {
-                recorder.record(r);
-                if partial_belief.is_ok() {
-                    partial_belief = write_partial_belief(run, r.evaluation.as_deref());
+                if let Some(warning) = recorder.record(r) {
+                    progress.println(&format!("{label}: warning: {warning}"));
+                }
+                // The partial belief path, like the partial CSV, only serves an
+                // interrupted run: a failed write is a warning.
+                if partial_belief_ok
+                    && let Err(e) = write_partial_belief(run, r.evaluation.as_deref())
+                {
+                    partial_belief_ok = false;
+                    progress.println(&format!("{label}: warning: {e}; the run goes on"));
                 }
                 bar.report(r);
             })
@@ -303,8 +405,7 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
     let mut note = String::new();
     let outcome = match result {
         // The belief path first: a finished CSV means the whole run is on disk.
-        Ok(Ok(evaluation)) => partial_belief
-            .and_then(|()| write_belief(run, evaluation.as_ref()))
+        Ok(Ok(evaluation)) => write_belief(run, evaluation.as_ref())
             .map(|max_x| {
                 if let Some(x) = max_x.filter(|_| run.key.task == TaskName::LightDark2d) {
                     note = format!(" (mean belief max x {x:.2})");

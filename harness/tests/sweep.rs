@@ -162,6 +162,7 @@ fn request(out: &Path, algorithms: Vec<Algorithm>, budget: u64) -> SweepRequest 
         overrides: Overrides::default(),
         shard: Shard::default(),
         out: out.to_path_buf(),
+        dry_run: false,
     }
 }
 
@@ -545,5 +546,150 @@ fn a_written_config_toml_reproduces_the_configuration() {
     assert_eq!(
         std::fs::read(dir.path().join("pendulum/slac/seed-0.csv")).unwrap(),
         std::fs::read(other.path().join("pendulum/slac/seed-0.csv")).unwrap()
+    );
+}
+
+/// A dry run writes and removes nothing, even where a real run would replace the
+/// configuration and drop an interrupted run's partial CSV; it says what it would do.
+#[test]
+fn a_dry_run_changes_nothing() {
+    let _serial = FLAKY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let mut req = request(dir.path(), vec![Algorithm::Dvrl], 450);
+    req.tasks = vec![TaskName::Cartpole];
+    req.seeds = vec![1];
+    FAIL.store(true, Ordering::SeqCst);
+    let p = plan(&req, &Test).unwrap();
+    assert_eq!(execute(&p, 1, &quiet()).failed.len(), 1);
+    FAIL.store(false, Ordering::SeqCst);
+    let run_dir = dir.path().join("cartpole/dvrl");
+    let (partial, cfg) = (
+        std::fs::read(run_dir.join("seed-1.partial.csv")).unwrap(),
+        std::fs::read(run_dir.join("config.toml")).unwrap(),
+    );
+    let mut changed = req.clone();
+    changed.budget = Some(300);
+    changed.dry_run = true;
+    let p = plan(&changed, &Test).unwrap();
+    assert!(
+        p.notes
+            .iter()
+            .any(|n| n.contains("would remove 1 partial CSV")),
+        "{:?}",
+        p.notes
+    );
+    assert_eq!(p.runs.len(), 1);
+    assert_eq!(
+        std::fs::read(run_dir.join("seed-1.partial.csv")).unwrap(),
+        partial
+    );
+    assert_eq!(std::fs::read(run_dir.join("config.toml")).unwrap(), cfg);
+    // Nor does it create anything in a fresh output directory.
+    let fresh = tempfile::tempdir().unwrap();
+    let mut dry = request(fresh.path(), vec![Algorithm::P3o, Algorithm::Slac], 100);
+    dry.dry_run = true;
+    assert_eq!(plan(&dry, &Test).unwrap().runs.len(), 12);
+    assert_eq!(std::fs::read_dir(fresh.path()).unwrap().count(), 0);
+}
+
+/// A sweep refused for one directory has not touched the directories it checked before
+/// it: every directory is checked before any is written.
+#[test]
+fn a_refused_sweep_has_changed_no_directory() {
+    let _serial = FLAKY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    // dvrl interrupted (the flaky learner: a partial CSV only), slac finished.
+    let mut first = request(dir.path(), vec![Algorithm::Dvrl, Algorithm::Slac], 450);
+    first.tasks = vec![TaskName::Cartpole];
+    first.seeds = vec![1];
+    FAIL.store(true, Ordering::SeqCst);
+    let p = plan(&first, &Test).unwrap();
+    assert_eq!(execute(&p, 1, &quiet()).failed.len(), 1);
+    FAIL.store(false, Ordering::SeqCst);
+    let dvrl = dir.path().join("cartpole/dvrl");
+    let snapshot = |d: &Path| {
+        let mut files: Vec<(String, String)> = std::fs::read_dir(d)
+            .unwrap()
+            .filter_map(Result::ok)
+            .filter(|e| e.path().is_file())
+            .map(|e| {
+                (
+                    e.file_name().to_string_lossy().into_owned(),
+                    std::fs::read_to_string(e.path()).unwrap(),
+                )
+            })
+            .collect();
+        files.sort();
+        files
+    };
+    let before = snapshot(&dvrl);
+    assert!(before.iter().any(|(n, _)| n == "seed-1.partial.csv"));
+    // A change the learner-independent check cannot see (the algorithm tables), so the
+    // conflict shows only after dvrl's directory, which comes first, has been checked.
+    let mut changed = first.clone();
+    changed.overrides.add_set("dvrl.offset=3").unwrap();
+    changed.overrides.add_set("slac.offset=3").unwrap();
+    let e = plan(&changed, &Test)
+        .err()
+        .expect("slac's finished run conflicts");
+    assert!(matches!(e, HarnessError::ConfigConflict { .. }), "{e}");
+    assert!(e.to_string().contains("slac"), "{e}");
+    assert_eq!(snapshot(&dvrl), before);
+}
+
+/// A seed that a running process holds cannot be run by a second one, and a directory
+/// with a run in progress cannot be given another configuration (its partial CSVs are
+/// never removed under it).
+#[test]
+fn a_run_in_progress_is_never_disturbed() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut req = request(dir.path(), vec![Algorithm::Slac], 200);
+    req.tasks = vec![TaskName::Pendulum];
+    req.seeds = vec![0];
+    let run_dir = dir.path().join("pendulum/slac");
+    let p = plan(&req, &Test).unwrap();
+    // Another process (here: this lock) is running seed 0.
+    let held = harness::output::RunLock::acquire(&run_dir, 0).unwrap();
+    std::fs::write(run_dir.join("seed-0.partial.csv"), "step\n0\n").unwrap();
+    let out = execute(&p, 1, &quiet());
+    assert_eq!(out.failed.len(), 1);
+    let msg = out.failed[0].1.to_string();
+    assert!(
+        msg.contains("seed 0 is being run by another process"),
+        "{msg}"
+    );
+    let mut changed = req.clone();
+    changed.budget = Some(300);
+    let e = plan(&changed, &Test).err().expect("in use");
+    assert!(matches!(e, HarnessError::RunInProgress { .. }), "{e}");
+    assert!(run_dir.join("seed-0.partial.csv").exists());
+    drop(held);
+    assert!(!harness::output::lock_file(&run_dir, 0).exists());
+    // Once it has stopped, the seed runs, and a new configuration is accepted.
+    let p = plan(&req, &Test).unwrap();
+    assert!(execute(&p, 1, &quiet()).failed.is_empty());
+    assert!(!harness::output::lock_file(&run_dir, 0).exists());
+}
+
+/// Settings of an algorithm outside the run are checked against its own configuration
+/// (a misspelt key is an error) and reported as unused.
+#[test]
+fn overrides_of_algorithms_outside_the_run_are_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut req = request(dir.path(), vec![Algorithm::P3o], 100);
+    req.dry_run = true;
+    req.overrides.add_set("slac.ofset=1").unwrap();
+    let e = plan(&req, &Test).err().expect("unknown key");
+    assert!(e.to_string().contains("ofset"), "{e}");
+    let mut req = request(dir.path(), vec![Algorithm::P3o], 100);
+    req.dry_run = true;
+    req.overrides.add_set("slac.offset=1").unwrap();
+    let p = plan(&req, &Test).unwrap();
+    assert!(
+        p.notes
+            .iter()
+            .any(|n| n.contains("`slac.*` settings are given, but slac is not in this run")),
+        "{:?}",
+        p.notes
     );
 }
