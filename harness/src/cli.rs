@@ -518,6 +518,81 @@ fn lqg(a: &LqgArgs) -> Result<(), HarnessError> {
 
 fn study(c: StudyCommand) -> Result<(), HarnessError> {
     use crate::study;
+    use toml::Value;
+    // What shapes a study's numbers, recorded in (and checked against) `out/study.toml`.
+    let (out, settings): (&std::path::Path, Vec<(&str, Value)>) = match &c {
+        StudyCommand::Lqg {
+            seeds,
+            iterations,
+            fit_epochs,
+            fit_method,
+            slew_rate_penalty,
+            out,
+            ..
+        } => (
+            out,
+            vec![
+                ("study", Value::from("lqg")),
+                ("seeds", Value::from(seeds.as_str())),
+                (
+                    "iterations",
+                    Value::from(iterations.map_or(-1, |i| i as i64)),
+                ),
+                ("fit_epochs", Value::from(*fit_epochs as i64)),
+                ("fit_method", Value::from(fit_method.as_str())),
+                (
+                    "slew_rate_penalty",
+                    Value::from(slew_rate_penalty.unwrap_or(-1.0)),
+                ),
+            ],
+        ),
+        StudyCommand::Eta {
+            temperatures,
+            seeds,
+            particles,
+            out,
+            ..
+        } => (
+            out,
+            vec![
+                ("study", Value::from("eta")),
+                ("temperatures", Value::from(temperatures.clone())),
+                ("seeds", Value::from(seeds.as_str())),
+                ("particles", Value::from(*particles as i64)),
+            ],
+        ),
+        StudyCommand::Trajectory {
+            env,
+            preset,
+            iterations,
+            seed,
+            out,
+            ..
+        } => (
+            out,
+            vec![
+                ("study", Value::from("trajectory")),
+                ("env", Value::from(env.trim())),
+                (
+                    "preset",
+                    Value::from(preset.as_deref().unwrap_or("(default)")),
+                ),
+                (
+                    "iterations",
+                    Value::from(iterations.map_or(-1, |i| i as i64)),
+                ),
+                ("seed", Value::from(*seed as i64)),
+            ],
+        ),
+    };
+    let settings: toml::Table = settings
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+    let (record, note) = study::guard_study(out, settings)?;
+    if let Some(note) = note {
+        eprintln!("note: {note}");
+    }
     let written = match c {
         StudyCommand::Lqg {
             seeds,
@@ -588,6 +663,7 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
             written
         }
     };
+    record.write()?;
     for p in written {
         println!("wrote {}", p.display());
     }

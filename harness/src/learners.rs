@@ -38,7 +38,12 @@ impl Learner for P3oRecurrent {
     fn preset(source: PresetSource, _task: TaskName) -> P3oConfig {
         p3o_preset(source, PolicyKind::Recurrent)
     }
+    /// The history policies only: an attention policy's results belong under
+    /// `p3o-attention` (the figures label each directory by its algorithm).
     fn validate(config: &P3oConfig, _task: &envs::Task) -> Result<(), LearnerError> {
+        if config.policy == PolicyKind::Attention {
+            return Err("`p3o` trains the recurrent (or linear) policy; run the attention policy as `--algo p3o-attention`".into());
+        }
         Ok(config.validate()?)
     }
     fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> TrainResult {
@@ -52,6 +57,13 @@ impl Learner for P3oAttention {
         p3o_preset(source, PolicyKind::Attention)
     }
     fn validate(config: &P3oConfig, _task: &envs::Task) -> Result<(), LearnerError> {
+        if config.policy != PolicyKind::Attention {
+            return Err(format!(
+                "`p3o-attention` trains the attention policy (policy = {:?} given); run the others as `--algo p3o`",
+                config.policy
+            )
+            .into());
+        }
         Ok(config.validate()?)
     }
     fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> TrainResult {

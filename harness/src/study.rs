@@ -16,6 +16,7 @@
 //!   `light_dark_belief.csv` / `triangulation_belief.csv` from the final evaluation's
 //!   rollout-averaged belief, plus the run's learning curve.
 
+use crate::config::Provenance;
 use crate::error::HarnessError;
 use crate::figures::special::{BeliefTrajectory, belief_figure, lqg_baseline_csv};
 use crate::output::{atomic_write, csv_text};
@@ -309,4 +310,131 @@ pub fn trajectory(
     let curve = out.join(format!("training-seed-{seed}.csv"));
     atomic_write(&curve, csv_text(&summary.reports).as_bytes())?;
     Ok((vec![belief, curve], max_x))
+}
+
+/// A study's record, `out/study.toml`: its `settings` (its name and every option that
+/// shapes its numbers) and the build that ran it; [`StudyRecord::write`] it once the
+/// study has written its CSVs.
+#[derive(Debug)]
+pub struct StudyRecord {
+    path: PathBuf,
+    text: String,
+}
+
+impl StudyRecord {
+    /// Write `study.toml`.
+    pub fn write(self) -> Result<(), HarnessError> {
+        atomic_write(&self.path, self.text.as_bytes())
+    }
+}
+
+/// Guard a study's output directory before the study runs. A directory whose
+/// `study.toml` records other settings is refused ([`HarnessError::ConfigConflict`],
+/// nothing is overwritten: use another `--out`); one with the same settings is rerun in
+/// place. A directory that holds CSVs but no `study.toml` (an interrupted study, or one
+/// written before studies kept a record) is overwritten with a note. Returns the record
+/// to write after the study and that note.
+pub fn guard_study(
+    out: &Path,
+    settings: toml::Table,
+) -> Result<(StudyRecord, Option<String>), HarnessError> {
+    let path = out.join("study.toml");
+    let mut record = toml::Table::new();
+    record.insert("settings".into(), toml::Value::Table(settings));
+    let provenance =
+        toml::Table::try_from(Provenance::current()).map_err(|e| HarnessError::BadConfig {
+            what: "study record".into(),
+            reason: e.to_string(),
+        })?;
+    record.insert("provenance".into(), toml::Value::Table(provenance));
+    let mut note = None;
+    match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let there: toml::Table =
+                text.parse()
+                    .map_err(|e: toml::de::Error| HarnessError::BadConfigFile {
+                        path: path.clone(),
+                        reason: crate::error::one_line(&e.to_string()),
+                    })?;
+            if there.get("settings") != record.get("settings") {
+                let show = |t: Option<&toml::Value>| {
+                    t.map_or("nothing".to_string(), |v| v.to_string().replace('\n', " "))
+                };
+                return Err(HarnessError::ConfigConflict {
+                    dir: out.to_path_buf(),
+                    detail: format!(
+                        "study.toml records {} there, {} now",
+                        show(there.get("settings")),
+                        show(record.get("settings"))
+                    ),
+                });
+            }
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            let has_csv = std::fs::read_dir(out).is_ok_and(|d| {
+                d.filter_map(Result::ok)
+                    .any(|e| e.path().extension().is_some_and(|x| x == "csv"))
+            });
+            if has_csv {
+                note = Some(format!(
+                    "{}: overwriting study CSVs that have no study.toml (no record of their settings)",
+                    out.display()
+                ));
+            }
+        }
+        Err(e) => return Err(HarnessError::io("reading", &path, e)),
+    }
+    let text = toml::to_string(&record).map_err(|e| HarnessError::BadConfig {
+        what: "study record".into(),
+        reason: e.to_string(),
+    })?;
+    Ok((StudyRecord { path, text }, note))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settings(eta: f64) -> toml::Table {
+        let mut t = toml::Table::new();
+        t.insert("study".into(), "eta".into());
+        t.insert("temperatures".into(), toml::Value::from(vec![eta]));
+        t
+    }
+
+    /// A study directory records its settings; the same settings rerun in place, others
+    /// are refused and leave the files as they were; CSVs without a record get a note.
+    #[test]
+    fn a_study_directory_keeps_its_settings() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("eta");
+        let (record, note) = guard_study(&out, settings(0.5)).unwrap();
+        assert_eq!(note, None);
+        assert!(
+            !out.join("study.toml").exists(),
+            "written only after the study"
+        );
+        std::fs::create_dir_all(&out).unwrap();
+        std::fs::write(out.join("tempering_log_marginal.csv"), "x\n1\n").unwrap();
+        record.write().unwrap();
+        let record = std::fs::read_to_string(out.join("study.toml")).unwrap();
+        assert!(record.contains("temperatures = [0.5]"), "{record}");
+        assert_eq!(guard_study(&out, settings(0.5)).unwrap().1, None);
+        let e = guard_study(&out, settings(0.1)).unwrap_err();
+        assert!(matches!(e, HarnessError::ConfigConflict { .. }), "{e}");
+        assert!(e.to_string().contains("[0.1]"), "{e}");
+        assert_eq!(
+            std::fs::read_to_string(out.join("study.toml")).unwrap(),
+            record
+        );
+        assert_eq!(
+            std::fs::read_to_string(out.join("tempering_log_marginal.csv")).unwrap(),
+            "x\n1\n"
+        );
+        let old = dir.path().join("old");
+        std::fs::create_dir(&old).unwrap();
+        std::fs::write(old.join("tempering_log_marginal.csv"), "x\n1\n").unwrap();
+        let note = guard_study(&old, settings(0.5)).unwrap().1.unwrap();
+        assert!(note.contains("no study.toml"), "{note}");
+    }
 }

@@ -750,7 +750,9 @@ where
     };
     let nan = f64::NAN;
 
-    // Evaluation before training, logged at step 0.
+    // Evaluation before training, logged at step 0. A report's wall time is when its
+    // policy was fixed, before its evaluation (the baselines' convention too).
+    let wall_time_s = start.elapsed().as_secs_f64();
     let clock = Instant::now();
     let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, 0)
         .map_err(|source| P3oError::Eval { index: 0, source })?;
@@ -761,7 +763,7 @@ where
         Report {
             step: 0,
             iteration: 0,
-            wall_time_s: start.elapsed().as_secs_f64(),
+            wall_time_s,
             average_return: ev.average_return,
             return_sem: ev.return_sem,
             diagnostics: diagnostics([
@@ -798,6 +800,7 @@ where
         iteration += 1;
 
         policy = trainer.snapshot();
+        let wall_time_s = start.elapsed().as_secs_f64();
         let clock = Instant::now();
         let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, iteration).map_err(
             |source| P3oError::Eval {
@@ -818,7 +821,7 @@ where
             Report {
                 step: steps,
                 iteration,
-                wall_time_s: start.elapsed().as_secs_f64(),
+                wall_time_s,
                 average_return: ev.average_return,
                 return_sem: ev.return_sem,
                 diagnostics: diagnostics([
