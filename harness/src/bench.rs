@@ -126,6 +126,12 @@ fn bench_budget(
             .resolve(source, task, &req.overrides.algorithm(algorithm))?;
     let horizon = Task::from_name(task.as_str())?.horizon();
     if let Some(n) = toml_int(&resolved, &["smc", "num_history_particles"]) {
+        if req.iterations == 0 {
+            return Err(HarnessError::BadConfig {
+                what: "--iterations".into(),
+                reason: "0 iterations time nothing; give at least 1".into(),
+            });
+        }
         return Ok(p3o::train::budget_for_iterations(
             req.iterations,
             n as usize,
@@ -140,7 +146,27 @@ fn bench_budget(
                     .into(),
         }
     })?;
-    Ok(starts as u64 + req.learning_steps.max(1))
+    // The timing spans two evaluations after `learning_starts`, which come every
+    // `eval_every_episodes·T` counted steps and strictly below the budget: check that
+    // the learning phase holds two before anything runs.
+    let every = toml_int(&resolved, &["sac", "eval_every_episodes"])
+        .unwrap_or(20)
+        .max(1) as u64
+        * horizon as u64;
+    let starts = starts as u64;
+    let first = (starts / every + 1) * every;
+    let needed = first + every - starts + 1;
+    if req.learning_steps < needed {
+        return Err(HarnessError::BadConfig {
+            what: format!("bench {algorithm} on {task}"),
+            reason: format!(
+                "--learning-steps {} leaves fewer than two evaluations after learning_starts \
+                 ({starts}) to time between (they come every {every} steps); give at least {needed}",
+                req.learning_steps
+            ),
+        });
+    }
+    Ok(starts + req.learning_steps)
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -549,6 +575,32 @@ pub fn summary_table(summary: &[BenchSummary]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::algo::BuiltIn;
+
+    /// Too short a run to time is refused before anything trains, with the smallest
+    /// value that works (DVRL's defaults on pendulum: evaluations every 20·100 steps,
+    /// learning from 5000, so the first two after it are at 6000 and 8000).
+    #[test]
+    fn a_bench_too_short_to_time_is_refused_up_front() {
+        let req = |algorithm, iterations, learning_steps| BenchRequest {
+            algorithms: vec![algorithm],
+            tasks: vec![TaskName::Pendulum],
+            preset: Preset::Default,
+            overrides: Overrides::default(),
+            iterations,
+            learning_steps,
+            seed: 0,
+            repeats: 1,
+            out: PathBuf::from("unused"),
+        };
+        let budget = |a, i, l| bench_budget(&req(a, i, l), a, TaskName::Pendulum, &BuiltIn);
+        let e = budget(Algorithm::Dvrl, 3, 3000).unwrap_err().to_string();
+        assert!(e.contains("give at least 3001"), "{e}");
+        assert_eq!(budget(Algorithm::Dvrl, 3, 3001).unwrap(), 8001);
+        let e = budget(Algorithm::P3o, 0, 6000).unwrap_err().to_string();
+        assert!(e.contains("--iterations"), "{e}");
+        assert!(budget(Algorithm::P3o, 1, 6000).is_ok());
+    }
 
     #[test]
     fn timings_of_a_p3o_and_a_baseline_csv() {

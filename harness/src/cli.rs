@@ -218,10 +218,11 @@ pub struct BenchArgs {
     /// defaults elsewhere).
     #[arg(long, default_value = "paper")]
     pub preset: String,
-    /// P3O iterations to time.
+    /// P3O iterations to time (at least 1).
     #[arg(long, default_value_t = 3)]
     pub iterations: u64,
-    /// Counted steps the baselines learn for after `learning_starts`.
+    /// Counted steps the baselines learn for after `learning_starts` (at least enough for
+    /// two evaluations, which come every 20 episodes: checked before anything runs).
     #[arg(long, default_value_t = 6000)]
     pub learning_steps: u64,
     /// Seed.
@@ -238,8 +239,10 @@ pub struct BenchArgs {
     /// Override one value, as for `run` (e.g. `--set dvrl.sac.buffer_size=500000`).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Output directory: `bench.csv` and the timed runs under `runs/` (`runs/repeat-<k>/`
-    /// with `--repeats`; finished runs there are reused; delete it to measure again).
+    /// Output directory: `bench.csv` (this call's pairs only: bench other algorithms into
+    /// another directory, or all in one call) and the timed runs under `runs/`
+    /// (`runs/repeat-<k>/` with `--repeats`; finished runs there are reused; delete it to
+    /// measure again).
     #[arg(long, default_value = "results/bench")]
     pub out: PathBuf,
     /// Plain log lines instead of progress bars.
