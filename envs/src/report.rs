@@ -15,8 +15,9 @@ pub struct Report {
     pub iteration: u64,
     /// Wall-clock seconds since the start of training at which the evaluated policy was
     /// fixed: before this report's own evaluation (timed by the `eval_time_s` diagnostic
-    /// where a learner reports it), after every earlier one. P3O and the baselines both
-    /// follow this, so curves against wall time line up.
+    /// where a learner reports it), after every earlier one (except with the baselines'
+    /// `overlap_evaluation`, where the previous evaluation may still be running). P3O
+    /// and the baselines both follow this, so curves against wall time line up.
     pub wall_time_s: f64,
     /// Average return of the evaluation rollouts.
     pub average_return: f64,

@@ -297,22 +297,29 @@ pub fn bench(
             bench_budget(req, algorithm, task, registry)?,
         ));
     }
+    let sweep = |k: u64, task, algorithm, budget, dry_run| SweepRequest {
+        algorithms: vec![algorithm],
+        tasks: vec![task],
+        seeds: vec![req.seed],
+        preset: req.preset,
+        budget: Some(budget),
+        overrides: req.overrides.clone(),
+        shard: Shard::default(),
+        out: round_dir(&req.out, k, repeats),
+        dry_run,
+    };
+    // Every run's plan (settings the learner refuses, output directories) is checked
+    // before the first one trains.
+    for k in 1..=repeats {
+        for &(task, algorithm, budget) in &budgeted {
+            plan(&sweep(k, task, algorithm, budget, true), registry)?;
+        }
+    }
     let mut rows = Vec::new();
     for k in 1..=repeats {
         let runs_out = round_dir(&req.out, k, repeats);
         for (task, algorithm, budget) in round_order(&budgeted, k) {
-            let sweep = SweepRequest {
-                algorithms: vec![algorithm],
-                tasks: vec![task],
-                seeds: vec![req.seed],
-                preset: req.preset,
-                budget: Some(budget),
-                overrides: req.overrides.clone(),
-                shard: Shard::default(),
-                out: runs_out.clone(),
-                dry_run: false,
-            };
-            let p = plan(&sweep, registry)?;
+            let p = plan(&sweep(k, task, algorithm, budget, false), registry)?;
             let fresh = !p.runs.is_empty();
             let before = if fresh {
                 p3o::nets::frozen::kernel_gflops(SPEED_SECONDS)

@@ -519,6 +519,12 @@ fn lqg(a: &LqgArgs) -> Result<(), HarnessError> {
     Ok(())
 }
 
+/// A `--seeds` argument as the list it means (`0..3` and `0,1,2` are one study).
+fn seed_list(seeds: &str) -> Result<toml::Value, HarnessError> {
+    let list: Vec<i64> = parse_seeds(seeds)?.into_iter().map(|s| s as i64).collect();
+    Ok(toml::Value::from(list))
+}
+
 fn study(c: StudyCommand) -> Result<(), HarnessError> {
     use crate::study;
     use toml::Value;
@@ -536,7 +542,7 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
             out,
             vec![
                 ("study", Value::from("lqg")),
-                ("seeds", Value::from(seeds.as_str())),
+                ("seeds", seed_list(seeds)?),
                 (
                     "iterations",
                     Value::from(iterations.map_or(-1, |i| i as i64)),
@@ -560,7 +566,7 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
             vec![
                 ("study", Value::from("eta")),
                 ("temperatures", Value::from(temperatures.clone())),
-                ("seeds", Value::from(seeds.as_str())),
+                ("seeds", seed_list(seeds)?),
                 ("particles", Value::from(*particles as i64)),
             ],
         ),

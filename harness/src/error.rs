@@ -154,11 +154,13 @@ pub enum HarnessError {
 
 impl HarnessError {
     /// Whether the error is bad input from the user (exit code 2) rather than a failure
-    /// while running (exit code 1).
+    /// while running (exit code 1; a directory in use by another run is such a state, to
+    /// retry later, not bad input).
     pub fn is_usage(&self) -> bool {
         !matches!(
             self,
             HarnessError::Io { .. }
+                | HarnessError::RunInProgress { .. }
                 | HarnessError::Plot { .. }
                 | HarnessError::RunFailed { .. }
                 | HarnessError::BadCsv { .. }

@@ -196,8 +196,9 @@ impl RunRecorder {
     }
 
     /// The run has finished: write `seed-<k>.csv` atomically and remove the partial
-    /// file. Returns the CSV's path.
-    pub fn finish(self) -> Result<PathBuf, HarnessError> {
+    /// file. Returns the CSV's path, and a warning if the partial file could not be
+    /// removed (the CSV is written all the same; the partial file is then stale).
+    pub fn finish(self) -> Result<(PathBuf, Option<String>), HarnessError> {
         if self.reports.is_empty() {
             return Err(HarnessError::RunFailed {
                 run: format!("{}/seed-{}", self.dir.display(), self.seed),
@@ -207,12 +208,12 @@ impl RunRecorder {
         let path = run_csv(&self.dir, self.seed);
         atomic_write(&path, csv_text(&self.reports).as_bytes())?;
         let partial = partial_csv(&self.dir, self.seed);
-        match fs::remove_file(&partial) {
-            Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => return Err(HarnessError::io("removing", partial, e)),
-        }
-        Ok(path)
+        let warning = match fs::remove_file(&partial) {
+            Ok(()) => None,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            Err(e) => Some(HarnessError::io("removing", partial, e).to_string()),
+        };
+        Ok((path, warning))
     }
 }
 
@@ -227,11 +228,17 @@ pub fn lock_file(dir: &Path, seed: u64) -> PathBuf {
 pub struct RunLock {
     file: fs::File,
     path: PathBuf,
+    /// Whether the file system gave the lock (see [`RunLock::acquire`]).
+    locked: bool,
 }
 
 impl RunLock {
     /// Take the lock of seed `seed` in `dir`, creating the directory and the lock file.
     /// This is also the check that the directory can be written, before any training.
+    ///
+    /// A file system without file locks (some cluster mounts: `ENOSYS`, `ENOLCK`,
+    /// `EOPNOTSUPP`) gives an unlocked `RunLock` and [`RunLock::warning`] says so: the
+    /// run goes on unprotected, as it would have before locks existed.
     ///
     /// # Errors
     /// [`HarnessError::RunInProgress`] if another process holds it; an I/O error if the
@@ -239,29 +246,95 @@ impl RunLock {
     pub fn acquire(dir: &Path, seed: u64) -> Result<Self, HarnessError> {
         let path = lock_file(dir, seed);
         fs::create_dir_all(dir).map_err(|e| HarnessError::io("creating", dir, e))?;
-        let file = fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(&path)
-            .map_err(|e| HarnessError::io("creating", &path, e))?;
-        match file.try_lock() {
-            Ok(()) => Ok(Self { file, path }),
-            Err(fs::TryLockError::WouldBlock) => Err(HarnessError::RunInProgress {
-                dir: dir.to_path_buf(),
-                lock: path,
-                what: format!("seed {seed} is being run by another process"),
-            }),
-            Err(fs::TryLockError::Error(e)) => Err(HarnessError::io("locking", &path, e)),
+        // A few tries: a planner probing the file holds it for an instant, and a lock
+        // taken on a file another process has just removed is retaken on the new one.
+        for attempt in 0..5 {
+            let file = fs::OpenOptions::new()
+                .create(true)
+                .truncate(false)
+                .write(true)
+                .open(&path)
+                .map_err(|e| HarnessError::io("creating", &path, e))?;
+            match file.try_lock() {
+                Ok(()) if same_file(&file, &path) => {
+                    return Ok(Self {
+                        file,
+                        path,
+                        locked: true,
+                    });
+                }
+                Ok(()) => {}
+                Err(fs::TryLockError::WouldBlock) if attempt == 4 => {
+                    return Err(HarnessError::RunInProgress {
+                        dir: dir.to_path_buf(),
+                        lock: path,
+                        what: format!("seed {seed} is being run by another process"),
+                    });
+                }
+                Err(fs::TryLockError::WouldBlock) => {}
+                Err(fs::TryLockError::Error(e)) if locks_unsupported(&e) => {
+                    return Ok(Self {
+                        file,
+                        path,
+                        locked: false,
+                    });
+                }
+                Err(fs::TryLockError::Error(e)) => {
+                    return Err(HarnessError::io("locking", &path, e));
+                }
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        Err(HarnessError::RunInProgress {
+            dir: dir.to_path_buf(),
+            lock: path,
+            what: format!("seed {seed}'s lock file keeps being replaced by another process"),
+        })
+    }
+
+    /// A warning when the file system could not lock.
+    pub fn warning(&self) -> Option<String> {
+        (!self.locked).then(|| {
+            format!(
+                "{}: this file system has no file locks; the run goes on, but nothing stops \
+                 another process from running this seed or changing this directory's \
+                 configuration meanwhile",
+                self.path.display()
+            )
+        })
+    }
+}
+
+/// Whether `file` (open) is still the file at `path` (not one removed meanwhile).
+fn same_file(file: &fs::File, path: &Path) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        match (file.metadata(), fs::metadata(path)) {
+            (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+            _ => false,
         }
     }
+    #[cfg(not(unix))]
+    {
+        let _ = (file, path);
+        true
+    }
+}
+
+/// Whether a locking error means the file system has no locks at all.
+fn locks_unsupported(e: &std::io::Error) -> bool {
+    e.kind() == std::io::ErrorKind::Unsupported || matches!(e.raw_os_error(), Some(38 | 37 | 95)) // ENOSYS, ENOLCK, EOPNOTSUPP (Linux)
 }
 
 impl Drop for RunLock {
     fn drop(&mut self) {
-        // Remove the file while still holding the lock, then release it.
+        // Remove the file while still holding the lock, then release it (a process that
+        // opened it meanwhile finds it removed and retries on a new one).
         let _ = fs::remove_file(&self.path);
-        let _ = self.file.unlock();
+        if self.locked {
+            let _ = self.file.unlock();
+        }
     }
 }
 
@@ -433,14 +506,18 @@ pub fn prepare_run_dir(
     };
     let conflict = match &existing {
         Some(there) => config_difference(there, config, mode != DirCheck::Preliminary),
-        None => Some("it has CSVs but no config.toml".to_string()),
+        None => Some("it has no config.toml".to_string()),
     };
     if let Some(detail) = conflict {
         let (finished, partial) = csv_files(dir)?;
         if !finished.is_empty() {
             return Err(HarnessError::ConfigConflict {
                 dir: dir.to_path_buf(),
-                detail,
+                detail: if existing.is_some() {
+                    detail
+                } else {
+                    "it has CSVs but no config.toml".into()
+                },
             });
         }
         if mode == DirCheck::Preliminary {
@@ -458,7 +535,7 @@ pub fn prepare_run_dir(
         let note = |verb: &str| {
             (removed > 0).then(|| {
                 format!(
-                    "{}: the configuration changed ({detail}); {verb} {} partial CSV(s) of interrupted runs",
+                    "{}: the configuration changed ({detail}); {verb} {} partial file(s) of interrupted runs",
                     dir.display(),
                     removed
                 )
@@ -748,7 +825,8 @@ mod tests {
             partial
                 .starts_with("step,iteration,wall_time_s,average_return,return_sem,log_z,loss\n")
         );
-        let path = rec.finish().unwrap();
+        let (path, warning) = rec.finish().unwrap();
+        assert_eq!(warning, None);
         assert!(!partial_csv(dir.path(), 3).exists());
         let text = fs::read_to_string(&path).unwrap();
         assert_eq!(
@@ -778,8 +856,10 @@ mod tests {
             "{warning:?}"
         );
         assert_eq!(rec.record(&report(10, -5.0, vec![])), None, "warned once");
-        fs::remove_dir(partial_csv(dir.path(), 3)).unwrap();
-        let path = rec.finish().unwrap();
+        // The blocking directory cannot be removed as a file either: a warning, and the
+        // CSV is written.
+        let (path, warning) = rec.finish().unwrap();
+        assert!(warning.is_some_and(|w| w.contains("removing")));
         let t = NumericTable::read(&path).unwrap();
         assert_eq!(t.column("average_return").unwrap(), vec![-10.0, -5.0]);
     }

@@ -13,7 +13,8 @@ use crate::config::{
 use crate::error::HarnessError;
 use crate::figures::special::{BeliefTrajectory, belief_figure};
 use crate::output::{
-    DirCheck, RunLock, RunRecorder, atomic_write, prepare_run_dir, run_csv, run_dir,
+    DirCheck, RunLock, RunRecorder, atomic_write, config_difference, prepare_run_dir, run_csv,
+    run_dir,
 };
 use crate::progress::Progress;
 use envs::{Task, TaskName};
@@ -319,7 +320,9 @@ fn check_unused_overrides(
         if req.algorithms.contains(&algorithm) || table.is_empty() {
             continue;
         }
-        let task = req.tasks[0];
+        let Some(&task) = req.tasks.first() else {
+            break;
+        };
         let (source, _) = req.preset.resolve(task)?;
         if let Ok(runner) = registry.runner(algorithm) {
             runner.resolve(source, task, table)?;
@@ -367,21 +370,50 @@ pub struct SweepOutcome {
 /// Run one planned run to completion: train, record every report, write the CSV.
 pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, HarnessError> {
     let label = run.key.to_string();
+    let bar = progress.start_run(&label, run.spec.budget);
     // Held until the run's files are written: another process cannot run this seed here,
     // nor replace the directory's configuration under it. Taking it also checks, before
-    // any training, that the directory can be written.
-    let _lock = match RunLock::acquire(&run.dir, run.key.seed) {
-        Ok(lock) => lock,
+    // any training, that the directory can be written. Under it, the directory is checked
+    // again: another process may have finished this seed, or given the directory another
+    // configuration, since this sweep was planned.
+    let checked = RunLock::acquire(&run.dir, run.key.seed).and_then(|lock| {
+        if let Some(w) = lock.warning() {
+            progress.println(&format!("{label}: warning: {w}"));
+        }
+        let csv = run_csv(&run.dir, run.key.seed);
+        if csv.exists() {
+            return Ok((lock, Some(csv)));
+        }
+        let path = run.dir.join("config.toml");
+        let text =
+            std::fs::read_to_string(&path).map_err(|e| HarnessError::io("reading", &path, e))?;
+        let there = ResolvedConfig::from_toml(&text, &path)?;
+        if let Some(detail) = config_difference(&there, &run.config, true) {
+            return Err(HarnessError::ConfigConflict {
+                dir: run.dir.clone(),
+                detail: format!(
+                    "{detail}; another process changed it after this sweep was planned"
+                ),
+            });
+        }
+        Ok((lock, None))
+    });
+    let _lock = match checked {
+        Ok((_, Some(csv))) => {
+            let msg = format!("finished by another process meanwhile -> {}", csv.display());
+            progress.end_run(bar, true, &msg);
+            return Ok(csv);
+        }
+        Ok((lock, None)) => lock,
         Err(e) => {
             let e = HarnessError::RunFailed {
-                run: label.clone(),
+                run: label,
                 reason: e.to_string(),
             };
-            progress.println(&format!("{label}: FAILED: {e}"));
+            progress.end_run(bar, false, &format!("FAILED: {e}"));
             return Err(e);
         }
     };
-    let bar = progress.start_run(&label, run.spec.budget);
     let mut recorder = RunRecorder::new(&run.dir, run.key.seed);
     let mut partial_belief_ok = true;
     let started = Instant::now();
@@ -405,13 +437,19 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
     let mut note = String::new();
     let outcome = match result {
         // The belief path first: a finished CSV means the whole run is on disk.
-        Ok(Ok(evaluation)) => write_belief(run, evaluation.as_ref())
+        Ok(Ok(evaluation)) => write_belief(run, evaluation.as_ref(), progress)
             .map(|max_x| {
                 if let Some(x) = max_x.filter(|_| run.key.task == TaskName::LightDark2d) {
                     note = format!(" (mean belief max x {x:.2})");
                 }
             })
-            .and_then(|()| recorder.finish()),
+            .and_then(|()| recorder.finish())
+            .map(|(path, warning)| {
+                if let Some(w) = warning {
+                    progress.println(&format!("{label}: warning: {w}"));
+                }
+                path
+            }),
         Ok(Err(e)) => Err(HarnessError::RunFailed {
             run: label.clone(),
             reason: e.to_string(),
@@ -483,11 +521,12 @@ fn write_partial_belief(
     write_belief_file(run, evaluation, partial_belief_file).map(|_| ())
 }
 
-/// Write the final evaluation's belief path (and remove the partial one); returns its
-/// largest mean `x`, `None` when nothing was written.
+/// Write the final evaluation's belief path (and remove the partial one: a failure there
+/// is a warning); returns its largest mean `x`, `None` when nothing was written.
 fn write_belief(
     run: &PlannedRun,
     evaluation: Option<&envs::rollout::Evaluation>,
+    progress: &Progress,
 ) -> Result<Option<f64>, HarnessError> {
     let max_x = write_belief_file(run, evaluation, str::to_string)?;
     if let Some((name, _, _)) = belief_figure(run.key.task) {
@@ -495,7 +534,11 @@ fn write_belief(
         match std::fs::remove_file(&partial) {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => return Err(HarnessError::io("removing", partial, e)),
+            Err(e) => progress.println(&format!(
+                "{}: warning: {}",
+                run.key,
+                HarnessError::io("removing", partial, e)
+            )),
         }
     }
     Ok(max_x)

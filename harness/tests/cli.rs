@@ -366,3 +366,82 @@ fn studies_refuse_what_they_cannot_do() {
         "nothing written"
     );
 }
+
+/// Values the learners refuse, a policy under the wrong algorithm, a misspelt key of an
+/// algorithm outside the run and an `--out` that is a file are bad input before anything
+/// runs (exit code 2, one line naming the problem), and nothing is written.
+#[test]
+fn learner_refused_settings_are_bad_input_before_any_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let out = out.to_str().unwrap();
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "run",
+            "--algo",
+            "p3o",
+            "--env",
+            "linear-2d",
+            "--budget",
+            "2000",
+            "--out",
+            out,
+        ];
+        args.extend_from_slice(extra);
+        args.iter().map(|s| s.to_string()).collect::<Vec<_>>()
+    };
+    let check = |extra: &[&str], needles: &[&str]| {
+        let args = run(extra);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        assert_usage_error(&args, needles);
+    };
+    check(
+        &["--set", "p3o.batch_size=0"],
+        &["algorithm p3o on linear-2d", "batch_size must be positive"],
+    );
+    check(
+        &["--set", "p3o.smc.tempering=-1"],
+        &["tempering (η) must be a finite number ≥ 0, got -1"],
+    );
+    check(
+        &["--set", "p3o.policy=attention"],
+        &["run the attention policy as `--algo p3o-attention`"],
+    );
+    check(
+        &["--set", "slac.num_batchs=8"],
+        &["algorithm slac", "unknown field `num_batchs`"],
+    );
+    assert!(!dir.path().join("out").exists(), "nothing was written");
+    let file = dir.path().join("afile");
+    std::fs::write(&file, "").unwrap();
+    assert_usage_error(
+        &[
+            "run",
+            "--algo",
+            "p3o",
+            "--env",
+            "linear-2d",
+            "--budget",
+            "2000",
+            "--out",
+            file.to_str().unwrap(),
+        ],
+        &["afile is a file, not a directory (check --out)"],
+    );
+    assert_usage_error(
+        &[
+            "run",
+            "--algo",
+            "dvrl",
+            "--env",
+            "light-dark-2d",
+            "--budget",
+            "2000",
+            "--set",
+            "dvrl.sac.eval_every_episodes=0",
+            "--out",
+            out,
+        ],
+        &["eval_every_episodes must be positive"],
+    );
+}

@@ -383,7 +383,7 @@ fn a_directory_with_only_partial_results_accepts_a_new_config() {
     let p = plan(&changed, &Test).expect("nothing finished is at stake");
     assert!(!run_dir.join("seed-1.partial.csv").exists());
     assert!(
-        p.notes.iter().any(|n| n.contains("removed 1 partial CSV")),
+        p.notes.iter().any(|n| n.contains("removed 1 partial file")),
         "{:?}",
         p.notes
     );
@@ -574,7 +574,7 @@ fn a_dry_run_changes_nothing() {
     assert!(
         p.notes
             .iter()
-            .any(|n| n.contains("would remove 1 partial CSV")),
+            .any(|n| n.contains("would remove 1 partial file")),
         "{:?}",
         p.notes
     );
@@ -692,4 +692,47 @@ fn overrides_of_algorithms_outside_the_run_are_checked() {
         "{:?}",
         p.notes
     );
+}
+
+/// Under its seed's lock a run checks its directory again: a seed another process has
+/// finished since the plan is not trained again (its CSV is kept), a configuration
+/// another process has written since the plan is refused, and a lock file left by a
+/// killed process blocks nothing.
+#[test]
+fn a_run_checks_its_directory_again_under_its_lock() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut req = request(dir.path(), vec![Algorithm::Slac], 200);
+    req.tasks = vec![TaskName::Pendulum];
+    req.seeds = vec![0, 1];
+    let run_dir = dir.path().join("pendulum/slac");
+    // A stale lock file (its process died) does not stop anything.
+    std::fs::create_dir_all(&run_dir).unwrap();
+    std::fs::write(harness::output::lock_file(&run_dir, 1), "").unwrap();
+    let p = plan(&req, &Test).unwrap();
+    assert_eq!(p.runs.len(), 2);
+    // Meanwhile another process finishes seed 0 (here: a CSV written by hand).
+    std::fs::write(run_dir.join("seed-0.csv"), "finished elsewhere\n").unwrap();
+    let out = execute(&p, 1, &quiet());
+    assert!(out.failed.is_empty(), "{:?}", out.failed);
+    assert_eq!(
+        std::fs::read_to_string(run_dir.join("seed-0.csv")).unwrap(),
+        "finished elsewhere\n"
+    );
+    assert!(run_dir.join("seed-1.csv").exists());
+    // A plan of seed 2, then another process gives the directory another configuration
+    // (its config.toml is replaced): the planned run refuses to file its results there.
+    let mut more = req.clone();
+    more.seeds = vec![2];
+    let p = plan(&more, &Test).unwrap();
+    let cfg = run_dir.join("config.toml");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(&cfg, text.replace("offset = -50.0", "offset = 3.0")).unwrap();
+    let out = execute(&p, 1, &quiet());
+    assert_eq!(out.failed.len(), 1);
+    let msg = out.failed[0].1.to_string();
+    assert!(
+        msg.contains("another process changed it after this sweep was planned"),
+        "{msg}"
+    );
+    assert!(!run_dir.join("seed-2.csv").exists());
 }
