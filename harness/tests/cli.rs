@@ -375,73 +375,47 @@ fn learner_refused_settings_are_bad_input_before_any_run() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
     let out = out.to_str().unwrap();
-    let run = |extra: &[&str]| {
+    // `run --algo ALGO --env ENV --budget 2000 --out OUT EXTRA…` must be refused.
+    let check = |algo: &str, env: &str, out: &str, extra: &[&str], needles: &[&str]| {
         let mut args = vec![
-            "run",
-            "--algo",
-            "p3o",
-            "--env",
-            "linear-2d",
-            "--budget",
-            "2000",
-            "--out",
-            out,
+            "run", "--algo", algo, "--env", env, "--budget", "2000", "--out", out,
         ];
         args.extend_from_slice(extra);
-        args.iter().map(|s| s.to_string()).collect::<Vec<_>>()
-    };
-    let check = |extra: &[&str], needles: &[&str]| {
-        let args = run(extra);
-        let args: Vec<&str> = args.iter().map(String::as_str).collect();
         assert_usage_error(&args, needles);
     };
-    check(
+    let p3o = |extra: &[&str], needles: &[&str]| check("p3o", "linear-2d", out, extra, needles);
+    p3o(
         &["--set", "p3o.batch_size=0"],
         &["algorithm p3o on linear-2d", "batch_size must be positive"],
     );
-    check(
+    p3o(
         &["--set", "p3o.smc.tempering=-1"],
         &["tempering (η) must be a finite number ≥ 0, got -1"],
     );
-    check(
+    p3o(
         &["--set", "p3o.policy=attention"],
         &["run the attention policy as `--algo p3o-attention`"],
     );
-    check(
+    p3o(
         &["--set", "slac.num_batchs=8"],
         &["algorithm slac", "unknown field `num_batchs`"],
+    );
+    check(
+        "dvrl",
+        "light-dark-2d",
+        out,
+        &["--set", "dvrl.sac.eval_every_episodes=0"],
+        &["eval_every_episodes must be positive"],
     );
     assert!(!dir.path().join("out").exists(), "nothing was written");
     let file = dir.path().join("afile");
     std::fs::write(&file, "").unwrap();
-    assert_usage_error(
-        &[
-            "run",
-            "--algo",
-            "p3o",
-            "--env",
-            "linear-2d",
-            "--budget",
-            "2000",
-            "--out",
-            file.to_str().unwrap(),
-        ],
+    let file = file.to_str().unwrap();
+    check(
+        "p3o",
+        "linear-2d",
+        file,
+        &[],
         &["afile is a file, not a directory (check --out)"],
-    );
-    assert_usage_error(
-        &[
-            "run",
-            "--algo",
-            "dvrl",
-            "--env",
-            "light-dark-2d",
-            "--budget",
-            "2000",
-            "--set",
-            "dvrl.sac.eval_every_episodes=0",
-            "--out",
-            out,
-        ],
-        &["eval_every_episodes must be positive"],
     );
 }

@@ -363,17 +363,25 @@ fn parallel_jobs_give_the_same_csvs() {
     }
 }
 
-#[test]
-fn a_directory_with_only_partial_results_accepts_a_new_config() {
-    let _serial = FLAKY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tempfile::tempdir().unwrap();
-    let mut req = request(dir.path(), vec![Algorithm::Dvrl], 450);
+/// Seed 1 of `algorithms` on cartpole at budget 450 into `out`, with the flaky learner
+/// (dvrl) failing at its third evaluation: it leaves only its partial CSV. The caller
+/// holds `FLAKY_LOCK`.
+fn interrupted(out: &Path, algorithms: Vec<Algorithm>) -> SweepRequest {
+    let mut req = request(out, algorithms, 450);
     req.tasks = vec![TaskName::Cartpole];
     req.seeds = vec![1];
     FAIL.store(true, Ordering::SeqCst);
     let p = plan(&req, &Test).unwrap();
     assert_eq!(execute(&p, 1, &quiet()).failed.len(), 1);
     FAIL.store(false, Ordering::SeqCst);
+    req
+}
+
+#[test]
+fn a_directory_with_only_partial_results_accepts_a_new_config() {
+    let _serial = FLAKY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let req = interrupted(dir.path(), vec![Algorithm::Dvrl]);
     let run_dir = dir.path().join("cartpole/dvrl");
     assert!(run_dir.join("seed-1.partial.csv").exists());
     // Only an interrupted run is there: a changed budget is no conflict; the stale
@@ -555,13 +563,7 @@ fn a_written_config_toml_reproduces_the_configuration() {
 fn a_dry_run_changes_nothing() {
     let _serial = FLAKY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
-    let mut req = request(dir.path(), vec![Algorithm::Dvrl], 450);
-    req.tasks = vec![TaskName::Cartpole];
-    req.seeds = vec![1];
-    FAIL.store(true, Ordering::SeqCst);
-    let p = plan(&req, &Test).unwrap();
-    assert_eq!(execute(&p, 1, &quiet()).failed.len(), 1);
-    FAIL.store(false, Ordering::SeqCst);
+    let req = interrupted(dir.path(), vec![Algorithm::Dvrl]);
     let run_dir = dir.path().join("cartpole/dvrl");
     let (partial, cfg) = (
         std::fs::read(run_dir.join("seed-1.partial.csv")).unwrap(),
@@ -599,13 +601,7 @@ fn a_refused_sweep_has_changed_no_directory() {
     let _serial = FLAKY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     // dvrl interrupted (the flaky learner: a partial CSV only), slac finished.
-    let mut first = request(dir.path(), vec![Algorithm::Dvrl, Algorithm::Slac], 450);
-    first.tasks = vec![TaskName::Cartpole];
-    first.seeds = vec![1];
-    FAIL.store(true, Ordering::SeqCst);
-    let p = plan(&first, &Test).unwrap();
-    assert_eq!(execute(&p, 1, &quiet()).failed.len(), 1);
-    FAIL.store(false, Ordering::SeqCst);
+    let first = interrupted(dir.path(), vec![Algorithm::Dvrl, Algorithm::Slac]);
     let dvrl = dir.path().join("cartpole/dvrl");
     let snapshot = |d: &Path| {
         let mut files: Vec<(String, String)> = std::fs::read_dir(d)

@@ -96,18 +96,22 @@ fn normaliser_is_unbiased() {
     // P3O.md §14.2: a ~ N(0, 1), R = −a², λ = 0 ⇒ Z = (1 + 2η)^{−T/2}.
     let task = ToyPomdp::new(1, 1, 1, 3, NEG_A2);
     let cfg = config(16, 4, 0.5, 0.0);
-    let runs = 20_000u64;
-    let z: Vec<f64> = (0..runs)
+    let exact = 2f64.powf(-1.5);
+    assert!((exact - 0.35355).abs() < 1e-5);
+    assert_unbiased(&task, &cfg, exact);
+}
+
+/// Ẑ of the null policy over 20 000 seeds agrees with `exact` within 3 SEM.
+fn assert_unbiased(task: &ToyPomdp, cfg: &SmcConfig, exact: f64) {
+    let z: Vec<f64> = (0..20_000u64)
         .map(|seed| {
-            nested_smc(&task, &null_policy(), &cfg, seed, 7)
+            nested_smc(task, &null_policy(), cfg, seed, 7)
                 .unwrap()
                 .log_z()
                 .exp()
         })
         .collect();
     let (mean, sem) = envs::stats::mean_sem(&z);
-    let exact = 2f64.powf(-1.5);
-    assert!((exact - 0.35355).abs() < 1e-5);
     assert!(
         (mean - exact).abs() < 3.0 * sem,
         "mean {mean} ± {sem} vs {exact}"
@@ -136,21 +140,7 @@ fn normaliser_is_unbiased_with_the_slew_penalty() {
     }
     let exact = d.powf(-0.5);
     assert!((exact - 0.217571).abs() < 1e-6, "{exact}");
-    let runs = 20_000u64;
-    let z: Vec<f64> = (0..runs)
-        .map(|seed| {
-            nested_smc(&task, &null_policy(), &cfg, seed, 7)
-                .unwrap()
-                .log_z()
-                .exp()
-        })
-        .collect();
-    let (mean, sem) = envs::stats::mean_sem(&z);
-    assert!(
-        (mean - exact).abs() < 3.0 * sem,
-        "mean {mean} ± {sem} vs {exact}"
-    );
-    assert!(sem < 0.002, "sem {sem}");
+    assert_unbiased(&task, &cfg, exact);
 }
 
 fn belief_1d(particles: &[f64], log_weights: &[f64]) -> Beliefs {
