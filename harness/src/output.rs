@@ -479,8 +479,8 @@ pub enum DirCheck {
 /// * a different one (or CSVs without any `config.toml`): if the directory holds a
 ///   finished CSV, [`HarnessError::ConfigConflict`]; if a process is running a seed
 ///   there ([`RunLock`]), [`HarnessError::RunInProgress`]; otherwise no results are at
-///   stake: the file is replaced and the interrupted runs' partial CSVs (and partial
-///   belief paths) of the old configuration are removed (they would be redone from the
+///   stake: the file is replaced and the interrupted runs' partial CSVs (and belief
+///   paths) of the old configuration are removed (they would be redone from the
 ///   start anyway). A dry run ([`DirCheck::Full`]) only says that it would.
 ///
 /// Returns a note when the existing results came from another build, or when partial
@@ -530,12 +530,13 @@ pub fn prepare_run_dir(
                 what: format!("it runs a different configuration ({detail})"),
             });
         }
-        let partial_beliefs = partial_belief_files(dir)?;
+        // No run has finished here: every belief path is an interrupted run's.
+        let partial_beliefs = belief_files(dir)?;
         let removed = partial.len() + partial_beliefs.len();
         let note = |verb: &str| {
             (removed > 0).then(|| {
                 format!(
-                    "{}: the configuration changed ({detail}); {verb} {} partial file(s) of interrupted runs",
+                    "{}: the configuration changed ({detail}); {verb} {} file(s) of interrupted runs (partial CSVs, belief paths)",
                     dir.display(),
                     removed
                 )
@@ -581,8 +582,10 @@ fn not_a_directory(dir: &Path) -> HarnessError {
     }
 }
 
-/// The partial belief paths (`beliefs/seed-<k>/*.partial.csv`) under a run directory.
-fn partial_belief_files(dir: &Path) -> Result<Vec<PathBuf>, HarnessError> {
+/// Every belief path (`beliefs/seed-<k>/*.csv`, partial or final) under a run directory.
+/// Where no run has finished, all of them were left by interrupted runs (one killed
+/// between writing its final belief path and its CSV leaves a final one).
+fn belief_files(dir: &Path) -> Result<Vec<PathBuf>, HarnessError> {
     let root = dir.join("beliefs");
     let seeds = match fs::read_dir(&root) {
         Ok(entries) => entries,
@@ -598,7 +601,7 @@ fn partial_belief_files(dir: &Path) -> Result<Vec<PathBuf>, HarnessError> {
             files
                 .filter_map(Result::ok)
                 .map(|f| f.path())
-                .filter(|p| p.to_string_lossy().ends_with(".partial.csv")),
+                .filter(|p| p.extension().is_some_and(|x| x == "csv")),
         );
     }
     out.sort();

@@ -384,14 +384,24 @@ fn a_directory_with_only_partial_results_accepts_a_new_config() {
     let req = interrupted(dir.path(), vec![Algorithm::Dvrl]);
     let run_dir = dir.path().join("cartpole/dvrl");
     assert!(run_dir.join("seed-1.partial.csv").exists());
+    // A final belief path of a run killed before its CSV was written.
+    let belief = run_dir.join("beliefs/seed-1/light_dark_belief.csv");
+    std::fs::create_dir_all(belief.parent().unwrap()).unwrap();
+    std::fs::write(&belief, "t,mean_x\n").unwrap();
     // Only an interrupted run is there: a changed budget is no conflict; the stale
-    // partial file goes, the new config is written and the run is due.
+    // partial files go, the new config is written and the run is due.
     let mut changed = req.clone();
     changed.budget = Some(300);
     let p = plan(&changed, &Test).expect("nothing finished is at stake");
     assert!(!run_dir.join("seed-1.partial.csv").exists());
     assert!(
-        p.notes.iter().any(|n| n.contains("removed 1 partial file")),
+        !belief.exists(),
+        "the old configuration's belief path goes too"
+    );
+    assert!(
+        p.notes
+            .iter()
+            .any(|n| n.contains("removed 2 file(s) of interrupted runs")),
         "{:?}",
         p.notes
     );
@@ -576,7 +586,7 @@ fn a_dry_run_changes_nothing() {
     assert!(
         p.notes
             .iter()
-            .any(|n| n.contains("would remove 1 partial file")),
+            .any(|n| n.contains("would remove 1 file(s) of interrupted runs")),
         "{:?}",
         p.notes
     );
