@@ -351,16 +351,14 @@ fn held_lock(dir: &Path) -> Result<Option<PathBuf>, HarnessError> {
         .filter(|p| p.extension().is_some_and(|x| x == "lock"))
         .collect();
     locks.sort();
-    for path in locks {
-        // A file that vanished or cannot be opened is not held by a live run.
-        let Ok(file) = fs::File::open(&path) else {
-            continue;
-        };
-        if let Err(fs::TryLockError::WouldBlock) = file.try_lock_shared() {
-            return Ok(Some(path));
-        }
-    }
-    Ok(None)
+    Ok(locks.into_iter().find(|path| is_held(path)))
+}
+
+/// Whether a running process holds the lock file `path` (a file that vanished or cannot
+/// be opened is not held by a live run).
+pub fn is_held(path: &Path) -> bool {
+    fs::File::open(path)
+        .is_ok_and(|file| matches!(file.try_lock_shared(), Err(fs::TryLockError::WouldBlock)))
 }
 
 /// The CSV files in `dir`: `(finished, partial)`.

@@ -13,8 +13,8 @@ use crate::config::{
 use crate::error::HarnessError;
 use crate::figures::special::{BeliefTrajectory, belief_figure};
 use crate::output::{
-    DirCheck, RunLock, RunRecorder, atomic_write, config_difference, prepare_run_dir, run_csv,
-    run_dir,
+    DirCheck, RunLock, RunRecorder, atomic_write, config_difference, is_held, lock_file,
+    prepare_run_dir, run_csv, run_dir,
 };
 use crate::progress::Progress;
 use envs::{Task, TaskName};
@@ -286,6 +286,11 @@ pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, Harness
         if run_csv(&dir, key.seed).exists() {
             skipped.push(key);
             continue;
+        }
+        if req.dry_run && is_held(&lock_file(&dir, key.seed)) {
+            notes.push(format!(
+                "{key} is being run by another process now: this run would refuse it"
+            ));
         }
         let spec = RunSpec {
             task: Task::new(key.task, &config.task_options),

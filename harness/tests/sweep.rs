@@ -657,6 +657,16 @@ fn a_run_in_progress_is_never_disturbed() {
     // Another process (here: this lock) is running seed 0.
     let held = harness::output::RunLock::acquire(&run_dir, 0).unwrap();
     std::fs::write(run_dir.join("seed-0.partial.csv"), "step\n0\n").unwrap();
+    // A dry run says so.
+    let mut dry = req.clone();
+    dry.dry_run = true;
+    let notes = plan(&dry, &Test).unwrap().notes;
+    assert!(
+        notes
+            .iter()
+            .any(|n| n.contains("pendulum/slac/seed-0 is being run by another process now")),
+        "{notes:?}"
+    );
     let out = execute(&p, 1, &quiet());
     assert_eq!(out.failed.len(), 1);
     let msg = out.failed[0].1.to_string();
