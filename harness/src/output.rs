@@ -489,19 +489,7 @@ pub fn prepare_run_dir(
     mode: DirCheck,
 ) -> Result<Option<String>, HarnessError> {
     let path = dir.join("config.toml");
-    let existing = match fs::read_to_string(&path) {
-        Ok(text) => Some(ResolvedConfig::from_toml(&text, &path)?),
-        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
-            return Err(not_a_directory(dir));
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            if dir.exists() && !dir.is_dir() {
-                return Err(not_a_directory(dir));
-            }
-            None
-        }
-        Err(e) => return Err(HarnessError::io("reading", &path, e)),
-    };
+    let existing = read_run_config(dir)?;
     let conflict = match &existing {
         Some(there) => config_difference(there, config, mode != DirCheck::Preliminary),
         None => Some("it has no config.toml".to_string()),
@@ -561,6 +549,23 @@ pub fn prepare_run_dir(
             )
         })
     }))
+}
+
+/// The `config.toml` of run directory `dir`, `None` if it has none (or does not exist);
+/// a clear error if `dir` (or a folder above it) is a file.
+pub fn read_run_config(dir: &Path) -> Result<Option<ResolvedConfig>, HarnessError> {
+    let path = dir.join("config.toml");
+    match fs::read_to_string(&path) {
+        Ok(text) => Ok(Some(ResolvedConfig::from_toml(&text, &path)?)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => Err(not_a_directory(dir)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            if dir.exists() && !dir.is_dir() {
+                return Err(not_a_directory(dir));
+            }
+            Ok(None)
+        }
+        Err(e) => Err(HarnessError::io("reading", &path, e)),
+    }
 }
 
 fn not_a_directory(dir: &Path) -> HarnessError {

@@ -14,7 +14,7 @@ use crate::error::HarnessError;
 use crate::figures::special::{BeliefTrajectory, belief_figure};
 use crate::output::{
     DirCheck, RunLock, RunRecorder, atomic_write, config_difference, is_held, lock_file,
-    prepare_run_dir, run_csv, run_dir,
+    prepare_run_dir, read_run_config, run_csv, run_dir,
 };
 use crate::progress::Progress;
 use envs::{Task, TaskName};
@@ -389,11 +389,11 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
         if csv.exists() {
             return Ok((lock, Some(csv)));
         }
-        let path = run.dir.join("config.toml");
-        let text =
-            std::fs::read_to_string(&path).map_err(|e| HarnessError::io("reading", &path, e))?;
-        let there = ResolvedConfig::from_toml(&text, &path)?;
-        if let Some(detail) = config_difference(&there, &run.config, true) {
+        let detail = match read_run_config(&run.dir)? {
+            Some(there) => config_difference(&there, &run.config, true),
+            None => Some("its config.toml is gone".into()),
+        };
+        if let Some(detail) = detail {
             return Err(HarnessError::ConfigConflict {
                 dir: run.dir.clone(),
                 detail: format!(
