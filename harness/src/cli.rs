@@ -11,6 +11,14 @@ use clap::{Args, Parser, Subcommand};
 use envs::TaskName;
 use std::path::PathBuf;
 
+/// What rerunning an interrupted `run` or `sweep` does (the interrupt message's last part).
+const RESUME: &str = "Run the same command again to go on: it keeps the finished runs and trains each \
+unfinished one again from its start (runs are not checkpointed).";
+
+/// The same for `bench`.
+const BENCH_RESUME: &str = "bench.csv is written only when every benchmark has run: run the same \
+command again to go on (it reuses the runs that finished).";
+
 /// p3o-rs lab: train P3O and the SAC baselines on the benchmark POMDPs, sweep seeds,
 /// and draw the figures from the CSVs.
 #[derive(Debug, Parser)]
@@ -392,6 +400,7 @@ fn out_or(common: &CommonArgs, preset: Preset, default_preset: Preset) -> PathBu
 }
 
 fn run_sweep(
+    name: &str,
     req: &SweepRequest,
     jobs: usize,
     common: &CommonArgs,
@@ -418,7 +427,8 @@ fn run_sweep(
         }
         return Ok(());
     }
-    let progress = Progress::new(planned.runs.len(), common.quiet);
+    crate::interrupt::begin(name, &req.out, planned.runs.len(), RESUME);
+    let progress = Progress::new(name, planned.runs.len(), common.quiet);
     progress.println(&summary);
     let outcome = execute(&planned, jobs, &progress);
     progress.println(&format!(
@@ -705,7 +715,8 @@ fn bench_command(a: &BenchArgs, registry: &dyn Registry) -> Result<(), HarnessEr
         out: a.out.clone(),
     };
     let runs = req.algorithms.len() * req.tasks.len() * a.repeats as usize;
-    let progress = Progress::new(runs, a.quiet);
+    crate::interrupt::begin("bench", &req.out, runs, BENCH_RESUME);
+    let progress = Progress::new("bench", runs, a.quiet);
     let outcome = crate::bench::bench(&req, registry, &progress)?;
     print!("{}", crate::bench::bench_table(&outcome.rows));
     if !outcome.summary.is_empty() {
@@ -741,7 +752,7 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
                 &a.common,
                 Preset::Default,
             )?;
-            run_sweep(&req, 1, &a.common, registry)
+            run_sweep("run", &req, 1, &a.common, registry)
         }
         Command::Sweep(a) => {
             let preset = preset_or(&a.common, Preset::Quick)?;
@@ -780,7 +791,7 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
                 });
             }
             let req = sweep_request(algorithms, tasks, seeds, shard, &a.common, Preset::Quick)?;
-            run_sweep(&req, jobs, &a.common, registry)?;
+            run_sweep("sweep", &req, jobs, &a.common, registry)?;
             if !a.common.dry_run && !a.no_figures {
                 let out = req.out.join("figures");
                 let written = render_all(&req.out, &out, &FigureOptions::default())?;

@@ -15,6 +15,7 @@ pub mod cli;
 pub mod config;
 pub mod error;
 pub mod figures;
+pub mod interrupt;
 pub mod learners;
 pub mod output;
 pub mod progress;

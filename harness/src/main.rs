@@ -14,6 +14,10 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
     let cli = harness::cli::Cli::parse();
+    // Ctrl-C and SIGTERM print what finished, what stopped and how to go on.
+    if let Err(e) = harness::interrupt::install() {
+        eprintln!("warning: no message on Ctrl-C or SIGTERM ({e}); they still stop the harness");
+    }
     // Subnormal floats flushed to zero for all the work and every thread it starts
     // (`p3o::nets::denormals`; `P3O_KEEP_DENORMALS=1` keeps them).
     match p3o::nets::denormals::with_denormals_flushed(|| harness::cli::run(cli)) {

@@ -49,10 +49,11 @@ fn style(template: &str) -> ProgressStyle {
 }
 
 impl Progress {
-    /// Bars if stdout is a terminal and `quiet` is off, log lines otherwise.
-    pub fn new(total: usize, quiet: bool) -> Self {
+    /// Bars if stdout is a terminal and `quiet` is off, log lines otherwise; `name` labels
+    /// the overall bar (`sweep`, `run`, `bench`).
+    pub fn new(name: &str, total: usize, quiet: bool) -> Self {
         if !quiet && std::io::stdout().is_terminal() {
-            Self::bars(total, ProgressDrawTarget::stdout())
+            Self::bars(name, total, ProgressDrawTarget::stdout())
         } else {
             Progress::Log {
                 start: Instant::now(),
@@ -62,13 +63,14 @@ impl Progress {
         }
     }
 
-    /// Bars drawn to `target`.
-    pub fn bars(total: usize, target: ProgressDrawTarget) -> Self {
+    /// Bars drawn to `target`, the overall one labelled `name`.
+    pub fn bars(name: &str, total: usize, target: ProgressDrawTarget) -> Self {
         let multi = MultiProgress::with_draw_target(target);
         let sweep = multi.add(ProgressBar::new(total as u64));
         sweep.set_style(style(
-            "sweep {bar:30.cyan/blue} {pos}/{len} runs  elapsed {elapsed}  ETA {eta}  {msg}",
+            "{prefix:5} {bar:30.cyan/blue} {pos}/{len} runs  elapsed {elapsed}  ETA {eta}  {msg}",
         ));
+        sweep.set_prefix(name.to_string());
         sweep.tick();
         Progress::Bars { multi, sweep }
     }

@@ -560,7 +560,10 @@ pub fn execute(plan: &Plan, jobs: usize, progress: &Progress) -> SweepOutcome {
                 loop {
                     let i = next.fetch_add(1, Ordering::SeqCst);
                     let Some(run) = plan.runs.get(i) else { break };
+                    let label = run.key.to_string();
+                    crate::interrupt::run_started(&label);
                     let r = execute_run(run, progress);
+                    crate::interrupt::run_ended(&label, r.is_ok());
                     if let Ok(mut v) = results.lock() {
                         v.push((i, run.key, r));
                     }

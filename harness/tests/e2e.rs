@@ -1,7 +1,8 @@
 //! End to end through the binary with the real learners (P3O and DVRL, shrunk by `--set`
 //! so a run takes about a second): a sweep killed mid-way and rerun finishes without
 //! redoing finished runs, its CSVs equal an uninterrupted sweep's apart from the
-//! wall-clock columns, and `figures` turns them into SVGs with one line per algorithm.
+//! wall-clock columns, and `figures` turns them into SVGs with one line per algorithm; a
+//! sweep stopped by Ctrl-C or SIGTERM says what it kept and how to go on.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -207,4 +208,101 @@ fn killed_sweep_resumes_to_the_uninterrupted_result_and_draws_its_figures() {
         ));
         assert!(svg.exists(), "{}", svg.display());
     }
+}
+
+/// Start a one-run sweep with a budget it will not reach here, wait until its run has
+/// started and written its partial CSV, send `signal`, and return the exit code and
+/// stderr.
+fn interrupt_one_run(out: &Path, signal: &str) -> (Option<i32>, String) {
+    use std::io::{BufRead, Read};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_harness"))
+        .args([
+            "sweep",
+            "--algos",
+            "p3o",
+            "--envs",
+            "light-dark-2d",
+            "--seeds",
+            "0",
+            "--budget",
+            "100000000",
+            "--quiet",
+            "--no-figures",
+            "--set",
+            "p3o.smc.num_history_particles=16",
+            "--set",
+            "p3o.smc.num_belief_particles=8",
+            "--set",
+            "p3o.eval.rollouts=32",
+        ])
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The log line of the run's start (`--quiet` writes log lines, not bars).
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    while !line.contains("seed-0: started") {
+        line.clear();
+        assert!(
+            stdout.read_line(&mut line).unwrap() > 0,
+            "the sweep ended before its run started"
+        );
+    }
+    // And its first evaluation, so that the partial CSV has something to keep.
+    let partial = out.join("light-dark-2d/p3o/seed-0.partial.csv");
+    let start = Instant::now();
+    while !partial.exists() {
+        assert!(start.elapsed() < Duration::from_secs(120), "no evaluation");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let sent = Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let mut rest = String::new();
+    stdout.read_to_string(&mut rest).unwrap();
+    let output = child.wait_with_output().unwrap();
+    (
+        output.status.code(),
+        String::from_utf8_lossy(&output.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn an_interrupted_sweep_says_what_it_kept_and_how_to_go_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("stopped");
+    let (code, stderr) = interrupt_one_run(&out, "-INT");
+    assert_eq!(code, Some(130), "{stderr}");
+    let said = format!(
+        "SIGINT (Ctrl-C): stopped the sweep into {}; 0 of its 1 run(s) had finished.",
+        out.display()
+    );
+    assert!(stderr.contains(&said), "{stderr}");
+    assert!(
+        stderr.contains("Stopped in progress, without a CSV: light-dark-2d/p3o/seed-0 (a seed-<k>.partial.csv holds the evaluations each one reached)."),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("Run the same command again to go on"),
+        "{stderr}"
+    );
+    let run_dir = out.join("light-dark-2d/p3o");
+    assert!(!run_dir.join("seed-0.csv").exists());
+    let partial = std::fs::read_to_string(run_dir.join("seed-0.partial.csv")).unwrap();
+    assert!(partial.starts_with("step,iteration,"), "{partial}");
+
+    // Going on as the message says: the stopped run starts again (its lock file is no
+    // lock now), and SIGTERM, as a Slurm time limit sends it, gets the same account.
+    let (code, stderr) = interrupt_one_run(&out, "-TERM");
+    assert_eq!(code, Some(143), "{stderr}");
+    assert!(
+        stderr.contains("SIGTERM: stopped the sweep into")
+            && stderr.contains("without a CSV: light-dark-2d/p3o/seed-0 ("),
+        "{stderr}"
+    );
 }

@@ -167,7 +167,7 @@ fn request(out: &Path, algorithms: Vec<Algorithm>, budget: u64) -> SweepRequest 
 }
 
 fn quiet() -> Progress {
-    Progress::new(0, true)
+    Progress::new("sweep", 0, true)
 }
 
 fn csvs(out: &Path) -> Vec<String> {
@@ -187,7 +187,11 @@ fn sweep_writes_csvs_and_configs_then_skips_finished_runs() {
     let p = plan(&req, &Test).unwrap();
     assert_eq!((p.grid_len, p.runs.len(), p.skipped.len()), (12, 12, 0));
     // Through the progress-bar display (drawn nowhere), two runs at a time.
-    let bars = Progress::bars(p.runs.len(), indicatif::ProgressDrawTarget::hidden());
+    let bars = Progress::bars(
+        "sweep",
+        p.runs.len(),
+        indicatif::ProgressDrawTarget::hidden(),
+    );
     let outcome = execute(&p, 2, &bars);
     assert!(outcome.failed.is_empty());
     assert_eq!(outcome.finished.len(), 12);

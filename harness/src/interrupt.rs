@@ -1,0 +1,184 @@
+//! What the `harness` binary says when it is stopped from outside: Ctrl-C (SIGINT) or a
+//! SIGTERM (Slurm's time limit, `kill`).
+//!
+//! Stopping is always safe for the results: every file is written whole or not at all
+//! ([`crate::output::atomic_write`]), a finished run's CSV is never touched again, and a
+//! running seed's lock is released by the operating system. What a user needs is the
+//! account: which runs finished, which were stopped, and what rerunning the command
+//! does. The commands that train record their work here ([`begin`], and
+//! [`crate::sweep::execute`] marks each run's start and end); the binary calls
+//! [`install`], whose handler prints [`message`] on standard error and exits with code
+//! 128 + the signal (130 for Ctrl-C, 143 for SIGTERM: the shell's convention).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// The work in progress, as the interrupt message describes it.
+#[derive(Debug, Default)]
+struct Work {
+    /// The command (`sweep`, `run`, `bench`).
+    command: String,
+    /// Its output directory.
+    out: PathBuf,
+    /// What rerunning the command does.
+    resume: String,
+    /// Runs this call plans to train.
+    planned: usize,
+    /// Runs of this call that finished (their CSVs are written).
+    finished: usize,
+    /// Runs going now, by label (`<task>/<algorithm>/seed-<k>`), in start order.
+    running: Vec<String>,
+}
+
+static WORK: Mutex<Option<Work>> = Mutex::new(None);
+
+fn with_work(f: impl FnOnce(&mut Work)) {
+    // A poisoned lock only means another thread panicked while updating the account.
+    let mut guard = WORK.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(w) = guard.as_mut() {
+        f(w);
+    }
+}
+
+/// Handle SIGINT and SIGTERM: print [`message`] on standard error and exit with
+/// 128 + the signal's number (130 for Ctrl-C, 143 for SIGTERM). Call once, from the
+/// binary. SIGHUP keeps its default action, so `nohup` still works.
+pub fn install() -> std::io::Result<()> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM])?;
+    std::thread::Builder::new()
+        .name("interrupt".into())
+        .spawn(move || {
+            if let Some(signal) = signals.forever().next() {
+                let name = if signal == SIGINT {
+                    "SIGINT (Ctrl-C)"
+                } else {
+                    "SIGTERM"
+                };
+                // A new line first: a progress bar may be half drawn. A failed write
+                // (no terminal left) must not keep the process alive.
+                let _ = writeln!(std::io::stderr(), "\n{name}: {}", message());
+                std::process::exit(128 + signal);
+            }
+        })?;
+    Ok(())
+}
+
+/// `command` starts training `planned` runs into `out`; `resume` says what running the
+/// same command again does. Replaces any earlier account (one command per process).
+pub fn begin(command: &str, out: &Path, planned: usize, resume: &str) {
+    let mut guard = WORK.lock().unwrap_or_else(|e| e.into_inner());
+    *guard = Some(Work::new(command, out, planned, resume));
+}
+
+/// The run `label` started.
+pub fn run_started(label: &str) {
+    with_work(|w| w.started(label));
+}
+
+/// The run `label` ended; `finished` when its CSV was written.
+pub fn run_ended(label: &str, finished: bool) {
+    with_work(|w| w.ended(label, finished));
+}
+
+/// The account printed on an interrupt: the command, its output directory, the runs
+/// that finished and the ones stopped, and what rerunning does. Without a recorded
+/// command, only that the files written so far are whole.
+pub fn message() -> String {
+    let guard = WORK.lock().unwrap_or_else(|e| e.into_inner());
+    match guard.as_ref() {
+        Some(w) => w.message(),
+        None => "stopped before finishing; every file written so far is complete \
+                 (files are written whole or not at all)"
+            .to_string(),
+    }
+}
+
+impl Work {
+    fn new(command: &str, out: &Path, planned: usize, resume: &str) -> Self {
+        Work {
+            command: command.to_string(),
+            out: out.to_path_buf(),
+            resume: resume.to_string(),
+            planned,
+            ..Work::default()
+        }
+    }
+
+    fn started(&mut self, label: &str) {
+        self.running.push(label.to_string());
+    }
+
+    fn ended(&mut self, label: &str, finished: bool) {
+        if let Some(i) = self.running.iter().position(|l| l == label) {
+            self.running.remove(i);
+        }
+        if finished {
+            self.finished += 1;
+        }
+    }
+
+    fn message(&self) -> String {
+        let mut text = format!(
+            "stopped the {} into {}; {} of its {} run(s) had finished",
+            self.command,
+            self.out.display(),
+            self.finished,
+            self.planned
+        );
+        text.push_str(if self.finished > 0 {
+            " (their seed-<k>.csv are kept)."
+        } else {
+            "."
+        });
+        if self.running.is_empty() {
+            text.push_str(" No run was in progress.");
+        } else {
+            text.push_str(&format!(
+                " Stopped in progress, without a CSV: {} (a seed-<k>.partial.csv holds the evaluations each one reached).",
+                self.running.join(", ")
+            ));
+        }
+        text.push(' ');
+        text.push_str(&self.resume);
+        text
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_message_accounts_for_finished_and_stopped_runs() {
+        // The account itself (the process-wide one is shared by every test thread).
+        let mut w = Work::new(
+            "sweep",
+            Path::new("results/quick"),
+            4,
+            "Run the same command again to resume.",
+        );
+        w.started("light-dark-2d/p3o/seed-0");
+        w.started("light-dark-2d/dvrl/seed-0");
+        w.ended("light-dark-2d/p3o/seed-0", true);
+        w.started("light-dark-2d/p3o/seed-1");
+        let m = w.message();
+        assert!(
+            m.starts_with("stopped the sweep into results/quick; 1 of its 4 run(s) had finished (their seed-<k>.csv are kept)."),
+            "{m}"
+        );
+        assert!(
+            m.contains("without a CSV: light-dark-2d/dvrl/seed-0, light-dark-2d/p3o/seed-1 (a"),
+            "{m}"
+        );
+        assert!(!m.contains("p3o/seed-0,"), "{m}");
+        assert!(m.ends_with("Run the same command again to resume."), "{m}");
+        w.ended("light-dark-2d/dvrl/seed-0", false);
+        w.ended("light-dark-2d/p3o/seed-1", true);
+        w.planned += 2;
+        let m = w.message();
+        assert!(m.contains("2 of its 6 run(s) had finished"), "{m}");
+        assert!(m.contains("No run was in progress."), "{m}");
+    }
+}
