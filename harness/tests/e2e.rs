@@ -24,12 +24,6 @@ const TINY: &[&str] = &[
     "--quiet",
     "--no-figures",
     "--set",
-    "p3o.smc.num_history_particles=16",
-    "--set",
-    "p3o.smc.num_belief_particles=8",
-    "--set",
-    "p3o.eval.rollouts=32",
-    "--set",
     "dvrl.sac.learning_starts=150",
     "--set",
     "dvrl.sac.eval_rollouts=32",
@@ -37,9 +31,19 @@ const TINY: &[&str] = &[
     "dvrl.sac.eval_every_episodes=5",
 ];
 
+/// P3O shrunk to a tiny filter and evaluation.
+const TINY_P3O: &[&str] = &[
+    "--set",
+    "p3o.smc.num_history_particles=16",
+    "--set",
+    "p3o.smc.num_belief_particles=8",
+    "--set",
+    "p3o.eval.rollouts=32",
+];
+
 fn sweep(out: &Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_harness"));
-    c.args(TINY).arg("--out").arg(out);
+    c.args(TINY).args(TINY_P3O).arg("--out").arg(out);
     c
 }
 
@@ -228,13 +232,8 @@ fn interrupt_one_run(out: &Path, signal: &str) -> (Option<i32>, String) {
             "100000000",
             "--quiet",
             "--no-figures",
-            "--set",
-            "p3o.smc.num_history_particles=16",
-            "--set",
-            "p3o.smc.num_belief_particles=8",
-            "--set",
-            "p3o.eval.rollouts=32",
         ])
+        .args(TINY_P3O)
         .arg("--out")
         .arg(out)
         .stdout(Stdio::piped())
