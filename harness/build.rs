@@ -20,7 +20,24 @@ fn main() {
     let rev = git(&["describe", "--always", "--dirty", "--abbrev=12"])
         .unwrap_or_else(|| "unknown".into());
     println!("cargo:rustc-env=P3O_GIT_REVISION={rev}");
-    // Rebuild when HEAD moves (works in worktrees too: ask git where the files are).
+    // Ask git again whenever the code this binary is built from changes, so `--dirty`
+    // is the tree's state at this build, not at the last one: the sources and manifests
+    // of every crate it contains (these changes rebuild it anyway).
+    for p in [
+        "src",
+        "Cargo.toml",
+        "../envs/src",
+        "../envs/Cargo.toml",
+        "../p3o/src",
+        "../p3o/Cargo.toml",
+        "../baselines/src",
+        "../baselines/Cargo.toml",
+        "../Cargo.toml",
+        "../Cargo.lock",
+    ] {
+        println!("cargo:rerun-if-changed={p}");
+    }
+    // And when HEAD moves (works in worktrees too: ask git where the files are).
     for p in ["HEAD", "packed-refs"] {
         if let Some(path) = git(&["rev-parse", "--git-path", p]) {
             println!("cargo:rerun-if-changed={path}");
