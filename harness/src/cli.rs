@@ -15,6 +15,10 @@ use std::path::PathBuf;
 const RESUME: &str = "Run the same command again to go on: it keeps the finished runs and trains each \
 unfinished one again from its start (runs are not checkpointed).";
 
+/// The same for `study` (a study is one computation: it is not resumed).
+const STUDY_RESUME: &str = "A study is not resumed: run the same command again to run it \
+from its start (it replaces the files written so far, which are each complete).";
+
 /// The same for `bench`.
 const BENCH_RESUME: &str = "bench.csv is written only when every benchmark has run: run the same \
 command again to go on (it reuses the runs that finished).";
@@ -612,6 +616,7 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
     if let Some(note) = note {
         eprintln!("note: {note}");
     }
+    crate::interrupt::begin("study", out, 0, STUDY_RESUME);
     let written = match c {
         StudyCommand::Lqg {
             seeds,

@@ -5,7 +5,8 @@
 //! ([`crate::output::atomic_write`]), a finished run's CSV is never touched again, and a
 //! running seed's lock is released by the operating system. What a user needs is the
 //! account: which runs finished, which were stopped, and what rerunning the command
-//! does. The commands that train record their work here ([`begin`], and
+//! does. The commands that train (`run`, `sweep`, `bench`, `study`) record their work
+//! here ([`begin`], and
 //! [`crate::sweep::execute`] marks each run's start and end); the binary calls
 //! [`install`], whose handler prints [`message`] on standard error and exits with code
 //! 128 + the signal (130 for Ctrl-C, 143 for SIGTERM: the shell's convention).
@@ -17,13 +18,13 @@ use std::sync::Mutex;
 /// The work in progress, as the interrupt message describes it.
 #[derive(Debug, Default)]
 struct Work {
-    /// The command (`sweep`, `run`, `bench`).
+    /// The command (`sweep`, `run`, `bench`, `study`).
     command: String,
     /// Its output directory.
     out: PathBuf,
     /// What rerunning the command does.
     resume: String,
-    /// Runs this call plans to train.
+    /// Runs this call plans to train (0 for a command that plans none: a study).
     planned: usize,
     /// Runs of this call that finished (their CSVs are written).
     finished: usize,
@@ -120,20 +121,26 @@ impl Work {
     }
 
     fn message(&self) -> String {
-        let mut text = format!(
-            "stopped the {} into {}; {} of its {} run(s) had finished",
-            self.command,
-            self.out.display(),
-            self.finished,
-            self.planned
-        );
-        text.push_str(if self.finished > 0 {
-            " (their seed-<k>.csv are kept)."
+        let mut text = format!("stopped the {} into {}", self.command, self.out.display());
+        if self.planned == 0 {
+            // A command that does not plan runs (a study).
+            text.push('.');
         } else {
-            "."
-        });
+            text.push_str(&format!(
+                "; {} of its {} run(s) had finished{}",
+                self.finished,
+                self.planned,
+                if self.finished > 0 {
+                    " (their seed-<k>.csv are kept)."
+                } else {
+                    "."
+                }
+            ));
+        }
         if self.running.is_empty() {
-            text.push_str(" No run was in progress.");
+            if self.planned > 0 {
+                text.push_str(" No run was in progress.");
+            }
         } else {
             text.push_str(&format!(
                 " Stopped in progress, without a CSV: {} (a seed-<k>.partial.csv holds the evaluations each one reached).",
@@ -180,5 +187,8 @@ mod tests {
         let m = w.message();
         assert!(m.contains("2 of its 6 run(s) had finished"), "{m}");
         assert!(m.contains("No run was in progress."), "{m}");
+        // A study plans no runs: only its directory and what rerunning does.
+        let w = Work::new("study", Path::new("results/eta"), 0, "Rerun it.");
+        assert_eq!(w.message(), "stopped the study into results/eta. Rerun it.");
     }
 }
