@@ -6,10 +6,9 @@
 //! running seed's lock is released by the operating system. What a user needs is the
 //! account: which runs finished, which were stopped, and what rerunning the command
 //! does. The commands that train (`run`, `sweep`, `bench`, `study`) record their work
-//! here ([`begin`], and
-//! [`crate::sweep::execute`] marks each run's start and end); the binary calls
-//! [`install`], whose handler prints [`message`] on standard error and exits with code
-//! 128 + the signal (130 for Ctrl-C, 143 for SIGTERM: the shell's convention).
+//! here ([`begin`], and [`crate::sweep::execute`] marks each run's start and end); the
+//! binary calls [`install`], whose handler prints [`message`] on standard error and exits
+//! with code 128 + the signal (130 for Ctrl-C, 143 for SIGTERM: the shell's convention).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
