@@ -4,8 +4,8 @@
 # config.toml files are identical across shards, and a resubmitted array skips the
 # runs that already have a CSV. Merge = nothing to do; run `harness figures OUT` after.
 # A task that hits its time limit gets SIGTERM: the harness then writes to the task's
-# log which runs finished and which it stopped, and exits 143; resubmitting the same
-# array trains only the stopped and unstarted runs.
+# log which runs finished and which it stopped, and ends by that signal; resubmitting
+# the same array trains only the stopped and unstarted runs.
 #
 #   sbatch --array=0-49 scripts/slurm-array.sh results/paper \
 #       --algos all --envs light-dark-2d,triangulation,pendulum,cartpole \

@@ -321,6 +321,10 @@ pub fn bench(
         for (task, algorithm, budget) in round_order(&budgeted, k) {
             let p = plan(&sweep(k, task, algorithm, budget, false), registry)?;
             let fresh = !p.runs.is_empty();
+            // A run finished by an earlier call is reused: it counts as finished here.
+            for key in &p.skipped {
+                crate::interrupt::run_ended(&key.to_string(), true);
+            }
             let before = if fresh {
                 p3o::nets::frozen::kernel_gflops(SPEED_SECONDS)
             } else {

@@ -431,7 +431,7 @@ fn run_sweep(
         }
         return Ok(());
     }
-    crate::interrupt::begin(name, &req.out, planned.runs.len(), RESUME);
+    crate::interrupt::begin(name, &req.out, Some(planned.runs.len()), RESUME);
     let progress = Progress::new(name, planned.runs.len(), common.quiet);
     progress.println(&summary);
     let outcome = execute(&planned, jobs, &progress);
@@ -616,7 +616,7 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
     if let Some(note) = note {
         eprintln!("note: {note}");
     }
-    crate::interrupt::begin("study", out, 0, STUDY_RESUME);
+    crate::interrupt::begin("study", out, None, STUDY_RESUME);
     let written = match c {
         StudyCommand::Lqg {
             seeds,
@@ -720,7 +720,7 @@ fn bench_command(a: &BenchArgs, registry: &dyn Registry) -> Result<(), HarnessEr
         out: a.out.clone(),
     };
     let runs = req.algorithms.len() * req.tasks.len() * a.repeats as usize;
-    crate::interrupt::begin("bench", &req.out, runs, BENCH_RESUME);
+    crate::interrupt::begin("bench", &req.out, Some(runs), BENCH_RESUME);
     let progress = Progress::new("bench", runs, a.quiet);
     let outcome = crate::bench::bench(&req, registry, &progress)?;
     print!("{}", crate::bench::bench_table(&outcome.rows));
@@ -798,6 +798,7 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
             let req = sweep_request(algorithms, tasks, seeds, shard, &a.common, Preset::Quick)?;
             run_sweep("sweep", &req, jobs, &a.common, registry)?;
             if !a.common.dry_run && !a.no_figures {
+                crate::interrupt::drawing_figures();
                 let out = req.out.join("figures");
                 let written = render_all(&req.out, &out, &FigureOptions::default())?;
                 println!(

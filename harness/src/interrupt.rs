@@ -1,14 +1,17 @@
 //! What the `harness` binary says when it is stopped from outside: Ctrl-C (SIGINT) or a
 //! SIGTERM (Slurm's time limit, `kill`).
 //!
-//! Stopping is always safe for the results: every file is written whole or not at all
-//! ([`crate::output::atomic_write`]), a finished run's CSV is never touched again, and a
-//! running seed's lock is released by the operating system. What a user needs is the
-//! account: which runs finished, which were stopped, and what rerunning the command
-//! does. The commands that train (`run`, `sweep`, `bench`, `study`) record their work
-//! here ([`begin`], and [`crate::sweep::execute`] marks each run's start and end); the
-//! binary calls [`install`], whose handler prints [`message`] on standard error and exits
-//! with code 128 + the signal (130 for Ctrl-C, 143 for SIGTERM: the shell's convention).
+//! Stopping is safe for the results: every result file and figure is written to a
+//! temporary file and renamed ([`crate::output::atomic_write`]), a finished run's CSV is
+//! never touched again, and a running seed's lock is released by the operating system.
+//! (Only a partial CSV, a record of a run in progress, may lose its last line.) What a
+//! user needs is the account: which runs finished, which were stopped, and what
+//! rerunning the command does. The commands that train (`run`, `sweep`, `bench`,
+//! `study`) record their work here ([`begin`]; [`crate::sweep::execute`] marks each
+//! run's start and end). The binary calls [`install`]: on the first signal its thread
+//! prints [`message`] on standard error and then lets the signal end the process as it
+//! would without a handler, so the exit status still says "killed by SIGINT" and a shell
+//! loop around the harness stops too. A second signal ends the process at once.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -23,12 +26,15 @@ struct Work {
     out: PathBuf,
     /// What rerunning the command does.
     resume: String,
-    /// Runs this call plans to train (0 for a command that plans none: a study).
-    planned: usize,
-    /// Runs of this call that finished (their CSVs are written).
+    /// Runs this call plans (`None` for a command that plans none: a study).
+    planned: Option<usize>,
+    /// Runs of this call that have their CSV (trained here, by another process
+    /// meanwhile, or, for `bench`, reused from an earlier call).
     finished: usize,
     /// Runs going now, by label (`<task>/<algorithm>/seed-<k>`), in start order.
     running: Vec<String>,
+    /// Drawing the figures after the runs.
+    drawing_figures: bool,
 }
 
 static WORK: Mutex<Option<Work>> = Mutex::new(None);
@@ -41,11 +47,23 @@ fn with_work(f: impl FnOnce(&mut Work)) {
     }
 }
 
-/// Handle SIGINT and SIGTERM: print [`message`] on standard error and exit with
-/// 128 + the signal's number (130 for Ctrl-C, 143 for SIGTERM). Call once, from the
-/// binary. SIGHUP keeps its default action, so `nohup` still works.
+/// Handle SIGINT and SIGTERM: print [`message`] on standard error, then end the process
+/// by the signal's default action. A second signal while the first is being reported
+/// ends it at once (exit code 128 + the signal), even if the report cannot be written.
+/// Call once, from the binary. SIGHUP keeps its default action, so `nohup` still works.
 pub fn install() -> std::io::Result<()> {
     use signal_hook::consts::{SIGINT, SIGTERM};
+    use std::sync::{Arc, atomic::AtomicBool};
+    let stopping = Arc::new(AtomicBool::new(false));
+    for signal in [SIGINT, SIGTERM] {
+        // Registered first, so it sees the flag as it was before this signal.
+        signal_hook::flag::register_conditional_shutdown(
+            signal,
+            128 + signal,
+            Arc::clone(&stopping),
+        )?;
+        signal_hook::flag::register(signal, Arc::clone(&stopping))?;
+    }
     let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM])?;
     std::thread::Builder::new()
         .name("interrupt".into())
@@ -59,15 +77,18 @@ pub fn install() -> std::io::Result<()> {
                 // A new line first: a progress bar may be half drawn. A failed write
                 // (no terminal left) must not keep the process alive.
                 let _ = writeln!(std::io::stderr(), "\n{name}: {}", message());
+                // Die of the signal, as without a handler.
+                let _ = signal_hook::low_level::emulate_default_handler(signal);
                 std::process::exit(128 + signal);
             }
         })?;
     Ok(())
 }
 
-/// `command` starts training `planned` runs into `out`; `resume` says what running the
-/// same command again does. Replaces any earlier account (one command per process).
-pub fn begin(command: &str, out: &Path, planned: usize, resume: &str) {
+/// `command` starts on `planned` runs (`None` if it plans none) into `out`; `resume`
+/// says what running the same command again does. Replaces any earlier account (one
+/// command per process).
+pub fn begin(command: &str, out: &Path, planned: Option<usize>, resume: &str) {
     let mut guard = WORK.lock().unwrap_or_else(|e| e.into_inner());
     *guard = Some(Work::new(command, out, planned, resume));
 }
@@ -77,26 +98,31 @@ pub fn run_started(label: &str) {
     with_work(|w| w.started(label));
 }
 
-/// The run `label` ended; `finished` when its CSV was written.
+/// The run `label` ended; `finished` when its CSV is written.
 pub fn run_ended(label: &str, finished: bool) {
     with_work(|w| w.ended(label, finished));
 }
 
+/// The runs are over; the command draws its figures.
+pub fn drawing_figures() {
+    with_work(|w| w.drawing_figures = true);
+}
+
 /// The account printed on an interrupt: the command, its output directory, the runs
 /// that finished and the ones stopped, and what rerunning does. Without a recorded
-/// command, only that the files written so far are whole.
+/// command, only that the result files written so far are whole.
 pub fn message() -> String {
     let guard = WORK.lock().unwrap_or_else(|e| e.into_inner());
     match guard.as_ref() {
         Some(w) => w.message(),
-        None => "stopped before finishing; every file written so far is complete \
-                 (files are written whole or not at all)"
+        None => "stopped before finishing; every result file and figure written so far is \
+                 complete (each is written whole or not at all)"
             .to_string(),
     }
 }
 
 impl Work {
-    fn new(command: &str, out: &Path, planned: usize, resume: &str) -> Self {
+    fn new(command: &str, out: &Path, planned: Option<usize>, resume: &str) -> Self {
         Work {
             command: command.to_string(),
             out: out.to_path_buf(),
@@ -121,30 +147,30 @@ impl Work {
 
     fn message(&self) -> String {
         let mut text = format!("stopped the {} into {}", self.command, self.out.display());
-        if self.planned == 0 {
-            // A command that does not plan runs (a study).
-            text.push('.');
-        } else {
-            text.push_str(&format!(
-                "; {} of its {} run(s) had finished{}",
+        match self.planned {
+            None => text.push('.'),
+            Some(planned) => text.push_str(&format!(
+                "; {} of its {planned} run(s) had finished{}",
                 self.finished,
-                self.planned,
                 if self.finished > 0 {
                     " (their seed-<k>.csv are kept)."
                 } else {
                     "."
                 }
-            ));
+            )),
         }
-        if self.running.is_empty() {
-            if self.planned > 0 {
-                text.push_str(" No run was in progress.");
-            }
-        } else {
+        if !self.running.is_empty() {
             text.push_str(&format!(
-                " Stopped in progress, without a CSV: {} (a seed-<k>.partial.csv holds the evaluations each one reached).",
+                " Stopped in progress, without a CSV: {} (a run's seed-<k>.partial.csv records its evaluations, from its latest attempt that reached one).",
                 self.running.join(", ")
             ));
+        } else if self.drawing_figures {
+            text.push_str(&format!(
+                " It was drawing the figures: `harness figures {}` draws them again.",
+                self.out.display()
+            ));
+        } else if self.planned.is_some() {
+            text.push_str(" No run was in progress.");
         }
         text.push(' ');
         text.push_str(&self.resume);
@@ -162,7 +188,7 @@ mod tests {
         let mut w = Work::new(
             "sweep",
             Path::new("results/quick"),
-            4,
+            Some(4),
             "Run the same command again to resume.",
         );
         w.started("light-dark-2d/p3o/seed-0");
@@ -182,12 +208,25 @@ mod tests {
         assert!(m.ends_with("Run the same command again to resume."), "{m}");
         w.ended("light-dark-2d/dvrl/seed-0", false);
         w.ended("light-dark-2d/p3o/seed-1", true);
-        w.planned += 2;
         let m = w.message();
-        assert!(m.contains("2 of its 6 run(s) had finished"), "{m}");
+        assert!(m.contains("2 of its 4 run(s) had finished"), "{m}");
         assert!(m.contains("No run was in progress."), "{m}");
+        w.drawing_figures = true;
+        let m = w.message();
+        assert!(
+            m.contains(
+                "It was drawing the figures: `harness figures results/quick` draws them again."
+            ),
+            "{m}"
+        );
+        // A sweep with nothing left to do still counts its runs.
+        let w = Work::new("sweep", Path::new("r"), Some(0), "Again.");
+        assert_eq!(
+            w.message(),
+            "stopped the sweep into r; 0 of its 0 run(s) had finished. No run was in progress. Again."
+        );
         // A study plans no runs: only its directory and what rerunning does.
-        let w = Work::new("study", Path::new("results/eta"), 0, "Rerun it.");
+        let w = Work::new("study", Path::new("results/eta"), None, "Rerun it.");
         assert_eq!(w.message(), "stopped the study into results/eta. Rerun it.");
     }
 }

@@ -214,76 +214,111 @@ fn killed_sweep_resumes_to_the_uninterrupted_result_and_draws_its_figures() {
     }
 }
 
-/// Start a one-run sweep with a budget it will not reach here, wait until its run has
-/// started and written its partial CSV, send `signal`, and return the exit code and
-/// stderr.
-fn interrupt_one_run(out: &Path, signal: &str) -> (Option<i32>, String) {
-    use std::io::{BufRead, Read};
-    let mut child = Command::new(env!("CARGO_BIN_EXE_harness"))
-        .args([
-            "sweep",
-            "--algos",
-            "p3o",
-            "--envs",
-            "light-dark-2d",
-            "--seeds",
-            "0",
-            "--budget",
-            "100000000",
-            "--quiet",
-            "--no-figures",
-        ])
-        .args(TINY_P3O)
-        .arg("--out")
-        .arg(out)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // The log line of the run's start (`--quiet` writes log lines, not bars).
-    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    while !line.contains("seed-0: started") {
-        line.clear();
-        assert!(
-            stdout.read_line(&mut line).unwrap() > 0,
-            "the sweep ended before its run started"
-        );
+/// A child process that is killed when dropped, so a failed assertion leaves no
+/// training run behind.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
     }
-    // And its first evaluation, so that the partial CSV has something to keep.
+}
+
+/// Read `from` line by line on a thread; the lines arrive on the returned channel.
+fn lines_of(from: impl std::io::Read + Send + 'static) -> std::sync::mpsc::Receiver<String> {
+    use std::io::BufRead;
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(from).lines() {
+            let Ok(line) = line else { break };
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+/// Start a one-run sweep with a budget it will not reach here, wait until its run has
+/// started and written its partial CSV, send `signal`, and return how the process
+/// ended and its stderr. Every wait has a deadline.
+fn interrupt_one_run(out: &Path, signal: i32) -> (std::process::ExitStatus, String) {
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let mut child = KillOnDrop(
+        Command::new(env!("CARGO_BIN_EXE_harness"))
+            .args([
+                "sweep",
+                "--algos",
+                "p3o",
+                "--envs",
+                "light-dark-2d",
+                "--seeds",
+                "0",
+                "--budget",
+                "100000000",
+                "--quiet",
+                "--no-figures",
+            ])
+            .args(TINY_P3O)
+            .arg("--out")
+            .arg(out)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let stdout = lines_of(child.0.stdout.take().unwrap());
+    let stderr = lines_of(child.0.stderr.take().unwrap());
+    // The log line of the run's start (`--quiet` writes log lines, not bars), then its
+    // first evaluation's partial CSV (a rerun's is there from the earlier attempt).
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match stdout.recv_timeout(left) {
+            Ok(line) if line.contains("seed-0: started") => break,
+            Ok(_) => {}
+            Err(e) => panic!("the run did not start ({e:?})"),
+        }
+    }
     let partial = out.join("light-dark-2d/p3o/seed-0.partial.csv");
-    let start = Instant::now();
     while !partial.exists() {
-        assert!(start.elapsed() < Duration::from_secs(120), "no evaluation");
+        assert!(Instant::now() < deadline, "no evaluation");
         std::thread::sleep(Duration::from_millis(5));
     }
-    let sent = Command::new("kill")
-        .args([signal, &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(sent.success());
-    let mut rest = String::new();
-    stdout.read_to_string(&mut rest).unwrap();
-    let output = child.wait_with_output().unwrap();
-    (
-        output.status.code(),
-        String::from_utf8_lossy(&output.stderr).into_owned(),
-    )
+    let pid = child.0.id() as libc::pid_t;
+    // SAFETY: kill(2) with the pid of our own child, which has not been waited for.
+    assert_eq!(unsafe { libc::kill(pid, signal) }, 0);
+    let status = loop {
+        if let Some(status) = child.0.try_wait().unwrap() {
+            break status;
+        }
+        assert!(Instant::now() < deadline, "the harness did not stop");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let mut err = String::new();
+    while let Ok(line) = stderr.recv_timeout(Duration::from_secs(5)) {
+        err.push_str(&line);
+        err.push('\n');
+    }
+    (status, err)
 }
 
 #[test]
 fn an_interrupted_sweep_says_what_it_kept_and_how_to_go_on() {
+    use std::os::unix::process::ExitStatusExt;
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("stopped");
-    let (code, stderr) = interrupt_one_run(&out, "-INT");
-    assert_eq!(code, Some(130), "{stderr}");
+    let (status, stderr) = interrupt_one_run(&out, libc::SIGINT);
+    // Killed by the signal after the account, as without a handler (a shell loop
+    // around the harness stops too).
+    assert_eq!(status.signal(), Some(libc::SIGINT), "{status:?} {stderr}");
     let said = format!(
         "SIGINT (Ctrl-C): stopped the sweep into {}; 0 of its 1 run(s) had finished.",
         out.display()
     );
     assert!(stderr.contains(&said), "{stderr}");
     assert!(
-        stderr.contains("Stopped in progress, without a CSV: light-dark-2d/p3o/seed-0 (a seed-<k>.partial.csv holds the evaluations each one reached)."),
+        stderr.contains("Stopped in progress, without a CSV: light-dark-2d/p3o/seed-0 (a run's seed-<k>.partial.csv"),
         "{stderr}"
     );
     assert!(
@@ -297,8 +332,8 @@ fn an_interrupted_sweep_says_what_it_kept_and_how_to_go_on() {
 
     // Going on as the message says: the stopped run starts again (its lock file is no
     // lock now), and SIGTERM, as a Slurm time limit sends it, gets the same account.
-    let (code, stderr) = interrupt_one_run(&out, "-TERM");
-    assert_eq!(code, Some(143), "{stderr}");
+    let (status, stderr) = interrupt_one_run(&out, libc::SIGTERM);
+    assert_eq!(status.signal(), Some(libc::SIGTERM), "{status:?} {stderr}");
     assert!(
         stderr.contains("SIGTERM: stopped the sweep into")
             && stderr.contains("without a CSV: light-dark-2d/p3o/seed-0 ("),

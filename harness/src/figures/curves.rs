@@ -119,8 +119,10 @@ pub fn plot_learning_curves(
     let rows = data.len().div_ceil(cols).max(1);
     let (pw, ph) = (640u32, 440u32);
     let err = plot_err(path);
+    let mut svg = String::new();
     {
-        let root = SVGBackend::new(path, (pw * cols as u32, ph * rows as u32)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (pw * cols as u32, ph * rows as u32))
+            .into_drawing_area();
         root.fill(&WHITE).map_err(&err)?;
         let panels = root.split_evenly((rows, cols));
         for (t, area) in data.iter().zip(panels.iter()) {
@@ -211,5 +213,7 @@ pub fn plot_learning_curves(
         }
         root.present().map_err(&err)?;
     }
+    // Whole or not at all, like every result file: an interrupted figure leaves none.
+    crate::output::atomic_write(path, svg.as_bytes())?;
     Ok(path.to_path_buf())
 }

@@ -187,8 +187,9 @@ pub fn plot_light_dark(
             y1 = y1.max(y + ry + 0.1);
         }
     }
+    let mut svg = String::new();
     {
-        let root = SVGBackend::new(path, (720, 480)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (720, 480)).into_drawing_area();
         root.fill(&WHITE).map_err(&err)?;
         let mut chart = ChartBuilder::on(&root)
             .caption("light-dark-2d: belief trajectory", ("sans-serif", 20))
@@ -235,6 +236,8 @@ pub fn plot_light_dark(
         draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 14, path)?;
         root.present().map_err(&err)?;
     }
+    // Whole or not at all, like every result file: an interrupted figure leaves none.
+    crate::output::atomic_write(path, svg.as_bytes())?;
     Ok(path.to_path_buf())
 }
 
@@ -315,8 +318,9 @@ fn draw_belief_path(
 /// position covariance against the time step.
 pub fn plot_triangulation(b: &BeliefTrajectory, path: &Path) -> Result<PathBuf, HarnessError> {
     let err = plot_err(path);
+    let mut svg = String::new();
     {
-        let root = SVGBackend::new(path, (1050, 420)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (1050, 420)).into_drawing_area();
         root.fill(&WHITE).map_err(&err)?;
         let (left, right) = root.split_horizontally(700);
         let (xa, xb) = padded_range(b.mean_x.iter().copied());
@@ -373,6 +377,8 @@ pub fn plot_triangulation(b: &BeliefTrajectory, path: &Path) -> Result<PathBuf, 
             .map_err(&err)?;
         root.present().map_err(&err)?;
     }
+    // Whole or not at all, like every result file: an interrupted figure leaves none.
+    crate::output::atomic_write(path, svg.as_bytes())?;
     Ok(path.to_path_buf())
 }
 
@@ -403,8 +409,9 @@ pub fn plot_lqg(
         })?;
     let lqg_sem = lqg.column("Sem")?.first().copied().unwrap_or(0.0);
     let half = 1.96 * lqg_sem;
+    let mut svg = String::new();
     {
-        let root = SVGBackend::new(path, (720, 460)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (720, 460)).into_drawing_area();
         root.fill(&WHITE).map_err(&err)?;
         let (xa, xb) = padded_range(it.iter().copied());
         let band = |i: usize| sem.as_ref().map_or(0.0, |s| s[i]);
@@ -484,6 +491,8 @@ pub fn plot_lqg(
         draw_legend(&mut chart, SeriesLabelPosition::LowerRight, 14, path)?;
         root.present().map_err(&err)?;
     }
+    // Whole or not at all, like every result file: an interrupted figure leaves none.
+    crate::output::atomic_write(path, svg.as_bytes())?;
     Ok(path.to_path_buf())
 }
 
@@ -507,8 +516,9 @@ pub fn plot_vs_temperature(
     }
     let mut idx: Vec<usize> = (0..eta.len()).collect();
     idx.sort_by(|&a, &b| eta[a].total_cmp(&eta[b]));
+    let mut svg = String::new();
     {
-        let root = SVGBackend::new(path, (640, 440)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (640, 440)).into_drawing_area();
         root.fill(&WHITE).map_err(&err)?;
         let lo = eta.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = eta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -562,6 +572,8 @@ pub fn plot_vs_temperature(
         draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 14, path)?;
         root.present().map_err(&err)?;
     }
+    // Whole or not at all, like every result file: an interrupted figure leaves none.
+    crate::output::atomic_write(path, svg.as_bytes())?;
     Ok(path.to_path_buf())
 }
 
