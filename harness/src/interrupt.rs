@@ -35,6 +35,9 @@ struct Work {
     running: Vec<String>,
     /// Drawing the figures after the runs.
     drawing_figures: bool,
+    /// The progress bars on the terminal, cleared and stopped before the message so
+    /// that no redraw overwrites it.
+    bars: Option<indicatif::MultiProgress>,
 }
 
 static WORK: Mutex<Option<Work>> = Mutex::new(None);
@@ -74,9 +77,19 @@ pub fn install() -> std::io::Result<()> {
                 } else {
                     "SIGTERM"
                 };
+                let text = message();
+                let bars = WORK
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .as_ref()
+                    .and_then(|w| w.bars.clone());
+                if let Some(bars) = bars {
+                    let _ = bars.clear();
+                    bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+                }
                 // A new line first: a progress bar may be half drawn. A failed write
                 // (no terminal left) must not keep the process alive.
-                let _ = writeln!(std::io::stderr(), "\n{name}: {}", message());
+                let _ = writeln!(std::io::stderr(), "\n{name}: {text}");
                 // Die of the signal, as without a handler.
                 let _ = signal_hook::low_level::emulate_default_handler(signal);
                 std::process::exit(128 + signal);
@@ -91,6 +104,11 @@ pub fn install() -> std::io::Result<()> {
 pub fn begin(command: &str, out: &Path, planned: Option<usize>, resume: &str) {
     let mut guard = WORK.lock().unwrap_or_else(|e| e.into_inner());
     *guard = Some(Work::new(command, out, planned, resume));
+}
+
+/// The command's progress bars (if it draws any): the interrupt clears them first.
+pub fn show_bars(bars: &indicatif::MultiProgress) {
+    with_work(|w| w.bars = Some(bars.clone()));
 }
 
 /// The run `label` started.

@@ -66,6 +66,7 @@ impl Progress {
     /// Bars drawn to `target`, the overall one labelled `name`.
     pub fn bars(name: &str, total: usize, target: ProgressDrawTarget) -> Self {
         let multi = MultiProgress::with_draw_target(target);
+        crate::interrupt::show_bars(&multi);
         let sweep = multi.add(ProgressBar::new(total as u64));
         sweep.set_style(style(
             "{prefix:5} {bar:30.cyan/blue} {pos}/{len} runs  elapsed {elapsed}  ETA {eta}  {msg}",
