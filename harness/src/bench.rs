@@ -272,11 +272,15 @@ pub struct BenchOutcome {
     pub summary: Vec<BenchSummary>,
     /// `bench.csv`, and `bench-summary.csv` with more than one round.
     pub written: Vec<PathBuf>,
+    /// What happened to rows of earlier calls in those files (kept, or their file set
+    /// aside because its columns differ).
+    pub notes: Vec<String>,
 }
 
 /// Run the benchmark: `req.repeats` rounds of one short run per (task, algorithm), then
 /// the tables. Runs already finished in a round's directory are reused (delete it to
-/// remeasure).
+/// remeasure). `bench.csv` and `bench-summary.csv` keep the rows of other pairs from
+/// earlier calls into `req.out`.
 pub fn bench(
     req: &BenchRequest,
     registry: &dyn Registry,
@@ -360,13 +364,17 @@ pub fn bench(
             rows.push(row);
         }
     }
+    // Rows of other pairs from earlier calls into the same directory are kept.
+    let mut notes = Vec::new();
     let path = req.out.join("bench.csv");
-    atomic_write(&path, bench_csv(&rows).as_bytes())?;
+    let text = merge_earlier_rows(&path, &bench_csv(&rows), &pairs, &mut notes)?;
+    atomic_write(&path, text.as_bytes())?;
     let mut written = vec![path];
     let summary = if repeats > 1 {
         let summary = summarise(&pairs, &rows);
         let path = req.out.join("bench-summary.csv");
-        atomic_write(&path, summary_csv(&summary).as_bytes())?;
+        let text = merge_earlier_rows(&path, &summary_csv(&summary), &pairs, &mut notes)?;
+        atomic_write(&path, text.as_bytes())?;
         written.push(path);
         summary
     } else {
@@ -376,7 +384,70 @@ pub fn bench(
         rows,
         summary,
         written,
+        notes,
     })
+}
+
+/// `new` (a CSV whose first two columns are task and algorithm) with the rows of the
+/// file at `path` kept for every pair not in `pairs`: a second `bench` call into the same
+/// directory adds its pairs to the table instead of dropping the first call's (a pair
+/// measured again replaces its old rows). A file with other columns (an older version's)
+/// is not merged but renamed to `<name>.before-<unix seconds>.csv`, so nothing is lost.
+fn merge_earlier_rows(
+    path: &Path,
+    new: &str,
+    pairs: &[(TaskName, Algorithm)],
+    notes: &mut Vec<String>,
+) -> Result<String, HarnessError> {
+    let old = match std::fs::read_to_string(path) {
+        Ok(old) => old,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(new.to_string()),
+        Err(e) => return Err(HarnessError::io("reading", path, e)),
+    };
+    let (header, rows) = new.split_once('\n').unwrap_or((new, ""));
+    let mut old_lines = old.lines();
+    if old_lines.next() != Some(header) {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        let stem = path
+            .file_stem()
+            .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+        let aside = path.with_file_name(format!("{stem}.before-{secs}.csv"));
+        std::fs::rename(path, &aside).map_err(|e| HarnessError::io("renaming", path, e))?;
+        notes.push(format!(
+            "{} had other columns (an earlier version's): kept as {}",
+            path.display(),
+            aside.display()
+        ));
+        return Ok(new.to_string());
+    }
+    let measured = |line: &str| {
+        let mut cells = line.split(',');
+        let (task, algorithm) = (cells.next(), cells.next());
+        pairs
+            .iter()
+            .any(|(t, a)| Some(t.as_str()) == task && Some(a.as_str()) == algorithm)
+    };
+    let kept: Vec<&str> = old_lines
+        .filter(|l| !l.is_empty() && !measured(l))
+        .collect();
+    if !kept.is_empty() {
+        notes.push(format!(
+            "{}: kept {} row(s) of other pairs from earlier calls",
+            path.display(),
+            kept.len()
+        ));
+    }
+    let mut text = String::with_capacity(old.len() + new.len());
+    text.push_str(header);
+    text.push('\n');
+    for line in kept {
+        text.push_str(line);
+        text.push('\n');
+    }
+    text.push_str(rows);
+    Ok(text)
 }
 
 /// Minimum, median and maximum of every numeric column over the rounds of one pair
@@ -664,6 +735,54 @@ mod tests {
         r.per_1000_steps_s = per_1000;
         r.gradient_step_ms = step_ms;
         r
+    }
+
+    #[test]
+    fn a_second_call_adds_its_pairs_to_the_tables_of_the_first() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("bench.csv");
+        let (slac, dvrl) = (
+            (TaskName::LightDark2d, Algorithm::Slac),
+            (TaskName::LightDark2d, Algorithm::Dvrl),
+        );
+        let mut notes = Vec::new();
+        // First call: SLAC and DVRL.
+        let first = bench_csv(&[
+            row(Algorithm::Slac, 1, 3.0, 40.0),
+            row(Algorithm::Dvrl, 1, 5.0, 17.0),
+        ]);
+        let text = merge_earlier_rows(&path, &first, &[slac, dvrl], &mut notes).expect("merge");
+        assert_eq!(text, first);
+        std::fs::write(&path, &text).expect("write");
+        // Second call: DVRL again and DualSMC; SLAC's row stays, DVRL's is replaced.
+        let dsmc = (TaskName::LightDark2d, Algorithm::Dualsmc);
+        let second = bench_csv(&[
+            row(Algorithm::Dvrl, 1, 4.0, 16.0),
+            row(Algorithm::Dualsmc, 1, 9.0, 5.0),
+        ]);
+        let text = merge_earlier_rows(&path, &second, &[dvrl, dsmc], &mut notes).expect("merge");
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 4, "{text}");
+        assert_eq!(lines[0], BENCH_COLUMNS.join(","));
+        assert_eq!(lines[1], first.lines().nth(1).expect("slac row"));
+        assert_eq!(lines[2..], second.lines().skip(1).collect::<Vec<_>>()[..]);
+        assert_eq!(notes.len(), 1);
+        assert!(notes[0].contains("kept 1 row(s)"), "{notes:?}");
+        // A file of other columns is set aside whole, not merged.
+        std::fs::write(&path, "task,algorithm,old_column\nlight-dark-2d,slac,1\n").expect("write");
+        let text = merge_earlier_rows(&path, &second, &[dvrl, dsmc], &mut notes).expect("merge");
+        assert_eq!(text, second);
+        let aside: Vec<_> = std::fs::read_dir(dir.path())
+            .expect("dir")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with("bench.before-"))
+            .collect();
+        assert_eq!(aside.len(), 1, "{aside:?}");
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join(&aside[0])).expect("aside"),
+            "task,algorithm,old_column\nlight-dark-2d,slac,1\n"
+        );
+        assert!(notes[1].contains("had other columns"), "{notes:?}");
     }
 
     #[test]

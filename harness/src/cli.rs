@@ -251,8 +251,8 @@ pub struct BenchArgs {
     /// Override one value, as for `run` (e.g. `--set dvrl.sac.buffer_size=500000`).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Output directory: `bench.csv` (this call's pairs only: bench other algorithms into
-    /// another directory, or all in one call) and the timed runs under `runs/`
+    /// Output directory: `bench.csv` (a later call into it adds its pairs and replaces the
+    /// rows of pairs it measures again) and the timed runs under `runs/`
     /// (`runs/repeat-<k>/` with `--repeats`; finished runs there are reused; delete it to
     /// measure again).
     #[arg(long, default_value = "results/bench")]
@@ -727,6 +727,9 @@ fn bench_command(a: &BenchArgs, registry: &dyn Registry) -> Result<(), HarnessEr
     if !outcome.summary.is_empty() {
         println!();
         print!("{}", crate::bench::summary_table(&outcome.summary));
+    }
+    for note in &outcome.notes {
+        eprintln!("note: {note}");
     }
     for path in &outcome.written {
         println!("wrote {}", path.display());

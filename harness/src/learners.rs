@@ -40,11 +40,11 @@ impl Learner for P3oRecurrent {
     }
     /// The history policies only: an attention policy's results belong under
     /// `p3o-attention` (the figures label each directory by its algorithm).
-    fn validate(config: &P3oConfig, _task: &envs::Task) -> Result<(), LearnerError> {
+    fn validate(config: &P3oConfig, task: &envs::Task) -> Result<(), LearnerError> {
         if config.policy == PolicyKind::Attention {
             return Err("`p3o` trains the recurrent (or linear) policy; run the attention policy as `--algo p3o-attention`".into());
         }
-        Ok(config.validate()?)
+        Ok(config.validate_for(envs::Pomdp::horizon(task))?)
     }
     fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> TrainResult {
         p3o_train(spec, config, reporter)
@@ -56,7 +56,7 @@ impl Learner for P3oAttention {
     fn preset(source: PresetSource, _task: TaskName) -> P3oConfig {
         p3o_preset(source, PolicyKind::Attention)
     }
-    fn validate(config: &P3oConfig, _task: &envs::Task) -> Result<(), LearnerError> {
+    fn validate(config: &P3oConfig, task: &envs::Task) -> Result<(), LearnerError> {
         if config.policy != PolicyKind::Attention {
             return Err(format!(
                 "`p3o-attention` trains the attention policy (policy = {:?} given); run the others as `--algo p3o`",
@@ -64,7 +64,7 @@ impl Learner for P3oAttention {
             )
             .into());
         }
-        Ok(config.validate()?)
+        Ok(config.validate_for(envs::Pomdp::horizon(task))?)
     }
     fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> TrainResult {
         p3o_train(spec, config, reporter)

@@ -392,6 +392,20 @@ fn learner_refused_settings_are_bad_input_before_any_run() {
         &["--set", "p3o.smc.tempering=-1"],
         &["tempering (η) must be a finite number ≥ 0, got -1"],
     );
+    // A minibatch larger than an iteration's training items (the default preset's
+    // recurrent policy: 2 MCMC paths per history, 32 paths from 16), refused before the
+    // first evaluation.
+    p3o(
+        &[
+            "--set",
+            "p3o.smc.num_history_particles=16",
+            "--set",
+            "p3o.batch_size=33",
+        ],
+        &[
+            "batch_size 33 exceeds the 32 training items of an iteration (the paths extracted from 16 histories)",
+        ],
+    );
     p3o(
         &["--set", "p3o.policy=attention"],
         &["run the attention policy as `--algo p3o-attention`"],

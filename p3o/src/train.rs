@@ -484,6 +484,44 @@ impl P3oConfig {
         }
         Ok(())
     }
+
+    /// Training items one iteration gives on a task of horizon `horizon`: the extracted
+    /// paths for the recurrent policy (§9.1), paths × T per-step pairs for the belief
+    /// policies (§9.2).
+    pub fn training_items(&self, horizon: usize) -> usize {
+        let paths = self
+            .extraction
+            .method
+            .num_paths(self.smc.num_history_particles);
+        match self.policy {
+            PolicyKind::Recurrent => paths,
+            PolicyKind::Attention | PolicyKind::Linear => paths.saturating_mul(horizon),
+        }
+    }
+
+    /// [`P3oConfig::validate`], and the settings that depend on the task: one minibatch
+    /// must fit in an iteration's training items (else no Adam step could be taken).
+    pub fn validate_for(&self, horizon: usize) -> Result<(), P3oError> {
+        self.validate()?;
+        let items = self.training_items(horizon);
+        if self.batch_size > items {
+            let source = match self.policy {
+                PolicyKind::Recurrent => format!(
+                    "the paths extracted from {} histories",
+                    self.smc.num_history_particles
+                ),
+                _ => format!(
+                    "the per-step pairs of the paths extracted from {} histories over T = {horizon}",
+                    self.smc.num_history_particles
+                ),
+            };
+            return Err(P3oError::InvalidConfig(format!(
+                "batch_size {} exceeds the {items} training items of an iteration ({source}); lower batch_size or raise num_history_particles",
+                self.batch_size
+            )));
+        }
+        Ok(())
+    }
 }
 
 /// What can stop a P3O run.
@@ -723,7 +761,7 @@ where
     Pol::Batch: Subset + Sync,
     F: Fn(smc::Paths, (u64, u64)) -> Result<Pol::Batch, NetError>,
 {
-    config.validate()?;
+    config.validate_for(task.horizon())?;
     let start = Instant::now();
     let (n, t) = (config.smc.num_history_particles, task.horizon());
     let per_iteration = (n as u64) * (t as u64 + 1);

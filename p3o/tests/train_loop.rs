@@ -109,8 +109,36 @@ fn presets_and_errors() {
     assert!(err.contains("batch_size must be positive"), "{err}");
     let mut big = small(100);
     big.batch_size = 100_000;
-    let err = train(&task, &big, 0, &mut |_| {}).unwrap_err().to_string();
+    let mut reported = 0;
+    let err = train(&task, &big, 0, &mut |_| reported += 1)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("exceeds the"), "{err}");
+    assert_eq!(reported, 0, "refused before the first evaluation");
+    // One minibatch must fit in an iteration's items, exactly at the boundary: the
+    // linear policy trains on paths × T pairs (8 histories traced → 8 paths, T = 50),
+    // the recurrent one on the paths themselves.
+    let mut edge = small(100);
+    let paths = edge.extraction.method.num_paths(8);
+    assert_eq!(paths, 8);
+    for (policy, items) in [
+        (PolicyKind::Linear, paths * 50),
+        (PolicyKind::Recurrent, paths),
+    ] {
+        edge.policy = policy;
+        assert_eq!(edge.training_items(50), items);
+        edge.batch_size = items;
+        edge.validate_for(50).unwrap();
+        edge.batch_size = items + 1;
+        let err = edge.validate_for(50).unwrap_err().to_string();
+        assert!(
+            err.contains(&format!(
+                "batch_size {} exceeds the {items} training items",
+                items + 1
+            )),
+            "{err}"
+        );
+    }
     let mut zero = small(0);
     zero.total_time_steps = 0;
     assert!(train(&task, &zero, 0, &mut |_| {}).is_err());
