@@ -3,6 +3,7 @@
 
 use super::{
     FigureOptions, band_outline, draw_legend, padded_range, plot_err, series_color, step_label,
+    write_svg,
 };
 use crate::analysis::{Aggregate, Curve, aggregate};
 use crate::error::HarnessError;
@@ -119,10 +120,7 @@ pub fn plot_learning_curves(
     let rows = data.len().div_ceil(cols).max(1);
     let (pw, ph) = (640u32, 440u32);
     let err = plot_err(path);
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (pw * cols as u32, ph * rows as u32))
-            .into_drawing_area();
+    write_svg(path, (pw * cols as u32, ph * rows as u32), |root| {
         root.fill(&WHITE).map_err(&err)?;
         let panels = root.split_evenly((rows, cols));
         for (t, area) in data.iter().zip(panels.iter()) {
@@ -211,9 +209,6 @@ pub fn plot_learning_curves(
             }
             draw_legend(&mut chart, SeriesLabelPosition::LowerRight, 15, path)?;
         }
-        root.present().map_err(&err)?;
-    }
-    // Whole or not at all, like every result file: an interrupted figure leaves none.
-    crate::output::atomic_write(path, svg.as_bytes())?;
-    Ok(path.to_path_buf())
+        Ok(())
+    })
 }

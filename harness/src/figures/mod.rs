@@ -24,6 +24,7 @@ pub mod summary;
 use crate::analysis::Smoothing;
 use crate::error::HarnessError;
 use crate::output::discover_runs;
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -74,6 +75,24 @@ pub fn series_color(name: &str, fallback: usize) -> RGBColor {
         .position(|a| a.as_str() == name)
         .unwrap_or(crate::algo::Algorithm::ALL.len() + fallback);
     PALETTE[i % PALETTE.len()]
+}
+
+/// Draw an SVG of `size` pixels with `draw` and write it to `path` whole or not at all,
+/// like every result file (drawn in memory, then [`crate::output::atomic_write`]): an
+/// interrupted figure leaves none, never a truncated one.
+pub(crate) fn write_svg(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(&DrawingArea<SVGBackend<'_>, Shift>) -> Result<(), HarnessError>,
+) -> Result<PathBuf, HarnessError> {
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
+        draw(&root)?;
+        root.present().map_err(plot_err(path))?;
+    }
+    crate::output::atomic_write(path, svg.as_bytes())?;
+    Ok(path.to_path_buf())
 }
 
 /// Map a plotters error to [`HarnessError::Plot`].

@@ -3,7 +3,7 @@
 //! field, the triangulation belief path and uncertainty, the linear-2d P3O-vs-LQG
 //! comparison and the gradient-variance-vs-η study.
 
-use super::{band_outline, draw_legend, padded_range, plot_err};
+use super::{band_outline, draw_legend, padded_range, plot_err, write_svg};
 use crate::error::HarnessError;
 use crate::output::NumericTable;
 use envs::Pomdp;
@@ -187,11 +187,9 @@ pub fn plot_light_dark(
             y1 = y1.max(y + ry + 0.1);
         }
     }
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (720, 480)).into_drawing_area();
+    write_svg(path, (720, 480), |root| {
         root.fill(&WHITE).map_err(&err)?;
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption("light-dark-2d: belief trajectory", ("sans-serif", 20))
             .margin(10)
             .x_label_area_size(40)
@@ -234,11 +232,8 @@ pub fn plot_light_dark(
             .map_err(&err)?;
         draw_belief_path(&mut chart, b, &marker_indices(b), true, path)?;
         draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 14, path)?;
-        root.present().map_err(&err)?;
-    }
-    // Whole or not at all, like every result file: an interrupted figure leaves none.
-    crate::output::atomic_write(path, svg.as_bytes())?;
-    Ok(path.to_path_buf())
+        Ok(())
+    })
 }
 
 type Chart<'a, 'b> = ChartContext<
@@ -318,9 +313,7 @@ fn draw_belief_path(
 /// position covariance against the time step.
 pub fn plot_triangulation(b: &BeliefTrajectory, path: &Path) -> Result<PathBuf, HarnessError> {
     let err = plot_err(path);
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (1050, 420)).into_drawing_area();
+    write_svg(path, (1050, 420), |root| {
         root.fill(&WHITE).map_err(&err)?;
         let (left, right) = root.split_horizontally(700);
         let (xa, xb) = padded_range(b.mean_x.iter().copied());
@@ -375,11 +368,8 @@ pub fn plot_triangulation(b: &BeliefTrajectory, path: &Path) -> Result<PathBuf, 
                     .map(|&p| Circle::new(p, 3, RGBColor(214, 39, 40).filled())),
             )
             .map_err(&err)?;
-        root.present().map_err(&err)?;
-    }
-    // Whole or not at all, like every result file: an interrupted figure leaves none.
-    crate::output::atomic_write(path, svg.as_bytes())?;
-    Ok(path.to_path_buf())
+        Ok(())
+    })
 }
 
 /// The linear-2d comparison: P3O's return per iteration (with a ±1 SEM band when the
@@ -409,9 +399,7 @@ pub fn plot_lqg(
         })?;
     let lqg_sem = lqg.column("Sem")?.first().copied().unwrap_or(0.0);
     let half = 1.96 * lqg_sem;
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (720, 460)).into_drawing_area();
+    write_svg(path, (720, 460), |root| {
         root.fill(&WHITE).map_err(&err)?;
         let (xa, xb) = padded_range(it.iter().copied());
         let band = |i: usize| sem.as_ref().map_or(0.0, |s| s[i]);
@@ -433,7 +421,7 @@ pub fn plot_lqg(
         } else {
             "linear-2d: P3O vs the LQG optimum"
         };
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 20))
             .margin(10)
             .x_label_area_size(40)
@@ -489,11 +477,8 @@ pub fn plot_lqg(
                 PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2))
             });
         draw_legend(&mut chart, SeriesLabelPosition::LowerRight, 14, path)?;
-        root.present().map_err(&err)?;
-    }
-    // Whole or not at all, like every result file: an interrupted figure leaves none.
-    crate::output::atomic_write(path, svg.as_bytes())?;
-    Ok(path.to_path_buf())
+        Ok(())
+    })
 }
 
 /// A quantity against the tempering η on a log x-axis, mean ± SEM over seeds, from the
@@ -516,9 +501,7 @@ pub fn plot_vs_temperature(
     }
     let mut idx: Vec<usize> = (0..eta.len()).collect();
     idx.sort_by(|&a, &b| eta[a].total_cmp(&eta[b]));
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (640, 440)).into_drawing_area();
+    write_svg(path, (640, 440), |root| {
         root.fill(&WHITE).map_err(&err)?;
         let lo = eta.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = eta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -531,7 +514,7 @@ pub fn plot_vs_temperature(
             idx.iter()
                 .flat_map(|&i| [mean[i] - sem[i], mean[i] + sem[i]]),
         );
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 20))
             .margin(10)
             .x_label_area_size(40)
@@ -570,11 +553,8 @@ pub fn plot_vs_temperature(
             )
             .map_err(&err)?;
         draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 14, path)?;
-        root.present().map_err(&err)?;
-    }
-    // Whole or not at all, like every result file: an interrupted figure leaves none.
-    crate::output::atomic_write(path, svg.as_bytes())?;
-    Ok(path.to_path_buf())
+        Ok(())
+    })
 }
 
 /// The figure file for the special CSV `csv` found under `root`: its name with `.svg`,
