@@ -170,6 +170,13 @@ fn quiet() -> Progress {
     Progress::new("sweep", 0, true)
 }
 
+/// Execute `p`, which must fail in exactly one run, and return that run's error message.
+fn sole_failure(p: &harness::sweep::Plan) -> String {
+    let out = execute(p, 1, &quiet());
+    assert_eq!(out.failed.len(), 1, "{:?}", out.failed);
+    out.failed[0].1.to_string()
+}
+
 fn csvs(out: &Path) -> Vec<String> {
     let mut v: Vec<String> = harness::output::discover_runs(out)
         .unwrap()
@@ -671,9 +678,7 @@ fn a_run_in_progress_is_never_disturbed() {
             .any(|n| n.contains("pendulum/slac/seed-0 is being run by another process now")),
         "{notes:?}"
     );
-    let out = execute(&p, 1, &quiet());
-    assert_eq!(out.failed.len(), 1);
-    let msg = out.failed[0].1.to_string();
+    let msg = sole_failure(&p);
     assert!(
         msg.contains("seed 0 is being run by another process"),
         "{msg}"
@@ -747,9 +752,7 @@ fn a_run_checks_its_directory_again_under_its_lock() {
     let cfg = run_dir.join("config.toml");
     let text = std::fs::read_to_string(&cfg).unwrap();
     std::fs::write(&cfg, text.replace("offset = -50.0", "offset = 3.0")).unwrap();
-    let out = execute(&p, 1, &quiet());
-    assert_eq!(out.failed.len(), 1);
-    let msg = out.failed[0].1.to_string();
+    let msg = sole_failure(&p);
     assert!(
         msg.contains("another process changed it after this sweep was planned"),
         "{msg}"
