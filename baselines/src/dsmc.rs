@@ -661,6 +661,7 @@ impl<P: Pomdp + Clone + 'static> Method for Dsmc<P> {
     fn name(&self) -> &'static str {
         "dsmc"
     }
+    crate::sac::learner_state_methods!();
     fn task(&self) -> &P {
         &self.task
     }

@@ -261,6 +261,7 @@ impl<P: Pomdp + Clone + 'static> Method for Dvrl<P> {
     fn name(&self) -> &'static str {
         "dvrl"
     }
+    crate::sac::learner_state_methods!();
     fn task(&self) -> &P {
         &self.task
     }

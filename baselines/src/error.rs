@@ -35,6 +35,9 @@ pub enum BaselineError {
         /// Gradient steps taken so far.
         step: u64,
     },
+    /// A checkpoint that cannot be read or belongs to another run.
+    #[error(transparent)]
+    Checkpoint(#[from] p3o::nets::checkpoint::CheckpointError),
     /// The evaluation thread could not be started.
     #[error(
         "could not start the evaluation thread ({0}); set overlap_evaluation = false to evaluate on the training thread"

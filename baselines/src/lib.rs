@@ -55,4 +55,4 @@ pub use error::BaselineError;
 pub use replay::{Batch, Episode, EpisodeBuffer, Layout, Record, Ring, TransitionBuffer};
 pub use schedule::{EpisodePlan, Schedule, ScheduleSummary};
 pub use slac::Slac;
-pub use train::{Method, TrainSummary, train};
+pub use train::{Checkpoint, Checkpoints, Method, TrainSummary, train, train_with};

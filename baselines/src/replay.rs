@@ -20,6 +20,7 @@
 
 use crate::error::BaselineError;
 use envs::Rng;
+use p3o::nets::checkpoint::{CheckpointError, Floats};
 use rand::RngExt;
 
 /// A FIFO ring of fixed-width `f32` rows with uniform sampling with replacement.
@@ -113,6 +114,61 @@ impl Ring {
             return Err(BaselineError::EmptyBuffer);
         }
         Ok((0..n).map(|_| rng.random_range(0..self.len)).collect())
+    }
+}
+
+/// A [`Ring`]'s contents as a checkpoint stores them ([`Ring::save`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SavedRing {
+    width: usize,
+    capacity: usize,
+    len: usize,
+    head: usize,
+    inserted: u64,
+    /// The stored rows in slot order.
+    data: Floats,
+}
+
+impl Ring {
+    /// Everything the ring holds, to restore into a ring of the same shape.
+    pub fn save(&self) -> SavedRing {
+        SavedRing {
+            width: self.width,
+            capacity: self.capacity,
+            len: self.len,
+            head: self.head,
+            inserted: self.inserted,
+            data: Floats::from_f32(&self.data),
+        }
+    }
+
+    /// Replace the contents by `saved` ([`Ring::save`] of a ring of the same width and
+    /// capacity). Errors, leaving the ring unchanged, on any inconsistency.
+    pub fn restore(&mut self, saved: &SavedRing) -> Result<(), CheckpointError> {
+        if (saved.width, saved.capacity) != (self.width, self.capacity) {
+            return Err(CheckpointError(format!(
+                "the replay buffer holds {} rows of {} values, the checkpoint's {} rows of {}",
+                self.capacity, self.width, saved.capacity, saved.width
+            )));
+        }
+        let data = saved.data.to_f32("replay buffer")?;
+        let full = saved.len == saved.capacity;
+        if saved.len > saved.capacity
+            || data.len() != saved.len * saved.width
+            || (saved.head != 0 && !(full && saved.head < saved.capacity))
+            || saved.inserted < saved.len as u64
+        {
+            return Err(CheckpointError(format!(
+                "the replay buffer's checkpoint is inconsistent ({} rows, {} values, head {}, {} inserted)",
+                saved.len,
+                data.len(),
+                saved.head,
+                saved.inserted
+            )));
+        }
+        (self.len, self.head, self.inserted, self.data) =
+            (saved.len, saved.head, saved.inserted, data);
+        Ok(())
     }
 }
 
@@ -372,6 +428,10 @@ impl TransitionBuffer {
     pub fn ring(&self) -> &Ring {
         &self.ring
     }
+    /// The underlying ring, to restore a checkpoint into.
+    pub(crate) fn ring_mut(&mut self) -> &mut Ring {
+        &mut self.ring
+    }
     /// Transitions stored.
     pub fn len(&self) -> usize {
         self.ring.len()
@@ -432,6 +492,10 @@ impl EpisodeBuffer {
     /// The underlying ring.
     pub fn ring(&self) -> &Ring {
         &self.ring
+    }
+    /// The underlying ring, to restore a checkpoint into.
+    pub(crate) fn ring_mut(&mut self) -> &mut Ring {
+        &mut self.ring
     }
     /// Episodes stored.
     pub fn len(&self) -> usize {

@@ -19,6 +19,7 @@
 use crate::config::SacConfig;
 use crate::error::BaselineError;
 use crate::features::time_column;
+use crate::replay::{Ring, SavedRing};
 use burn::module::{ModuleVisitor, Param, ParamId};
 use burn::nn::Linear;
 use burn::optim::GradientsParams;
@@ -26,6 +27,7 @@ use burn::prelude::*;
 use burn::tensor::activation::{relu, softplus, tanh};
 use envs::Rng;
 use envs::pomdp::HALF_LN_2PI;
+use p3o::nets::checkpoint::{CheckpointError, SavedAdam, SavedModule, load_module, save_module};
 use p3o::nets::frozen::{FrozenLinear, FrozenMlp, tanh_via_sigmoid};
 use p3o::nets::init::dense;
 use p3o::nets::optim::{Adam, Flat, flatten, update_parameters};
@@ -472,6 +474,38 @@ pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
     blended
 }
 
+/// The [`crate::train::Method`] functions of checkpointing, for a learner with fields
+/// `task`, `config`, `actor`, `critic`, `target`, `core` and `buffer`.
+macro_rules! learner_state_methods {
+    () => {
+        fn settings(&self) -> String {
+            format!("{} {:?}", envs::Pomdp::name(&self.task), self.config)
+        }
+        fn save_state(&self) -> crate::sac::LearnerState {
+            crate::sac::LearnerState::save(
+                &self.actor,
+                &self.critic,
+                &self.target,
+                &self.core,
+                self.buffer.ring(),
+            )
+        }
+        fn restore_state(
+            &mut self,
+            state: &crate::sac::LearnerState,
+        ) -> Result<(), p3o::nets::checkpoint::CheckpointError> {
+            state.restore(
+                &mut self.actor,
+                &mut self.critic,
+                &mut self.target,
+                &mut self.core,
+                self.buffer.ring_mut(),
+            )
+        }
+    };
+}
+pub(crate) use learner_state_methods;
+
 /// Diagnostics of one gradient step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepStats {
@@ -503,8 +537,71 @@ pub struct ActorLoss {
     pub log_prob: Tensor<1>,
 }
 
+/// A [`SacCore`]'s state in a checkpoint ([`SacCore::save`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SavedCore {
+    actor_opt: SavedAdam,
+    critic_opt: SavedAdam,
+    log_alpha: f64,
+    alpha_moments: (f64, f64),
+    steps: u64,
+}
+
+/// Everything a SAC learner has learned (its networks, optimisers, entropy weight and
+/// replay buffer), as a checkpoint stores it; the settings and task are not in it: they
+/// rebuild the learner that [`LearnerState::restore`] fills.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LearnerState {
+    actor: SavedModule,
+    critic: SavedModule,
+    target: SavedModule,
+    core: SavedCore,
+    buffer: SavedRing,
+}
+
+impl LearnerState {
+    /// The state of a learner made of these parts.
+    pub fn save<A: Module, C: Module>(
+        actor: &A,
+        critic: &C,
+        target: &C,
+        core: &SacCore,
+        buffer: &Ring,
+    ) -> Self {
+        Self {
+            actor: save_module(actor),
+            critic: save_module(critic),
+            target: save_module(target),
+            core: core.save(actor, critic),
+            buffer: buffer.save(),
+        }
+    }
+
+    /// Put this state into a learner's parts (built from the same settings); on an
+    /// error the parts are unchanged.
+    pub fn restore<A: Module + Clone, C: Module + Clone>(
+        &self,
+        actor: &mut A,
+        critic: &mut C,
+        target: &mut C,
+        core: &mut SacCore,
+        buffer: &mut Ring,
+    ) -> Result<(), CheckpointError> {
+        let new_actor = load_module(actor.clone(), &self.actor, "the actor")?;
+        let new_critic = load_module(critic.clone(), &self.critic, "the critic")?;
+        let new_target = load_module(target.clone(), &self.target, "the target critic")?;
+        let mut new_core = core.clone();
+        new_core.restore(&new_actor, &new_critic, &self.core)?;
+        // Last: it leaves the buffer unchanged on an error.
+        buffer.restore(&self.buffer)?;
+        (*actor, *critic, *target, *core) = (new_actor, new_critic, new_target, new_core);
+        Ok(())
+    }
+}
+
 /// Optimisers and entropy weight of one SAC learner; [`SacCore::update`] is one
 /// gradient step in the order of §3.5.
+#[derive(Clone)]
 pub struct SacCore {
     config: SacConfig,
     actor_opt: Adam,
@@ -692,6 +789,35 @@ impl SacCore {
             mean_q,
             alpha,
         })
+    }
+
+    /// The optimisers' moments (for the parameters of `actor` and `critic`), `log α`
+    /// with its moments, and the step count, as a checkpoint stores them.
+    pub fn save<A: Module, C: Module>(&self, actor: &A, critic: &C) -> SavedCore {
+        SavedCore {
+            actor_opt: self.actor_opt.save(actor),
+            critic_opt: self.critic_opt.save(critic),
+            log_alpha: self.log_alpha,
+            alpha_moments: self.alpha_moments,
+            steps: self.steps,
+        }
+    }
+
+    /// Restore [`SacCore::save`]'s state for the (restored) `actor` and `critic`.
+    pub fn restore<A: Module, C: Module>(
+        &mut self,
+        actor: &A,
+        critic: &C,
+        saved: &SavedCore,
+    ) -> Result<(), CheckpointError> {
+        let (mut actor_opt, mut critic_opt) = (self.actor_opt.clone(), self.critic_opt.clone());
+        actor_opt.restore(actor, &saved.actor_opt, "the actor's optimiser")?;
+        critic_opt.restore(critic, &saved.critic_opt, "the critic's optimiser")?;
+        (self.actor_opt, self.critic_opt) = (actor_opt, critic_opt);
+        self.log_alpha = saved.log_alpha;
+        self.alpha_moments = saved.alpha_moments;
+        self.steps = saved.steps;
+        Ok(())
     }
 
     /// One Adam step on `log α` with the loss `−log α · (mean log π + H̄)`.

@@ -470,6 +470,7 @@ impl<P: Pomdp + Clone + 'static> Method for Slac<P> {
     fn name(&self) -> &'static str {
         "slac"
     }
+    crate::sac::learner_state_methods!();
     fn task(&self) -> &P {
         &self.task
     }

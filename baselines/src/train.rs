@@ -27,13 +27,15 @@ use crate::collect::{Actor, RandomActor, collect_episode};
 use crate::config::SacConfig;
 use crate::error::BaselineError;
 use crate::replay::Episode;
-use crate::sac::StepStats;
+use crate::sac::{LearnerState, StepStats};
 use crate::schedule::Schedule;
 use envs::rollout::{EvalConfig, Evaluation, Policy, RewardConvention, evaluate};
 use envs::{Pomdp, Report, Reporter, Rng, stream};
+use p3o::nets::checkpoint::CheckpointError;
+use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// Stream tag of episode collection.
 pub const COLLECT: u64 = 0x43_4f_4c_4c; // "COLL"
@@ -67,6 +69,15 @@ pub trait Method {
     fn store(&mut self, episode: &Episode) -> Result<(), BaselineError>;
     /// One gradient step on a fresh batch drawn with `rng`.
     fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError>;
+
+    /// The settings that define the run, as text (the task's name and the method's
+    /// configuration): a [`Checkpoint`] is restored only into a learner with the same.
+    fn settings(&self) -> String;
+    /// What the learner has learned (networks, optimisers, replay buffer).
+    fn save_state(&self) -> LearnerState;
+    /// Put [`Method::save_state`]'s state into this learner, built from the same
+    /// settings; on an error the learner is unchanged.
+    fn restore_state(&mut self, state: &LearnerState) -> Result<(), CheckpointError>;
 
     /// Horizon `T` of the task.
     fn horizon(&self) -> usize {
@@ -111,12 +122,18 @@ pub trait Method {
 /// An evaluation that owns its inputs ([`Method::evaluation`]).
 pub type EvalJob = Box<dyn FnOnce() -> Result<Evaluation, BaselineError> + Send>;
 
-/// An evaluation started and not yet reported, with what its report needs.
-struct Pending {
+/// What a report says besides its evaluation, fixed when the evaluation is due.
+#[derive(Debug, Clone, PartialEq)]
+struct Due {
     step: u64,
     iteration: u64,
     wall_time_s: f64,
     diagnostics: Vec<(&'static str, f64)>,
+}
+
+/// An evaluation started and not yet reported, with what its report needs.
+struct Pending {
+    due: Due,
     run: Running,
 }
 
@@ -147,11 +164,170 @@ pub struct TrainSummary {
     pub final_evaluation: Evaluation,
 }
 
+/// Version of the [`Checkpoint`] encoding; a checkpoint of another version is refused.
+pub const CHECKPOINT_FORMAT: u32 = 1;
+
+/// The diagnostics of a baseline report, in their order.
+const DIAGNOSTICS: [&str; 10] = [
+    "critic_loss",
+    "actor_loss",
+    "entropy",
+    "mean_q",
+    "alpha",
+    "gradient_steps",
+    "train_return",
+    "collect_time_s",
+    "update_time_s",
+    "eval_time_s",
+];
+
+/// A report as a checkpoint keeps it: everything but its evaluation's rollouts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct SavedReport {
+    step: u64,
+    iteration: u64,
+    wall_time_s: f64,
+    average_return: f64,
+    return_sem: f64,
+    diagnostics: Vec<(String, f64)>,
+}
+
+fn save_diagnostics(d: &[(&'static str, f64)]) -> Vec<(String, f64)> {
+    d.iter().map(|(k, v)| (k.to_string(), *v)).collect()
+}
+
+fn load_diagnostics(d: &[(String, f64)]) -> Result<Vec<(&'static str, f64)>, CheckpointError> {
+    d.iter()
+        .map(|(k, v)| match DIAGNOSTICS.iter().find(|n| **n == k) {
+            Some(name) => Ok((*name, *v)),
+            None => Err(CheckpointError(format!(
+                "unknown diagnostic `{k}` in a report"
+            ))),
+        })
+        .collect()
+}
+
+/// A run's state when one of its evaluations is due (after its episode and gradient
+/// steps, before the evaluation): the learner's networks, optimisers and replay buffer,
+/// the reports so far and the counters. [`train_with`] goes on from it to the same
+/// reports, bit for bit, as the run without the interruption (the time columns aside):
+/// every random draw comes from a stream named by the run seed and a counter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Checkpoint {
+    format: u32,
+    method: String,
+    settings: String,
+    seed: u64,
+    /// Counted episodes finished.
+    episode: u64,
+    gradient_steps: u64,
+    /// Index of the due evaluation.
+    evaluation: u64,
+    due_step: u64,
+    due_wall_time_s: f64,
+    due_diagnostics: Vec<(String, f64)>,
+    reports: Vec<SavedReport>,
+    learner: LearnerState,
+}
+
+impl Checkpoint {
+    /// The method's name (`"slac"`, `"dvrl"`, `"dsmc"`).
+    pub fn method(&self) -> &str {
+        &self.method
+    }
+    /// The run seed.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+    /// Counted episodes finished.
+    pub fn episode(&self) -> u64 {
+        self.episode
+    }
+    /// Counted environment steps of the due evaluation.
+    pub fn step(&self) -> u64 {
+        self.due_step
+    }
+    /// Training seconds when it was taken.
+    pub fn wall_time_s(&self) -> f64 {
+        self.due_wall_time_s
+    }
+    /// Reports of the run before the due evaluation.
+    pub fn reports(&self) -> usize {
+        self.reports.len()
+    }
+    /// The CBOR encoding (float arrays as little-endian byte strings).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        ciborium::into_writer(self, &mut out).expect("writing CBOR into memory");
+        out
+    }
+    /// Decode [`Checkpoint::to_bytes`]'s output.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
+        let c: Checkpoint = ciborium::from_reader(bytes)
+            .map_err(|e| CheckpointError(format!("cannot be decoded ({e})")))?;
+        if c.format != CHECKPOINT_FORMAT {
+            return Err(CheckpointError(format!(
+                "format {} (this version reads format {CHECKPOINT_FORMAT})",
+                c.format
+            )));
+        }
+        Ok(c)
+    }
+
+    /// Errors unless this checkpoint is of `method`'s run with `seed`.
+    fn check<M: Method + ?Sized>(&self, method: &M, seed: u64) -> Result<(), CheckpointError> {
+        if self.method != method.name() || self.seed != seed {
+            return Err(CheckpointError(format!(
+                "it is of a {} run with seed {}, not of a {} run with seed {seed}",
+                self.method,
+                self.seed,
+                method.name()
+            )));
+        }
+        if self.settings != method.settings() {
+            return Err(CheckpointError(format!(
+                "its run has other settings: {} (this run: {})",
+                self.settings,
+                method.settings()
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// When a run saves [`Checkpoint`]s, where they go, and the one it goes on from.
+pub struct Checkpoints<'a> {
+    /// Least training time between two checkpoints (zero: at every evaluation after the
+    /// first). A checkpoint is taken when an evaluation is due, so runs save at most
+    /// once per `eval_every_episodes` episodes.
+    pub every: Duration,
+    /// A checkpoint of an earlier attempt of this run (same method, settings and seed)
+    /// to go on from.
+    pub resume: Option<Checkpoint>,
+    /// Receives each checkpoint (to store it). Training goes on whatever it does with
+    /// it, so a failure to store one should be reported by the callback itself.
+    pub save: &'a mut (dyn FnMut(&Checkpoint) + 'a),
+}
+
 /// Train `method` with `seed`, calling `reporter` after every evaluation.
 pub fn train<M: Method + ?Sized>(
     method: &mut M,
     seed: u64,
     reporter: &mut Reporter<'_>,
+) -> Result<TrainSummary, BaselineError> {
+    train_with(method, seed, reporter, None)
+}
+
+/// [`train`], saving checkpoints and going on from one as `checkpoints` says. A run
+/// that goes on from a checkpoint first calls `reporter` with the checkpoint's reports
+/// (without their evaluations' rollouts), then evaluates the due evaluation, so the
+/// reporter sees every report of the run in order; its time columns go on from the
+/// checkpoint's training time.
+pub fn train_with<M: Method + ?Sized>(
+    method: &mut M,
+    seed: u64,
+    reporter: &mut Reporter<'_>,
+    mut checkpoints: Option<Checkpoints<'_>>,
 ) -> Result<TrainSummary, BaselineError> {
     envs::pomdp::check_dimensions(method.task())?;
     let cfg = *method.sac_config();
@@ -162,88 +338,61 @@ pub fn train<M: Method + ?Sized>(
         eval_every_episodes: cfg.eval_every_episodes,
         gradient_steps_per_episode: method.gradient_steps_per_episode() as u64,
     };
-    let start = Instant::now();
-    let mut reports = Vec::new();
+    let resume = checkpoints.as_mut().and_then(|c| c.resume.take());
+    let mut run = Run {
+        seed,
+        overlap: cfg.overlap_evaluation,
+        start: Instant::now(),
+        reports: Vec::new(),
+        last: None,
+        pending: None,
+        eval_index: 0,
+        reporter,
+        checkpoints,
+        last_checkpoint: Instant::now(),
+    };
     let mut acc = Accumulator::default();
-    let mut last: Option<Arc<Evaluation>> = None;
-    let mut pending: Option<Pending> = None;
-    // Report a started evaluation, waiting for its thread if it has one.
-    let mut finish = |p: Pending| -> Result<(), BaselineError> {
-        let (ev, secs) = match p.run {
-            Running::Done(ev, secs) => (ev, secs),
-            Running::Thread(handle) => handle
-                .join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
-        };
-        let ev = Arc::new(ev?);
-        let mut diagnostics = p.diagnostics;
-        diagnostics.push(("eval_time_s", secs));
-        let r = Report {
-            step: p.step,
-            iteration: p.iteration,
-            wall_time_s: p.wall_time_s,
-            average_return: ev.average_return,
-            return_sem: ev.return_sem,
-            diagnostics,
-            evaluation: Some(ev.clone()),
-        };
-        reporter(&r);
-        reports.push(r);
-        last = Some(ev);
-        Ok(())
-    };
-    // Snapshot the networks for evaluation `index` and run it (on its own thread with
-    // the overlap), after reporting the previous one.
-    let mut eval_index = 0u64;
-    let mut begin = |method: &M,
-                     step: u64,
-                     iteration: u64,
-                     acc: &mut Accumulator,
-                     pending: &mut Option<Pending>|
-     -> Result<(), BaselineError> {
-        let wall_time_s = start.elapsed().as_secs_f64();
-        let diagnostics = acc.take();
-        let job = method.evaluation(seed, eval_index);
-        eval_index += 1;
-        if let Some(previous) = pending.take() {
-            finish(previous)?;
+    let (mut grad_steps, mut episodes) = (0u64, 0u64);
+    match resume {
+        None => {
+            let due = run.due(0, 0, &mut acc);
+            run.evaluate(method, due, None)?;
+            let seeding = method.collect(
+                false,
+                &mut stream(seed, &[COLLECT, 0, 0]),
+                &mut stream(seed, &[COLLECT, 0, 1]),
+            )?;
+            method.store(&seeding)?;
         }
-        let run = if cfg.overlap_evaluation {
-            let thread = std::thread::Builder::new()
-                .name(format!("{}-evaluation", method.name()))
-                .spawn(move || timed(job))
-                .map_err(|e| BaselineError::Thread(e.to_string()))?;
-            Running::Thread(thread)
-        } else {
-            let (ev, secs) = timed(job);
-            Running::Done(ev, secs)
-        };
-        let started = Pending {
-            step,
-            iteration,
-            wall_time_s,
-            diagnostics,
-            run,
-        };
-        if cfg.overlap_evaluation {
-            *pending = Some(started);
-        } else {
-            // Report it now, as the loop would without the overlap.
-            finish(started)?;
+        Some(c) => {
+            c.check(method, seed)?;
+            method.restore_state(&c.learner)?;
+            for r in &c.reports {
+                run.replay(Report {
+                    step: r.step,
+                    iteration: r.iteration,
+                    wall_time_s: r.wall_time_s,
+                    average_return: r.average_return,
+                    return_sem: r.return_sem,
+                    diagnostics: load_diagnostics(&r.diagnostics)?,
+                    evaluation: None,
+                });
+            }
+            let elapsed = Duration::try_from_secs_f64(c.due_wall_time_s).unwrap_or_default();
+            run.start = Instant::now().checked_sub(elapsed).unwrap_or(run.start);
+            run.eval_index = c.evaluation;
+            (grad_steps, episodes) = (c.gradient_steps, c.episode);
+            let due = Due {
+                step: c.due_step,
+                iteration: c.episode,
+                wall_time_s: c.due_wall_time_s,
+                diagnostics: load_diagnostics(&c.due_diagnostics)?,
+            };
+            run.evaluate(method, due, None)?;
         }
-        Ok(())
-    };
-
-    begin(method, 0, 0, &mut acc, &mut pending)?;
-    let seeding = method.collect(
-        false,
-        &mut stream(seed, &[COLLECT, 0, 0]),
-        &mut stream(seed, &[COLLECT, 0, 1]),
-    )?;
-    method.store(&seeding)?;
-    let mut grad_steps = 0u64;
-    let mut episodes = 0u64;
-    for plan in schedule.episodes() {
+    }
+    let resumed_after = episodes;
+    for plan in schedule.episodes().filter(|p| p.episode > resumed_after) {
         let e = plan.episode;
         let t_collect = Instant::now();
         let ep = method.collect(
@@ -265,18 +414,145 @@ pub fn train<M: Method + ?Sized>(
         }
         episodes = e;
         if plan.evaluate {
-            begin(method, plan.global_step, e, &mut acc, &mut pending)?;
+            let due = run.due(plan.global_step, e, &mut acc);
+            run.evaluate(method, due, Some((e, grad_steps)))?;
         }
     }
-    if let Some(p) = pending.take() {
-        finish(p)?;
+    if let Some(p) = run.pending.take() {
+        run.finish(p)?;
     }
     Ok(TrainSummary {
-        reports,
+        reports: run.reports,
         episodes,
         gradient_steps: grad_steps,
-        final_evaluation: Arc::unwrap_or_clone(last.expect("the loop evaluates at step 0")),
+        final_evaluation: Arc::unwrap_or_clone(run.last.expect("the loop evaluates at step 0")),
     })
+}
+
+/// The evaluations and reports of one training attempt.
+struct Run<'r, 'q, 'c> {
+    seed: u64,
+    overlap: bool,
+    /// The start of training (moved back by a checkpoint's training time on resuming).
+    start: Instant,
+    reports: Vec<Report>,
+    last: Option<Arc<Evaluation>>,
+    pending: Option<Pending>,
+    eval_index: u64,
+    reporter: &'r mut Reporter<'q>,
+    checkpoints: Option<Checkpoints<'c>>,
+    last_checkpoint: Instant,
+}
+
+impl Run<'_, '_, '_> {
+    /// The report fields of an evaluation due now, with the diagnostics since the last.
+    fn due(&self, step: u64, iteration: u64, acc: &mut Accumulator) -> Due {
+        Due {
+            step,
+            iteration,
+            wall_time_s: self.start.elapsed().as_secs_f64(),
+            diagnostics: acc.take(),
+        }
+    }
+
+    /// Report a report of an earlier attempt.
+    fn replay(&mut self, r: Report) {
+        (self.reporter)(&r);
+        self.reports.push(r);
+    }
+
+    /// Report a started evaluation, waiting for its thread if it has one.
+    fn finish(&mut self, p: Pending) -> Result<(), BaselineError> {
+        let (ev, secs) = match p.run {
+            Running::Done(ev, secs) => (ev, secs),
+            Running::Thread(handle) => handle
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
+        };
+        let ev = Arc::new(ev?);
+        let mut diagnostics = p.due.diagnostics;
+        diagnostics.push(("eval_time_s", secs));
+        let r = Report {
+            step: p.due.step,
+            iteration: p.due.iteration,
+            wall_time_s: p.due.wall_time_s,
+            average_return: ev.average_return,
+            return_sem: ev.return_sem,
+            diagnostics,
+            evaluation: Some(ev.clone()),
+        };
+        (self.reporter)(&r);
+        self.reports.push(r);
+        self.last = Some(ev);
+        Ok(())
+    }
+
+    /// Snapshot the networks for the next evaluation and run it (on its own thread with
+    /// the overlap), after reporting the previous one; before running it, save a
+    /// checkpoint if one is due (`position`: the episodes and gradient steps so far;
+    /// `None` where no checkpoint is taken).
+    fn evaluate<M: Method + ?Sized>(
+        &mut self,
+        method: &M,
+        due: Due,
+        position: Option<(u64, u64)>,
+    ) -> Result<(), BaselineError> {
+        let job = method.evaluation(self.seed, self.eval_index);
+        let index = self.eval_index;
+        self.eval_index += 1;
+        if let Some(previous) = self.pending.take() {
+            self.finish(previous)?;
+        }
+        if let (Some(c), Some((episode, gradient_steps))) = (&mut self.checkpoints, position)
+            && self.last_checkpoint.elapsed() >= c.every
+        {
+            let checkpoint = Checkpoint {
+                format: CHECKPOINT_FORMAT,
+                method: method.name().to_string(),
+                settings: method.settings(),
+                seed: self.seed,
+                episode,
+                gradient_steps,
+                evaluation: index,
+                due_step: due.step,
+                due_wall_time_s: due.wall_time_s,
+                due_diagnostics: save_diagnostics(&due.diagnostics),
+                reports: self
+                    .reports
+                    .iter()
+                    .map(|r| SavedReport {
+                        step: r.step,
+                        iteration: r.iteration,
+                        wall_time_s: r.wall_time_s,
+                        average_return: r.average_return,
+                        return_sem: r.return_sem,
+                        diagnostics: save_diagnostics(&r.diagnostics),
+                    })
+                    .collect(),
+                learner: method.save_state(),
+            };
+            (c.save)(&checkpoint);
+            self.last_checkpoint = Instant::now();
+        }
+        let run = if self.overlap {
+            let thread = std::thread::Builder::new()
+                .name(format!("{}-evaluation", method.name()))
+                .spawn(move || timed(job))
+                .map_err(|e| BaselineError::Thread(e.to_string()))?;
+            Running::Thread(thread)
+        } else {
+            let (ev, secs) = timed(job);
+            Running::Done(ev, secs)
+        };
+        let started = Pending { due, run };
+        if self.overlap {
+            self.pending = Some(started);
+        } else {
+            // Report it now, as the loop would without the overlap.
+            self.finish(started)?;
+        }
+        Ok(())
+    }
 }
 
 /// Running means of the step diagnostics between two reports.

@@ -232,3 +232,173 @@ fn training_is_identical_for_any_thread_count() {
         assert_eq!(format!("{one:?}"), format!("{two:?}"), "{name}");
     }
 }
+
+/// Reports without their time columns and evaluations' rollouts (a resumed run's
+/// earlier reports come from its checkpoint, which keeps neither), in printed form
+/// (diagnostics are NaN before learning).
+fn plain(reports: &[Report]) -> String {
+    let mut r = strip(reports.to_vec());
+    r.iter_mut().for_each(|x| x.evaluation = None);
+    format!("{r:?}")
+}
+
+/// Saving a checkpoint at every evaluation changes nothing in the run; a fresh learner
+/// that goes on from any of them (through their CBOR bytes) reports what the straight
+/// run reports, every report in order, with the same final evaluation, episodes and
+/// gradient steps, and its training time going on from the checkpoint's.
+fn resumes_exactly<M: Method>(make: &dyn Fn() -> M, seed: u64, checkpoints: usize) {
+    use baselines::{Checkpoint, Checkpoints, train_with};
+    use std::time::Duration;
+    let straight = train(&mut make(), seed, &mut |_: &Report| {}).unwrap();
+    let mut saved = Vec::new();
+    let mut save = |c: &Checkpoint| saved.push(c.to_bytes());
+    let with = train_with(
+        &mut make(),
+        seed,
+        &mut |_: &Report| {},
+        Some(Checkpoints {
+            every: Duration::ZERO,
+            resume: None,
+            save: &mut save,
+        }),
+    )
+    .unwrap();
+    assert_eq!(plain(&with.reports), plain(&straight.reports));
+    assert_eq!(
+        saved.len(),
+        checkpoints,
+        "one per evaluation after the first"
+    );
+    for (k, bytes) in saved.iter().enumerate() {
+        let c = Checkpoint::from_bytes(bytes).unwrap();
+        assert_eq!(c.reports(), k + 1);
+        let taken_at = c.wall_time_s();
+        let mut seen = Vec::new();
+        let resumed = train_with(
+            &mut make(),
+            seed,
+            &mut |r: &Report| seen.push(r.clone()),
+            Some(Checkpoints {
+                every: Duration::MAX,
+                resume: Some(c),
+                save: &mut |_: &Checkpoint| panic!("no checkpoint is due"),
+            }),
+        )
+        .unwrap();
+        assert_eq!(
+            plain(&seen),
+            plain(&straight.reports),
+            "from checkpoint {k}"
+        );
+        assert_eq!(plain(&resumed.reports), plain(&seen));
+        assert_eq!(
+            format!("{:?}", resumed.final_evaluation),
+            format!("{:?}", straight.final_evaluation)
+        );
+        assert_eq!(
+            (resumed.episodes, resumed.gradient_steps),
+            (straight.episodes, straight.gradient_steps)
+        );
+        assert_eq!(seen[k + 1].wall_time_s, taken_at);
+        assert!(
+            seen[k + 1..]
+                .windows(2)
+                .all(|w| w[0].wall_time_s <= w[1].wall_time_s)
+        );
+    }
+}
+
+#[test]
+fn a_run_resumed_from_a_checkpoint_reports_what_the_run_reports() {
+    let d = Device::flex().autodiff();
+    let task = Task::from_name("triangulation").unwrap();
+    // A buffer of 100 transitions (SLAC: 3 episodes) is full and wrapped by the first
+    // checkpoint; learning starts between the first and second.
+    let mut dvrl = DvrlConfig::default();
+    tiny(&mut dvrl.sac, 30);
+    (dvrl.batch_size, dvrl.num_batches) = (16, 2);
+    resumes_exactly(&|| Dvrl::new(task.clone(), dvrl, 3, &d).unwrap(), 3, 3);
+    dvrl.sac.overlap_evaluation = true;
+    resumes_exactly(&|| Dvrl::new(task.clone(), dvrl, 3, &d).unwrap(), 3, 3);
+    let mut slac = SlacConfig::default();
+    tiny(&mut slac.sac, 30);
+    slac.batch_size = 2;
+    slac.sac.auto_alpha = true;
+    resumes_exactly(&|| Slac::new(task.clone(), slac, 5, &d).unwrap(), 5, 3);
+    let light_dark = Task::from_name("light-dark-2d").unwrap();
+    let mut dsmc = DsmcConfig::paper();
+    tiny(&mut dsmc.sac, 30);
+    (dsmc.batch_size, dsmc.num_batches, dsmc.num_planner_steps) = (16, 2, 2);
+    resumes_exactly(
+        &|| Dsmc::new(light_dark.clone(), dsmc, 4, &d).unwrap(),
+        4,
+        3,
+    );
+}
+
+/// A checkpoint goes only into the run it was taken from, and broken bytes are refused
+/// with a message.
+#[test]
+fn a_checkpoint_of_another_run_is_refused() {
+    use baselines::{BaselineError, Checkpoint, Checkpoints, train_with};
+    use std::time::Duration;
+    let d = Device::flex().autodiff();
+    let task = Task::from_name("triangulation").unwrap();
+    let mut config = DvrlConfig::default();
+    tiny(&mut config.sac, 30);
+    (config.batch_size, config.num_batches) = (16, 2);
+    let mut first = None;
+    let mut save = |c: &Checkpoint| {
+        first.get_or_insert_with(|| c.clone());
+    };
+    let every = Duration::ZERO;
+    let checkpoints = Some(Checkpoints {
+        every,
+        resume: None,
+        save: &mut save,
+    });
+    let dvrl = || Dvrl::new(task.clone(), config, 3, &d).unwrap();
+    train_with(&mut dvrl(), 3, &mut |_: &Report| {}, checkpoints).unwrap();
+    let first = first.unwrap();
+    assert_eq!(
+        (first.method(), first.seed(), first.episode(), first.step()),
+        ("dvrl", 3, 2, 60)
+    );
+    let resume = |method: &mut dyn FnMut(Option<Checkpoints<'_>>) -> Result<(), BaselineError>| {
+        let mut save = |_: &Checkpoint| {};
+        method(Some(Checkpoints {
+            every,
+            resume: Some(first.clone()),
+            save: &mut save,
+        }))
+        .unwrap_err()
+        .to_string()
+    };
+    let other_seed = resume(&mut |c| train_with(&mut dvrl(), 4, &mut |_: &Report| {}, c).map(drop));
+    assert!(
+        other_seed.contains("of a dvrl run with seed 3, not of a dvrl run with seed 4"),
+        "{other_seed}"
+    );
+    let mut other = config;
+    other.batch_size = 8;
+    let other_settings = resume(&mut |c| {
+        let mut m = Dvrl::new(task.clone(), other, 3, &d).unwrap();
+        train_with(&mut m, 3, &mut |_: &Report| {}, c).map(drop)
+    });
+    assert!(
+        other_settings.contains("other settings"),
+        "{other_settings}"
+    );
+    let mut slac = SlacConfig::default();
+    tiny(&mut slac.sac, 30);
+    let other_method = resume(&mut |c| {
+        let mut m = Slac::new(task.clone(), slac, 3, &d).unwrap();
+        train_with(&mut m, 3, &mut |_: &Report| {}, c).map(drop)
+    });
+    assert!(other_method.contains("of a dvrl run"), "{other_method}");
+    let bytes = first.to_bytes();
+    let e = Checkpoint::from_bytes(&bytes[..bytes.len() / 2])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cannot be decoded"), "{e}");
+}

@@ -9,12 +9,15 @@
 //!   of the action head ([`ActionTargets`]);
 //! * [`train`]: the losses ([`Fit`]) and the Adam [`Trainer`];
 //! * [`optim`]: [`optim::Adam`], burn's Adam update in one pass per parameter;
+//! * [`checkpoint`]: a module's parameters and an Adam's moments saved by position, to
+//!   go on with training later;
 //! * [`frozen`]: f32 inference snapshots of the Dense blocks ([`FrozenMlp`]) for hot
 //!   inference loops;
 //! * [`denormals`]: run a computation with subnormal floats flushed to zero (what the
 //!   binaries do around all their work).
 
 pub mod blocks;
+pub mod checkpoint;
 pub mod data;
 pub mod denormals;
 pub mod frozen;

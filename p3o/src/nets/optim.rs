@@ -128,6 +128,37 @@ impl Adam {
         self.moments.get(&id).map_or(0, Moments::steps)
     }
 
+    /// The moments of parameter `id` (first, second, steps), if it has had a gradient.
+    pub fn moments_of(&self, id: ParamId) -> Option<(Flat, Flat, i32)> {
+        self.moments.get(&id).map(|m| match m {
+            Moments::F32(m) => (Flat::F32(m.m.clone()), Flat::F32(m.v.clone()), m.steps),
+            Moments::F64(m) => (Flat::F64(m.m.clone()), Flat::F64(m.v.clone()), m.steps),
+        })
+    }
+
+    /// Set the moments of parameter `id` (first, second, steps; `None`: as if it never
+    /// had a gradient). Errors if the two moments differ in element type or length.
+    pub fn set_moments(
+        &mut self,
+        id: ParamId,
+        moments: Option<(Flat, Flat, i32)>,
+    ) -> Result<(), String> {
+        let moments = match moments {
+            None => {
+                self.moments.remove(&id);
+                return Ok(());
+            }
+            Some((m, v, _)) if m.len() != v.len() => {
+                return Err(format!("{} first and {} second moments", m.len(), v.len()));
+            }
+            Some((Flat::F32(m), Flat::F32(v), steps)) => Moments::F32(MomentsOf { m, v, steps }),
+            Some((Flat::F64(m), Flat::F64(v), steps)) => Moments::F64(MomentsOf { m, v, steps }),
+            Some(_) => return Err("the two moments differ in element type".into()),
+        };
+        self.moments.insert(id, moments);
+        Ok(())
+    }
+
     /// One step on every parameter of `module` that has a gradient in `grads`; the
     /// others are returned unchanged. Parameter ids and `require_grad` are kept.
     ///
