@@ -274,8 +274,9 @@ impl Checkpoint {
         Ok(c)
     }
 
-    /// Errors unless this checkpoint is of `method`'s run with `seed`.
-    fn check<M: Method + ?Sized>(&self, method: &M, seed: u64) -> Result<(), CheckpointError> {
+    /// Errors unless this checkpoint is of `method`'s run with `seed` (the same method
+    /// and settings): [`train_with`] goes on only from such a checkpoint.
+    pub fn fits<M: Method + ?Sized>(&self, method: &M, seed: u64) -> Result<(), CheckpointError> {
         if self.method != method.name() || self.seed != seed {
             return Err(CheckpointError(format!(
                 "it is of a {} run with seed {}, not of a {} run with seed {seed}",
@@ -365,7 +366,7 @@ pub fn train_with<M: Method + ?Sized>(
             method.store(&seeding)?;
         }
         Some(c) => {
-            c.check(method, seed)?;
+            c.fits(method, seed)?;
             method.restore_state(&c.learner)?;
             for r in &c.reports {
                 run.replay(Report {

@@ -58,7 +58,7 @@
 //! let resolved = runner.resolve(PresetSource::ConfigDefaults, TaskName::Pendulum, &over).unwrap();
 //! let spec = RunSpec { task: envs::Task::from_name("pendulum").unwrap(), seed: 0, budget: 20_000 };
 //! let mut steps = Vec::new();
-//! runner.train(&spec, &resolved, &mut |r: &Report| steps.push(r.step)).unwrap();
+//! runner.train(&spec, &resolved, &mut |r: &Report| steps.push(r.step), None).unwrap();
 //! assert_eq!(steps, [0, 12_928, 25_856]); // the P3O schedule: stops once past the budget
 //! ```
 
@@ -179,6 +179,24 @@ pub struct RunSpec {
     pub budget: u64,
 }
 
+/// A run's checkpoints as the harness keeps them (`seed-<k>.checkpoint` in the run's
+/// directory): the learner encodes and decodes them, the harness stores the bytes.
+pub struct RunCheckpoints<'a> {
+    /// Least training time between two checkpoints (zero: at every evaluation after the
+    /// first).
+    pub every: std::time::Duration,
+    /// The encoded checkpoint an earlier attempt of this run left, if any.
+    pub resume: Option<Vec<u8>>,
+    /// Stores an encoded checkpoint in place of the previous one, with the counted step
+    /// of the evaluation it goes on from. A failure to store is the callee's to report:
+    /// the run goes on.
+    pub save: &'a mut (dyn FnMut(&[u8], u64) + 'a),
+    /// Told, in one line, what the run does with `resume`: goes on from it (with the
+    /// counted step it goes on from), or cannot use it (why; `None`) and trains from the
+    /// start.
+    pub note: &'a mut (dyn FnMut(&str, Option<u64>) + 'a),
+}
+
 /// The error a learner returns from a failed run.
 pub type LearnerError = Box<dyn std::error::Error + Send + Sync>;
 
@@ -207,6 +225,22 @@ pub trait Learner: Send + Sync + 'static {
     /// Train one run and call `reporter` after every evaluation (including the one at
     /// step 0), in order; return the last evaluation. Never prints and never writes files.
     fn train(spec: &RunSpec, config: &Self::Config, reporter: &mut Reporter<'_>) -> TrainResult;
+
+    /// Whether [`Learner::train_checkpointed`] saves checkpoints (the default: no).
+    const CHECKPOINTS: bool = false;
+
+    /// [`Learner::train`], saving checkpoints through `checkpoints` and going on from
+    /// its `resume`, so that a run stopped midway loses at most `every` of training.
+    /// The default trains from the start and saves none.
+    fn train_checkpointed(
+        spec: &RunSpec,
+        config: &Self::Config,
+        reporter: &mut Reporter<'_>,
+        checkpoints: RunCheckpoints<'_>,
+    ) -> TrainResult {
+        let _ = checkpoints;
+        Self::train(spec, config, reporter)
+    }
 }
 
 /// A learner with its configuration type erased to TOML, as the harness drives it.
@@ -226,13 +260,18 @@ pub trait Runner: Send + Sync {
     /// [`Learner::validate`] of a configuration produced by [`Runner::resolve`].
     fn validate(&self, resolved: &toml::Table, task: &Task) -> Result<(), HarnessError>;
 
-    /// Train one run with a configuration produced by [`Runner::resolve`].
+    /// Train one run with a configuration produced by [`Runner::resolve`], with
+    /// checkpoints where `checkpoints` is given and the learner saves them.
     fn train(
         &self,
         spec: &RunSpec,
         resolved: &toml::Table,
         reporter: &mut Reporter<'_>,
+        checkpoints: Option<RunCheckpoints<'_>>,
     ) -> TrainResult;
+
+    /// Whether the learner saves checkpoints ([`Learner::CHECKPOINTS`]).
+    fn checkpoints(&self) -> bool;
 }
 
 /// The [`Runner`] of a [`Learner`].
@@ -304,9 +343,17 @@ impl<L: Learner> Runner for TypedRunner<L> {
         spec: &RunSpec,
         resolved: &toml::Table,
         reporter: &mut Reporter<'_>,
+        checkpoints: Option<RunCheckpoints<'_>>,
     ) -> TrainResult {
         let config: L::Config = resolved.clone().try_into()?;
-        L::train(spec, &config, reporter)
+        match checkpoints {
+            Some(c) => L::train_checkpointed(spec, &config, reporter, c),
+            None => L::train(spec, &config, reporter),
+        }
+    }
+
+    fn checkpoints(&self) -> bool {
+        L::CHECKPOINTS
     }
 }
 

@@ -311,6 +311,8 @@ pub fn bench(
         shard: Shard::default(),
         out: round_dir(&req.out, k, repeats),
         dry_run,
+        // A benchmark times training alone, from the start.
+        checkpoint_every: None,
     };
     // Every run's plan (settings the learner refuses, output directories) is checked
     // before the first one trains.

@@ -12,8 +12,10 @@ use envs::TaskName;
 use std::path::PathBuf;
 
 /// What rerunning an interrupted `run` or `sweep` does (the interrupt message's last part).
-const RESUME: &str = "Run the same command again to go on: it keeps the finished runs and trains each \
-unfinished one again from its start (runs are not checkpointed).";
+const RESUME: &str = "Run the same command again to go on: it keeps the finished runs, goes on \
+with each stopped run from its checkpoint where it has one (SLAC, DVRL and DualSMC runs save one, \
+seed-<k>.checkpoint, at most every --checkpoint-every minutes), and trains the others again from \
+their start.";
 
 /// The same for `study` (a study is one computation: it is not resumed).
 const STUDY_RESUME: &str = "A study is not resumed: run the same command again to run it \
@@ -162,6 +164,16 @@ pub struct CommonArgs {
     /// Plan only: print the runs that would be done and skipped.
     #[arg(long)]
     pub dry_run: bool,
+    /// Save a checkpoint of each SLAC, DVRL and DualSMC run at most every MINUTES of
+    /// training (`seed-<k>.checkpoint` beside its CSV, removed when the run finishes;
+    /// about the replay buffer's size), so that the same command run again after an
+    /// interruption goes on from it; 0: at every evaluation. P3O runs have none.
+    #[arg(long, value_name = "MINUTES", default_value_t = 10.0)]
+    pub checkpoint_every: f64,
+    /// Save no checkpoints and go on from none: every unfinished run trains from its
+    /// start.
+    #[arg(long)]
+    pub no_checkpoints: bool,
 }
 
 /// `harness run`.
@@ -381,7 +393,22 @@ fn sweep_request(
         shard,
         out: out_or(common, preset, default_preset),
         dry_run: common.dry_run,
+        checkpoint_every: checkpoint_every(common)?,
     })
+}
+
+/// `--checkpoint-every` as a duration, `None` with `--no-checkpoints`.
+fn checkpoint_every(common: &CommonArgs) -> Result<Option<std::time::Duration>, HarnessError> {
+    if common.no_checkpoints {
+        return Ok(None);
+    }
+    let minutes = common.checkpoint_every;
+    std::time::Duration::try_from_secs_f64(minutes * 60.0)
+        .map(Some)
+        .map_err(|_| HarnessError::BadConfig {
+            what: "--checkpoint-every".into(),
+            reason: format!("{minutes} is not a number of minutes (0 or more)"),
+        })
 }
 
 fn preset_or(common: &CommonArgs, default: Preset) -> Result<Preset, HarnessError> {

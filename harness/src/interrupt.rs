@@ -33,6 +33,8 @@ struct Work {
     finished: usize,
     /// Runs going now, by label (`<task>/<algorithm>/seed-<k>`), in start order.
     running: Vec<String>,
+    /// The counted step of the latest checkpoint each running run saved, by label.
+    checkpoints: Vec<(String, u64)>,
     /// Drawing the figures after the runs.
     drawing_figures: bool,
     /// The progress bars on the terminal, cleared and stopped before the message so
@@ -121,6 +123,11 @@ pub fn run_ended(label: &str, finished: bool) {
     with_work(|w| w.ended(label, finished));
 }
 
+/// The run `label` saved a checkpoint that goes on from counted step `step`.
+pub fn checkpointed(label: &str, step: u64) {
+    with_work(|w| w.checkpointed(label, step));
+}
+
 /// The runs are over; the command draws its figures.
 pub fn drawing_figures() {
     with_work(|w| w.drawing_figures = true);
@@ -154,10 +161,18 @@ impl Work {
         self.running.push(label.to_string());
     }
 
+    fn checkpointed(&mut self, label: &str, step: u64) {
+        match self.checkpoints.iter_mut().find(|(l, _)| l == label) {
+            Some(c) => c.1 = step,
+            None => self.checkpoints.push((label.to_string(), step)),
+        }
+    }
+
     fn ended(&mut self, label: &str, finished: bool) {
         if let Some(i) = self.running.iter().position(|l| l == label) {
             self.running.remove(i);
         }
+        self.checkpoints.retain(|(l, _)| l != label);
         if finished {
             self.finished += 1;
         }
@@ -178,9 +193,19 @@ impl Work {
             )),
         }
         if !self.running.is_empty() {
+            let running: Vec<String> = self
+                .running
+                .iter()
+                .map(
+                    |label| match self.checkpoints.iter().find(|(l, _)| l == label) {
+                        Some((_, step)) => format!("{label} (checkpoint at step {step})"),
+                        None => label.clone(),
+                    },
+                )
+                .collect();
             text.push_str(&format!(
                 " Stopped in progress, without a CSV: {} (a run's seed-<k>.partial.csv records its evaluations, from its latest attempt that reached one).",
-                self.running.join(", ")
+                running.join(", ")
             ));
         } else if self.drawing_figures {
             text.push_str(&format!(
@@ -213,18 +238,24 @@ mod tests {
         w.started("light-dark-2d/dvrl/seed-0");
         w.ended("light-dark-2d/p3o/seed-0", true);
         w.started("light-dark-2d/p3o/seed-1");
+        w.checkpointed("light-dark-2d/dvrl/seed-0", 2000);
+        w.checkpointed("light-dark-2d/dvrl/seed-0", 4000);
         let m = w.message();
         assert!(
             m.starts_with("stopped the sweep into results/quick; 1 of its 4 run(s) had finished (their seed-<k>.csv are kept)."),
             "{m}"
         );
         assert!(
-            m.contains("without a CSV: light-dark-2d/dvrl/seed-0, light-dark-2d/p3o/seed-1 (a"),
+            m.contains("without a CSV: light-dark-2d/dvrl/seed-0 (checkpoint at step 4000), light-dark-2d/p3o/seed-1 (a"),
             "{m}"
         );
         assert!(!m.contains("p3o/seed-0,"), "{m}");
         assert!(m.ends_with("Run the same command again to resume."), "{m}");
         w.ended("light-dark-2d/dvrl/seed-0", false);
+        assert!(
+            w.checkpoints.is_empty(),
+            "an ended run's checkpoint leaves the account"
+        );
         w.ended("light-dark-2d/p3o/seed-1", true);
         let m = w.message();
         assert!(m.contains("2 of its 4 run(s) had finished"), "{m}");

@@ -2,7 +2,7 @@
 //! mapping the harness's preset sources to the learner crate's own presets and the run's
 //! budget to its step counter.
 
-use crate::algo::{Learner, LearnerError, RunSpec, TrainResult};
+use crate::algo::{Learner, LearnerError, RunCheckpoints, RunSpec, TrainResult};
 use crate::config::PresetSource;
 use envs::{Reporter, TaskName};
 use p3o::train::{P3oConfig, PolicyKind};
@@ -97,16 +97,103 @@ macro_rules! baseline_learner {
                 Ok(())
             }
             fn train(spec: &RunSpec, config: &$config, reporter: &mut Reporter<'_>) -> TrainResult {
-                let mut config = config.clone();
-                config.sac.total_time_steps = spec.budget;
-                let device = burn::prelude::Device::flex().autodiff();
-                let mut method = <$method>::new(spec.task.clone(), config, spec.seed, &device)?;
+                let mut method = <$method>::new(
+                    spec.task.clone(),
+                    budgeted(config, spec),
+                    spec.seed,
+                    &burn::prelude::Device::flex().autodiff(),
+                )?;
                 Ok(Some(
                     baselines::train(&mut method, spec.seed, reporter)?.final_evaluation,
                 ))
             }
+            const CHECKPOINTS: bool = true;
+            fn train_checkpointed(
+                spec: &RunSpec,
+                config: &$config,
+                reporter: &mut Reporter<'_>,
+                checkpoints: RunCheckpoints<'_>,
+            ) -> TrainResult {
+                let mut method = <$method>::new(
+                    spec.task.clone(),
+                    budgeted(config, spec),
+                    spec.seed,
+                    &burn::prelude::Device::flex().autodiff(),
+                )?;
+                baseline_checkpointed(&mut method, spec.seed, reporter, checkpoints)
+            }
         }
     };
+}
+
+/// `config` with the run's budget.
+fn budgeted<C: Clone + HasSac>(config: &C, spec: &RunSpec) -> C {
+    let mut config = config.clone();
+    config.sac_mut().total_time_steps = spec.budget;
+    config
+}
+
+/// The baselines' configurations, which share [`baselines::SacConfig`].
+trait HasSac {
+    fn sac_mut(&mut self) -> &mut baselines::SacConfig;
+}
+
+impl HasSac for baselines::SlacConfig {
+    fn sac_mut(&mut self) -> &mut baselines::SacConfig {
+        &mut self.sac
+    }
+}
+impl HasSac for baselines::DvrlConfig {
+    fn sac_mut(&mut self) -> &mut baselines::SacConfig {
+        &mut self.sac
+    }
+}
+impl HasSac for baselines::DsmcConfig {
+    fn sac_mut(&mut self) -> &mut baselines::SacConfig {
+        &mut self.sac
+    }
+}
+
+/// Train a baseline with the harness's checkpoints: go on from the earlier attempt's
+/// checkpoint if it decodes and belongs to this run (else say why not and start over),
+/// and hand every new one to the harness encoded.
+fn baseline_checkpointed<M: baselines::Method>(
+    method: &mut M,
+    seed: u64,
+    reporter: &mut Reporter<'_>,
+    c: RunCheckpoints<'_>,
+) -> TrainResult {
+    let resume = c.resume.and_then(|bytes| {
+        let checkpoint = baselines::Checkpoint::from_bytes(&bytes)
+            .and_then(|ck| ck.fits(method, seed).map(|()| ck));
+        match checkpoint {
+            Ok(ck) => {
+                (c.note)(&format!(
+                    "goes on from its checkpoint at step {} (episode {}, after {:.0} s of training)",
+                    ck.step(),
+                    ck.episode(),
+                    ck.wall_time_s()
+                ), Some(ck.step()));
+                Some(ck)
+            }
+            Err(e) => {
+                (c.note)(&format!(
+                    "warning: its checkpoint is not used ({e}); training from the start"
+                ), None);
+                None
+            }
+        }
+    });
+    let save = c.save;
+    let mut save = |ck: &baselines::Checkpoint| save(&ck.to_bytes(), ck.step());
+    let checkpoints = baselines::Checkpoints {
+        every: c.every,
+        resume,
+        save: &mut save,
+    };
+    Ok(Some(
+        baselines::train_with(method, seed, reporter, Some(checkpoints))?.final_evaluation,
+    ))
 }
 
 baseline_learner!(Slac, baselines::SlacConfig, baselines::Slac<envs::Task>);

@@ -123,6 +123,12 @@ fn row(r: &Report, diagnostics: &[&str]) -> String {
     s
 }
 
+/// `<dir>/seed-<seed>.checkpoint`: the latest checkpoint of a run in progress (learners
+/// that save them: the SAC baselines), removed once its CSV is written.
+pub fn checkpoint_file(dir: &Path, seed: u64) -> PathBuf {
+    dir.join(format!("seed-{seed}.checkpoint"))
+}
+
 /// Collects the reports of one run: appends them to the partial CSV as they arrive and
 /// writes the final CSV atomically when the run has finished.
 ///

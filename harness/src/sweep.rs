@@ -6,24 +6,25 @@
 //! budgets, learners that are not built in, and output directories that hold results
 //! of another configuration are all reported before the first run starts.
 
-use crate::algo::{Algorithm, Registry, RunSpec, Runner};
+use crate::algo::{Algorithm, Registry, RunCheckpoints, RunSpec, Runner};
 use crate::config::{
     Overrides, Preset, Provenance, ResolvedConfig, RunSection, resolve_task_options,
 };
 use crate::error::HarnessError;
 use crate::figures::special::{BeliefTrajectory, belief_figure};
 use crate::output::{
-    DirCheck, RunLock, RunRecorder, atomic_write, config_difference, is_held, lock_file,
-    prepare_run_dir, read_run_config, run_csv, run_dir,
+    DirCheck, RunLock, RunRecorder, atomic_write, checkpoint_file, config_difference, is_held,
+    lock_file, prepare_run_dir, read_run_config, run_csv, run_dir,
 };
 use crate::progress::Progress;
 use envs::{Task, TaskName};
 use std::fmt;
-use std::path::PathBuf;
+use std::fs;
+use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// Parse `--seeds`: `A..B` (B exclusive), `A..=B`, a comma list, or one seed.
 pub fn parse_seeds(arg: &str) -> Result<Vec<u64>, HarnessError> {
@@ -153,6 +154,9 @@ pub struct SweepRequest {
     pub out: PathBuf,
     /// Plan only: check the directories but write and remove nothing.
     pub dry_run: bool,
+    /// Least training time between two checkpoints of a run whose learner saves them
+    /// (`seed-<k>.checkpoint`); `None`: no checkpoints are saved or resumed from.
+    pub checkpoint_every: Option<Duration>,
 }
 
 /// A run that is due.
@@ -167,6 +171,8 @@ pub struct PlannedRun {
     pub runner: Arc<dyn Runner>,
     /// Task, seed and budget.
     pub spec: RunSpec,
+    /// [`SweepRequest::checkpoint_every`].
+    pub checkpoint_every: Option<Duration>,
 }
 
 /// The outcome of planning.
@@ -303,6 +309,7 @@ pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, Harness
             config,
             runner,
             spec,
+            checkpoint_every: req.checkpoint_every,
         });
     }
     Ok(Plan {
@@ -422,9 +429,25 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
     let mut recorder = RunRecorder::new(&run.dir, run.key.seed);
     let mut partial_belief_ok = true;
     let started = Instant::now();
+    let checkpoint = checkpoint_file(&run.dir, run.key.seed);
+    let (mut save, mut note) = (
+        checkpoint_saver(&label, &checkpoint, progress),
+        checkpoint_note(&label, progress),
+    );
+    let checkpoints = run
+        .checkpoint_every
+        .filter(|_| run.runner.checkpoints())
+        .map(|every| RunCheckpoints {
+            every,
+            resume: read_checkpoint(&label, &checkpoint, progress),
+            save: &mut save,
+            note: &mut note,
+        });
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        run.runner
-            .train(&run.spec, &run.config.algorithm, &mut |r| {
+        run.runner.train(
+            &run.spec,
+            &run.config.algorithm,
+            &mut |r| {
                 if let Some(warning) = recorder.record(r) {
                     progress.println(&format!("{label}: warning: {warning}"));
                 }
@@ -437,7 +460,9 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
                     progress.println(&format!("{label}: warning: {e}; the run goes on"));
                 }
                 bar.report(r);
-            })
+            },
+            checkpoints,
+        )
     }));
     let mut note = String::new();
     let outcome = match result {
@@ -452,6 +477,14 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
             .map(|(path, warning)| {
                 if let Some(w) = warning {
                     progress.println(&format!("{label}: warning: {w}"));
+                }
+                // The run is on disk: its checkpoint has served.
+                match fs::remove_file(&checkpoint) {
+                    Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                        let e = HarnessError::io("removing", &checkpoint, e);
+                        progress.println(&format!("{label}: warning: {e}"));
+                    }
+                    _ => {}
                 }
                 path
             }),
@@ -481,6 +514,55 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
     };
     progress.end_run(bar, outcome.is_ok(), &msg);
     outcome
+}
+
+/// The checkpoint an earlier attempt of a run left at `path`, if any (a file that
+/// cannot be read is a warning: the run then trains from the start).
+fn read_checkpoint(label: &str, path: &Path, progress: &Progress) -> Option<Vec<u8>> {
+    match fs::read(path) {
+        Ok(bytes) => Some(bytes),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => {
+            let e = HarnessError::io("reading", path, e);
+            progress.println(&format!("{label}: warning: {e}; training from the start"));
+            None
+        }
+    }
+}
+
+/// The `save` of a run's [`RunCheckpoints`]: write each checkpoint to `path` atomically
+/// (a failure is a warning, once: the run goes on, and an earlier checkpoint stays
+/// whole) and tell the interrupt account.
+fn checkpoint_saver<'a>(
+    label: &'a str,
+    path: &'a Path,
+    progress: &'a Progress,
+) -> impl FnMut(&[u8], u64) + 'a {
+    let mut failed = false;
+    move |bytes: &[u8], step: u64| match atomic_write(path, bytes) {
+        Ok(()) => crate::interrupt::checkpointed(label, step),
+        Err(e) if !failed => {
+            failed = true;
+            progress.println(&format!(
+                "{label}: warning: {e}; the run goes on, but an interruption now loses what it learns after its last checkpoint"
+            ));
+        }
+        Err(_) => {}
+    }
+}
+
+/// The `note` of a run's [`RunCheckpoints`]: print the learner's note, and tell the
+/// interrupt account the checkpoint a run goes on from.
+fn checkpoint_note<'a>(
+    label: &'a str,
+    progress: &'a Progress,
+) -> impl FnMut(&str, Option<u64>) + 'a {
+    move |text: &str, resumed: Option<u64>| {
+        if let Some(step) = resumed {
+            crate::interrupt::checkpointed(label, step);
+        }
+        progress.println(&format!("{label}: {text}"));
+    }
 }
 
 /// `<run dir>/beliefs/seed-<k>/`: where a run's final mean belief path goes (a folder per

@@ -242,27 +242,41 @@ fn lines_of(from: impl std::io::Read + Send + 'static) -> std::sync::mpsc::Recei
 
 /// Start a one-run sweep with a budget it will not reach here, wait until its run has
 /// started and written its partial CSV, send `signal`, and return how the process
-/// ended and its stderr. Every wait has a deadline.
+/// ended and its stderr.
 fn interrupt_one_run(out: &Path, signal: i32) -> (std::process::ExitStatus, String) {
+    let mut sweep = Command::new(env!("CARGO_BIN_EXE_harness"));
+    sweep
+        .args([
+            "sweep",
+            "--algos",
+            "p3o",
+            "--envs",
+            "light-dark-2d",
+            "--seeds",
+            "0",
+            "--budget",
+            "100000000",
+            "--quiet",
+            "--no-figures",
+        ])
+        .args(TINY_P3O)
+        .arg("--out")
+        .arg(out);
+    let partial = out.join("light-dark-2d/p3o/seed-0.partial.csv");
+    interrupt(sweep, &|| partial.exists(), signal)
+}
+
+/// Start `command` (a `--quiet` harness command of one run, seed 0), wait until the run
+/// has started and `ready()` holds, send `signal`, and return how the process ended and
+/// its stderr. Every wait has a deadline.
+fn interrupt(
+    mut command: Command,
+    ready: &dyn Fn() -> bool,
+    signal: i32,
+) -> (std::process::ExitStatus, String) {
     let deadline = Instant::now() + Duration::from_secs(120);
     let mut child = KillOnDrop(
-        Command::new(env!("CARGO_BIN_EXE_harness"))
-            .args([
-                "sweep",
-                "--algos",
-                "p3o",
-                "--envs",
-                "light-dark-2d",
-                "--seeds",
-                "0",
-                "--budget",
-                "100000000",
-                "--quiet",
-                "--no-figures",
-            ])
-            .args(TINY_P3O)
-            .arg("--out")
-            .arg(out)
+        command
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -270,8 +284,8 @@ fn interrupt_one_run(out: &Path, signal: i32) -> (std::process::ExitStatus, Stri
     );
     let stdout = lines_of(child.0.stdout.take().unwrap());
     let stderr = lines_of(child.0.stderr.take().unwrap());
-    // The log line of the run's start (`--quiet` writes log lines, not bars), then its
-    // first evaluation's partial CSV (a rerun's is there from the earlier attempt).
+    // The log line of the run's start (`--quiet` writes log lines, not bars), then what
+    // the caller waits for (a rerun finds the earlier attempt's files there).
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
         match stdout.recv_timeout(left) {
@@ -280,10 +294,9 @@ fn interrupt_one_run(out: &Path, signal: i32) -> (std::process::ExitStatus, Stri
             Err(e) => panic!("the run did not start ({e:?})"),
         }
     }
-    let partial = out.join("light-dark-2d/p3o/seed-0.partial.csv");
-    while !partial.exists() {
-        assert!(Instant::now() < deadline, "no evaluation");
-        std::thread::sleep(Duration::from_millis(5));
+    while !ready() {
+        assert!(Instant::now() < deadline, "not ready before the deadline");
+        std::thread::sleep(Duration::from_millis(2));
     }
     let pid = child.0.id() as libc::pid_t;
     // SAFETY: kill(2) with the pid of our own child, which has not been waited for.
@@ -338,5 +351,112 @@ fn an_interrupted_sweep_says_what_it_kept_and_how_to_go_on() {
         stderr.contains("SIGTERM: stopped the sweep into")
             && stderr.contains("without a CSV: light-dark-2d/p3o/seed-0 ("),
         "{stderr}"
+    );
+}
+
+/// A DVRL run stopped after its first checkpoint goes on from it when the command is run
+/// again, to the CSV of a run never stopped (time columns aside), and removes the
+/// checkpoint when done; a checkpoint that cannot be decoded is set aside with a
+/// warning and the run trains from its start, to the same CSV.
+#[test]
+fn a_stopped_baseline_run_goes_on_from_its_checkpoint() {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = tempfile::tempdir().unwrap();
+    let run = |out: &Path, extra: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_harness"));
+        c.args([
+            "run",
+            "--algo",
+            "dvrl",
+            "--env",
+            "light-dark-2d",
+            "--seed",
+            "0",
+        ])
+        .args(["--budget", "5000", "--quiet"])
+        .args([
+            "--set",
+            "dvrl.sac.learning_starts=150",
+            "--set",
+            "dvrl.sac.eval_rollouts=32",
+        ])
+        .args([
+            "--set",
+            "dvrl.sac.eval_every_episodes=5",
+            "--set",
+            "dvrl.batch_size=32",
+        ])
+        .args(["--set", "dvrl.num_batches=2"])
+        .args(extra)
+        .arg("--out")
+        .arg(out);
+        c
+    };
+    let csv = |out: &Path| out.join("light-dark-2d/dvrl/seed-0.csv");
+    let checkpoint = |out: &Path| out.join("light-dark-2d/dvrl/seed-0.checkpoint");
+    let whole = dir.path().join("whole");
+    let done = run(&whole, &["--no-checkpoints"]).output().unwrap();
+    assert!(done.status.success(), "{done:?}");
+    assert!(!checkpoint(&whole).exists());
+
+    let stopped = dir.path().join("stopped");
+    let every = ["--checkpoint-every", "0"];
+    let (status, stderr) = interrupt(
+        run(&stopped, &every),
+        &|| checkpoint(&stopped).exists(),
+        libc::SIGTERM,
+    );
+    assert_eq!(status.signal(), Some(libc::SIGTERM), "{status:?} {stderr}");
+    assert!(!csv(&stopped).exists(), "stopped before the end");
+    let step = stderr
+        .split("light-dark-2d/dvrl/seed-0 (checkpoint at step ")
+        .nth(1)
+        .and_then(|rest| rest.split(')').next())
+        .unwrap_or_else(|| panic!("no checkpoint in the account: {stderr}"))
+        .to_string();
+    assert!(
+        stderr.contains("goes on with each stopped run from its checkpoint"),
+        "{stderr}"
+    );
+
+    // A copy whose checkpoint is broken trains from the start.
+    let broken = dir.path().join("broken");
+    std::fs::create_dir_all(broken.join("light-dark-2d")).unwrap();
+    let status = Command::new("cp")
+        .arg("-r")
+        .arg(stopped.join("light-dark-2d/dvrl"))
+        .arg(broken.join("light-dark-2d/dvrl"))
+        .status()
+        .unwrap();
+    assert!(status.success());
+    std::fs::write(checkpoint(&broken), b"not a checkpoint").unwrap();
+    let again = run(&broken, &every).output().unwrap();
+    let said = String::from_utf8_lossy(&again.stdout);
+    assert!(again.status.success(), "{again:?}");
+    assert!(
+        said.contains("its checkpoint is not used (checkpoint: cannot be decoded"),
+        "{said}"
+    );
+    assert_eq!(
+        without_timings(&csv(&broken)),
+        without_timings(&csv(&whole))
+    );
+
+    let again = run(&stopped, &every).output().unwrap();
+    let said = String::from_utf8_lossy(&again.stdout);
+    assert!(again.status.success(), "{again:?}");
+    assert!(
+        said.contains(&format!(
+            "seed-0: goes on from its checkpoint at step {step} ("
+        )),
+        "{said}"
+    );
+    assert_eq!(
+        without_timings(&csv(&stopped)),
+        without_timings(&csv(&whole))
+    );
+    assert!(
+        !checkpoint(&stopped).exists(),
+        "removed once the CSV is written"
     );
 }

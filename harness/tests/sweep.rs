@@ -163,6 +163,7 @@ fn request(out: &Path, algorithms: Vec<Algorithm>, budget: u64) -> SweepRequest 
         shard: Shard::default(),
         out: out.to_path_buf(),
         dry_run: false,
+        checkpoint_every: None,
     }
 }
 
