@@ -5,9 +5,9 @@
 # runs that already have a CSV. Merge = nothing to do; run `harness figures OUT` after.
 # A task that hits its time limit gets SIGTERM: the harness then writes to the task's
 # log which runs finished and which it stopped, and ends by that signal; resubmitting
-# the same array trains only the stopped and unstarted runs, the SLAC, DVRL and DualSMC
-# ones from their latest checkpoint (saved at most every --checkpoint-every minutes, 10
-# by default; each about its replay buffer's size: 660 MB for DVRL at a 500k buffer).
+# the same array trains only the stopped and unstarted runs, each stopped one from its
+# latest checkpoint (saved at most every --checkpoint-every minutes, 10 by default; a
+# baseline's is about its replay buffer's size: 660 MB for DVRL at a 500k buffer).
 #
 #   sbatch --array=0-49 scripts/slurm-array.sh results/paper \
 #       --algos all --envs light-dark-2d,triangulation,pendulum,cartpole \

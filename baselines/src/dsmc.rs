@@ -651,7 +651,7 @@ pub fn dsmc_actor_loss(
     )
 }
 
-impl<P: Pomdp + Clone + 'static> Method for Dsmc<P> {
+impl<P: Pomdp + Clone + std::fmt::Debug + 'static> Method for Dsmc<P> {
     type Task = P;
     type Behaviour<'a>
         = PlannerActor<'a, P>

@@ -251,7 +251,7 @@ pub fn dvrl_actor_loss(
     )
 }
 
-impl<P: Pomdp + Clone + 'static> Method for Dvrl<P> {
+impl<P: Pomdp + Clone + std::fmt::Debug + 'static> Method for Dvrl<P> {
     type Task = P;
     type Behaviour<'a>
         = BeliefBehaviour<'a, P>

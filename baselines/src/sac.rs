@@ -475,11 +475,12 @@ pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
 }
 
 /// The [`crate::train::Method`] functions of checkpointing, for a learner with fields
-/// `task`, `config`, `actor`, `critic`, `target`, `core` and `buffer`.
+/// `task` (`Debug`: its options are part of the settings), `config`, `actor`, `critic`,
+/// `target`, `core` and `buffer`.
 macro_rules! learner_state_methods {
     () => {
         fn settings(&self) -> String {
-            format!("{} {:?}", envs::Pomdp::name(&self.task), self.config)
+            format!("{:?} {:?}", self.task, self.config)
         }
         fn save_state(&self) -> crate::sac::LearnerState {
             crate::sac::LearnerState::save(

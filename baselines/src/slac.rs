@@ -460,7 +460,7 @@ impl Policy for RecurrentEval {
     }
 }
 
-impl<P: Pomdp + Clone + 'static> Method for Slac<P> {
+impl<P: Pomdp + Clone + std::fmt::Debug + 'static> Method for Slac<P> {
     type Task = P;
     type Behaviour<'a>
         = RecurrentBehaviour

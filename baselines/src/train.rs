@@ -31,7 +31,10 @@ use crate::sac::{LearnerState, StepStats};
 use crate::schedule::Schedule;
 use envs::rollout::{EvalConfig, Evaluation, Policy, RewardConvention, evaluate};
 use envs::{Pomdp, Report, Reporter, Rng, stream};
-use p3o::nets::checkpoint::CheckpointError;
+use p3o::nets::checkpoint::{
+    CheckpointError, SavedReport, check_build, check_settings, from_cbor, load_diagnostics,
+    save_diagnostics, to_cbor,
+};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -70,8 +73,9 @@ pub trait Method {
     /// One gradient step on a fresh batch drawn with `rng`.
     fn gradient_step(&mut self, rng: &mut Rng) -> Result<StepStats, BaselineError>;
 
-    /// The settings that define the run, as text (the task's name and the method's
-    /// configuration): a [`Checkpoint`] is restored only into a learner with the same.
+    /// The settings that define the run, as text (the task with its options and the
+    /// method's configuration): a [`Checkpoint`] is restored only into a learner with the
+    /// same.
     fn settings(&self) -> String;
     /// What the learner has learned (networks, optimisers, replay buffer).
     fn save_state(&self) -> LearnerState;
@@ -181,32 +185,6 @@ const DIAGNOSTICS: [&str; 10] = [
     "eval_time_s",
 ];
 
-/// A report as a checkpoint keeps it: everything but its evaluation's rollouts.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-struct SavedReport {
-    step: u64,
-    iteration: u64,
-    wall_time_s: f64,
-    average_return: f64,
-    return_sem: f64,
-    diagnostics: Vec<(String, f64)>,
-}
-
-fn save_diagnostics(d: &[(&'static str, f64)]) -> Vec<(String, f64)> {
-    d.iter().map(|(k, v)| (k.to_string(), *v)).collect()
-}
-
-fn load_diagnostics(d: &[(String, f64)]) -> Result<Vec<(&'static str, f64)>, CheckpointError> {
-    d.iter()
-        .map(|(k, v)| match DIAGNOSTICS.iter().find(|n| **n == k) {
-            Some(name) => Ok((*name, *v)),
-            None => Err(CheckpointError(format!(
-                "unknown diagnostic `{k}` in a report"
-            ))),
-        })
-        .collect()
-}
-
 /// A run's state when one of its evaluations is due (after its episode and gradient
 /// steps, before the evaluation): the learner's networks, optimisers and replay buffer,
 /// the reports so far and the counters. [`train_with`] goes on from it to the same
@@ -215,6 +193,7 @@ fn load_diagnostics(d: &[(String, f64)]) -> Result<Vec<(&'static str, f64)>, Che
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Checkpoint {
     format: u32,
+    build: String,
     method: String,
     settings: String,
     seed: u64,
@@ -229,6 +208,11 @@ pub struct Checkpoint {
     reports: Vec<SavedReport>,
     learner: LearnerState,
 }
+
+/// When a baseline run saves [`Checkpoint`]s, where they go, and the one it goes on
+/// from. A checkpoint is taken when an evaluation is due, so runs save at most once per
+/// `eval_every_episodes` episodes.
+pub type Checkpoints<'a> = p3o::nets::checkpoint::Checkpoints<'a, Checkpoint>;
 
 impl Checkpoint {
     /// The method's name (`"slac"`, `"dvrl"`, `"dsmc"`).
@@ -257,26 +241,23 @@ impl Checkpoint {
     }
     /// The CBOR encoding (float arrays as little-endian byte strings).
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut out = Vec::new();
-        ciborium::into_writer(self, &mut out).expect("writing CBOR into memory");
-        out
+        to_cbor(self)
     }
     /// Decode [`Checkpoint::to_bytes`]'s output.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
-        let c: Checkpoint = ciborium::from_reader(bytes)
-            .map_err(|e| CheckpointError(format!("cannot be decoded ({e})")))?;
-        if c.format != CHECKPOINT_FORMAT {
-            return Err(CheckpointError(format!(
-                "format {} (this version reads format {CHECKPOINT_FORMAT})",
-                c.format
-            )));
-        }
-        Ok(c)
+        from_cbor(bytes, CHECKPOINT_FORMAT)
     }
 
     /// Errors unless this checkpoint is of `method`'s run with `seed` (the same method
-    /// and settings): [`train_with`] goes on only from such a checkpoint.
-    pub fn fits<M: Method + ?Sized>(&self, method: &M, seed: u64) -> Result<(), CheckpointError> {
+    /// and settings), written by `build`: [`train_with`] goes on only from such a
+    /// checkpoint.
+    pub fn fits<M: Method + ?Sized>(
+        &self,
+        method: &M,
+        seed: u64,
+        build: &str,
+    ) -> Result<(), CheckpointError> {
+        check_build(&self.build, build)?;
         if self.method != method.name() || self.seed != seed {
             return Err(CheckpointError(format!(
                 "it is of a {} run with seed {}, not of a {} run with seed {seed}",
@@ -285,29 +266,8 @@ impl Checkpoint {
                 method.name()
             )));
         }
-        if self.settings != method.settings() {
-            return Err(CheckpointError(format!(
-                "its run has other settings: {} (this run: {})",
-                self.settings,
-                method.settings()
-            )));
-        }
-        Ok(())
+        check_settings(&self.settings, &method.settings())
     }
-}
-
-/// When a run saves [`Checkpoint`]s, where they go, and the one it goes on from.
-pub struct Checkpoints<'a> {
-    /// Least training time between two checkpoints (zero: at every evaluation after the
-    /// first). A checkpoint is taken when an evaluation is due, so runs save at most
-    /// once per `eval_every_episodes` episodes.
-    pub every: Duration,
-    /// A checkpoint of an earlier attempt of this run (same method, settings and seed)
-    /// to go on from.
-    pub resume: Option<Checkpoint>,
-    /// Receives each checkpoint (to store it). Training goes on whatever it does with
-    /// it, so a failure to store one should be reported by the callback itself.
-    pub save: &'a mut (dyn FnMut(&Checkpoint) + 'a),
 }
 
 /// Train `method` with `seed`, calling `reporter` after every evaluation.
@@ -366,18 +326,16 @@ pub fn train_with<M: Method + ?Sized>(
             method.store(&seeding)?;
         }
         Some(c) => {
-            c.fits(method, seed)?;
+            // Everything checked before anything changes (see `Checkpoints`).
+            let build = run.checkpoints.as_ref().map_or("", |k| k.build.as_str());
+            c.fits(method, seed, build)?;
+            let reports = (c.reports.iter())
+                .map(|r| r.to_report(&DIAGNOSTICS))
+                .collect::<Result<Vec<_>, _>>()?;
+            let due_diagnostics = load_diagnostics(&c.due_diagnostics, &DIAGNOSTICS)?;
             method.restore_state(&c.learner)?;
-            for r in &c.reports {
-                run.replay(Report {
-                    step: r.step,
-                    iteration: r.iteration,
-                    wall_time_s: r.wall_time_s,
-                    average_return: r.average_return,
-                    return_sem: r.return_sem,
-                    diagnostics: load_diagnostics(&r.diagnostics)?,
-                    evaluation: None,
-                });
+            for r in reports {
+                run.replay(r);
             }
             let elapsed = Duration::try_from_secs_f64(c.due_wall_time_s).unwrap_or_default();
             run.start = Instant::now().checked_sub(elapsed).unwrap_or(run.start);
@@ -387,7 +345,7 @@ pub fn train_with<M: Method + ?Sized>(
                 step: c.due_step,
                 iteration: c.episode,
                 wall_time_s: c.due_wall_time_s,
-                diagnostics: load_diagnostics(&c.due_diagnostics)?,
+                diagnostics: due_diagnostics,
             };
             run.evaluate(method, due, None)?;
         }
@@ -509,6 +467,7 @@ impl Run<'_, '_, '_> {
         {
             let checkpoint = Checkpoint {
                 format: CHECKPOINT_FORMAT,
+                build: c.build.clone(),
                 method: method.name().to_string(),
                 settings: method.settings(),
                 seed: self.seed,
@@ -518,18 +477,7 @@ impl Run<'_, '_, '_> {
                 due_step: due.step,
                 due_wall_time_s: due.wall_time_s,
                 due_diagnostics: save_diagnostics(&due.diagnostics),
-                reports: self
-                    .reports
-                    .iter()
-                    .map(|r| SavedReport {
-                        step: r.step,
-                        iteration: r.iteration,
-                        wall_time_s: r.wall_time_s,
-                        average_return: r.average_return,
-                        return_sem: r.return_sem,
-                        diagnostics: save_diagnostics(&r.diagnostics),
-                    })
-                    .collect(),
+                reports: self.reports.iter().map(SavedReport::of).collect(),
                 learner: method.save_state(),
             };
             (c.save)(&checkpoint);

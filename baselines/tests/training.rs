@@ -257,6 +257,7 @@ fn resumes_exactly<M: Method>(make: &dyn Fn() -> M, seed: u64, checkpoints: usiz
         seed,
         &mut |_: &Report| {},
         Some(Checkpoints {
+            build: BUILD.into(),
             every: Duration::ZERO,
             resume: None,
             save: &mut save,
@@ -279,6 +280,7 @@ fn resumes_exactly<M: Method>(make: &dyn Fn() -> M, seed: u64, checkpoints: usiz
             seed,
             &mut |r: &Report| seen.push(r.clone()),
             Some(Checkpoints {
+                build: BUILD.into(),
                 every: Duration::MAX,
                 resume: Some(c),
                 save: &mut |_: &Checkpoint| panic!("no checkpoint is due"),
@@ -353,6 +355,7 @@ fn a_checkpoint_of_another_run_is_refused() {
     };
     let every = Duration::ZERO;
     let checkpoints = Some(Checkpoints {
+        build: BUILD.into(),
         every,
         resume: None,
         save: &mut save,
@@ -367,6 +370,7 @@ fn a_checkpoint_of_another_run_is_refused() {
     let resume = |method: &mut dyn FnMut(Option<Checkpoints<'_>>) -> Result<(), BaselineError>| {
         let mut save = |_: &Checkpoint| {};
         method(Some(Checkpoints {
+            build: BUILD.into(),
             every,
             resume: Some(first.clone()),
             save: &mut save,
@@ -374,7 +378,9 @@ fn a_checkpoint_of_another_run_is_refused() {
         .unwrap_err()
         .to_string()
     };
-    let other_seed = resume(&mut |c| train_with(&mut dvrl(), 4, &mut |_: &Report| {}, c).map(drop));
+    // Refused before anything is reported.
+    let none = |_: &Report| panic!("a refused checkpoint reports nothing");
+    let other_seed = resume(&mut |c| train_with(&mut dvrl(), 4, &mut none.clone(), c).map(drop));
     assert!(
         other_seed.contains("of a dvrl run with seed 3, not of a dvrl run with seed 4"),
         "{other_seed}"
@@ -383,7 +389,7 @@ fn a_checkpoint_of_another_run_is_refused() {
     other.batch_size = 8;
     let other_settings = resume(&mut |c| {
         let mut m = Dvrl::new(task.clone(), other, 3, &d).unwrap();
-        train_with(&mut m, 3, &mut |_: &Report| {}, c).map(drop)
+        train_with(&mut m, 3, &mut none.clone(), c).map(drop)
     });
     assert!(
         other_settings.contains("other settings"),
@@ -393,12 +399,23 @@ fn a_checkpoint_of_another_run_is_refused() {
     tiny(&mut slac.sac, 30);
     let other_method = resume(&mut |c| {
         let mut m = Slac::new(task.clone(), slac, 3, &d).unwrap();
-        train_with(&mut m, 3, &mut |_: &Report| {}, c).map(drop)
+        train_with(&mut m, 3, &mut none.clone(), c).map(drop)
     });
     assert!(other_method.contains("of a dvrl run"), "{other_method}");
     let bytes = first.to_bytes();
     let e = Checkpoint::from_bytes(&bytes[..bytes.len() / 2])
         .unwrap_err()
         .to_string();
-    assert!(e.contains("cannot be decoded"), "{e}");
+    assert!(e.contains("it cannot be decoded"), "{e}");
+    let e = first
+        .fits(&dvrl(), 3, "another build")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("it was written by test build, and this is another build"),
+        "{e}"
+    );
 }
+
+/// The build name the tests' checkpoints carry.
+const BUILD: &str = "test build";

@@ -182,20 +182,97 @@ pub struct RunSpec {
 /// A run's checkpoints as the harness keeps them (`seed-<k>.checkpoint` in the run's
 /// directory): the learner encodes and decodes them, the harness stores the bytes.
 pub struct RunCheckpoints<'a> {
-    /// Least training time between two checkpoints (zero: at every evaluation after the
-    /// first).
+    /// The build that trains (the harness's version and git revision): a checkpoint of
+    /// another build is not resumed.
+    pub build: String,
+    /// Least wall-clock time between two checkpoints (zero: at every point where the
+    /// learner can take one: the baselines' evaluations after the first, P3O's
+    /// iterations but the last).
     pub every: std::time::Duration,
     /// The encoded checkpoint an earlier attempt of this run left, if any.
     pub resume: Option<Vec<u8>>,
     /// Stores an encoded checkpoint in place of the previous one, with the counted step
-    /// of the evaluation it goes on from. A failure to store is the callee's to report:
-    /// the run goes on.
+    /// it goes on from. A failure to store is the callee's to report: the run goes on.
     pub save: &'a mut (dyn FnMut(&[u8], u64) + 'a),
-    /// Told, in one line, what the run does with `resume`: goes on from it (with the
-    /// counted step it goes on from), or cannot use it (why; `None`) and trains from the
-    /// start.
-    pub note: &'a mut (dyn FnMut(&str, Option<u64>) + 'a),
+    /// Told what the run does with `resume`.
+    pub note: &'a mut (dyn FnMut(CheckpointUse) + 'a),
 }
+
+/// What a run does with the checkpoint an earlier attempt left ([`RunCheckpoints::note`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum CheckpointUse {
+    /// It goes on from the checkpoint's counted step; `detail` says where that is.
+    Resumed {
+        /// The counted step.
+        step: u64,
+        /// E.g. `episode 70, after 11 s of training`.
+        detail: String,
+    },
+    /// The checkpoint cannot be used (why): the run trains from its start.
+    Unusable(String),
+}
+
+/// Train with `c`'s checkpoints of type `C`, as every checkpointing learner does:
+/// `decoded` is `c.resume` read and checked by the learner (the checkpoint, its counted
+/// step and a detail for the log; an error, why it is [`CheckpointUse::Unusable`]),
+/// `train` trains (resuming from what it is given), and a checkpoint error from `train`
+/// (`refused`; raised before it reports or changes anything) makes the checkpoint
+/// unusable too and the run trains again from the start.
+pub fn train_with_checkpoints<C, E>(
+    c: RunCheckpoints<'_>,
+    decoded: Option<Result<(C, u64, String), String>>,
+    encode: impl Fn(&C) -> (Vec<u8>, u64),
+    refused: impl Fn(&E) -> Option<String>,
+    mut train: impl FnMut(CheckpointsOf<'_, C>) -> Result<envs::rollout::Evaluation, E>,
+) -> TrainResult
+where
+    E: Into<LearnerError>,
+{
+    let RunCheckpoints {
+        build,
+        every,
+        save,
+        note,
+        ..
+    } = c;
+    let mut save = |ck: &C| {
+        let (bytes, step) = encode(ck);
+        save(&bytes, step)
+    };
+    let resume = decoded.and_then(|d| match d {
+        Ok((ck, step, detail)) => {
+            note(CheckpointUse::Resumed { step, detail });
+            Some(ck)
+        }
+        Err(why) => {
+            note(CheckpointUse::Unusable(why));
+            None
+        }
+    });
+    let resumed = resume.is_some();
+    let first = train(CheckpointsOf {
+        build: build.clone(),
+        every,
+        resume,
+        save: &mut save,
+    });
+    let evaluation = match first {
+        Err(e) if resumed && refused(&e).is_some() => {
+            note(CheckpointUse::Unusable(refused(&e).unwrap_or_default()));
+            train(CheckpointsOf {
+                build,
+                every,
+                resume: None,
+                save: &mut save,
+            })
+        }
+        other => other,
+    };
+    Ok(Some(evaluation.map_err(Into::into)?))
+}
+
+/// The learner crates' checkpoint settings for checkpoints of type `C`.
+pub type CheckpointsOf<'a, C> = p3o::nets::checkpoint::Checkpoints<'a, C>;
 
 /// The error a learner returns from a failed run.
 pub type LearnerError = Box<dyn std::error::Error + Send + Sync>;
@@ -230,8 +307,8 @@ pub trait Learner: Send + Sync + 'static {
     const CHECKPOINTS: bool = false;
 
     /// [`Learner::train`], saving checkpoints through `checkpoints` and going on from
-    /// its `resume`, so that a run stopped midway loses at most `every` of training.
-    /// The default trains from the start and saves none.
+    /// its `resume`, so that a run stopped midway loses at most `every` and one interval
+    /// between checkpoint points. The default trains from the start and saves none.
     fn train_checkpointed(
         spec: &RunSpec,
         config: &Self::Config,

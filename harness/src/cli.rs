@@ -13,9 +13,13 @@ use std::path::PathBuf;
 
 /// What rerunning an interrupted `run` or `sweep` does (the interrupt message's last part).
 const RESUME: &str = "Run the same command again to go on: it keeps the finished runs, goes on \
-with each stopped run from its checkpoint where it has one (SLAC, DVRL and DualSMC runs save one, \
-seed-<k>.checkpoint, at most every --checkpoint-every minutes), and trains the others again from \
-their start.";
+with each stopped run from its checkpoint (seed-<k>.checkpoint, saved at most every \
+--checkpoint-every minutes) where it has one, and trains the others again from their start.";
+
+/// The same with `--no-checkpoints`.
+const RESUME_WITHOUT_CHECKPOINTS: &str = "Run the same command again to go on: it keeps the \
+finished runs and trains each stopped one again from its start (no checkpoints were saved: \
+--no-checkpoints).";
 
 /// The same for `study` (a study is one computation: it is not resumed).
 const STUDY_RESUME: &str = "A study is not resumed: run the same command again to run it \
@@ -164,10 +168,10 @@ pub struct CommonArgs {
     /// Plan only: print the runs that would be done and skipped.
     #[arg(long)]
     pub dry_run: bool,
-    /// Save a checkpoint of each SLAC, DVRL and DualSMC run at most every MINUTES of
-    /// training (`seed-<k>.checkpoint` beside its CSV, removed when the run finishes;
-    /// about the replay buffer's size), so that the same command run again after an
-    /// interruption goes on from it; 0: at every evaluation. P3O runs have none.
+    /// Save a checkpoint of each run at most every MINUTES of wall-clock time, at its
+    /// next evaluation (`seed-<k>.checkpoint` beside its CSV, removed when the run
+    /// finishes; a baseline's is about its replay buffer's size), so that the same
+    /// command run again after an interruption goes on from it; 0: at every evaluation.
     #[arg(long, value_name = "MINUTES", default_value_t = 10.0)]
     pub checkpoint_every: f64,
     /// Save no checkpoints and go on from none: every unfinished run trains from its
@@ -451,14 +455,23 @@ fn run_sweep(
     if common.dry_run {
         println!("{summary}");
         for r in &planned.runs {
-            println!("run  {} (budget {})", r.key, r.spec.budget);
+            let resumes = r.checkpoint_every.is_some()
+                && r.runner.checkpoints()
+                && crate::output::checkpoint_file(&r.dir, r.key.seed).exists();
+            let from = if resumes { ", from its checkpoint" } else { "" };
+            println!("run  {} (budget {}{from})", r.key, r.spec.budget);
         }
         for k in &planned.skipped {
             println!("skip {k}");
         }
         return Ok(());
     }
-    crate::interrupt::begin(name, &req.out, Some(planned.runs.len()), RESUME);
+    let resume = if req.checkpoint_every.is_some() {
+        RESUME
+    } else {
+        RESUME_WITHOUT_CHECKPOINTS
+    };
+    crate::interrupt::begin(name, &req.out, Some(planned.runs.len()), resume);
     let progress = Progress::new(name, planned.runs.len(), common.quiet);
     progress.println(&summary);
     let outcome = execute(&planned, jobs, &progress);

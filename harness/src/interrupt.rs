@@ -123,9 +123,31 @@ pub fn run_ended(label: &str, finished: bool) {
     with_work(|w| w.ended(label, finished));
 }
 
-/// The run `label` saved a checkpoint that goes on from counted step `step`.
+/// The run `label` goes on from its checkpoint at counted step `step`.
 pub fn checkpointed(label: &str, step: u64) {
     with_work(|w| w.checkpointed(label, step));
+}
+
+/// The run `label` does not go on from a checkpoint after all.
+pub fn forget_checkpoint(label: &str) {
+    with_work(|w| w.checkpoints.retain(|(l, _)| l != label));
+}
+
+/// Save the run `label`'s checkpoint at counted step `step` with `write`, and record it
+/// once written. The account is locked meanwhile, so a signal that arrives during the
+/// write is reported after it, with the checkpoint that is then on disk (a checkpoint
+/// takes seconds to write: the report waits that long).
+pub fn save_checkpoint<E>(
+    label: &str,
+    step: u64,
+    write: impl FnOnce() -> Result<(), E>,
+) -> Result<(), E> {
+    let mut guard = WORK.lock().unwrap_or_else(|e| e.into_inner());
+    write()?;
+    if let Some(w) = guard.as_mut() {
+        w.checkpointed(label, step);
+    }
+    Ok(())
 }
 
 /// The runs are over; the command draws its figures.

@@ -2,7 +2,9 @@
 //! mapping the harness's preset sources to the learner crate's own presets and the run's
 //! budget to its step counter.
 
-use crate::algo::{Learner, LearnerError, RunCheckpoints, RunSpec, TrainResult};
+use crate::algo::{
+    Learner, LearnerError, RunCheckpoints, RunSpec, TrainResult, train_with_checkpoints,
+};
 use crate::config::PresetSource;
 use envs::{Reporter, TaskName};
 use p3o::train::{P3oConfig, PolicyKind};
@@ -33,6 +35,47 @@ fn p3o_train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) ->
     ))
 }
 
+/// [`p3o_train`] with the harness's checkpoints ([`train_with_checkpoints`]).
+fn p3o_checkpointed(
+    spec: &RunSpec,
+    config: &P3oConfig,
+    reporter: &mut Reporter<'_>,
+    c: RunCheckpoints<'_>,
+) -> TrainResult {
+    let config = P3oConfig {
+        total_time_steps: spec.budget,
+        ..config.clone()
+    };
+    let decoded = c.resume.as_deref().map(|bytes| {
+        let ck = p3o::P3oCheckpoint::from_bytes(bytes)
+            .and_then(|ck| {
+                ck.fits(&spec.task, &config, spec.seed, &c.build)
+                    .map(|()| ck)
+            })
+            .map_err(|e| e.0)?;
+        let detail = format!(
+            "iteration {}, after {:.0} s of training",
+            ck.iteration(),
+            ck.wall_time_s()
+        );
+        let step = ck.step();
+        Ok((ck, step, detail))
+    });
+    train_with_checkpoints(
+        c,
+        decoded,
+        |ck: &p3o::P3oCheckpoint| (ck.to_bytes(), ck.step()),
+        |e: &p3o::P3oError| match e {
+            p3o::P3oError::Checkpoint(e) => Some(e.0.clone()),
+            _ => None,
+        },
+        |checkpoints| {
+            p3o::train_with(&spec.task, &config, spec.seed, reporter, Some(checkpoints))
+                .map(|s| s.final_evaluation)
+        },
+    )
+}
+
 impl Learner for P3oRecurrent {
     type Config = P3oConfig;
     fn preset(source: PresetSource, _task: TaskName) -> P3oConfig {
@@ -48,6 +91,15 @@ impl Learner for P3oRecurrent {
     }
     fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> TrainResult {
         p3o_train(spec, config, reporter)
+    }
+    const CHECKPOINTS: bool = true;
+    fn train_checkpointed(
+        spec: &RunSpec,
+        config: &P3oConfig,
+        reporter: &mut Reporter<'_>,
+        checkpoints: RunCheckpoints<'_>,
+    ) -> TrainResult {
+        p3o_checkpointed(spec, config, reporter, checkpoints)
     }
 }
 
@@ -68,6 +120,15 @@ impl Learner for P3oAttention {
     }
     fn train(spec: &RunSpec, config: &P3oConfig, reporter: &mut Reporter<'_>) -> TrainResult {
         p3o_train(spec, config, reporter)
+    }
+    const CHECKPOINTS: bool = true;
+    fn train_checkpointed(
+        spec: &RunSpec,
+        config: &P3oConfig,
+        reporter: &mut Reporter<'_>,
+        checkpoints: RunCheckpoints<'_>,
+    ) -> TrainResult {
+        p3o_checkpointed(spec, config, reporter, checkpoints)
     }
 }
 
@@ -154,46 +215,38 @@ impl HasSac for baselines::DsmcConfig {
     }
 }
 
-/// Train a baseline with the harness's checkpoints: go on from the earlier attempt's
-/// checkpoint if it decodes and belongs to this run (else say why not and start over),
-/// and hand every new one to the harness encoded.
+/// Train a baseline with the harness's checkpoints ([`train_with_checkpoints`]).
 fn baseline_checkpointed<M: baselines::Method>(
     method: &mut M,
     seed: u64,
     reporter: &mut Reporter<'_>,
     c: RunCheckpoints<'_>,
 ) -> TrainResult {
-    let resume = c.resume.and_then(|bytes| {
-        let checkpoint = baselines::Checkpoint::from_bytes(&bytes)
-            .and_then(|ck| ck.fits(method, seed).map(|()| ck));
-        match checkpoint {
-            Ok(ck) => {
-                (c.note)(&format!(
-                    "goes on from its checkpoint at step {} (episode {}, after {:.0} s of training)",
-                    ck.step(),
-                    ck.episode(),
-                    ck.wall_time_s()
-                ), Some(ck.step()));
-                Some(ck)
-            }
-            Err(e) => {
-                (c.note)(&format!(
-                    "warning: its checkpoint is not used ({e}); training from the start"
-                ), None);
-                None
-            }
-        }
+    let decoded = c.resume.as_deref().map(|bytes| {
+        let ck = baselines::Checkpoint::from_bytes(bytes)
+            .and_then(|ck| ck.fits(&*method, seed, &c.build).map(|()| ck))
+            .map_err(|e| e.0)?;
+        let detail = format!(
+            "episode {}, after {:.0} s of training",
+            ck.episode(),
+            ck.wall_time_s()
+        );
+        let step = ck.step();
+        Ok((ck, step, detail))
     });
-    let save = c.save;
-    let mut save = |ck: &baselines::Checkpoint| save(&ck.to_bytes(), ck.step());
-    let checkpoints = baselines::Checkpoints {
-        every: c.every,
-        resume,
-        save: &mut save,
-    };
-    Ok(Some(
-        baselines::train_with(method, seed, reporter, Some(checkpoints))?.final_evaluation,
-    ))
+    train_with_checkpoints(
+        c,
+        decoded,
+        |ck: &baselines::Checkpoint| (ck.to_bytes(), ck.step()),
+        |e: &baselines::BaselineError| match e {
+            baselines::BaselineError::Checkpoint(e) => Some(e.0.clone()),
+            _ => None,
+        },
+        |checkpoints| {
+            baselines::train_with(&mut *method, seed, reporter, Some(checkpoints))
+                .map(|s| s.final_evaluation)
+        },
+    )
 }
 
 baseline_learner!(Slac, baselines::SlacConfig, baselines::Slac<envs::Task>);

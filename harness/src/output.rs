@@ -386,6 +386,53 @@ fn csv_files(dir: &Path) -> Result<(Vec<PathBuf>, Vec<PathBuf>), HarnessError> {
     Ok((finished, partial))
 }
 
+/// The checkpoints in `dir` (`seed-<k>.checkpoint`) and the temporary files of
+/// checkpoints whose writing was cut off (`.seed-<k>.checkpoint.*.tmp`), or only those of
+/// `seed`.
+pub fn checkpoint_files(dir: &Path) -> Result<Vec<PathBuf>, HarnessError> {
+    checkpoint_files_of(dir, None)
+}
+
+fn checkpoint_files_of(dir: &Path, seed: Option<u64>) -> Result<Vec<PathBuf>, HarnessError> {
+    let entries = match fs::read_dir(dir) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(vec![]),
+        Err(e) => return Err(HarnessError::io("reading", dir, e)),
+    };
+    let of_seed = |name: &str| -> bool {
+        let Some(rest) = name.strip_prefix("seed-") else {
+            return false;
+        };
+        let Some((k, tail)) = rest.split_once('.') else {
+            return false;
+        };
+        let tail_ok =
+            tail == "checkpoint" || (tail.starts_with("checkpoint.") && tail.ends_with(".tmp"));
+        tail_ok && k.parse::<u64>().is_ok_and(|k| seed.is_none_or(|s| s == k))
+    };
+    let mut out: Vec<PathBuf> = entries
+        .filter_map(Result::ok)
+        .filter(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            of_seed(name.strip_prefix('.').unwrap_or(&name))
+        })
+        .map(|e| e.path())
+        .collect();
+    out.sort();
+    Ok(out)
+}
+
+/// Remove what interrupted writes of seed `seed`'s checkpoints left in `dir` (temporary
+/// files, each up to the checkpoint's size); call it holding the seed's [`RunLock`].
+pub fn remove_stale_checkpoint_temporaries(dir: &Path, seed: u64) -> Result<(), HarnessError> {
+    for p in checkpoint_files_of(dir, Some(seed))? {
+        if p.extension().is_some_and(|x| x == "tmp") {
+            fs::remove_file(&p).map_err(|e| HarnessError::io("removing", &p, e))?;
+        }
+    }
+    Ok(())
+}
+
 /// The first difference between two configurations, ignoring provenance and, unless
 /// `with_algorithm`, the algorithm table.
 pub fn config_difference(
@@ -522,13 +569,15 @@ pub fn prepare_run_dir(
                 what: format!("it runs a different configuration ({detail})"),
             });
         }
-        // No run has finished here: every belief path is an interrupted run's.
+        // No run has finished here: every belief path and checkpoint is an interrupted
+        // run's (a checkpoint of the old configuration must not be resumed under the new).
         let partial_beliefs = belief_files(dir)?;
-        let removed = partial.len() + partial_beliefs.len();
+        let checkpoints = checkpoint_files(dir)?;
+        let removed = partial.len() + partial_beliefs.len() + checkpoints.len();
         let note = |verb: &str| {
             (removed > 0).then(|| {
                 format!(
-                    "{}: the configuration changed ({detail}); {verb} {} file(s) of interrupted runs (partial CSVs, belief paths)",
+                    "{}: the configuration changed ({detail}); {verb} {} file(s) of interrupted runs (partial CSVs, belief paths, checkpoints)",
                     dir.display(),
                     removed
                 )
@@ -537,7 +586,7 @@ pub fn prepare_run_dir(
         if mode == DirCheck::Full {
             return Ok(note("would remove"));
         }
-        for p in partial.iter().chain(&partial_beliefs) {
+        for p in partial.iter().chain(&partial_beliefs).chain(&checkpoints) {
             fs::remove_file(p).map_err(|e| HarnessError::io("removing", p, e))?;
         }
         atomic_write(&path, config.to_toml()?.as_bytes())?;
@@ -790,6 +839,43 @@ fn discover(dir: &Path) -> Result<(Vec<RunFile>, Vec<String>), HarnessError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A seed's cut-off checkpoint writes go; its checkpoint, other seeds' files and
+    /// look-alikes stay.
+    #[test]
+    fn stale_checkpoint_temporaries_of_one_seed_are_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let names = [
+            "seed-1.checkpoint",
+            ".seed-1.checkpoint.x1Y2z3.tmp",
+            ".seed-12.checkpoint.a.tmp",
+            ".seed-2.checkpoint.b.tmp",
+            "seed-1.partial.csv",
+            ".seed-1.csv.c.tmp",
+        ];
+        for n in names {
+            fs::write(dir.path().join(n), "x").unwrap();
+        }
+        let all: Vec<String> = checkpoint_files(dir.path())
+            .unwrap()
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(
+            all,
+            [
+                ".seed-1.checkpoint.x1Y2z3.tmp",
+                ".seed-12.checkpoint.a.tmp",
+                ".seed-2.checkpoint.b.tmp",
+                "seed-1.checkpoint"
+            ]
+        );
+        remove_stale_checkpoint_temporaries(dir.path(), 1).unwrap();
+        for n in names {
+            let gone = n == ".seed-1.checkpoint.x1Y2z3.tmp";
+            assert_eq!(!dir.path().join(n).exists(), gone, "{n}");
+        }
+    }
 
     fn report(step: u64, ret: f64, diag: Vec<(&'static str, f64)>) -> Report {
         Report {

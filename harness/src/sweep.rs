@@ -6,7 +6,7 @@
 //! budgets, learners that are not built in, and output directories that hold results
 //! of another configuration are all reported before the first run starts.
 
-use crate::algo::{Algorithm, Registry, RunCheckpoints, RunSpec, Runner};
+use crate::algo::{Algorithm, CheckpointUse, Registry, RunCheckpoints, RunSpec, Runner};
 use crate::config::{
     Overrides, Preset, Provenance, ResolvedConfig, RunSection, resolve_task_options,
 };
@@ -14,7 +14,8 @@ use crate::error::HarnessError;
 use crate::figures::special::{BeliefTrajectory, belief_figure};
 use crate::output::{
     DirCheck, RunLock, RunRecorder, atomic_write, checkpoint_file, config_difference, is_held,
-    lock_file, prepare_run_dir, read_run_config, run_csv, run_dir,
+    lock_file, prepare_run_dir, read_run_config, remove_stale_checkpoint_temporaries, run_csv,
+    run_dir,
 };
 use crate::progress::Progress;
 use envs::{Task, TaskName};
@@ -426,18 +427,25 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
             return Err(e);
         }
     };
+    if let Err(e) = remove_stale_checkpoint_temporaries(&run.dir, run.key.seed) {
+        progress.println(&format!("{label}: warning: {e}"));
+    }
     let mut recorder = RunRecorder::new(&run.dir, run.key.seed);
     let mut partial_belief_ok = true;
     let started = Instant::now();
     let checkpoint = checkpoint_file(&run.dir, run.key.seed);
     let (mut save, mut note) = (
         checkpoint_saver(&label, &checkpoint, progress),
-        checkpoint_note(&label, progress),
+        checkpoint_note(&label, &checkpoint, progress),
     );
     let checkpoints = run
         .checkpoint_every
         .filter(|_| run.runner.checkpoints())
         .map(|every| RunCheckpoints {
+            build: format!(
+                "harness {} at revision {}",
+                run.config.provenance.harness_version, run.config.provenance.git_revision
+            ),
             every,
             resume: read_checkpoint(&label, &checkpoint, progress),
             save: &mut save,
@@ -539,8 +547,10 @@ fn checkpoint_saver<'a>(
     progress: &'a Progress,
 ) -> impl FnMut(&[u8], u64) + 'a {
     let mut failed = false;
-    move |bytes: &[u8], step: u64| match atomic_write(path, bytes) {
-        Ok(()) => crate::interrupt::checkpointed(label, step),
+    move |bytes: &[u8], step: u64| match crate::interrupt::save_checkpoint(label, step, || {
+        atomic_write(path, bytes)
+    }) {
+        Ok(()) => {}
         Err(e) if !failed => {
             failed = true;
             progress.println(&format!(
@@ -551,17 +561,31 @@ fn checkpoint_saver<'a>(
     }
 }
 
-/// The `note` of a run's [`RunCheckpoints`]: print the learner's note, and tell the
-/// interrupt account the checkpoint a run goes on from.
+/// The `note` of a run's [`RunCheckpoints`]: say what the run does with its checkpoint at
+/// `path` and tell the interrupt account; an unusable one is removed (the run's next
+/// checkpoint would replace it anyway).
 fn checkpoint_note<'a>(
     label: &'a str,
+    path: &'a Path,
     progress: &'a Progress,
-) -> impl FnMut(&str, Option<u64>) + 'a {
-    move |text: &str, resumed: Option<u64>| {
-        if let Some(step) = resumed {
+) -> impl FnMut(CheckpointUse) + 'a {
+    move |what: CheckpointUse| match what {
+        CheckpointUse::Resumed { step, detail } => {
             crate::interrupt::checkpointed(label, step);
+            progress.println(&format!(
+                "{label}: goes on from its checkpoint at step {step} ({detail})"
+            ));
         }
-        progress.println(&format!("{label}: {text}"));
+        CheckpointUse::Unusable(why) => {
+            crate::interrupt::forget_checkpoint(label);
+            let removed = match fs::remove_file(path) {
+                Ok(()) => "removed it".to_string(),
+                Err(e) => format!("could not remove it ({e})"),
+            };
+            progress.println(&format!(
+                "{label}: warning: its checkpoint is not used: {why}; {removed}, and the run trains from its start"
+            ));
+        }
     }
 }
 

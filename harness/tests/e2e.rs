@@ -354,12 +354,12 @@ fn an_interrupted_sweep_says_what_it_kept_and_how_to_go_on() {
     );
 }
 
-/// A DVRL run stopped after its first checkpoint goes on from it when the command is run
+/// A run stopped after its first checkpoint goes on from it when the command is run
 /// again, to the CSV of a run never stopped (time columns aside), and removes the
-/// checkpoint when done; a checkpoint that cannot be decoded is set aside with a
-/// warning and the run trains from its start, to the same CSV.
-#[test]
-fn a_stopped_baseline_run_goes_on_from_its_checkpoint() {
+/// checkpoint when done; a checkpoint that cannot be decoded is removed with a warning
+/// and the run trains from its start, to the same CSV. `settings` shrink the run;
+/// `algo` is its algorithm on light-dark-2d, seed 0.
+fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
     use std::os::unix::process::ExitStatusExt;
     let dir = tempfile::tempdir().unwrap();
     let run = |out: &Path, extra: &[&str]| {
@@ -367,33 +367,22 @@ fn a_stopped_baseline_run_goes_on_from_its_checkpoint() {
         c.args([
             "run",
             "--algo",
-            "dvrl",
+            algo,
             "--env",
             "light-dark-2d",
             "--seed",
             "0",
         ])
         .args(["--budget", "5000", "--quiet"])
-        .args([
-            "--set",
-            "dvrl.sac.learning_starts=150",
-            "--set",
-            "dvrl.sac.eval_rollouts=32",
-        ])
-        .args([
-            "--set",
-            "dvrl.sac.eval_every_episodes=5",
-            "--set",
-            "dvrl.batch_size=32",
-        ])
-        .args(["--set", "dvrl.num_batches=2"])
+        .args(settings)
         .args(extra)
         .arg("--out")
         .arg(out);
         c
     };
-    let csv = |out: &Path| out.join("light-dark-2d/dvrl/seed-0.csv");
-    let checkpoint = |out: &Path| out.join("light-dark-2d/dvrl/seed-0.checkpoint");
+    let run_dir = |out: &Path| out.join("light-dark-2d").join(algo);
+    let csv = |out: &Path| run_dir(out).join("seed-0.csv");
+    let checkpoint = |out: &Path| run_dir(out).join("seed-0.checkpoint");
     let whole = dir.path().join("whole");
     let done = run(&whole, &["--no-checkpoints"]).output().unwrap();
     assert!(done.status.success(), "{done:?}");
@@ -408,8 +397,9 @@ fn a_stopped_baseline_run_goes_on_from_its_checkpoint() {
     );
     assert_eq!(status.signal(), Some(libc::SIGTERM), "{status:?} {stderr}");
     assert!(!csv(&stopped).exists(), "stopped before the end");
+    let label = format!("light-dark-2d/{algo}/seed-0 (checkpoint at step ");
     let step = stderr
-        .split("light-dark-2d/dvrl/seed-0 (checkpoint at step ")
+        .split(&label)
         .nth(1)
         .and_then(|rest| rest.split(')').next())
         .unwrap_or_else(|| panic!("no checkpoint in the account: {stderr}"))
@@ -418,14 +408,20 @@ fn a_stopped_baseline_run_goes_on_from_its_checkpoint() {
         stderr.contains("goes on with each stopped run from its checkpoint"),
         "{stderr}"
     );
+    let listed = run(&stopped, &["--dry-run"]).output().unwrap();
+    let listed = String::from_utf8_lossy(&listed.stdout);
+    assert!(
+        listed.contains("(budget 5000, from its checkpoint)"),
+        "{listed}"
+    );
 
     // A copy whose checkpoint is broken trains from the start.
     let broken = dir.path().join("broken");
     std::fs::create_dir_all(broken.join("light-dark-2d")).unwrap();
     let status = Command::new("cp")
         .arg("-r")
-        .arg(stopped.join("light-dark-2d/dvrl"))
-        .arg(broken.join("light-dark-2d/dvrl"))
+        .arg(run_dir(&stopped))
+        .arg(run_dir(&broken))
         .status()
         .unwrap();
     assert!(status.success());
@@ -434,7 +430,11 @@ fn a_stopped_baseline_run_goes_on_from_its_checkpoint() {
     let said = String::from_utf8_lossy(&again.stdout);
     assert!(again.status.success(), "{again:?}");
     assert!(
-        said.contains("its checkpoint is not used (checkpoint: cannot be decoded"),
+        said.contains("seed-0: warning: its checkpoint is not used: it cannot be decoded"),
+        "{said}"
+    );
+    assert!(
+        said.contains("removed it, and the run trains from its start"),
         "{said}"
     );
     assert_eq!(
@@ -459,4 +459,30 @@ fn a_stopped_baseline_run_goes_on_from_its_checkpoint() {
         !checkpoint(&stopped).exists(),
         "removed once the CSV is written"
     );
+}
+
+/// DVRL, stopped after gradient steps have changed its networks and optimiser moments.
+#[test]
+fn a_stopped_baseline_run_goes_on_from_its_checkpoint() {
+    stopped_run_goes_on_from_its_checkpoint(
+        "dvrl",
+        &[
+            "--set",
+            "dvrl.sac.learning_starts=60",
+            "--set",
+            "dvrl.sac.eval_rollouts=32",
+            "--set",
+            "dvrl.sac.eval_every_episodes=5",
+            "--set",
+            "dvrl.batch_size=32",
+            "--set",
+            "dvrl.num_batches=2",
+        ],
+    );
+}
+
+/// P3O's recurrent policy, stopped after its first iteration.
+#[test]
+fn a_stopped_p3o_run_goes_on_from_its_checkpoint() {
+    stopped_run_goes_on_from_its_checkpoint("p3o", TINY_P3O);
 }

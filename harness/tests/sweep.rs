@@ -400,6 +400,11 @@ fn a_directory_with_only_partial_results_accepts_a_new_config() {
     let belief = run_dir.join("beliefs/seed-1/light_dark_belief.csv");
     std::fs::create_dir_all(belief.parent().unwrap()).unwrap();
     std::fs::write(&belief, "t,mean_x\n").unwrap();
+    // Its checkpoint, and what a write of a checkpoint cut off leaves.
+    let checkpoint = run_dir.join("seed-1.checkpoint");
+    let cut_off = run_dir.join(".seed-1.checkpoint.Ab12Cd.tmp");
+    std::fs::write(&checkpoint, "old configuration").unwrap();
+    std::fs::write(&cut_off, "half").unwrap();
     // Only an interrupted run is there: a changed budget is no conflict; the stale
     // partial files go, the new config is written and the run is due.
     let mut changed = req.clone();
@@ -411,9 +416,13 @@ fn a_directory_with_only_partial_results_accepts_a_new_config() {
         "the old configuration's belief path goes too"
     );
     assert!(
-        p.notes
-            .iter()
-            .any(|n| n.contains("removed 2 file(s) of interrupted runs")),
+        !checkpoint.exists() && !cut_off.exists(),
+        "and its checkpoints: none is resumed under the new configuration"
+    );
+    assert!(
+        p.notes.iter().any(|n| n.contains(
+            "removed 4 file(s) of interrupted runs (partial CSVs, belief paths, checkpoints)"
+        )),
         "{:?}",
         p.notes
     );

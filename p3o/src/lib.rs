@@ -20,6 +20,6 @@ pub mod train;
 
 pub use policy::{Evaluated, InputKind, SmcPolicy};
 pub use train::{
-    FitMethod, Iteration, P3oConfig, P3oError, PolicyKind, TrainSummary, iterate, train,
-    train_linear,
+    FitMethod, Iteration, P3oCheckpoint, P3oCheckpoints, P3oConfig, P3oError, PolicyKind,
+    TrainSummary, iterate, train, train_linear, train_with,
 };

@@ -17,6 +17,10 @@
 //! evaluation; nothing is printed.
 
 use crate::head;
+use crate::nets::checkpoint::{
+    CheckpointError, Checkpoints, SavedReport, check_build, check_settings, from_cbor, to_cbor,
+};
+use crate::nets::train::SavedTrainer;
 use crate::nets::{
     self, AttentionPolicyConfig, EncoderLayout, Fit, LinearPolicy, LinearPolicyConfig, NetError,
     RecurrentPolicyConfig, Trainer, TrainerConfig,
@@ -554,6 +558,9 @@ pub enum P3oError {
         /// The cause.
         source: EnvError,
     },
+    /// A checkpoint that cannot be restored (another run's, or not the trainer's shape).
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
 }
 
 /// Summary of a finished run.
@@ -598,12 +605,102 @@ pub const DIAGNOSTICS: [&str; 15] = [
     "eval_time_s",
 ];
 
+/// Version of the [`P3oCheckpoint`] encoding; a checkpoint of another version is refused.
+pub const CHECKPOINT_FORMAT: u32 = 1;
+
+/// A P3O run's state after one of its iterations and that iteration's evaluation: the
+/// policy's parameters and Adam's moments, the counters and the reports so far.
+/// [`train_with`] goes on from it to the same reports, bit for bit, as the run without
+/// the interruption (the time columns aside): each iteration and evaluation draws from
+/// streams named by the run seed and its index.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct P3oCheckpoint {
+    format: u32,
+    build: String,
+    settings: String,
+    seed: u64,
+    iteration: u64,
+    steps: u64,
+    wall_time_s: f64,
+    reports: Vec<SavedReport>,
+    trainer: SavedTrainer,
+}
+
+impl P3oCheckpoint {
+    /// The run seed.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+    /// Iterations finished.
+    pub fn iteration(&self) -> u64 {
+        self.iteration
+    }
+    /// Counted environment steps so far (of the last report).
+    pub fn step(&self) -> u64 {
+        self.steps
+    }
+    /// Training seconds when it was taken.
+    pub fn wall_time_s(&self) -> f64 {
+        self.wall_time_s
+    }
+    /// The CBOR encoding (float arrays as little-endian byte strings).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        to_cbor(self)
+    }
+    /// Decode [`P3oCheckpoint::to_bytes`]'s output.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
+        from_cbor(bytes, CHECKPOINT_FORMAT)
+    }
+    /// Errors unless this checkpoint is of the run of `config` on `task` with `seed`,
+    /// written by `build`: [`train_with`] goes on only from such a checkpoint.
+    pub fn fits(
+        &self,
+        task: &Task,
+        config: &P3oConfig,
+        seed: u64,
+        build: &str,
+    ) -> Result<(), CheckpointError> {
+        check_build(&self.build, build)?;
+        if self.seed != seed {
+            return Err(CheckpointError(format!(
+                "it is of the run with seed {}, not {seed}",
+                self.seed
+            )));
+        }
+        check_settings(&self.settings, &run_settings(task, config))
+    }
+}
+
+/// The settings that define a P3O run, as text: the task (with its options) and the
+/// configuration.
+fn run_settings(task: &Task, config: &P3oConfig) -> String {
+    format!("{task:?} {config:?}")
+}
+
+/// When a P3O run saves [`P3oCheckpoint`]s (after an iteration's evaluation, except the
+/// last), where they go, and the one it goes on from.
+pub type P3oCheckpoints<'a> = Checkpoints<'a, P3oCheckpoint>;
+
 /// Train P3O on `task` with `config` and `seed`, reporting after every evaluation.
 pub fn train(
     task: &Task,
     config: &P3oConfig,
     seed: u64,
     reporter: &mut Reporter<'_>,
+) -> Result<TrainSummary, P3oError> {
+    train_with(task, config, seed, reporter, None)
+}
+
+/// [`train`], saving checkpoints and going on from one as `checkpoints` says. A run that
+/// goes on from a checkpoint first calls `reporter` with the checkpoint's reports
+/// (without their evaluations' rollouts), so the reporter sees every report of the run
+/// in order; its time columns go on from the checkpoint's training time.
+pub fn train_with(
+    task: &Task,
+    config: &P3oConfig,
+    seed: u64,
+    reporter: &mut Reporter<'_>,
+    checkpoints: Option<P3oCheckpoints<'_>>,
 ) -> Result<TrainSummary, P3oError> {
     config.validate()?;
     let device = Device::flex().autodiff();
@@ -626,6 +723,7 @@ pub fn train(
                 &mut Trainer::new(policy, &trainer_config),
                 reporter,
                 recurrent_paths(task),
+                checkpoints,
             )
         }
         PolicyKind::Attention => {
@@ -641,9 +739,12 @@ pub fn train(
                 &mut Trainer::new(policy, &trainer_config),
                 reporter,
                 belief_pairs(task),
+                checkpoints,
             )
         }
-        PolicyKind::Linear => train_linear(task, config, seed, reporter).map(|(s, _)| s),
+        PolicyKind::Linear => {
+            linear_with(task, config, seed, reporter, checkpoints).map(|(s, _)| s)
+        }
     }
 }
 
@@ -655,6 +756,17 @@ pub fn train_linear(
     config: &P3oConfig,
     seed: u64,
     reporter: &mut Reporter<'_>,
+) -> Result<(TrainSummary, LinearPolicy), P3oError> {
+    linear_with(task, config, seed, reporter, None)
+}
+
+/// [`train_linear`] with checkpoints ([`train_with`]).
+fn linear_with(
+    task: &Task,
+    config: &P3oConfig,
+    seed: u64,
+    reporter: &mut Reporter<'_>,
+    checkpoints: Option<P3oCheckpoints<'_>>,
 ) -> Result<(TrainSummary, LinearPolicy), P3oError> {
     let config = P3oConfig {
         policy: PolicyKind::Linear,
@@ -678,6 +790,7 @@ pub fn train_linear(
         &mut trainer,
         reporter,
         belief_pairs(task),
+        checkpoints,
     )?;
     Ok((summary, trainer.inference()))
 }
@@ -748,6 +861,8 @@ impl Subset for nets::BeliefPairs {
 /// [`recurrent_paths`] for the recurrent policy, [`belief_pairs`] for belief policies.
 /// The seed picks the random streams of the SMC, the extraction, the fit's minibatches and
 /// the evaluations, as in [`train`] (the policy's initial weights are the trainer's).
+/// With `checkpoints`, as [`train_with`]: a checkpoint it goes on from replaces the
+/// trainer's state.
 pub fn train_from<Pol, F>(
     task: &Task,
     config: &P3oConfig,
@@ -755,6 +870,7 @@ pub fn train_from<Pol, F>(
     trainer: &mut Trainer<Pol>,
     reporter: &mut Reporter<'_>,
     make_batch: F,
+    mut checkpoints: Option<P3oCheckpoints<'_>>,
 ) -> Result<TrainSummary, P3oError>
 where
     Pol: Fit + Sync,
@@ -762,7 +878,21 @@ where
     F: Fn(smc::Paths, (u64, u64)) -> Result<Pol::Batch, NetError>,
 {
     config.validate_for(task.horizon())?;
-    let start = Instant::now();
+    let mut start = Instant::now();
+    let resume = checkpoints.as_mut().and_then(|c| c.resume.take());
+    // Everything checked before anything changes or is reported (see `Checkpoints`).
+    let resumed_reports = match &resume {
+        Some(c) => {
+            let build = checkpoints.as_ref().map_or("", |k| k.build.as_str());
+            c.fits(task, config, seed, build)?;
+            let reports = (c.reports.iter())
+                .map(|r| r.to_report(&DIAGNOSTICS))
+                .collect::<Result<Vec<_>, _>>()?;
+            trainer.restore(&c.trainer)?;
+            reports
+        }
+        None => Vec::new(),
+    };
     let (n, t) = (config.smc.num_history_particles, task.horizon());
     let per_iteration = (n as u64) * (t as u64 + 1);
     let eval_config = EvalConfig {
@@ -788,33 +918,44 @@ where
     };
     let nan = f64::NAN;
 
-    // Evaluation before training, logged at step 0. A report's wall time is when its
-    // policy was fixed, before its evaluation (the baselines' convention too).
-    let wall_time_s = start.elapsed().as_secs_f64();
-    let clock = Instant::now();
-    let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, 0)
-        .map_err(|source| P3oError::Eval { index: 0, source })?;
-    let eval_time = clock.elapsed().as_secs_f64();
-    let ev = Arc::new(ev);
-    let entropy = head::base_entropy(&policy.log_std());
-    emit(
-        Report {
-            step: 0,
-            iteration: 0,
-            wall_time_s,
-            average_return: ev.average_return,
-            return_sem: ev.return_sem,
-            diagnostics: diagnostics([
-                nan, nan, nan, nan, nan, nan, nan, entropy, nan, nan, nan, nan, nan, nan, eval_time,
-            ]),
-            evaluation: Some(ev.clone()),
-        },
-        &mut reports,
-    );
+    let mut last_eval: Option<Arc<Evaluation>> = None;
+    let (mut steps, mut iteration) = (0u64, 0u64);
+    if let Some(c) = resume {
+        for r in resumed_reports {
+            emit(r, &mut reports);
+        }
+        let elapsed = std::time::Duration::try_from_secs_f64(c.wall_time_s).unwrap_or_default();
+        start = Instant::now().checked_sub(elapsed).unwrap_or(start);
+        (steps, iteration) = (c.steps, c.iteration);
+    } else {
+        // Evaluation before training, logged at step 0. A report's wall time is when its
+        // policy was fixed, before its evaluation (the baselines' convention too).
+        let wall_time_s = start.elapsed().as_secs_f64();
+        let clock = Instant::now();
+        let ev = evaluate(task, &Evaluated(&policy), &eval_config, seed, 0)
+            .map_err(|source| P3oError::Eval { index: 0, source })?;
+        let eval_time = clock.elapsed().as_secs_f64();
+        let ev = Arc::new(ev);
+        let entropy = head::base_entropy(&policy.log_std());
+        emit(
+            Report {
+                step: 0,
+                iteration: 0,
+                wall_time_s,
+                average_return: ev.average_return,
+                return_sem: ev.return_sem,
+                diagnostics: diagnostics([
+                    nan, nan, nan, nan, nan, nan, nan, entropy, nan, nan, nan, nan, nan, nan,
+                    eval_time,
+                ]),
+                evaluation: Some(ev.clone()),
+            },
+            &mut reports,
+        );
+        last_eval = Some(ev);
+    }
 
-    let mut last_eval: Arc<Evaluation> = ev;
-    let mut steps: u64 = 0;
-    let mut iteration: u64 = 0;
+    let mut last_checkpoint = Instant::now();
     while steps <= config.total_time_steps {
         let Iteration {
             run,
@@ -883,7 +1024,26 @@ where
             },
             &mut reports,
         );
-        last_eval = ev;
+        last_eval = Some(ev);
+        // A checkpoint after every iteration but the last (whose run is then done).
+        if let Some(c) = &mut checkpoints
+            && steps <= config.total_time_steps
+            && last_checkpoint.elapsed() >= c.every
+        {
+            let checkpoint = P3oCheckpoint {
+                format: CHECKPOINT_FORMAT,
+                build: c.build.clone(),
+                settings: run_settings(task, config),
+                seed,
+                iteration,
+                steps,
+                wall_time_s: start.elapsed().as_secs_f64(),
+                reports: reports.iter().map(SavedReport::of).collect(),
+                trainer: trainer.save(),
+            };
+            (c.save)(&checkpoint);
+            last_checkpoint = Instant::now();
+        }
     }
     let last: Vec<f64> = reports
         .iter()
@@ -895,7 +1055,9 @@ where
         final_return: last.iter().sum::<f64>() / last.len() as f64,
         wall_time_s: start.elapsed().as_secs_f64(),
         reports,
-        final_evaluation: Arc::unwrap_or_clone(last_eval),
+        final_evaluation: Arc::unwrap_or_clone(
+            last_eval.expect("a run evaluates at step 0, or goes on from a checkpoint taken before its last iteration"),
+        ),
     })
 }
 

@@ -352,3 +352,179 @@ fn least_squares_fits_replace_the_adam_steps_of_the_linear_policy() {
         "{err}"
     );
 }
+
+/// Reports without their time columns and evaluations (a resumed run's earlier reports
+/// come from its checkpoint, which keeps neither), in printed form (NaN diagnostics at
+/// step 0).
+fn plain(reports: &[Report]) -> String {
+    let rows: Vec<_> = reports
+        .iter()
+        .map(|r| {
+            let d: Vec<_> = r
+                .diagnostics
+                .iter()
+                .filter(|(k, _)| !k.ends_with("_time_s"))
+                .collect();
+            (r.step, r.iteration, r.average_return, r.return_sem, d)
+        })
+        .collect();
+    format!("{rows:?}")
+}
+
+/// Saving a checkpoint after every iteration changes nothing in the run, and a fresh
+/// run that goes on from any of them (through their CBOR bytes) reports what the
+/// straight run reports, with the same final evaluation; none is taken after the last
+/// iteration.
+fn resumes_exactly(task: &Task, config: &P3oConfig, seed: u64, iterations: usize) {
+    use p3o::train::{P3oCheckpoint, P3oCheckpoints, train_with};
+    use std::time::Duration;
+    let straight = train(task, config, seed, &mut |_| {}).unwrap();
+    assert_eq!(straight.reports.len(), iterations + 1);
+    let mut saved = Vec::new();
+    let mut save = |c: &P3oCheckpoint| saved.push(c.to_bytes());
+    let every = Duration::ZERO;
+    let checkpoints = P3oCheckpoints {
+        build: BUILD.into(),
+        every,
+        resume: None,
+        save: &mut save,
+    };
+    let with = train_with(task, config, seed, &mut |_| {}, Some(checkpoints)).unwrap();
+    assert_eq!(plain(&with.reports), plain(&straight.reports));
+    assert_eq!(
+        saved.len(),
+        iterations - 1,
+        "after every iteration but the last"
+    );
+    for (k, bytes) in saved.iter().enumerate() {
+        let c = P3oCheckpoint::from_bytes(bytes).unwrap();
+        assert_eq!((c.iteration(), c.seed()), (k as u64 + 1, seed));
+        assert_eq!(c.step(), straight.reports[k + 1].step);
+        let mut seen = Vec::new();
+        let mut no_save = |_: &P3oCheckpoint| panic!("no checkpoint is due");
+        let resume = P3oCheckpoints {
+            build: BUILD.into(),
+            every: Duration::MAX,
+            resume: Some(c),
+            save: &mut no_save,
+        };
+        let resumed = train_with(
+            task,
+            config,
+            seed,
+            &mut |r| seen.push(r.clone()),
+            Some(resume),
+        )
+        .unwrap();
+        assert_eq!(
+            plain(&seen),
+            plain(&straight.reports),
+            "from checkpoint {k}"
+        );
+        assert_eq!(plain(&resumed.reports), plain(&seen));
+        assert_eq!(
+            format!("{:?}", resumed.final_evaluation),
+            format!("{:?}", straight.final_evaluation)
+        );
+        assert_eq!(resumed.final_return, straight.final_return);
+        assert!(
+            seen.windows(2)
+                .all(|w| w[0].wall_time_s <= w[1].wall_time_s)
+        );
+    }
+}
+
+#[test]
+fn a_run_resumed_from_a_checkpoint_reports_what_the_run_reports() {
+    // The linear policy (Adam) on linear-2d; the recurrent policy with MCMC backward
+    // sampling (the default extraction) and the attention policy on light-dark-2d.
+    let linear = Task::from_name("linear-2d").unwrap();
+    resumes_exactly(&linear, &small(2 * 408), 1, 3);
+    let light_dark = Task::from_name("light-dark-2d").unwrap();
+    let per = 8 * (30 + 1);
+    for name in ["light-dark-readme", "light-dark-attention"] {
+        let mut c = P3oConfig::preset(name).unwrap();
+        c.smc.num_history_particles = 8;
+        c.smc.num_belief_particles = 4;
+        c.batch_size = 8;
+        c.eval.rollouts = 8;
+        c.total_time_steps = 2 * per;
+        resumes_exactly(&light_dark, &c, 2, 3);
+    }
+}
+
+#[test]
+fn a_checkpoint_of_another_run_is_refused() {
+    use p3o::train::{P3oCheckpoint, P3oCheckpoints, P3oError, train_with};
+    use std::time::Duration;
+    let task = Task::from_name("linear-2d").unwrap();
+    let config = small(2 * 408);
+    let mut first = None;
+    let mut save = |c: &P3oCheckpoint| {
+        first.get_or_insert_with(|| c.clone());
+    };
+    let every = Duration::ZERO;
+    let checkpoints = P3oCheckpoints {
+        build: BUILD.into(),
+        every,
+        resume: None,
+        save: &mut save,
+    };
+    train_with(&task, &config, 3, &mut |_| {}, Some(checkpoints)).unwrap();
+    let first = first.unwrap();
+    let refused = |config: &P3oConfig, seed: u64| -> String {
+        let mut save = |_: &P3oCheckpoint| {};
+        let c = P3oCheckpoints {
+            build: BUILD.into(),
+            every,
+            resume: Some(first.clone()),
+            save: &mut save,
+        };
+        // Refused before anything is reported.
+        let mut report = |_: &Report| panic!("a refused checkpoint reports nothing");
+        let e = train_with(&task, config, seed, &mut report, Some(c)).unwrap_err();
+        assert!(matches!(e, P3oError::Checkpoint(_)), "{e}");
+        e.to_string()
+    };
+    let e = refused(&config, 4);
+    assert!(e.contains("of the run with seed 3, not 4"), "{e}");
+    let mut other = config.clone();
+    other.learning_rate = 5e-4;
+    let e = refused(&other, 3);
+    assert!(
+        e.contains("where this run has `…learning_rate: 0.0005, batch_size"),
+        "{e}"
+    );
+    let e = first
+        .fits(&task, &config, 3, "another build")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("it was written by test build, and this is another build"),
+        "{e}"
+    );
+    let bytes = first.to_bytes();
+    let e = P3oCheckpoint::from_bytes(&bytes[..10])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("it cannot be decoded"), "{e}");
+    let mut other_format = first.to_bytes();
+    // The format field's value (1) follows its name; CBOR keeps small integers in the
+    // byte after the key.
+    let at = other_format
+        .windows(6)
+        .position(|w| w == b"format")
+        .unwrap()
+        + 6;
+    other_format[at] = 9;
+    let e = P3oCheckpoint::from_bytes(&other_format)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("it has format 9 and this version reads format 1"),
+        "{e}"
+    );
+}
+
+/// The build name the tests' checkpoints carry.
+const BUILD: &str = "test build";

@@ -12,6 +12,7 @@
 use super::optim::{Adam, Flat, update_parameters};
 use burn::module::{Module, ModuleVisitor, Param, ParamId};
 use burn::prelude::*;
+use envs::Report;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 
@@ -250,6 +251,164 @@ impl Adam {
     }
 }
 
+/// A report as a checkpoint keeps it: everything but its evaluation's rollouts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SavedReport {
+    step: u64,
+    iteration: u64,
+    wall_time_s: f64,
+    average_return: f64,
+    return_sem: f64,
+    diagnostics: Vec<(String, f64)>,
+}
+
+impl SavedReport {
+    /// The saved form of `report`.
+    pub fn of(report: &Report) -> Self {
+        Self {
+            step: report.step,
+            iteration: report.iteration,
+            wall_time_s: report.wall_time_s,
+            average_return: report.average_return,
+            return_sem: report.return_sem,
+            diagnostics: save_diagnostics(&report.diagnostics),
+        }
+    }
+
+    /// The report again, without an evaluation; its diagnostics must be among `names`
+    /// (the learner's diagnostic columns).
+    pub fn to_report(&self, names: &[&'static str]) -> Result<Report, CheckpointError> {
+        Ok(Report {
+            step: self.step,
+            iteration: self.iteration,
+            wall_time_s: self.wall_time_s,
+            average_return: self.average_return,
+            return_sem: self.return_sem,
+            diagnostics: load_diagnostics(&self.diagnostics, names)?,
+            evaluation: None,
+        })
+    }
+}
+
+/// Diagnostics with owned names, for a checkpoint.
+pub fn save_diagnostics(d: &[(&'static str, f64)]) -> Vec<(String, f64)> {
+    d.iter().map(|(k, v)| (k.to_string(), *v)).collect()
+}
+
+/// [`save_diagnostics`]'s output with its names among `names` again.
+pub fn load_diagnostics(
+    d: &[(String, f64)],
+    names: &[&'static str],
+) -> Result<Vec<(&'static str, f64)>, CheckpointError> {
+    d.iter()
+        .map(|(k, v)| match names.iter().find(|n| **n == k) {
+            Some(name) => Ok((*name, *v)),
+            None => Err(CheckpointError(format!(
+                "unknown diagnostic `{k}` in a report"
+            ))),
+        })
+        .collect()
+}
+
+/// Errors unless a checkpoint's run settings (`saved`, as text) equal this run's
+/// (`current`), naming where they first differ.
+pub fn check_settings(saved: &str, current: &str) -> Result<(), CheckpointError> {
+    if saved == current {
+        return Ok(());
+    }
+    let at = saved
+        .char_indices()
+        .zip(current.chars())
+        .find(|((_, a), b)| a != b)
+        .map_or(saved.len().min(current.len()), |((i, _), _)| i);
+    // Up to 50 characters of each from the start of the field (`, ` or `{ ` before it)
+    // where they first differ.
+    let around = |text: &str| -> String {
+        let head = &text[..at.min(text.len())];
+        let from = [", ", "{ "]
+            .iter()
+            .filter_map(|sep| head.rfind(sep).map(|i| i + sep.len()))
+            .max()
+            .unwrap_or(0);
+        let tail: String = text[from..].chars().take(50).collect();
+        let more = if text.len() > from + tail.len() {
+            "…"
+        } else {
+            ""
+        };
+        format!("{}{tail}{more}", if from > 0 { "…" } else { "" })
+    };
+    Err(CheckpointError(format!(
+        "its run has other settings (the checkpoint's `{}` where this run has `{}`)",
+        around(saved),
+        around(current)
+    )))
+}
+
+/// When a training run saves checkpoints of type `C`, where they go, and the one it goes
+/// on from (`p3o::train::train_with`, `baselines::train_with`).
+///
+/// A run goes on only from a checkpoint of the same settings, seed and `build`. Before
+/// it reports or changes anything it checks all of the checkpoint, so an error about the
+/// checkpoint ([`CheckpointError`]) leaves the learner as it was: the caller can then
+/// train from the start instead.
+pub struct Checkpoints<'a, C> {
+    /// The build that trains (e.g. the program's version and source revision), stored in
+    /// each checkpoint: one of another build is refused, so that a run's reports all come
+    /// from one build.
+    pub build: String,
+    /// Least training time between two checkpoints (zero: at every evaluation where one
+    /// can be taken).
+    pub every: std::time::Duration,
+    /// A checkpoint of an earlier attempt of this run (same settings and seed) to go on
+    /// from.
+    pub resume: Option<C>,
+    /// Receives each checkpoint (to store it). Training goes on whatever it does with
+    /// it, so a failure to store one should be reported by the callback itself.
+    pub save: &'a mut (dyn FnMut(&C) + 'a),
+}
+
+/// CBOR encoding of a checkpoint (float arrays as little-endian byte strings).
+pub fn to_cbor<C: Serialize>(checkpoint: &C) -> Vec<u8> {
+    let mut out = Vec::new();
+    ciborium::into_writer(checkpoint, &mut out).expect("writing CBOR into memory");
+    out
+}
+
+/// Decode [`to_cbor`]'s output of a checkpoint struct whose field `format` must be
+/// `format` (checked first, so a checkpoint of another format is named as such).
+pub fn from_cbor<C: serde::de::DeserializeOwned>(
+    bytes: &[u8],
+    format: u32,
+) -> Result<C, CheckpointError> {
+    #[derive(Deserialize)]
+    struct Header {
+        format: u32,
+    }
+    let decode_error = |e: ciborium::de::Error<std::io::Error>| {
+        CheckpointError(format!("it cannot be decoded ({e})"))
+    };
+    let header: Header = ciborium::from_reader(bytes).map_err(decode_error)?;
+    if header.format != format {
+        return Err(CheckpointError(format!(
+            "it has format {} and this version reads format {format}",
+            header.format
+        )));
+    }
+    ciborium::from_reader(bytes).map_err(decode_error)
+}
+
+/// Errors unless a checkpoint of `saved_build` may be resumed by `build`.
+pub fn check_build(saved_build: &str, build: &str) -> Result<(), CheckpointError> {
+    if saved_build == build {
+        Ok(())
+    } else {
+        Err(CheckpointError(format!(
+            "it was written by {saved_build}, and this is {build}"
+        )))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -321,6 +480,23 @@ mod tests {
         assert_eq!(adam2.save(&resumed), adam.save(&straight));
         // The restored parameters still train (their gradients are tracked).
         assert_ne!(save_module(&resumed), saved.0);
+    }
+
+    #[test]
+    fn differing_settings_are_named_where_they_differ() {
+        assert_eq!(check_settings("a b", "a b"), Ok(()));
+        let e = check_settings(
+            "Dvrl { batch_size: 256, num_batches: 8, encoder_dim: 32 }",
+            "Dvrl { batch_size: 32, num_batches: 8, encoder_dim: 32 }",
+        )
+        .unwrap_err()
+        .to_string();
+        assert_eq!(
+            e,
+            "checkpoint: its run has other settings (the checkpoint's `…batch_size: 256, num_batches: 8, encoder_dim: 32 }` where this run has `…batch_size: 32, num_batches: 8, encoder_dim: 32 }`)"
+        );
+        let e = check_settings("x, ab", "x, abc").unwrap_err().to_string();
+        assert!(e.contains("`…ab` where this run has `…abc`"), "{e}");
     }
 
     /// A checkpoint of another structure is refused with a message naming the mismatch.

@@ -1887,6 +1887,7 @@ fn assert_short_runs_match<Pol, F>(
                 &mut trainer,
                 &mut |_: &envs::Report| {},
                 make_batch(),
+                None,
             )
             .expect("a run");
             assert_eq!(

@@ -11,6 +11,7 @@
 //! calls through [`crate::SmcPolicy`] (f32 snapshots of the recurrent and attention
 //! policies, the `.valid()` module for the linear one).
 
+use super::checkpoint::{CheckpointError, SavedAdam, SavedModule, load_module, save_module};
 use super::data::{BeliefPairs, NetError, Paths};
 use super::optim::Adam;
 use super::policies::{
@@ -190,6 +191,14 @@ pub struct TrainerConfig {
     pub log_std_lr_scale: f64,
 }
 
+/// A [`Trainer`]'s state in a checkpoint ([`Trainer::save`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SavedTrainer {
+    policy: SavedModule,
+    optim: SavedAdam,
+    steps: u64,
+}
+
 /// A policy and its Adam state; [`Trainer::step`] takes one gradient step.
 pub struct Trainer<P: Fit> {
     policy: P,
@@ -211,6 +220,25 @@ impl<P: Fit> Trainer<P> {
             learning_rate: config.learning_rate,
             steps: 0,
         }
+    }
+
+    /// The policy's parameters, Adam's moments and the step count, for a checkpoint.
+    pub fn save(&self) -> SavedTrainer {
+        SavedTrainer {
+            policy: save_module(&self.policy),
+            optim: self.optim.save(&self.policy),
+            steps: self.steps as u64,
+        }
+    }
+
+    /// Go on from [`Trainer::save`]'s state: this trainer must have been built from the
+    /// same configuration (policy structure, learning rates). On an error it is unchanged.
+    pub fn restore(&mut self, saved: &SavedTrainer) -> Result<(), CheckpointError> {
+        let policy = load_module(self.policy.clone(), &saved.policy, "the policy")?;
+        let mut optim = self.optim.clone();
+        optim.restore(&policy, &saved.optim, "the policy's optimiser")?;
+        (self.policy, self.optim, self.steps) = (policy, optim, saved.steps as usize);
+        Ok(())
     }
 
     /// One optimiser step with the sum of the gradient `parts` (ρ at its own rate if it
