@@ -32,8 +32,8 @@ use crate::schedule::Schedule;
 use envs::rollout::{EvalConfig, Evaluation, Policy, RewardConvention, evaluate};
 use envs::{Pomdp, Report, Reporter, Rng, stream};
 use p3o::nets::checkpoint::{
-    CheckpointError, SavedReport, check_build, check_settings, from_cbor, load_diagnostics,
-    save_diagnostics, to_cbor,
+    CheckpointError, SavedReport, SavedRun, check_build, check_settings, from_cbor,
+    load_diagnostics, save_diagnostics, to_cbor,
 };
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -209,6 +209,24 @@ pub struct Checkpoint {
     learner: LearnerState,
 }
 
+impl SavedRun for Checkpoint {
+    fn to_bytes(&self) -> Vec<u8> {
+        Checkpoint::to_bytes(self)
+    }
+    fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
+        Checkpoint::from_bytes(bytes)
+    }
+    fn step(&self) -> u64 {
+        self.due_step
+    }
+    fn position(&self) -> String {
+        format!(
+            "episode {}, after {:.0} s of training",
+            self.episode, self.due_wall_time_s
+        )
+    }
+}
+
 /// When a baseline run saves [`Checkpoint`]s, where they go, and the one it goes on
 /// from. A checkpoint is taken when an evaluation is due, so runs save at most once per
 /// `eval_every_episodes` episodes.
@@ -329,6 +347,19 @@ pub fn train_with<M: Method + ?Sized>(
             // Everything checked before anything changes (see `Checkpoints`).
             let build = run.checkpoints.as_ref().map_or("", |k| k.build.as_str());
             c.fits(method, seed, build)?;
+            let due_here = schedule
+                .episodes()
+                .any(|p| p.episode == c.episode && p.evaluate && p.global_step == c.due_step);
+            if !due_here || c.reports.len() as u64 != c.evaluation || c.evaluation == 0 {
+                return Err(CheckpointError(format!(
+                    "its counters (episode {}, step {}, evaluation {}, {} reports) do not fit a run of this configuration",
+                    c.episode,
+                    c.due_step,
+                    c.evaluation,
+                    c.reports.len()
+                ))
+                .into());
+            }
             let reports = (c.reports.iter())
                 .map(|r| r.to_report(&DIAGNOSTICS))
                 .collect::<Result<Vec<_>, _>>()?;

@@ -65,6 +65,7 @@
 use crate::config::{PresetSource, check_known_keys, merge_into, remove_path};
 use crate::error::{HarnessError, one_line};
 use envs::{Reporter, Task, TaskName};
+use p3o::nets::checkpoint::{CheckpointError, SavedRun};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -212,16 +213,27 @@ pub enum CheckpointUse {
     Unusable(String),
 }
 
+/// `c.resume` decoded and checked by `fits` (given the checkpoint and `c.build`): the
+/// checkpoint, or why it cannot be used. For [`train_with_checkpoints`].
+pub fn decode_checkpoint<C: SavedRun>(
+    c: &RunCheckpoints<'_>,
+    fits: impl Fn(&C, &str) -> Result<(), CheckpointError>,
+) -> Option<Result<C, String>> {
+    c.resume.as_deref().map(|bytes| {
+        C::from_bytes(bytes)
+            .and_then(|ck| fits(&ck, &c.build).map(|()| ck))
+            .map_err(|e| e.0)
+    })
+}
+
 /// Train with `c`'s checkpoints of type `C`, as every checkpointing learner does:
-/// `decoded` is `c.resume` read and checked by the learner (the checkpoint, its counted
-/// step and a detail for the log; an error, why it is [`CheckpointUse::Unusable`]),
-/// `train` trains (resuming from what it is given), and a checkpoint error from `train`
-/// (`refused`; raised before it reports or changes anything) makes the checkpoint
-/// unusable too and the run trains again from the start.
-pub fn train_with_checkpoints<C, E>(
+/// `decoded` is [`decode_checkpoint`]'s (an error: the checkpoint is
+/// [`CheckpointUse::Unusable`]), `train` trains (resuming from what it is given), and a
+/// checkpoint error from `train` (`refused`; raised before it reports or changes
+/// anything) makes the checkpoint unusable too and the run trains again from the start.
+pub fn train_with_checkpoints<C: SavedRun, E>(
     c: RunCheckpoints<'_>,
-    decoded: Option<Result<(C, u64, String), String>>,
-    encode: impl Fn(&C) -> (Vec<u8>, u64),
+    decoded: Option<Result<C, String>>,
     refused: impl Fn(&E) -> Option<String>,
     mut train: impl FnMut(CheckpointsOf<'_, C>) -> Result<envs::rollout::Evaluation, E>,
 ) -> TrainResult
@@ -231,17 +243,19 @@ where
     let RunCheckpoints {
         build,
         every,
+        resume,
         save,
         note,
-        ..
     } = c;
-    let mut save = |ck: &C| {
-        let (bytes, step) = encode(ck);
-        save(&bytes, step)
-    };
+    // Decoded already: the bytes (a baseline's: its whole replay buffer) go now.
+    drop(resume);
+    let mut save = |ck: &C| save(&ck.to_bytes(), ck.step());
     let resume = decoded.and_then(|d| match d {
-        Ok((ck, step, detail)) => {
-            note(CheckpointUse::Resumed { step, detail });
+        Ok(ck) => {
+            note(CheckpointUse::Resumed {
+                step: ck.step(),
+                detail: ck.position(),
+            });
             Some(ck)
         }
         Err(why) => {

@@ -455,10 +455,12 @@ fn run_sweep(
     if common.dry_run {
         println!("{summary}");
         for r in &planned.runs {
-            let resumes = r.checkpoint_every.is_some()
+            // Whether the run can use it is checked when it starts (its build and
+            // settings); a changed configuration removes it (the plan's note says so).
+            let found = r.checkpoint_every.is_some()
                 && r.runner.checkpoints()
                 && crate::output::checkpoint_file(&r.dir, r.key.seed).exists();
-            let from = if resumes { ", from its checkpoint" } else { "" };
+            let from = if found { ", a checkpoint is there" } else { "" };
             println!("run  {} (budget {}{from})", r.key, r.spec.budget);
         }
         for k in &planned.skipped {

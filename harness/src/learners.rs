@@ -3,7 +3,8 @@
 //! budget to its step counter.
 
 use crate::algo::{
-    Learner, LearnerError, RunCheckpoints, RunSpec, TrainResult, train_with_checkpoints,
+    Learner, LearnerError, RunCheckpoints, RunSpec, TrainResult, decode_checkpoint,
+    train_with_checkpoints,
 };
 use crate::config::PresetSource;
 use envs::{Reporter, TaskName};
@@ -46,25 +47,12 @@ fn p3o_checkpointed(
         total_time_steps: spec.budget,
         ..config.clone()
     };
-    let decoded = c.resume.as_deref().map(|bytes| {
-        let ck = p3o::P3oCheckpoint::from_bytes(bytes)
-            .and_then(|ck| {
-                ck.fits(&spec.task, &config, spec.seed, &c.build)
-                    .map(|()| ck)
-            })
-            .map_err(|e| e.0)?;
-        let detail = format!(
-            "iteration {}, after {:.0} s of training",
-            ck.iteration(),
-            ck.wall_time_s()
-        );
-        let step = ck.step();
-        Ok((ck, step, detail))
+    let decoded = decode_checkpoint(&c, |ck: &p3o::P3oCheckpoint, build| {
+        ck.fits(&spec.task, &config, spec.seed, build)
     });
     train_with_checkpoints(
         c,
         decoded,
-        |ck: &p3o::P3oCheckpoint| (ck.to_bytes(), ck.step()),
         |e: &p3o::P3oError| match e {
             p3o::P3oError::Checkpoint(e) => Some(e.0.clone()),
             _ => None,
@@ -222,22 +210,12 @@ fn baseline_checkpointed<M: baselines::Method>(
     reporter: &mut Reporter<'_>,
     c: RunCheckpoints<'_>,
 ) -> TrainResult {
-    let decoded = c.resume.as_deref().map(|bytes| {
-        let ck = baselines::Checkpoint::from_bytes(bytes)
-            .and_then(|ck| ck.fits(&*method, seed, &c.build).map(|()| ck))
-            .map_err(|e| e.0)?;
-        let detail = format!(
-            "episode {}, after {:.0} s of training",
-            ck.episode(),
-            ck.wall_time_s()
-        );
-        let step = ck.step();
-        Ok((ck, step, detail))
+    let decoded = decode_checkpoint(&c, |ck: &baselines::Checkpoint, build| {
+        ck.fits(&*method, seed, build)
     });
     train_with_checkpoints(
         c,
         decoded,
-        |ck: &baselines::Checkpoint| (ck.to_bytes(), ck.step()),
         |e: &baselines::BaselineError| match e {
             baselines::BaselineError::Checkpoint(e) => Some(e.0.clone()),
             _ => None,
@@ -318,5 +296,107 @@ mod tests {
         );
         let typo = set(&[("sac.gradient_shard", toml::Value::Integer(2))]);
         assert!(slac.resolve(src, TaskName::Pendulum, &typo).is_err());
+    }
+
+    /// A checkpoint that decodes and belongs to the run but cannot be restored (here an
+    /// actor parameter of another shape) is dropped when the learner finds out, before it
+    /// reports anything: the run trains from its start to the reports of a run without
+    /// it, and the harness is told that the checkpoint is unusable.
+    #[test]
+    fn a_checkpoint_that_cannot_be_restored_is_dropped_and_the_run_starts_over() {
+        use crate::algo::{CheckpointUse, RunCheckpoints, RunSpec};
+        use ciborium::Value;
+        let runner = TypedRunner::<Dvrl>::new(Algorithm::Dvrl);
+        let int = |v: i64| toml::Value::Integer(v);
+        let settings = set(&[
+            ("sac.learning_starts", int(60)),
+            ("sac.eval_rollouts", int(8)),
+            ("sac.eval_every_episodes", int(2)),
+            ("sac.buffer_size", int(100)),
+            ("batch_size", int(16)),
+            ("num_batches", int(2)),
+        ]);
+        let resolved = runner
+            .resolve(
+                PresetSource::ConfigDefaults,
+                TaskName::Triangulation,
+                &settings,
+            )
+            .unwrap();
+        let spec = RunSpec {
+            task: envs::Task::from_name("triangulation").unwrap(),
+            seed: 3,
+            budget: 7 * 30,
+        };
+        // Reports without their time columns, printed (NaN diagnostics before learning).
+        let plain = |reports: &[envs::Report]| {
+            let rows: Vec<_> = reports
+                .iter()
+                .map(|r| {
+                    let d: Vec<_> = (r.diagnostics.iter())
+                        .filter(|(k, _)| !k.ends_with("_time_s"))
+                        .collect();
+                    (r.step, r.average_return, d)
+                })
+                .collect();
+            format!("{rows:?}")
+        };
+        let mut straight = Vec::new();
+        runner
+            .train(&spec, &resolved, &mut |r| straight.push(r.clone()), None)
+            .unwrap();
+        let (mut saved, mut notes) = (Vec::new(), Vec::new());
+        let train =
+            |resume: Option<Vec<u8>>, saved: &mut Vec<Vec<u8>>, notes: &mut Vec<CheckpointUse>| {
+                let mut reports = Vec::new();
+                let (mut save, mut note) = (
+                    |bytes: &[u8], _: u64| saved.push(bytes.to_vec()),
+                    |n: CheckpointUse| notes.push(n),
+                );
+                let c = RunCheckpoints {
+                    build: "test build".into(),
+                    every: std::time::Duration::ZERO,
+                    resume,
+                    save: &mut save,
+                    note: &mut note,
+                };
+                runner
+                    .train(&spec, &resolved, &mut |r| reports.push(r.clone()), Some(c))
+                    .unwrap();
+                reports
+            };
+        train(None, &mut saved, &mut notes);
+        assert!(notes.is_empty() && !saved.is_empty());
+        // The first checkpoint with its actor's first parameter given another shape.
+        let mut value: Value = ciborium::from_reader(saved[0].as_slice()).unwrap();
+        fn field<'v>(v: &'v mut Value, name: &str) -> &'v mut Value {
+            let Value::Map(entries) = v else {
+                panic!("a map")
+            };
+            let entry = entries.iter_mut().find(|(k, _)| k.as_text() == Some(name));
+            &mut entry.unwrap().1
+        }
+        let actor = field(field(&mut value, "learner"), "actor");
+        let first = &mut actor.as_array_mut().unwrap()[0];
+        let shape = field(first, "shape");
+        shape.as_array_mut().unwrap().reverse();
+        let mut broken = Vec::new();
+        ciborium::into_writer(&value, &mut broken).unwrap();
+
+        let (mut resaved, mut notes) = (Vec::new(), Vec::new());
+        let reports = train(Some(broken), &mut resaved, &mut notes);
+        assert_eq!(plain(&reports), plain(&straight), "trained from the start");
+        assert!(
+            matches!(&notes[0], CheckpointUse::Resumed { step: 60, .. }),
+            "{notes:?}"
+        );
+        match &notes[1] {
+            CheckpointUse::Unusable(why) => {
+                assert!(why.contains("the actor: parameter 0 has shape"), "{why}")
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(notes.len(), 2);
+        assert_eq!(resaved.len(), saved.len(), "checkpoints of the new attempt");
     }
 }

@@ -155,7 +155,7 @@ pub struct SweepRequest {
     pub out: PathBuf,
     /// Plan only: check the directories but write and remove nothing.
     pub dry_run: bool,
-    /// Least training time between two checkpoints of a run whose learner saves them
+    /// Least wall-clock time between two checkpoints of a run whose learner saves them
     /// (`seed-<k>.checkpoint`); `None`: no checkpoints are saved or resumed from.
     pub checkpoint_every: Option<Duration>,
 }

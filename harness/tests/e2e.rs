@@ -397,13 +397,15 @@ fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
     );
     assert_eq!(status.signal(), Some(libc::SIGTERM), "{status:?} {stderr}");
     assert!(!csv(&stopped).exists(), "stopped before the end");
-    let label = format!("light-dark-2d/{algo}/seed-0 (checkpoint at step ");
-    let step = stderr
+    // The account names the checkpoint (saved, or being written when the signal came).
+    let label = format!("light-dark-2d/{algo}/seed-0 (");
+    let account = stderr
         .split(&label)
         .nth(1)
         .and_then(|rest| rest.split(')').next())
-        .unwrap_or_else(|| panic!("no checkpoint in the account: {stderr}"))
+        .unwrap_or_else(|| panic!("the run is not in the account: {stderr}"))
         .to_string();
+    assert!(account.contains("checkpoint at step "), "{stderr}");
     assert!(
         stderr.contains("goes on with each stopped run from its checkpoint"),
         "{stderr}"
@@ -411,7 +413,7 @@ fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
     let listed = run(&stopped, &["--dry-run"]).output().unwrap();
     let listed = String::from_utf8_lossy(&listed.stdout);
     assert!(
-        listed.contains("(budget 5000, from its checkpoint)"),
+        listed.contains("(budget 5000, a checkpoint is there)"),
         "{listed}"
     );
 
@@ -445,11 +447,14 @@ fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
     let again = run(&stopped, &every).output().unwrap();
     let said = String::from_utf8_lossy(&again.stdout);
     assert!(again.status.success(), "{again:?}");
+    let step = said
+        .split("seed-0: goes on from its checkpoint at step ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .unwrap_or_else(|| panic!("not resumed: {said}"));
     assert!(
-        said.contains(&format!(
-            "seed-0: goes on from its checkpoint at step {step} ("
-        )),
-        "{said}"
+        account.contains(&format!("step {step}")),
+        "{account} / {said}"
     );
     assert_eq!(
         without_timings(&csv(&stopped)),

@@ -18,7 +18,8 @@
 
 use crate::head;
 use crate::nets::checkpoint::{
-    CheckpointError, Checkpoints, SavedReport, check_build, check_settings, from_cbor, to_cbor,
+    CheckpointError, Checkpoints, SavedReport, SavedRun, check_build, check_settings, from_cbor,
+    to_cbor,
 };
 use crate::nets::train::SavedTrainer;
 use crate::nets::{
@@ -671,6 +672,24 @@ impl P3oCheckpoint {
     }
 }
 
+impl SavedRun for P3oCheckpoint {
+    fn to_bytes(&self) -> Vec<u8> {
+        P3oCheckpoint::to_bytes(self)
+    }
+    fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
+        P3oCheckpoint::from_bytes(bytes)
+    }
+    fn step(&self) -> u64 {
+        self.steps
+    }
+    fn position(&self) -> String {
+        format!(
+            "iteration {}, after {:.0} s of training",
+            self.iteration, self.wall_time_s
+        )
+    }
+}
+
 /// The settings that define a P3O run, as text: the task (with its options) and the
 /// configuration.
 fn run_settings(task: &Task, config: &P3oConfig) -> String {
@@ -885,6 +904,20 @@ where
         Some(c) => {
             let build = checkpoints.as_ref().map_or("", |k| k.build.as_str());
             c.fits(task, config, seed, build)?;
+            let per = (config.smc.num_history_particles as u64) * (task.horizon() as u64 + 1);
+            if c.iteration == 0
+                || c.steps != c.iteration * per
+                || c.steps > config.total_time_steps
+                || c.reports.len() as u64 != c.iteration + 1
+            {
+                return Err(CheckpointError(format!(
+                    "its counters (iteration {}, step {}, {} reports) do not fit a run of this configuration",
+                    c.iteration,
+                    c.steps,
+                    c.reports.len()
+                ))
+                .into());
+            }
             let reports = (c.reports.iter())
                 .map(|r| r.to_report(&DIAGNOSTICS))
                 .collect::<Result<Vec<_>, _>>()?;

@@ -99,12 +99,14 @@ pub struct SavedTensor {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SavedModule(pub Vec<SavedTensor>);
 
-/// The ids and shapes of a module's float parameters, in visiting order.
-fn parameters<M: Module>(module: &M) -> Vec<(ParamId, Vec<usize>)> {
-    struct Ids(Vec<(ParamId, Vec<usize>)>);
+/// The ids and shapes of a module's float parameters, in visiting order, and whether
+/// each is f64 (the others are stored as f32, as [`Flat`] reads them).
+fn parameters<M: Module>(module: &M) -> Vec<(ParamId, Vec<usize>, bool)> {
+    struct Ids(Vec<(ParamId, Vec<usize>, bool)>);
     impl ModuleVisitor for Ids {
         fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-            self.0.push((p.id, p.shape().dims::<D>().to_vec()));
+            let f64 = p.val().dtype() == burn::tensor::DType::F64;
+            self.0.push((p.id, p.shape().dims::<D>().to_vec(), f64));
         }
     }
     let mut ids = Ids(Vec::new());
@@ -147,7 +149,7 @@ pub fn load_module<M: Module>(
         )));
     }
     let mut jobs = HashMap::with_capacity(params.len());
-    for (k, ((id, shape), s)) in params.into_iter().zip(&saved.0).enumerate() {
+    for (k, ((id, shape, _), s)) in params.into_iter().zip(&saved.0).enumerate() {
         if shape != s.shape {
             return Err(CheckpointError(format!(
                 "{what}: parameter {k} has shape {shape:?}, the checkpoint {:?}",
@@ -195,7 +197,7 @@ impl Adam {
         SavedAdam(
             parameters(module)
                 .into_iter()
-                .map(|(id, _)| {
+                .map(|(id, _, _)| {
                     self.moments_of(id).map(|(m, v, steps)| SavedMoments {
                         m: Floats::of(&m),
                         v: Floats::of(&v),
@@ -223,12 +225,17 @@ impl Adam {
             )));
         }
         let mut restored = Vec::with_capacity(params.len());
-        for (k, ((id, shape), s)) in params.into_iter().zip(&saved.0).enumerate() {
+        for (k, ((id, shape, f64), s)) in params.into_iter().zip(&saved.0).enumerate() {
             let moments = match s {
                 None => None,
                 Some(s) => {
                     let name = format!("{what}: moments of parameter {k}");
                     let (m, v) = (s.m.to_flat(&name)?, s.v.to_flat(&name)?);
+                    if matches!(m, Flat::F64(_)) != f64 || matches!(v, Flat::F64(_)) != f64 {
+                        return Err(CheckpointError(format!(
+                            "{name}: another element type than the parameter's"
+                        )));
+                    }
                     let n: usize = shape.iter().product();
                     if m.len() != n || v.len() != n || s.steps < 1 {
                         return Err(CheckpointError(format!(
@@ -357,8 +364,8 @@ pub struct Checkpoints<'a, C> {
     /// each checkpoint: one of another build is refused, so that a run's reports all come
     /// from one build.
     pub build: String,
-    /// Least training time between two checkpoints (zero: at every evaluation where one
-    /// can be taken).
+    /// Least wall-clock time between two checkpoints, counted from the start of this
+    /// attempt (zero: at every point where one can be taken).
     pub every: std::time::Duration,
     /// A checkpoint of an earlier attempt of this run (same settings and seed) to go on
     /// from.
@@ -366,6 +373,19 @@ pub struct Checkpoints<'a, C> {
     /// Receives each checkpoint (to store it). Training goes on whatever it does with
     /// it, so a failure to store one should be reported by the callback itself.
     pub save: &'a mut (dyn FnMut(&C) + 'a),
+}
+
+/// A learner's checkpoint as a program that stores it sees it (the harness).
+pub trait SavedRun: Sized {
+    /// The CBOR encoding.
+    fn to_bytes(&self) -> Vec<u8>;
+    /// Decode [`SavedRun::to_bytes`]'s output (its format checked).
+    fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError>;
+    /// The counted environment step the run goes on from.
+    fn step(&self) -> u64;
+    /// Where that is besides the step, for a log line (e.g. `iteration 3, after 41 s of
+    /// training`).
+    fn position(&self) -> String;
 }
 
 /// CBOR encoding of a checkpoint (float arrays as little-endian byte strings).
