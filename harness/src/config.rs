@@ -28,6 +28,31 @@ pub fn git_revision() -> &'static str {
     option_env!("P3O_GIT_REVISION").unwrap_or("unknown")
 }
 
+/// This build, as checkpoints record it (a run goes on only from a checkpoint of the
+/// same build): the version and git revision, and where the revision does not name the
+/// sources (a `-dirty` tree, or no git), a hash of the executable itself.
+pub fn build_identity() -> &'static str {
+    static IDENTITY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    IDENTITY.get_or_init(|| {
+        let revision = git_revision();
+        let mut id = format!("harness {HARNESS_VERSION} at revision {revision}");
+        if revision.ends_with("-dirty") || revision == "unknown" {
+            use std::hash::{DefaultHasher, Hasher};
+            let executable = std::env::current_exe().and_then(std::fs::read);
+            match executable {
+                Ok(bytes) => {
+                    let mut h = DefaultHasher::new();
+                    h.write(&bytes);
+                    id.push_str(&format!(" (executable {:016x})", h.finish()));
+                }
+                // Unreadable: no two such builds are taken for the same.
+                Err(_) => id.push_str(&format!(" (process {})", std::process::id())),
+            }
+        }
+        id
+    })
+}
+
 /// A named hyperparameter set (EVALUATION.md §4) with its step budget per task.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

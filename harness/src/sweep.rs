@@ -442,10 +442,7 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
         .checkpoint_every
         .filter(|_| run.runner.checkpoints())
         .map(|every| RunCheckpoints {
-            build: format!(
-                "harness {} at revision {}",
-                run.config.provenance.harness_version, run.config.provenance.git_revision
-            ),
+            build: crate::config::build_identity().to_string(),
             every,
             resume: read_checkpoint(&label, &checkpoint, progress),
             save: &mut save,
