@@ -229,12 +229,11 @@ pub fn decode_checkpoint<C: SavedRun>(
 /// Train with `c`'s checkpoints of type `C`, as every checkpointing learner does:
 /// `decoded` is [`decode_checkpoint`]'s (an error: the checkpoint is
 /// [`CheckpointUse::Unusable`]), `train` trains (resuming from what it is given), and a
-/// checkpoint error from `train` (`refused`; raised before it reports or changes
+/// checkpoint error from `train` ([`Refusal`]; raised before it reports or changes
 /// anything) makes the checkpoint unusable too and the run trains again from the start.
-pub fn train_with_checkpoints<C: SavedRun, E>(
+pub fn train_with_checkpoints<C: SavedRun, E: Refusal>(
     c: RunCheckpoints<'_>,
     decoded: Option<Result<C, String>>,
-    refused: impl Fn(&E) -> Option<String>,
     mut train: impl FnMut(CheckpointsOf<'_, C>) -> Result<envs::rollout::Evaluation, E>,
 ) -> TrainResult
 where
@@ -271,8 +270,8 @@ where
         save: &mut save,
     });
     let evaluation = match first {
-        Err(e) if resumed && refused(&e).is_some() => {
-            note(CheckpointUse::Unusable(refused(&e).unwrap_or_default()));
+        Err(e) if resumed && e.refusal().is_some() => {
+            note(CheckpointUse::Unusable(e.refusal().unwrap_or_default()));
             train(CheckpointsOf {
                 build,
                 every,
@@ -283,6 +282,30 @@ where
         other => other,
     };
     Ok(Some(evaluation.map_err(Into::into)?))
+}
+
+/// A learner error that may be the refusal of a checkpoint (why it cannot be used).
+pub trait Refusal {
+    /// Why the checkpoint was refused, if this error is that.
+    fn refusal(&self) -> Option<String>;
+}
+
+impl Refusal for p3o::P3oError {
+    fn refusal(&self) -> Option<String> {
+        match self {
+            p3o::P3oError::Checkpoint(e) => Some(e.0.clone()),
+            _ => None,
+        }
+    }
+}
+
+impl Refusal for baselines::BaselineError {
+    fn refusal(&self) -> Option<String> {
+        match self {
+            baselines::BaselineError::Checkpoint(e) => Some(e.0.clone()),
+            _ => None,
+        }
+    }
 }
 
 /// The learner crates' checkpoint settings for checkpoints of type `C`.

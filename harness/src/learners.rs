@@ -50,18 +50,10 @@ fn p3o_checkpointed(
     let decoded = decode_checkpoint(&c, |ck: &p3o::P3oCheckpoint, build| {
         ck.fits(&spec.task, &config, spec.seed, build)
     });
-    train_with_checkpoints(
-        c,
-        decoded,
-        |e: &p3o::P3oError| match e {
-            p3o::P3oError::Checkpoint(e) => Some(e.0.clone()),
-            _ => None,
-        },
-        |checkpoints| {
-            p3o::train_with(&spec.task, &config, spec.seed, reporter, Some(checkpoints))
-                .map(|s| s.final_evaluation)
-        },
-    )
+    train_with_checkpoints(c, decoded, |checkpoints| {
+        p3o::train_with(&spec.task, &config, spec.seed, reporter, Some(checkpoints))
+            .map(|s| s.final_evaluation)
+    })
 }
 
 impl Learner for P3oRecurrent {
@@ -213,18 +205,10 @@ fn baseline_checkpointed<M: baselines::Method>(
     let decoded = decode_checkpoint(&c, |ck: &baselines::Checkpoint, build| {
         ck.fits(&*method, seed, build)
     });
-    train_with_checkpoints(
-        c,
-        decoded,
-        |e: &baselines::BaselineError| match e {
-            baselines::BaselineError::Checkpoint(e) => Some(e.0.clone()),
-            _ => None,
-        },
-        |checkpoints| {
-            baselines::train_with(&mut *method, seed, reporter, Some(checkpoints))
-                .map(|s| s.final_evaluation)
-        },
-    )
+    train_with_checkpoints(c, decoded, |checkpoints| {
+        baselines::train_with(&mut *method, seed, reporter, Some(checkpoints))
+            .map(|s| s.final_evaluation)
+    })
 }
 
 baseline_learner!(Slac, baselines::SlacConfig, baselines::Slac<envs::Task>);
