@@ -231,14 +231,11 @@ pub fn decode_checkpoint<C: SavedRun>(
 /// [`CheckpointUse::Unusable`]), `train` trains (resuming from what it is given), and a
 /// checkpoint error from `train` ([`Refusal`]; raised before it reports or changes
 /// anything) makes the checkpoint unusable too and the run trains again from the start.
-pub fn train_with_checkpoints<C: SavedRun, E: Refusal>(
+pub fn train_with_checkpoints<C: SavedRun, E: Refusal + Into<LearnerError>>(
     c: RunCheckpoints<'_>,
     decoded: Option<Result<C, String>>,
     mut train: impl FnMut(CheckpointsOf<'_, C>) -> Result<envs::rollout::Evaluation, E>,
-) -> TrainResult
-where
-    E: Into<LearnerError>,
-{
+) -> TrainResult {
     let RunCheckpoints {
         build,
         every,

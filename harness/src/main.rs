@@ -13,6 +13,13 @@ use std::process::ExitCode;
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
+    // Output into a closed pipe (`harness list | head -1`) ends the process quietly, as
+    // it does other Unix tools, instead of a panic per print (Rust ignores SIGPIPE).
+    // SAFETY: setting a signal's disposition to its default, before any thread starts.
+    #[cfg(unix)]
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = harness::cli::Cli::parse();
     // Ctrl-C and SIGTERM print what finished, what stopped and how to go on.
     if let Err(e) = harness::interrupt::install() {

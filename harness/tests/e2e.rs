@@ -491,3 +491,25 @@ fn a_stopped_baseline_run_goes_on_from_its_checkpoint() {
 fn a_stopped_p3o_run_goes_on_from_its_checkpoint() {
     stopped_run_goes_on_from_its_checkpoint("p3o", TINY_P3O);
 }
+
+/// Output into a pipe whose reader has gone (`harness list | head -1`) ends the harness
+/// quietly, by SIGPIPE as other Unix tools, not with a panic.
+#[test]
+fn a_closed_pipe_ends_the_output_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_harness"))
+        .arg("list")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(
+        out.status.success() || out.status.signal() == Some(libc::SIGPIPE),
+        "{:?} {stderr}",
+        out.status
+    );
+}
