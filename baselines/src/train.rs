@@ -209,12 +209,14 @@ pub struct Checkpoint {
     learner: LearnerState,
 }
 
+/// The encoding ([`SavedRun::to_bytes`]: CBOR, float arrays as little-endian byte
+/// strings), and the counted step of the due evaluation ([`SavedRun::step`]).
 impl SavedRun for Checkpoint {
     fn to_bytes(&self) -> Vec<u8> {
-        Checkpoint::to_bytes(self)
+        to_cbor(self)
     }
     fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
-        Checkpoint::from_bytes(bytes)
+        from_cbor(bytes, CHECKPOINT_FORMAT)
     }
     fn step(&self) -> u64 {
         self.due_step
@@ -245,10 +247,6 @@ impl Checkpoint {
     pub fn episode(&self) -> u64 {
         self.episode
     }
-    /// Counted environment steps of the due evaluation.
-    pub fn step(&self) -> u64 {
-        self.due_step
-    }
     /// Training seconds when it was taken.
     pub fn wall_time_s(&self) -> f64 {
         self.due_wall_time_s
@@ -256,14 +254,6 @@ impl Checkpoint {
     /// Reports of the run before the due evaluation.
     pub fn reports(&self) -> usize {
         self.reports.len()
-    }
-    /// The CBOR encoding (float arrays as little-endian byte strings).
-    pub fn to_bytes(&self) -> Vec<u8> {
-        to_cbor(self)
-    }
-    /// Decode [`Checkpoint::to_bytes`]'s output.
-    pub fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
-        from_cbor(bytes, CHECKPOINT_FORMAT)
     }
 
     /// Errors unless this checkpoint is of `method`'s run with `seed` (the same method

@@ -4,6 +4,7 @@
 use baselines::{Dsmc, DsmcConfig, Dvrl, DvrlConfig, Method, SacConfig, Slac, SlacConfig, train};
 use burn::prelude::*;
 use envs::{Report, Task};
+use p3o::nets::checkpoint::SavedRun;
 
 fn tiny(sac: &mut SacConfig, horizon: u64) {
     sac.total_time_steps = 7 * horizon; // 6 counted episodes

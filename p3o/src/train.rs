@@ -636,21 +636,9 @@ impl P3oCheckpoint {
     pub fn iteration(&self) -> u64 {
         self.iteration
     }
-    /// Counted environment steps so far (of the last report).
-    pub fn step(&self) -> u64 {
-        self.steps
-    }
     /// Training seconds when it was taken.
     pub fn wall_time_s(&self) -> f64 {
         self.wall_time_s
-    }
-    /// The CBOR encoding (float arrays as little-endian byte strings).
-    pub fn to_bytes(&self) -> Vec<u8> {
-        to_cbor(self)
-    }
-    /// Decode [`P3oCheckpoint::to_bytes`]'s output.
-    pub fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
-        from_cbor(bytes, CHECKPOINT_FORMAT)
     }
     /// Errors unless this checkpoint is of the run of `config` on `task` with `seed`,
     /// written by `build`: [`train_with`] goes on only from such a checkpoint.
@@ -672,12 +660,14 @@ impl P3oCheckpoint {
     }
 }
 
+/// The encoding ([`SavedRun::to_bytes`]: CBOR, float arrays as little-endian byte
+/// strings), and the counted step of the last report ([`SavedRun::step`]).
 impl SavedRun for P3oCheckpoint {
     fn to_bytes(&self) -> Vec<u8> {
-        P3oCheckpoint::to_bytes(self)
+        to_cbor(self)
     }
     fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
-        P3oCheckpoint::from_bytes(bytes)
+        from_cbor(bytes, CHECKPOINT_FORMAT)
     }
     fn step(&self) -> u64 {
         self.steps

@@ -2,6 +2,7 @@
 //! presets and configuration errors.
 
 use envs::{Report, Task, TaskName};
+use p3o::nets::checkpoint::SavedRun;
 use p3o::train::{
     FitMethod, P3oConfig, PRESETS, PolicyKind, budget_for_iterations, iterations_for_budget, train,
 };
