@@ -169,7 +169,7 @@ pub struct TrainSummary {
 }
 
 /// Version of the [`Checkpoint`] encoding; a checkpoint of another version is refused.
-pub const CHECKPOINT_FORMAT: u32 = 1;
+pub const CHECKPOINT_FORMAT: u32 = 2;
 
 /// The diagnostics of a baseline report, in their order.
 const DIAGNOSTICS: [&str; 10] = [
@@ -192,7 +192,6 @@ const DIAGNOSTICS: [&str; 10] = [
 /// every random draw comes from a stream named by the run seed and a counter.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Checkpoint {
-    format: u32,
     build: String,
     method: String,
     settings: String,
@@ -209,11 +208,11 @@ pub struct Checkpoint {
     learner: LearnerState,
 }
 
-/// The encoding ([`SavedRun::to_bytes`]: CBOR, float arrays as little-endian byte
-/// strings), and the counted step of the due evaluation ([`SavedRun::step`]).
+/// The encoding ([`SavedRun::to_bytes`]: [`to_cbor`]'s checksummed header and CBOR),
+/// and the counted step of the due evaluation ([`SavedRun::step`]).
 impl SavedRun for Checkpoint {
     fn to_bytes(&self) -> Vec<u8> {
-        to_cbor(self)
+        to_cbor(self, CHECKPOINT_FORMAT)
     }
     fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
         from_cbor(bytes, CHECKPOINT_FORMAT)
@@ -487,7 +486,6 @@ impl Run<'_, '_, '_> {
             && self.last_checkpoint.elapsed() >= c.every
         {
             let checkpoint = Checkpoint {
-                format: CHECKPOINT_FORMAT,
                 build: c.build.clone(),
                 method: method.name().to_string(),
                 settings: method.settings(),

@@ -407,7 +407,7 @@ fn a_checkpoint_of_another_run_is_refused() {
     let e = Checkpoint::from_bytes(&bytes[..bytes.len() / 2])
         .unwrap_err()
         .to_string();
-    assert!(e.contains("it cannot be decoded"), "{e}");
+    assert!(e.contains("it was cut short"), "{e}");
     let e = first
         .fits(&dvrl(), 3, "another build")
         .unwrap_err()

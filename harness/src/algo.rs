@@ -211,6 +211,10 @@ pub enum CheckpointUse {
     },
     /// The checkpoint cannot be used (why): the run trains from its start.
     Unusable(String),
+    /// The learner refused the checkpoint it was to go on from (why), before it reported
+    /// or changed anything (after [`CheckpointUse::Resumed`]): the run trains from its
+    /// start instead.
+    Refused(String),
 }
 
 /// `c.resume` decoded and checked by `fits` (given the checkpoint and `c.build`): the
@@ -230,7 +234,7 @@ pub fn decode_checkpoint<C: SavedRun>(
 /// `decoded` is [`decode_checkpoint`]'s (an error: the checkpoint is
 /// [`CheckpointUse::Unusable`]), `train` trains (resuming from what it is given), and a
 /// checkpoint error from `train` ([`Refusal`]; raised before it reports or changes
-/// anything) makes the checkpoint unusable too and the run trains again from the start.
+/// anything) is [`CheckpointUse::Refused`] and the run trains again from the start.
 pub fn train_with_checkpoints<C: SavedRun, E: Refusal + Into<LearnerError>>(
     c: RunCheckpoints<'_>,
     decoded: Option<Result<C, String>>,
@@ -268,7 +272,7 @@ pub fn train_with_checkpoints<C: SavedRun, E: Refusal + Into<LearnerError>>(
     });
     let evaluation = match first {
         Err(e) if resumed && e.refusal().is_some() => {
-            note(CheckpointUse::Unusable(e.refusal().unwrap_or_default()));
+            note(CheckpointUse::Refused(e.refusal().unwrap_or_default()));
             train(CheckpointsOf {
                 build,
                 every,

@@ -290,6 +290,7 @@ mod tests {
     fn a_checkpoint_that_cannot_be_restored_is_dropped_and_the_run_starts_over() {
         use crate::algo::{CheckpointUse, RunCheckpoints, RunSpec};
         use ciborium::Value;
+        use p3o::nets::checkpoint::{from_cbor, to_cbor};
         let runner = TypedRunner::<Dvrl>::new(Algorithm::Dvrl);
         let int = |v: i64| toml::Value::Integer(v);
         let settings = set(&[
@@ -352,7 +353,8 @@ mod tests {
         train(None, &mut saved, &mut notes);
         assert!(notes.is_empty() && !saved.is_empty());
         // The first checkpoint with its actor's first parameter given another shape.
-        let mut value: Value = ciborium::from_reader(saved[0].as_slice()).unwrap();
+        let format = baselines::train::CHECKPOINT_FORMAT;
+        let mut value: Value = from_cbor(&saved[0], format).unwrap();
         fn field<'v>(v: &'v mut Value, name: &str) -> &'v mut Value {
             let Value::Map(entries) = v else {
                 panic!("a map")
@@ -364,8 +366,7 @@ mod tests {
         let first = &mut actor.as_array_mut().unwrap()[0];
         let shape = field(first, "shape");
         shape.as_array_mut().unwrap().reverse();
-        let mut broken = Vec::new();
-        ciborium::into_writer(&value, &mut broken).unwrap();
+        let broken = to_cbor(&value, format);
 
         let (mut resaved, mut notes) = (Vec::new(), Vec::new());
         let reports = train(Some(broken), &mut resaved, &mut notes);
@@ -375,7 +376,7 @@ mod tests {
             "{notes:?}"
         );
         match &notes[1] {
-            CheckpointUse::Unusable(why) => {
+            CheckpointUse::Refused(why) => {
                 assert!(why.contains("the actor: parameter 0 has shape"), "{why}")
             }
             other => panic!("{other:?}"),

@@ -566,23 +566,30 @@ fn checkpoint_note<'a>(
     path: &'a Path,
     progress: &'a Progress,
 ) -> impl FnMut(CheckpointUse) + 'a {
-    move |what: CheckpointUse| match what {
-        CheckpointUse::Resumed { step, detail } => {
-            crate::interrupt::checkpointed(label, step);
-            progress.println(&format!(
-                "{label}: goes on from its checkpoint at step {step} ({detail})"
-            ));
-        }
-        CheckpointUse::Unusable(why) => {
-            crate::interrupt::forget_checkpoint(label);
-            let removed = match fs::remove_file(path) {
-                Ok(()) => "removed it".to_string(),
-                Err(e) => format!("could not remove it ({e})"),
-            };
-            progress.println(&format!(
-                "{label}: warning: its checkpoint is not used: {why}; {removed}, and the run trains from its start"
-            ));
-        }
+    move |what: CheckpointUse| {
+        let (why, not_used, start) = match what {
+            CheckpointUse::Resumed { step, detail } => {
+                crate::interrupt::checkpointed(label, step);
+                progress.println(&format!(
+                    "{label}: goes on from its checkpoint at step {step} ({detail})"
+                ));
+                return;
+            }
+            CheckpointUse::Unusable(why) => (why, "is not used", "trains from its start"),
+            CheckpointUse::Refused(why) => (
+                why,
+                "could not be restored after all",
+                "trains from its start instead",
+            ),
+        };
+        crate::interrupt::forget_checkpoint(label);
+        let removed = match fs::remove_file(path) {
+            Ok(()) => "removed it".to_string(),
+            Err(e) => format!("could not remove it ({e})"),
+        };
+        progress.println(&format!(
+            "{label}: warning: its checkpoint {not_used}: {why}; {removed}, and the run {start}"
+        ));
     }
 }
 

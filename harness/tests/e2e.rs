@@ -356,7 +356,7 @@ fn an_interrupted_sweep_says_what_it_kept_and_how_to_go_on() {
 
 /// A run stopped after its first checkpoint goes on from it when the command is run
 /// again, to the CSV of a run never stopped (time columns aside), and removes the
-/// checkpoint when done; a checkpoint that cannot be decoded is removed with a warning
+/// checkpoint when done; a file that is not a checkpoint is removed with a warning
 /// and the run trains from its start, to the same CSV. `settings` shrink the run;
 /// `algo` is its algorithm on light-dark-2d, seed 0.
 fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
@@ -432,7 +432,9 @@ fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
     let said = String::from_utf8_lossy(&again.stdout);
     assert!(again.status.success(), "{again:?}");
     assert!(
-        said.contains("seed-0: warning: its checkpoint is not used: it cannot be decoded"),
+        said.contains(
+            "seed-0: warning: its checkpoint is not used: it is not a checkpoint of this program"
+        ),
         "{said}"
     );
     assert!(

@@ -607,7 +607,7 @@ pub const DIAGNOSTICS: [&str; 15] = [
 ];
 
 /// Version of the [`P3oCheckpoint`] encoding; a checkpoint of another version is refused.
-pub const CHECKPOINT_FORMAT: u32 = 1;
+pub const CHECKPOINT_FORMAT: u32 = 2;
 
 /// A P3O run's state after one of its iterations and that iteration's evaluation: the
 /// policy's parameters and Adam's moments, the counters and the reports so far.
@@ -616,7 +616,6 @@ pub const CHECKPOINT_FORMAT: u32 = 1;
 /// streams named by the run seed and its index.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct P3oCheckpoint {
-    format: u32,
     build: String,
     settings: String,
     seed: u64,
@@ -660,11 +659,11 @@ impl P3oCheckpoint {
     }
 }
 
-/// The encoding ([`SavedRun::to_bytes`]: CBOR, float arrays as little-endian byte
-/// strings), and the counted step of the last report ([`SavedRun::step`]).
+/// The encoding ([`SavedRun::to_bytes`]: [`to_cbor`]'s checksummed header and CBOR),
+/// and the counted step of the last report ([`SavedRun::step`]).
 impl SavedRun for P3oCheckpoint {
     fn to_bytes(&self) -> Vec<u8> {
-        to_cbor(self)
+        to_cbor(self, CHECKPOINT_FORMAT)
     }
     fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
         from_cbor(bytes, CHECKPOINT_FORMAT)
@@ -1054,7 +1053,6 @@ where
             && last_checkpoint.elapsed() >= c.every
         {
             let checkpoint = P3oCheckpoint {
-                format: CHECKPOINT_FORMAT,
                 build: c.build.clone(),
                 settings: run_settings(task, config),
                 seed,

@@ -505,24 +505,23 @@ fn a_checkpoint_of_another_run_is_refused() {
         "{e}"
     );
     let bytes = first.to_bytes();
-    let e = P3oCheckpoint::from_bytes(&bytes[..10])
+    let e = P3oCheckpoint::from_bytes(&bytes[..bytes.len() - 10])
         .unwrap_err()
         .to_string();
-    assert!(e.contains("it cannot be decoded"), "{e}");
-    let mut other_format = first.to_bytes();
-    // The format field's value (1) follows its name; CBOR keeps small integers in the
-    // byte after the key.
-    let at = other_format
-        .windows(6)
-        .position(|w| w == b"format")
-        .unwrap()
-        + 6;
-    other_format[at] = 9;
+    assert!(e.contains("it was cut short"), "{e}");
+    let mut damaged = bytes.clone();
+    let last = damaged.len() - 1;
+    damaged[last] ^= 0x10;
+    let e = P3oCheckpoint::from_bytes(&damaged).unwrap_err().to_string();
+    assert!(e.contains("it is damaged"), "{e}");
+    // The header's format (bytes 8..12, little-endian) names the encoding's version.
+    let mut other_format = bytes;
+    other_format[8] = 9;
     let e = P3oCheckpoint::from_bytes(&other_format)
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("it has format 9 and this version reads format 1"),
+        e.contains("it has format 9 and this version reads format 2"),
         "{e}"
     );
 }

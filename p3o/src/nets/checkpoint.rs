@@ -1,7 +1,8 @@
 //! Training state saved to go on later: a module's parameters and an [`Adam`]'s moments,
 //! **by position** (the module's visiting order), so that a learner rebuilt from its
 //! configuration (whose parameters have fresh ids) continues from the saved values, and
-//! the CBOR encoding of a whole checkpoint.
+//! the encoding of a whole checkpoint (a header with the payload's length and CRC-32,
+//! then CBOR).
 //!
 //! Float arrays are stored as byte strings of their values in little-endian order, so a
 //! checkpoint of a large replay buffer costs its size in bytes, not a CBOR item per value.
@@ -377,7 +378,7 @@ pub struct Checkpoints<'a, C> {
 
 /// A learner's checkpoint as a program that stores it sees it (the harness).
 pub trait SavedRun: Sized {
-    /// The CBOR encoding.
+    /// The encoding ([`to_cbor`]).
     fn to_bytes(&self) -> Vec<u8>;
     /// Decode [`SavedRun::to_bytes`]'s output (its format checked).
     fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError>;
@@ -388,34 +389,93 @@ pub trait SavedRun: Sized {
     fn position(&self) -> String;
 }
 
-/// CBOR encoding of a checkpoint (float arrays as little-endian byte strings).
-pub fn to_cbor<C: Serialize>(checkpoint: &C) -> Vec<u8> {
-    let mut out = Vec::new();
+/// The first bytes of every checkpoint ([`to_cbor`]).
+const MAGIC: &[u8; 8] = b"p3o-ckpt";
+/// Bytes before the CBOR payload: [`MAGIC`], the format (u32), the payload's length (u64)
+/// and its CRC-32 (u32), all little-endian.
+const HEADER_LEN: usize = 24;
+
+/// The encoding of a checkpoint of version `format`: a fixed 24-byte header (the mark
+/// `p3o-ckpt`, the format, the payload's length and its CRC-32) and then the checkpoint
+/// as CBOR (float arrays as little-endian byte strings). The header lets [`from_cbor`]
+/// refuse a checkpoint of another format without decoding it, and a file that was cut
+/// short or damaged (a flipped bit in a float array would otherwise restore silently).
+pub fn to_cbor<C: Serialize>(checkpoint: &C, format: u32) -> Vec<u8> {
+    let mut out = vec![0; HEADER_LEN];
     ciborium::into_writer(checkpoint, &mut out).expect("writing CBOR into memory");
+    let payload = &out[HEADER_LEN..];
+    let (len, crc) = (payload.len() as u64, crc32fast::hash(payload));
+    out[..8].copy_from_slice(MAGIC);
+    out[8..12].copy_from_slice(&format.to_le_bytes());
+    out[12..20].copy_from_slice(&len.to_le_bytes());
+    out[20..24].copy_from_slice(&crc.to_le_bytes());
     out
 }
 
-/// Decode [`to_cbor`]'s output of a checkpoint struct whose field `format` must be
-/// `format` (checked first, so a checkpoint of another format is named as such).
+/// Decode [`to_cbor`]'s output, which must be of version `format`. The header is checked
+/// first (the mark, the format, the length, the checksum), so each kind of unusable file
+/// is named as such.
 pub fn from_cbor<C: serde::de::DeserializeOwned>(
     bytes: &[u8],
     format: u32,
 ) -> Result<C, CheckpointError> {
-    #[derive(Deserialize)]
-    struct Header {
-        format: u32,
-    }
-    let decode_error = |e: ciborium::de::Error<std::io::Error>| {
-        CheckpointError(format!("it cannot be decoded ({e})"))
+    let word = |at: usize, n: usize| -> u64 {
+        let mut b = [0u8; 8];
+        b[..n].copy_from_slice(&bytes[at..at + n]);
+        u64::from_le_bytes(b)
     };
-    let header: Header = ciborium::from_reader(bytes).map_err(decode_error)?;
-    if header.format != format {
+    if bytes.len() < HEADER_LEN || &bytes[..8] != MAGIC {
         return Err(CheckpointError(format!(
-            "it has format {} and this version reads format {format}",
-            header.format
+            "it is not a checkpoint of this program: {}",
+            match layout_one_format(bytes) {
+                Some(old) => format!(
+                    "it has format {old}, an earlier layout without a header, and this \
+                     version reads format {format}"
+                ),
+                None => format!(
+                    "its {} byte(s) do not start with the mark `p3o-ckpt`",
+                    bytes.len()
+                ),
+            }
         )));
     }
-    ciborium::from_reader(bytes).map_err(decode_error)
+    let saved_format = word(8, 4);
+    if saved_format != u64::from(format) {
+        return Err(CheckpointError(format!(
+            "it has format {saved_format} and this version reads format {format}"
+        )));
+    }
+    let (len, payload) = (word(12, 8), &bytes[HEADER_LEN..]);
+    if payload.len() as u64 != len {
+        return Err(CheckpointError(format!(
+            "it was cut short or run on: its header gives {len} payload bytes, and the \
+             file holds {}",
+            payload.len()
+        )));
+    }
+    let (crc, actual) = (word(20, 4), u64::from(crc32fast::hash(payload)));
+    if crc != actual {
+        return Err(CheckpointError(format!(
+            "it is damaged: its payload's CRC-32 is {actual:08x}, and its header \
+             gives {crc:08x}"
+        )));
+    }
+    ciborium::from_reader(payload)
+        .map_err(|e| CheckpointError(format!("it cannot be decoded ({e})")))
+}
+
+/// The format of a checkpoint of the first layout (CBOR of a struct whose first field
+/// is `format`, with no header), if `bytes` is one; for a clear message only.
+fn layout_one_format(bytes: &[u8]) -> Option<u64> {
+    #[derive(Deserialize)]
+    struct Header {
+        format: u64,
+    }
+    // A CBOR map of up to 23 entries (a struct) begins with 0xa0 + its length.
+    matches!(bytes.first(), Some(0xa1..=0xb7))
+        .then(|| ciborium::from_reader::<Header, _>(bytes).ok())
+        .flatten()
+        .map(|h| h.format)
 }
 
 /// Errors unless a checkpoint of `saved_build` may be resumed by `build`.
@@ -551,5 +611,71 @@ mod tests {
             )
             .unwrap_err();
         assert!(e.to_string().contains("critic optimiser"), "{e}");
+    }
+
+    /// The header names each kind of unusable file: another format, a file cut short or
+    /// run on, a flipped bit anywhere in the payload, a file of the first (header-less)
+    /// layout, and one that is not a checkpoint at all.
+    #[test]
+    fn the_header_refuses_other_formats_and_damaged_files() {
+        #[derive(Debug, PartialEq, Serialize, Deserialize)]
+        struct Saved {
+            name: String,
+            values: Floats,
+        }
+        let saved = Saved {
+            name: "run".into(),
+            values: Floats::from_f32(&[1.0, -2.5, 3.25]),
+        };
+        let bytes = to_cbor(&saved, 7);
+        assert_eq!(&bytes[..8], b"p3o-ckpt");
+        assert_eq!(from_cbor::<Saved>(&bytes, 7), Ok(saved));
+        let refused = |bytes: &[u8]| from_cbor::<Saved>(bytes, 7).unwrap_err().to_string();
+        let e = refused(&to_cbor(&"other", 6));
+        assert!(
+            e.contains("it has format 6 and this version reads format 7"),
+            "{e}"
+        );
+        let e = refused(&bytes[..bytes.len() - 1]);
+        let payload = bytes.len() - HEADER_LEN;
+        assert!(
+            e.contains(&format!(
+                "cut short or run on: its header gives {payload} payload bytes, and the file holds {}",
+                payload - 1
+            )),
+            "{e}"
+        );
+        let e = refused(&[&bytes[..], &[0]].concat());
+        assert!(e.contains("cut short or run on"), "{e}");
+        // Every single flipped bit of the payload is caught by the checksum.
+        for at in HEADER_LEN..bytes.len() {
+            for bit in 0..8 {
+                let mut flipped = bytes.clone();
+                flipped[at] ^= 1 << bit;
+                let e = refused(&flipped);
+                assert!(e.contains("it is damaged: its payload's CRC-32 is"), "{e}");
+            }
+        }
+        #[derive(Serialize)]
+        struct LayoutOne {
+            format: u32,
+            name: String,
+        }
+        let mut old = Vec::new();
+        let layout_one = LayoutOne {
+            format: 1,
+            name: "run".into(),
+        };
+        ciborium::into_writer(&layout_one, &mut old).unwrap();
+        let e = refused(&old);
+        assert!(
+            e.contains("it has format 1, an earlier layout without a header, and this version reads format 7"),
+            "{e}"
+        );
+        let e = refused(b"not a checkpoint");
+        assert!(
+            e.contains("its 16 byte(s) do not start with the mark `p3o-ckpt`"),
+            "{e}"
+        );
     }
 }
