@@ -268,9 +268,10 @@ pub fn round_dir(out: &Path, k: u64, repeats: u64) -> PathBuf {
 pub struct BenchOutcome {
     /// One row per run, in the order they ran.
     pub rows: Vec<BenchRow>,
-    /// With more than one round: minimum, median and maximum per pair.
+    /// With more than one round, or into a directory that has a summary: minimum, median
+    /// and maximum per pair.
     pub summary: Vec<BenchSummary>,
-    /// `bench.csv`, and `bench-summary.csv` with more than one round.
+    /// `bench.csv`, and `bench-summary.csv` when [`BenchOutcome::summary`] is made.
     pub written: Vec<PathBuf>,
     /// What happened to rows of earlier calls in those files (kept, or their file set
     /// aside because its columns differ).
@@ -366,22 +367,34 @@ pub fn bench(
             rows.push(row);
         }
     }
-    // Rows of other pairs from earlier calls into the same directory are kept.
+    write_tables(&req.out, &pairs, rows, repeats)
+}
+
+/// Write `bench.csv` and, with more than one round or where a summary of earlier calls
+/// is there, `bench-summary.csv` into `out`, keeping the rows of other pairs than `pairs`
+/// from earlier calls.
+/// With one round the summary's rows of `pairs` are that run's (minimum = median =
+/// maximum), so an earlier summary of a pair measured again is not left stale beside
+/// `bench.csv`'s new rows.
+fn write_tables(
+    out: &Path,
+    pairs: &[(TaskName, Algorithm)],
+    rows: Vec<BenchRow>,
+    repeats: u64,
+) -> Result<BenchOutcome, HarnessError> {
     let mut notes = Vec::new();
-    let path = req.out.join("bench.csv");
-    let text = merge_earlier_rows(&path, &bench_csv(&rows), &pairs, &mut notes)?;
+    let path = out.join("bench.csv");
+    let text = merge_earlier_rows(&path, &bench_csv(&rows), pairs, &mut notes)?;
     atomic_write(&path, text.as_bytes())?;
     let mut written = vec![path];
-    let summary = if repeats > 1 {
-        let summary = summarise(&pairs, &rows);
-        let path = req.out.join("bench-summary.csv");
-        let text = merge_earlier_rows(&path, &summary_csv(&summary), &pairs, &mut notes)?;
+    let path = out.join("bench-summary.csv");
+    let mut summary = Vec::new();
+    if repeats > 1 || path.exists() {
+        summary = summarise(pairs, &rows);
+        let text = merge_earlier_rows(&path, &summary_csv(&summary), pairs, &mut notes)?;
         atomic_write(&path, text.as_bytes())?;
         written.push(path);
-        summary
-    } else {
-        Vec::new()
-    };
+    }
     Ok(BenchOutcome {
         rows,
         summary,
@@ -785,6 +798,57 @@ mod tests {
             "task,algorithm,old_column\nlight-dark-2d,slac,1\n"
         );
         assert!(notes[1].contains("had other columns"), "{notes:?}");
+    }
+
+    /// A summary is written with more than one round; a later one-round call into the
+    /// same directory replaces the summary rows of the pair it measures again (so they
+    /// agree with `bench.csv`'s), keeps the other pairs', and a one-round call into a
+    /// fresh directory writes no summary.
+    #[test]
+    fn a_one_round_call_replaces_the_summary_rows_of_its_pairs() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let (slac, dvrl) = (
+            (TaskName::LightDark2d, Algorithm::Slac),
+            (TaskName::LightDark2d, Algorithm::Dvrl),
+        );
+        let rounds = [
+            row(Algorithm::Slac, 1, 3.0, 40.0),
+            row(Algorithm::Dvrl, 1, 5.0, 17.0),
+            row(Algorithm::Dvrl, 2, 6.0, 18.0),
+            row(Algorithm::Slac, 2, 2.0, 41.0),
+        ];
+        let first = write_tables(dir.path(), &[slac, dvrl], rounds.to_vec(), 2).expect("write");
+        assert_eq!((first.summary.len(), first.written.len()), (2, 2));
+        let later = [row(Algorithm::Dvrl, 1, 4.5, 16.0)];
+        let second = write_tables(dir.path(), &[dvrl], later.to_vec(), 1).expect("write");
+        assert_eq!((second.summary.len(), second.written.len()), (1, 2));
+        let notes = second.notes;
+        assert!(
+            notes.iter().any(|n| n.contains("bench-summary.csv")),
+            "{notes:?}"
+        );
+        let text = std::fs::read_to_string(dir.path().join("bench-summary.csv")).expect("read");
+        let per_1000 = 4 + BENCH_COLUMNS[3..]
+            .iter()
+            .position(|c| *c == "per_1000_steps_s")
+            .expect("column");
+        let cell = |algo: &str, stat: &str| -> (String, String) {
+            let line = (text.lines())
+                .find(|l| l.starts_with(&format!("light-dark-2d,{algo},{stat},")))
+                .unwrap_or_else(|| panic!("{algo} {stat} in {text}"));
+            let fields: Vec<&str> = line.split(',').collect();
+            (fields[3].to_string(), fields[per_1000].to_string())
+        };
+        for stat in ["min", "median", "max"] {
+            assert_eq!(cell("dvrl", stat), ("1".into(), "4.5".into()), "{text}");
+        }
+        assert_eq!(cell("slac", "min"), ("2".into(), "2".into()));
+        assert_eq!(cell("slac", "max"), ("2".into(), "3".into()));
+        let fresh = tempfile::tempdir().expect("tmp");
+        let third = write_tables(fresh.path(), &[dvrl], later.to_vec(), 1).expect("write");
+        assert!(third.summary.is_empty());
+        assert_eq!(third.written, vec![fresh.path().join("bench.csv")]);
+        assert!(!fresh.path().join("bench-summary.csv").exists());
     }
 
     #[test]

@@ -268,7 +268,8 @@ pub struct BenchArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Output directory: `bench.csv` (a later call into it adds its pairs and replaces the
-    /// rows of pairs it measures again) and the timed runs under `runs/`
+    /// rows of pairs it measures again; so does a `bench-summary.csv` there, also with one
+    /// round) and the timed runs under `runs/`
     /// (`runs/repeat-<k>/` with `--repeats`; finished runs there are reused; delete it to
     /// measure again).
     #[arg(long, default_value = "results/bench")]
