@@ -182,6 +182,57 @@ impl Quirks {
     pub fn dsmc_planner_past_horizon(&self) -> bool {
         self.reference_compat || self.dsmc_planner_past_horizon
     }
+    /// Each single quirk switch with its value and the method it belongs to.
+    fn switches(&self) -> [(&'static str, bool, &'static str); 5] {
+        [
+            (
+                "dvrl_actor_next_belief",
+                self.dvrl_actor_next_belief,
+                "DVRL",
+            ),
+            (
+                "dsmc_unnormalised_planner_init",
+                self.dsmc_unnormalised_planner_init,
+                "DualSMC",
+            ),
+            (
+                "dsmc_raw_policy_input",
+                self.dsmc_raw_policy_input,
+                "DualSMC",
+            ),
+            (
+                "dsmc_require_p_equals_m",
+                self.dsmc_require_p_equals_m,
+                "DualSMC",
+            ),
+            (
+                "dsmc_planner_past_horizon",
+                self.dsmc_planner_past_horizon,
+                "DualSMC",
+            ),
+        ]
+    }
+    /// Errors if a quirk of another method than `method` (`DVRL`, `DualSMC`) is switched
+    /// on: it would do nothing, so the run would not be what its configuration says.
+    pub fn check_method(&self, method: &str) -> Result<(), crate::BaselineError> {
+        match self
+            .switches()
+            .into_iter()
+            .find(|&(_, on, of)| on && of != method)
+        {
+            None => Ok(()),
+            Some((name, _, of)) => Err(crate::BaselineError::InvalidConfig(format!(
+                "quirks.{name} is a {of} quirk and does nothing in {method}; switch it off \
+                 ({method}'s own: {})",
+                self.switches()
+                    .iter()
+                    .filter(|(_, _, m)| *m == method)
+                    .map(|(n, _, _)| *n)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))),
+        }
+    }
 }
 
 /// SLAC (BASELINES.md §4): GRU actor on observations, twin state critics on one
@@ -382,5 +433,35 @@ mod tests {
             ..Quirks::default()
         };
         assert!(one.dsmc_unnormalised_planner_init() && !one.dvrl_actor_next_belief());
+    }
+
+    /// A method refuses another method's quirk (it would do nothing) and takes its own
+    /// and `reference_compat`.
+    #[test]
+    fn a_quirk_of_another_method_is_refused() {
+        let dsmc_quirk = Quirks {
+            dsmc_raw_policy_input: true,
+            ..Quirks::default()
+        };
+        let e = dsmc_quirk.check_method("DVRL").unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "invalid baseline configuration: quirks.dsmc_raw_policy_input is a DualSMC quirk and does nothing in DVRL; switch it off (DVRL's own: dvrl_actor_next_belief)"
+        );
+        assert_eq!(dsmc_quirk.check_method("DualSMC"), Ok(()));
+        let dvrl_quirk = Quirks {
+            dvrl_actor_next_belief: true,
+            ..Quirks::default()
+        };
+        let e = dvrl_quirk.check_method("DualSMC").unwrap_err().to_string();
+        assert!(
+            e.contains("quirks.dvrl_actor_next_belief is a DVRL quirk"),
+            "{e}"
+        );
+        assert!(e.contains("(DualSMC's own: dsmc_unnormalised_planner_init, dsmc_raw_policy_input, dsmc_require_p_equals_m, dsmc_planner_past_horizon)"), "{e}");
+        for method in ["DVRL", "DualSMC"] {
+            assert_eq!(Quirks::reference().check_method(method), Ok(()));
+            assert_eq!(Quirks::default().check_method(method), Ok(()));
+        }
     }
 }

@@ -421,6 +421,14 @@ fn learner_refused_settings_are_bad_input_before_any_run() {
         &["--set", "dvrl.sac.eval_every_episodes=0"],
         &["eval_every_episodes must be positive"],
     );
+    // A quirk of another method would do nothing.
+    check(
+        "dvrl",
+        "light-dark-2d",
+        out,
+        &["--set", "dvrl.quirks.dsmc_raw_policy_input=true"],
+        &["quirks.dsmc_raw_policy_input is a DualSMC quirk and does nothing in DVRL"],
+    );
     assert!(!dir.path().join("out").exists(), "nothing was written");
     let file = dir.path().join("afile");
     std::fs::write(&file, "").unwrap();
