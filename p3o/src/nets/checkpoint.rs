@@ -449,7 +449,7 @@ pub fn from_cbor<C: serde::de::DeserializeOwned>(
     if payload.len() as u64 != len {
         return Err(CheckpointError(format!(
             "it was cut short or run on: its header gives {len} payload bytes, and the \
-             file holds {}",
+             file holds {} after the header",
             payload.len()
         )));
     }
@@ -640,7 +640,7 @@ mod tests {
         let payload = bytes.len() - HEADER_LEN;
         assert!(
             e.contains(&format!(
-                "cut short or run on: its header gives {payload} payload bytes, and the file holds {}",
+                "cut short or run on: its header gives {payload} payload bytes, and the file holds {} after the header",
                 payload - 1
             )),
             "{e}"
