@@ -1,7 +1,9 @@
 //! Size and wall-clock cost of a baseline checkpoint at the light-dark README sizes: a
 //! DVRL learner (paper configuration, 500 000-transition replay buffer) whose buffer is
-//! filled with copies of one random episode; then its state is saved, CBOR-encoded,
-//! written to a file and synced, read back, decoded and restored into a fresh learner.
+//! filled with copies of one random episode; then its state is saved, encoded as a
+//! checkpoint is (`p3o::nets::checkpoint::to_cbor`: CBOR and the header's CRC-32),
+//! written to a file and synced, read back, checked and decoded, and restored into a
+//! fresh learner.
 //! Run with `cargo run --release -p baselines --example checkpoint_timing [DIR]` (the
 //! file goes to DIR, default the system's temporary directory, and is removed after).
 
@@ -10,6 +12,7 @@ use baselines::sac::LearnerState;
 use baselines::{Dvrl, DvrlConfig, Method};
 use burn::prelude::*;
 use envs::{Task, stream};
+use p3o::nets::checkpoint::{from_cbor, to_cbor};
 use std::io::Write;
 use std::time::Instant;
 
@@ -46,9 +49,8 @@ fn main() {
     let state = dvrl.save_state();
     time("save_state", t);
     let t = Instant::now();
-    let mut bytes = Vec::new();
-    ciborium::into_writer(&state, &mut bytes).unwrap();
-    time("CBOR encoding", t);
+    let bytes = to_cbor(&state, 0);
+    time("encoding (CBOR, CRC-32)", t);
     println!("encoded size {:.1} MB", bytes.len() as f64 / 1e6);
     let path = dir.join(format!("checkpoint-timing-{}.cbor", std::process::id()));
     let t = Instant::now();
@@ -61,8 +63,8 @@ fn main() {
     let bytes = std::fs::read(&path).unwrap();
     time("read", t);
     let t = Instant::now();
-    let state: LearnerState = ciborium::from_reader(bytes.as_slice()).unwrap();
-    time("CBOR decoding", t);
+    let state: LearnerState = from_cbor(&bytes, 0).unwrap();
+    time("checking and decoding", t);
     let mut fresh = Dvrl::new(task, config, 0, &device).unwrap();
     let t = Instant::now();
     fresh.restore_state(&state).unwrap();

@@ -509,14 +509,12 @@ fn a_checkpoint_of_another_run_is_refused() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("it was cut short"), "{e}");
-    let mut damaged = bytes.clone();
+    let mut damaged = bytes;
     let last = damaged.len() - 1;
     damaged[last] ^= 0x10;
     let e = P3oCheckpoint::from_bytes(&damaged).unwrap_err().to_string();
     assert!(e.contains("it is damaged"), "{e}");
-    // The header's format (bytes 8..12, little-endian) names the encoding's version.
-    let mut other_format = bytes;
-    other_format[8] = 9;
+    let other_format = p3o::nets::checkpoint::to_cbor(&first, 9);
     let e = P3oCheckpoint::from_bytes(&other_format)
         .unwrap_err()
         .to_string();

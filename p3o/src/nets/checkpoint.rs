@@ -392,80 +392,98 @@ pub trait SavedRun: Sized {
 /// The first bytes of every checkpoint ([`to_cbor`]).
 const MAGIC: &[u8; 8] = b"p3o-ckpt";
 /// Bytes before the CBOR payload: [`MAGIC`], the format (u32), the payload's length (u64)
-/// and its CRC-32 (u32), all little-endian.
+/// and the CRC-32 (u32) of the 20 header bytes before it and the payload, all
+/// little-endian.
 const HEADER_LEN: usize = 24;
 
+/// The CRC-32 that the header of `bytes` (a whole checkpoint) stores: of the header's
+/// first 20 bytes and the payload.
+fn checksum(bytes: &[u8]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(&bytes[..20]);
+    h.update(&bytes[HEADER_LEN..]);
+    h.finalize()
+}
+
 /// The encoding of a checkpoint of version `format`: a fixed 24-byte header (the mark
-/// `p3o-ckpt`, the format, the payload's length and its CRC-32) and then the checkpoint
-/// as CBOR (float arrays as little-endian byte strings). The header lets [`from_cbor`]
-/// refuse a checkpoint of another format without decoding it, and a file that was cut
-/// short or damaged (a flipped bit in a float array would otherwise restore silently).
+/// `p3o-ckpt`, the format, the payload's length and a CRC-32 of the rest of the header
+/// and the payload), then the checkpoint as CBOR (float arrays as little-endian byte
+/// strings). The header lets [`from_cbor`] refuse a file that was cut short or damaged
+/// (a flipped bit in a float array would otherwise restore silently), and one of
+/// another format without decoding it.
 pub fn to_cbor<C: Serialize>(checkpoint: &C, format: u32) -> Vec<u8> {
     let mut out = vec![0; HEADER_LEN];
     ciborium::into_writer(checkpoint, &mut out).expect("writing CBOR into memory");
-    let payload = &out[HEADER_LEN..];
-    let (len, crc) = (payload.len() as u64, crc32fast::hash(payload));
+    let len = (out.len() - HEADER_LEN) as u64;
     out[..8].copy_from_slice(MAGIC);
     out[8..12].copy_from_slice(&format.to_le_bytes());
     out[12..20].copy_from_slice(&len.to_le_bytes());
+    let crc = checksum(&out);
     out[20..24].copy_from_slice(&crc.to_le_bytes());
     out
 }
 
 /// Decode [`to_cbor`]'s output, which must be of version `format`. The header is checked
-/// first (the mark, the format, the length, the checksum), so each kind of unusable file
+/// first, in this order: the mark, the length, the checksum (so a damaged header is
+/// named as damage, not as another format), the format; so each kind of unusable file
 /// is named as such.
 pub fn from_cbor<C: serde::de::DeserializeOwned>(
     bytes: &[u8],
     format: u32,
 ) -> Result<C, CheckpointError> {
+    let refuse = |why: String| Err(CheckpointError(why));
+    if !bytes.starts_with(&MAGIC[..bytes.len().min(8)]) || bytes.is_empty() {
+        return refuse(match layout_one_format(bytes) {
+            Some(old) => format!(
+                "it has format {old} (the first layout, without a header), and this \
+                 version reads format {format}"
+            ),
+            None => format!(
+                "it is not a checkpoint of this program: its {} byte(s) do not start \
+                 with the mark `p3o-ckpt`",
+                bytes.len()
+            ),
+        });
+    }
+    if bytes.len() < HEADER_LEN {
+        return refuse(format!(
+            "it was cut short inside its {HEADER_LEN}-byte header ({} byte(s))",
+            bytes.len()
+        ));
+    }
     let word = |at: usize, n: usize| -> u64 {
         let mut b = [0u8; 8];
         b[..n].copy_from_slice(&bytes[at..at + n]);
         u64::from_le_bytes(b)
     };
-    if bytes.len() < HEADER_LEN || &bytes[..8] != MAGIC {
-        return Err(CheckpointError(format!(
-            "it is not a checkpoint of this program: {}",
-            match layout_one_format(bytes) {
-                Some(old) => format!(
-                    "it has format {old}, an earlier layout without a header, and this \
-                     version reads format {format}"
-                ),
-                None => format!(
-                    "its {} byte(s) do not start with the mark `p3o-ckpt`",
-                    bytes.len()
-                ),
-            }
-        )));
+    let (len, payload) = (word(12, 8), bytes.len() - HEADER_LEN);
+    if payload as u64 != len {
+        return refuse(format!(
+            "it was cut short or run on (or its header is damaged): its header gives \
+             {len} payload bytes, and the file holds {payload} after the header"
+        ));
+    }
+    let (crc, actual) = (word(20, 4), u64::from(checksum(bytes)));
+    if crc != actual {
+        return refuse(format!(
+            "it is damaged: its CRC-32 is {actual:08x}, and its header gives {crc:08x}"
+        ));
     }
     let saved_format = word(8, 4);
     if saved_format != u64::from(format) {
-        return Err(CheckpointError(format!(
+        return refuse(format!(
             "it has format {saved_format} and this version reads format {format}"
-        )));
+        ));
     }
-    let (len, payload) = (word(12, 8), &bytes[HEADER_LEN..]);
-    if payload.len() as u64 != len {
-        return Err(CheckpointError(format!(
-            "it was cut short or run on: its header gives {len} payload bytes, and the \
-             file holds {} after the header",
-            payload.len()
-        )));
-    }
-    let (crc, actual) = (word(20, 4), u64::from(crc32fast::hash(payload)));
-    if crc != actual {
-        return Err(CheckpointError(format!(
-            "it is damaged: its payload's CRC-32 is {actual:08x}, and its header \
-             gives {crc:08x}"
-        )));
-    }
-    ciborium::from_reader(payload)
+    ciborium::from_reader(&bytes[HEADER_LEN..])
         .map_err(|e| CheckpointError(format!("it cannot be decoded ({e})")))
 }
 
 /// The format of a checkpoint of the first layout (CBOR of a struct whose first field
-/// is `format`, with no header), if `bytes` is one; for a clear message only.
+/// is `format`, with no header), if `bytes` is one; for a clear message only. It reads
+/// the whole struct (the CBOR decoder walks every entry to find the field), which for a
+/// large replay buffer takes about as long as decoding it, on a path that then trains
+/// from the start.
 fn layout_one_format(bytes: &[u8]) -> Option<u64> {
     #[derive(Deserialize)]
     struct Header {
@@ -613,9 +631,9 @@ mod tests {
         assert!(e.to_string().contains("critic optimiser"), "{e}");
     }
 
-    /// The header names each kind of unusable file: another format, a file cut short or
-    /// run on, a flipped bit anywhere in the payload, a file of the first (header-less)
-    /// layout, and one that is not a checkpoint at all.
+    /// The header names each kind of unusable file: another format, a file cut short
+    /// (also inside its header) or run on, a flipped bit anywhere after the mark, a file
+    /// of the first (header-less) layout, and one that is not a checkpoint at all.
     #[test]
     fn the_header_refuses_other_formats_and_damaged_files() {
         #[derive(Debug, PartialEq, Serialize, Deserialize)]
@@ -640,20 +658,34 @@ mod tests {
         let payload = bytes.len() - HEADER_LEN;
         assert!(
             e.contains(&format!(
-                "cut short or run on: its header gives {payload} payload bytes, and the file holds {} after the header",
+                "cut short or run on (or its header is damaged): its header gives {payload} payload bytes, and the file holds {} after the header",
                 payload - 1
             )),
             "{e}"
         );
         let e = refused(&[&bytes[..], &[0]].concat());
         assert!(e.contains("cut short or run on"), "{e}");
-        // Every single flipped bit of the payload is caught by the checksum.
-        for at in HEADER_LEN..bytes.len() {
+        for cut in [1, 8, 23] {
+            let e = refused(&bytes[..cut]);
+            assert!(
+                e.contains(&format!(
+                    "cut short inside its 24-byte header ({cut} byte(s))"
+                )),
+                "{e}"
+            );
+        }
+        // Every single flipped bit of the format, the checksum and the payload is
+        // named as damage (one of the length, as a length that does not fit).
+        for at in 8..bytes.len() {
             for bit in 0..8 {
                 let mut flipped = bytes.clone();
                 flipped[at] ^= 1 << bit;
                 let e = refused(&flipped);
-                assert!(e.contains("it is damaged: its payload's CRC-32 is"), "{e}");
+                let named = match at {
+                    12..20 => "(or its header is damaged)",
+                    _ => "it is damaged: its CRC-32 is",
+                };
+                assert!(e.contains(named), "byte {at} bit {bit}: {e}");
             }
         }
         #[derive(Serialize)]
@@ -669,12 +701,12 @@ mod tests {
         ciborium::into_writer(&layout_one, &mut old).unwrap();
         let e = refused(&old);
         assert!(
-            e.contains("it has format 1, an earlier layout without a header, and this version reads format 7"),
+            e.contains("it has format 1 (the first layout, without a header), and this version reads format 7"),
             "{e}"
         );
         let e = refused(b"not a checkpoint");
         assert!(
-            e.contains("its 16 byte(s) do not start with the mark `p3o-ckpt`"),
+            e.contains("not a checkpoint of this program: its 16 byte(s) do not start with the mark `p3o-ckpt`"),
             "{e}"
         );
     }
