@@ -285,7 +285,7 @@ mod tests {
     /// A checkpoint that decodes and belongs to the run but cannot be restored (here an
     /// actor parameter of another shape) is dropped when the learner finds out, before it
     /// reports anything: the run trains from its start to the reports of a run without
-    /// it, and the harness is told that the checkpoint is unusable.
+    /// it, and the harness is told that the learner refused it (`CheckpointUse::Refused`).
     #[test]
     fn a_checkpoint_that_cannot_be_restored_is_dropped_and_the_run_starts_over() {
         use crate::algo::{CheckpointUse, RunCheckpoints, RunSpec};

@@ -354,10 +354,41 @@ fn an_interrupted_sweep_says_what_it_kept_and_how_to_go_on() {
     );
 }
 
+/// A checkpoint file (`to_cbor`'s, of version `format`) with its first saved parameter
+/// of two unequal dimensions given the transposed shape: it decodes and fits its run,
+/// and its learner refuses it when it restores it.
+fn with_a_shape_transposed(bytes: &[u8], format: u32) -> Vec<u8> {
+    use ciborium::Value;
+    fn transpose_first(v: &mut Value) -> bool {
+        match v {
+            Value::Map(entries) => entries.iter_mut().any(|(k, v)| {
+                if k.as_text() == Some("shape")
+                    && let Value::Array(dims) = v
+                    && dims.len() == 2
+                    && dims[0] != dims[1]
+                {
+                    dims.reverse();
+                    return true;
+                }
+                transpose_first(v)
+            }),
+            Value::Array(items) => items.iter_mut().any(transpose_first),
+            _ => false,
+        }
+    }
+    let mut value: Value = p3o::nets::checkpoint::from_cbor(bytes, format).unwrap();
+    assert!(
+        transpose_first(&mut value),
+        "a parameter of two unequal dimensions"
+    );
+    p3o::nets::checkpoint::to_cbor(&value, format)
+}
+
 /// A run stopped after its first checkpoint goes on from it when the command is run
 /// again, to the CSV of a run never stopped (time columns aside), and removes the
-/// checkpoint when done; a file that is not a checkpoint is removed with a warning
-/// and the run trains from its start, to the same CSV. `settings` shrink the run;
+/// checkpoint when done; a file that is not a checkpoint, and a checkpoint that its
+/// learner cannot restore, are removed with a warning and the run trains from its start,
+/// to the same CSV. `settings` shrink the run;
 /// `algo` is its algorithm on light-dark-2d, seed 0.
 fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
     use std::os::unix::process::ExitStatusExt;
@@ -445,6 +476,48 @@ fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
         without_timings(&csv(&broken)),
         without_timings(&csv(&whole))
     );
+    // A copy whose checkpoint decodes and fits the run but cannot be restored (a
+    // parameter of another shape): the learner refuses it after the log said the run
+    // goes on, and the run trains from its start instead, to the same CSV.
+    let refused = dir.path().join("refused");
+    std::fs::create_dir_all(refused.join("light-dark-2d")).unwrap();
+    let status = Command::new("cp")
+        .arg("-r")
+        .arg(run_dir(&stopped))
+        .arg(run_dir(&refused))
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let format = match algo {
+        "p3o" | "p3o-attention" => p3o::train::CHECKPOINT_FORMAT,
+        _ => baselines::train::CHECKPOINT_FORMAT,
+    };
+    let bytes = std::fs::read(checkpoint(&refused)).unwrap();
+    std::fs::write(
+        checkpoint(&refused),
+        with_a_shape_transposed(&bytes, format),
+    )
+    .unwrap();
+    let again = run(&refused, &every).output().unwrap();
+    let said = String::from_utf8_lossy(&again.stdout);
+    assert!(again.status.success(), "{again:?}");
+    assert!(
+        said.contains("seed-0: goes on from its checkpoint"),
+        "{said}"
+    );
+    assert!(
+        said.contains("seed-0: warning: its checkpoint could not be restored after all: "),
+        "{said}"
+    );
+    assert!(
+        said.contains("removed it, and the run trains from its start instead"),
+        "{said}"
+    );
+    assert_eq!(
+        without_timings(&csv(&refused)),
+        without_timings(&csv(&whole))
+    );
+    assert!(!checkpoint(&refused).exists());
 
     let again = run(&stopped, &every).output().unwrap();
     let said = String::from_utf8_lossy(&again.stdout);
