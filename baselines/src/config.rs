@@ -182,39 +182,54 @@ impl Quirks {
     pub fn dsmc_planner_past_horizon(&self) -> bool {
         self.reference_compat || self.dsmc_planner_past_horizon
     }
-    /// Each single quirk switch with its value and the method it belongs to.
+    /// Each single quirk switch with its value and the method it belongs to. (The
+    /// destructuring names every field, so a new quirk does not compile until it is
+    /// listed here.)
     fn switches(&self) -> [(&'static str, bool, &'static str); 5] {
+        let Quirks {
+            reference_compat: _,
+            dvrl_actor_next_belief,
+            dsmc_unnormalised_planner_init,
+            dsmc_raw_policy_input,
+            dsmc_require_p_equals_m,
+            dsmc_planner_past_horizon,
+        } = *self;
         [
-            (
-                "dvrl_actor_next_belief",
-                self.dvrl_actor_next_belief,
-                "DVRL",
-            ),
+            ("dvrl_actor_next_belief", dvrl_actor_next_belief, Self::DVRL),
             (
                 "dsmc_unnormalised_planner_init",
-                self.dsmc_unnormalised_planner_init,
-                "DualSMC",
+                dsmc_unnormalised_planner_init,
+                Self::DUALSMC,
             ),
             (
                 "dsmc_raw_policy_input",
-                self.dsmc_raw_policy_input,
-                "DualSMC",
+                dsmc_raw_policy_input,
+                Self::DUALSMC,
             ),
             (
                 "dsmc_require_p_equals_m",
-                self.dsmc_require_p_equals_m,
-                "DualSMC",
+                dsmc_require_p_equals_m,
+                Self::DUALSMC,
             ),
             (
                 "dsmc_planner_past_horizon",
-                self.dsmc_planner_past_horizon,
-                "DualSMC",
+                dsmc_planner_past_horizon,
+                Self::DUALSMC,
             ),
         ]
     }
-    /// Errors if a quirk of another method than `method` (`DVRL`, `DualSMC`) is switched
-    /// on: it would do nothing, so the run would not be what its configuration says.
+    /// [`Quirks::check_method`]'s name of DVRL.
+    pub const DVRL: &'static str = "DVRL";
+    /// [`Quirks::check_method`]'s name of DualSMC.
+    pub const DUALSMC: &'static str = "DualSMC";
+    /// Errors if a quirk of another method than `method` ([`Quirks::DVRL`],
+    /// [`Quirks::DUALSMC`]) is switched on: it would do nothing, so the run would not be
+    /// what its configuration says.
     pub fn check_method(&self, method: &str) -> Result<(), crate::BaselineError> {
+        assert!(
+            [Self::DVRL, Self::DUALSMC].contains(&method),
+            "no quirks of a method {method}"
+        );
         match self
             .switches()
             .into_iter()
@@ -443,23 +458,29 @@ mod tests {
             dsmc_raw_policy_input: true,
             ..Quirks::default()
         };
-        let e = dsmc_quirk.check_method("DVRL").unwrap_err().to_string();
+        let e = dsmc_quirk
+            .check_method(Quirks::DVRL)
+            .unwrap_err()
+            .to_string();
         assert_eq!(
             e,
             "invalid baseline configuration: quirks.dsmc_raw_policy_input is a DualSMC quirk and does nothing in DVRL; switch it off (DVRL's own: dvrl_actor_next_belief)"
         );
-        assert_eq!(dsmc_quirk.check_method("DualSMC"), Ok(()));
+        assert_eq!(dsmc_quirk.check_method(Quirks::DUALSMC), Ok(()));
         let dvrl_quirk = Quirks {
             dvrl_actor_next_belief: true,
             ..Quirks::default()
         };
-        let e = dvrl_quirk.check_method("DualSMC").unwrap_err().to_string();
+        let e = dvrl_quirk
+            .check_method(Quirks::DUALSMC)
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("quirks.dvrl_actor_next_belief is a DVRL quirk"),
             "{e}"
         );
         assert!(e.contains("(DualSMC's own: dsmc_unnormalised_planner_init, dsmc_raw_policy_input, dsmc_require_p_equals_m, dsmc_planner_past_horizon)"), "{e}");
-        for method in ["DVRL", "DualSMC"] {
+        for method in [Quirks::DVRL, Quirks::DUALSMC] {
             assert_eq!(Quirks::reference().check_method(method), Ok(()));
             assert_eq!(Quirks::default().check_method(method), Ok(()));
         }

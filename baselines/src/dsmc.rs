@@ -402,7 +402,7 @@ impl<P: Pomdp> Dsmc<P> {
         device: &Device,
     ) -> Result<Self, BaselineError> {
         let sac = &config.sac;
-        config.quirks.check_method("DualSMC")?;
+        config.quirks.check_method(crate::Quirks::DUALSMC)?;
         let m = sac.num_belief_particles;
         if config.quirks.dsmc_require_p_equals_m() && config.num_planner_particles != m {
             return Err(BaselineError::InvalidConfig(format!(

@@ -55,7 +55,7 @@ impl<P: Pomdp> Dvrl<P> {
         device: &Device,
     ) -> Result<Self, BaselineError> {
         let sac = &config.sac;
-        config.quirks.check_method("DVRL")?;
+        config.quirks.check_method(crate::Quirks::DVRL)?;
         if config.batch_size == 0 || config.encoder_dim == 0 {
             return Err(BaselineError::InvalidConfig(
                 "DVRL needs batch_size > 0 and encoder_dim > 0".into(),

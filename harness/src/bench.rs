@@ -28,7 +28,9 @@
 //! the given order, even rounds reversed, so no pair always runs first), each round's
 //! runs under `runs/repeat-<k>/`; `bench.csv` then holds one row per run (its `repeat`
 //! column says which round), and `bench-summary.csv` the minimum, median and maximum of
-//! every column over the rounds per pair. With `R = 1` the runs go to `runs/` as before.
+//! every column over the rounds per pair. With `R = 1` the runs go to `runs/` as before,
+//! and no summary is made unless `bench-summary.csv` is already there: then its rows of
+//! the pairs measured are replaced by this run's (minimum = median = maximum).
 
 use crate::algo::{Algorithm, Registry};
 use crate::config::{Overrides, Preset};
