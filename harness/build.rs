@@ -32,20 +32,22 @@ fn main() {
         "../p3o/Cargo.toml",
         "../baselines/src",
         "../baselines/Cargo.toml",
+        "../workspace-hack/Cargo.toml",
         "../Cargo.toml",
         "../Cargo.lock",
     ] {
         println!("cargo:rerun-if-changed={p}");
     }
-    // And when HEAD moves (works in worktrees too: ask git where the files are).
-    for p in ["HEAD", "packed-refs"] {
-        if let Some(path) = git(&["rev-parse", "--git-path", p]) {
+    // And when HEAD moves (works in worktrees too: ask git where the files are). Only
+    // files that exist are named: cargo takes a missing one as changed at every build
+    // (a clone whose refs were never packed has no packed-refs), and a branch whose
+    // loose ref is packed later loses that file, which is a change cargo sees.
+    let branch = git(&["symbolic-ref", "-q", "HEAD"]);
+    for p in ["HEAD", "packed-refs"].into_iter().chain(branch.as_deref()) {
+        if let Some(path) = git(&["rev-parse", "--git-path", p])
+            && std::path::Path::new(&path).exists()
+        {
             println!("cargo:rerun-if-changed={path}");
         }
-    }
-    if let Some(r) = git(&["symbolic-ref", "-q", "HEAD"])
-        && let Some(path) = git(&["rev-parse", "--git-path", &r])
-    {
-        println!("cargo:rerun-if-changed={path}");
     }
 }
