@@ -448,16 +448,21 @@ fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
         "{listed}"
     );
 
+    // A copy `name` of the stopped run's directory.
+    let copy_of_stopped = |name: &str| -> PathBuf {
+        let copy = dir.path().join(name);
+        std::fs::create_dir_all(copy.join("light-dark-2d")).unwrap();
+        let status = Command::new("cp")
+            .arg("-r")
+            .arg(run_dir(&stopped))
+            .arg(run_dir(&copy))
+            .status()
+            .unwrap();
+        assert!(status.success());
+        copy
+    };
     // A copy whose checkpoint is broken trains from the start.
-    let broken = dir.path().join("broken");
-    std::fs::create_dir_all(broken.join("light-dark-2d")).unwrap();
-    let status = Command::new("cp")
-        .arg("-r")
-        .arg(run_dir(&stopped))
-        .arg(run_dir(&broken))
-        .status()
-        .unwrap();
-    assert!(status.success());
+    let broken = copy_of_stopped("broken");
     std::fs::write(checkpoint(&broken), b"not a checkpoint").unwrap();
     let again = run(&broken, &every).output().unwrap();
     let said = String::from_utf8_lossy(&again.stdout);
@@ -479,15 +484,7 @@ fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
     // A copy whose checkpoint decodes and fits the run but cannot be restored (a
     // parameter of another shape): the learner refuses it after the log said the run
     // goes on, and the run trains from its start instead, to the same CSV.
-    let refused = dir.path().join("refused");
-    std::fs::create_dir_all(refused.join("light-dark-2d")).unwrap();
-    let status = Command::new("cp")
-        .arg("-r")
-        .arg(run_dir(&stopped))
-        .arg(run_dir(&refused))
-        .status()
-        .unwrap();
-    assert!(status.success());
+    let refused = copy_of_stopped("refused");
     let format = match algo {
         "p3o" | "p3o-attention" => p3o::train::CHECKPOINT_FORMAT,
         _ => baselines::train::CHECKPOINT_FORMAT,
