@@ -17,6 +17,10 @@ use std::io::Write;
 use std::time::Instant;
 
 fn main() {
+    p3o::nets::denormals::with_denormals_flushed(run)
+}
+
+fn run() {
     let dir = std::env::args()
         .nth(1)
         .map(std::path::PathBuf::from)

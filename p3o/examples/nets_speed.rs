@@ -44,6 +44,10 @@ fn time<F: FnMut()>(min_secs: f64, mut f: F) -> (f64, f64) {
 }
 
 fn main() {
+    p3o::nets::denormals::with_denormals_flushed(run)
+}
+
+fn run() {
     let dev = Device::flex();
     let mut policy = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&dev);
     policy.split_rows = 128;

@@ -16,6 +16,22 @@ use p3o::train::{P3oConfig, PolicyKind, budget_for_iterations, train};
 use std::io::Write;
 use std::process::ExitCode;
 
+/// The `--help` text: the arguments and the P3O presets.
+fn usage() -> String {
+    let mut s = String::from(
+        "cargo run --release -p p3o --example train -- TASK [POLICY] [--preset NAME]\n    \
+         [--budget STEPS] [--iterations K] [--seed S] [--set-eta X] [--csv FILE]\n    \
+         [--trajectory FILE]\n\nTASK: linear-2d (default), light-dark-2d, triangulation, \
+         pendulum, cartpole.\nPOLICY: recurrent (default), attention, linear.\n\
+         Presets (without --preset, the task's default):\n",
+    );
+    for p in p3o::train::PRESETS {
+        let task = p.task.map_or("any task".to_string(), |t| t.to_string());
+        s += &format!("  {:<24} {task}: {}\n", p.name, p.source);
+    }
+    s
+}
+
 fn run() -> Result<(), String> {
     let mut args = std::env::args().skip(1);
     let mut positional = Vec::new();
@@ -25,6 +41,10 @@ fn run() -> Result<(), String> {
     while let Some(a) = args.next() {
         let mut value = |flag: &str| args.next().ok_or_else(|| format!("{flag} needs a value"));
         match a.as_str() {
+            "--help" | "-h" => {
+                print!("{}", usage());
+                return Ok(());
+            }
             "--preset" => preset = Some(value("--preset")?),
             "--budget" => {
                 budget = Some(
