@@ -18,15 +18,16 @@ use std::process::ExitCode;
 
 /// The `--help` text: the arguments and the P3O presets.
 fn usage() -> String {
-    let mut s = String::from(
+    let mut s = format!(
         "cargo run --release -p p3o --example train -- TASK [POLICY] [--preset NAME]\n    \
          [--budget STEPS] [--iterations K] [--seed S] [--set-eta X] [--csv FILE]\n    \
-         [--trajectory FILE]\n\nTASK: linear-2d (default), light-dark-2d, triangulation, \
-         pendulum, cartpole.\nPOLICY: recurrent (default), attention, linear.\n\
+         [--trajectory FILE]\n\nTASK (default linear-2d): {}.\n\
+         POLICY: recurrent (default), attention, linear.\n\
          Presets (without --preset, the task's default):\n",
+        TaskName::valid_names()
     );
     for p in p3o::train::PRESETS {
-        let task = p.task.map_or("any task".to_string(), |t| t.to_string());
+        let task = p.task.map_or("any task", TaskName::as_str);
         s += &format!("  {:<24} {task}: {}\n", p.name, p.source);
     }
     s
