@@ -15,10 +15,15 @@ def ours(d):
     with open(d) as f:
         row = next(csv.DictReader(f))
     return float(row["per_1000_steps_s"]), float(row["gradient_step_ms"]), float(row["machine_gflops"])
-for algo in ["slac", "dvrl", "dualsmc"]:
+# (label, algorithm, which half-rounds): DualSMC's `ref-*` halves are ours in reference
+# mode (dsmc-ref.sh) against the same driver of theirs.
+for label, algo, ref in [("slac", "slac", False), ("dvrl", "dvrl", False),
+                         ("dualsmc", "dualsmc", False),
+                         ("dualsmc, ours in reference mode", "dualsmc", True)]:
     ratios = []
-    print(f"\n{algo}: half-round | authors s/1000 | ours s/1000 (gradient step ms, machine_gflops) | ratio")
+    print(f"\n{label}: half-round | authors s/1000 | ours s/1000 (gradient step ms, machine_gflops) | ratio")
     halves = sorted({os.path.basename(p)[len(f"authors-{algo}-"):-4] for p in glob.glob(f"{root}/logs/authors-{algo}-*.log")})
+    halves = [h for h in halves if h.startswith("ref-") == ref]
     for h in halves:
         a = authors(f"{root}/logs/authors-{algo}-{h}.log")
         d = f"{root}/ours/ours-{algo}-{h}.csv"
