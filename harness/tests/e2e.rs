@@ -461,25 +461,27 @@ fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
         assert!(status.success());
         copy
     };
+    // Run the copy `dir` again: it succeeds, its log says each of `says`, and it trains
+    // from its start to the uninterrupted run's CSV, its checkpoint gone.
+    let trains_from_its_start = |dir: &Path, says: &[&str]| {
+        let again = run(dir, &every).output().unwrap();
+        let said = String::from_utf8_lossy(&again.stdout);
+        assert!(again.status.success(), "{again:?}");
+        for line in says {
+            assert!(said.contains(line), "{line} / {said}");
+        }
+        assert_eq!(without_timings(&csv(dir)), without_timings(&csv(&whole)));
+        assert!(!checkpoint(dir).exists());
+    };
     // A copy whose checkpoint is broken trains from the start.
     let broken = copy_of_stopped("broken");
     std::fs::write(checkpoint(&broken), b"not a checkpoint").unwrap();
-    let again = run(&broken, &every).output().unwrap();
-    let said = String::from_utf8_lossy(&again.stdout);
-    assert!(again.status.success(), "{again:?}");
-    assert!(
-        said.contains(
-            "seed-0: warning: its checkpoint is not used: it is not a checkpoint of this program"
-        ),
-        "{said}"
-    );
-    assert!(
-        said.contains("removed it, and the run trains from its start"),
-        "{said}"
-    );
-    assert_eq!(
-        without_timings(&csv(&broken)),
-        without_timings(&csv(&whole))
+    trains_from_its_start(
+        &broken,
+        &[
+            "seed-0: warning: its checkpoint is not used: it is not a checkpoint of this program",
+            "removed it, and the run trains from its start",
+        ],
     );
     // A copy whose checkpoint decodes and fits the run but cannot be restored (a
     // parameter of another shape): the learner refuses it after the log said the run
@@ -495,26 +497,14 @@ fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
         with_a_shape_transposed(&bytes, format),
     )
     .unwrap();
-    let again = run(&refused, &every).output().unwrap();
-    let said = String::from_utf8_lossy(&again.stdout);
-    assert!(again.status.success(), "{again:?}");
-    assert!(
-        said.contains("seed-0: goes on from its checkpoint"),
-        "{said}"
+    trains_from_its_start(
+        &refused,
+        &[
+            "seed-0: goes on from its checkpoint",
+            "seed-0: warning: its checkpoint could not be restored after all: ",
+            "removed it, and the run trains from its start instead",
+        ],
     );
-    assert!(
-        said.contains("seed-0: warning: its checkpoint could not be restored after all: "),
-        "{said}"
-    );
-    assert!(
-        said.contains("removed it, and the run trains from its start instead"),
-        "{said}"
-    );
-    assert_eq!(
-        without_timings(&csv(&refused)),
-        without_timings(&csv(&whole))
-    );
-    assert!(!checkpoint(&refused).exists());
 
     let again = run(&stopped, &every).output().unwrap();
     let said = String::from_utf8_lossy(&again.stdout);
