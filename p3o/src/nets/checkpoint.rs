@@ -10,7 +10,7 @@
 //! names the first mismatch: a checkpoint of another configuration is refused, not
 //! loaded into the wrong parameters.
 
-use super::optim::{Adam, Flat, update_parameters};
+use super::optim::{Adam, Flat, FlatMut, update_parameters};
 use burn::module::{Module, ModuleVisitor, Param, ParamId};
 use burn::prelude::*;
 use envs::Report;
@@ -160,9 +160,13 @@ pub fn load_module<M: Module>(
         jobs.insert(id, s.values.to_flat(&format!("{what}: parameter {k}"))?);
     }
     let (module, outcomes) =
-        update_parameters(module, jobs, |_, saved, values| match (&*values, &saved) {
-            (Flat::F32(_), Flat::F32(_)) | (Flat::F64(_), Flat::F64(_)) => {
-                *values = saved;
+        update_parameters(module, jobs, |_, saved, values| match (values, &saved) {
+            (FlatMut::F32(v), Flat::F32(s)) if v.len() == s.len() => {
+                v.copy_from_slice(s);
+                Ok(())
+            }
+            (FlatMut::F64(v), Flat::F64(s)) if v.len() == s.len() => {
+                v.copy_from_slice(s);
                 Ok(())
             }
             _ => Err(()),
