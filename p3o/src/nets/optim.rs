@@ -290,8 +290,7 @@ fn summed<T: Element>(parts: &[TensorData], id: ParamId) -> std::borrow::Cow<'_,
 }
 
 /// The update of one flat parameter `w` with gradient `g` (the formula above), in the
-/// parameter's element type; `β`, `1 − β`, the bias corrections and `ε c₂` are computed
-/// in f32 and the learning rate in f64, as burn's Adam computes them.
+/// parameter's element type, with the constants of [`AdamCoefficients::new`].
 #[allow(clippy::too_many_arguments)]
 fn adam_update<T: Element>(
     id: ParamId,
@@ -304,13 +303,8 @@ fn adam_update<T: Element>(
     epsilon: f32,
 ) -> MomentsOf<T> {
     assert_eq!(w.len(), g.len(), "Adam: gradient length of parameter {id}");
-    let lr = T::of_f64(lr);
     let k = state.as_ref().map_or(0, |s| s.steps) + 1;
-    let c2 = (1.0 - b2.powi(k)).sqrt();
-    let c = T::of_f32(c2 / (1.0 - b1.powi(k)));
-    let eps = T::of_f32(epsilon * c2);
-    let (f1, f2) = (T::of_f32(1.0 - b1), T::of_f32(1.0 - b2));
-    let (b1, b2) = (T::of_f32(b1), T::of_f32(b2));
+    let coefficients = AdamCoefficients::new(lr, k, b1, b2, epsilon);
     let mut state = match state {
         Some(s) => {
             assert_eq!(s.m.len(), w.len(), "Adam: moments of parameter {id}");
@@ -323,15 +317,6 @@ fn adam_update<T: Element>(
         },
     };
     let first = state.steps == 0;
-    let coefficients = AdamCoefficients {
-        b1,
-        b2,
-        f1,
-        f2,
-        c,
-        eps,
-        lr,
-    };
     w.par_chunks_mut(CHUNK)
         .zip(state.m.par_chunks_mut(CHUNK))
         .zip(state.v.par_chunks_mut(CHUNK))
@@ -356,19 +341,28 @@ struct AdamCoefficients<T> {
 }
 
 impl<T: Element> AdamCoefficients<T> {
+    /// The constants of step `k` (from 1): `β`, `1 − β`, the bias corrections and `ε c₂`
+    /// computed in f32 and the learning rate in f64, as burn's Adam computes them.
+    fn new(lr: f64, k: i32, b1: f32, b2: f32, epsilon: f32) -> Self {
+        let c2 = (1.0 - b2.powi(k)).sqrt();
+        Self {
+            b1: T::of_f32(b1),
+            b2: T::of_f32(b2),
+            f1: T::of_f32(1.0 - b1),
+            f2: T::of_f32(1.0 - b2),
+            c: T::of_f32(c2 / (1.0 - b1.powi(k))),
+            eps: T::of_f32(epsilon * c2),
+            lr: T::of_f64(lr),
+        }
+    }
+
     /// `m ← β₁m + (1−β₁)g` (`(1−β₁)g` at the first step), likewise `v` with `g²`, then
     /// `w ← w − lr·(m·c)/(√v + ε c₂)`, element by element (each element's arithmetic is
     /// the same whichever loop runs it).
     fn apply(self, first: bool, w: &mut [T], m: &mut [T], v: &mut [T], g: &[T]) {
-        let Self {
-            b1,
-            b2,
-            f1,
-            f2,
-            c,
-            eps,
-            lr,
-        } = self;
+        let (b1, b2, f1, f2, c, eps, lr) = (
+            self.b1, self.b2, self.f1, self.f2, self.c, self.eps, self.lr,
+        );
         let n = w.len();
         let (m, v, g) = (&mut m[..n], &mut v[..n], &g[..n]);
         if first {
