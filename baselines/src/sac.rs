@@ -454,7 +454,7 @@ pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
         .collect();
     let (blended, _) = update_parameters(target, jobs, |id, online, values| {
         // `t·(1−τ) + s·τ` in the parameter's type, as the tensor expression computes it.
-        let online = aligned(online.into_data(), "online value", id);
+        let online = aligned(online.into_data());
         let read = |e: burn::tensor::DataError| -> ! {
             panic!("polyak: the online value of parameter {id} has another element type: {e:?}")
         };

@@ -157,15 +157,24 @@ pub fn load_module<M: Module>(
                 s.shape
             )));
         }
-        jobs.insert(id, s.values.to_flat(&format!("{what}: parameter {k}"))?);
+        let values = s.values.to_flat(&format!("{what}: parameter {k}"))?;
+        let needed: usize = shape.iter().product();
+        if values.len() != needed {
+            return Err(CheckpointError(format!(
+                "{what}: parameter {k} has shape {shape:?} ({needed} values), the checkpoint {} values",
+                values.len()
+            )));
+        }
+        jobs.insert(id, values);
     }
     let (module, outcomes) =
         update_parameters(module, jobs, |_, saved, values| match (values, &saved) {
-            (FlatMut::F32(v), Flat::F32(s)) if v.len() == s.len() => {
+            // The lengths were checked against the shapes above.
+            (FlatMut::F32(v), Flat::F32(s)) => {
                 v.copy_from_slice(s);
                 Ok(())
             }
-            (FlatMut::F64(v), Flat::F64(s)) if v.len() == s.len() => {
+            (FlatMut::F64(v), Flat::F64(s)) => {
                 v.copy_from_slice(s);
                 Ok(())
             }
@@ -619,6 +628,14 @@ mod tests {
         let e = load_module(net(1, &device), &reshaped, "actor").unwrap_err();
         assert!(
             e.to_string().contains("parameter 0 has shape [3, 8]"),
+            "{e}"
+        );
+        let mut shortened = saved.clone();
+        shortened.0[0].values = Floats::from_f32(&[0.0; 23]);
+        let e = load_module(net(1, &device), &shortened, "actor").unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("parameter 0 has shape [3, 8] (24 values), the checkpoint 23 values"),
             "{e}"
         );
         let mut retyped = saved;

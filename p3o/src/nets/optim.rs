@@ -240,7 +240,7 @@ impl AdamJob {
         let parts: Vec<TensorData> = self
             .grads
             .into_iter()
-            .map(|g| aligned(g.into_data(), "gradient", id))
+            .map(|g| aligned(g.into_data()))
             .collect();
         match (values, self.moments) {
             (FlatMut::F32(w), m) => {
@@ -267,7 +267,8 @@ impl AdamJob {
 /// place, when there is only one).
 ///
 /// # Panics
-/// If there is no part, or a part's element type or length differs from the first's.
+/// If there is no part, or a part's element type is not the parameter's or its length
+/// differs from the first part's.
 fn summed<T: Element>(parts: &[TensorData], id: ParamId) -> std::borrow::Cow<'_, [T]> {
     fn slice<T: Element>(d: &TensorData, id: ParamId) -> &[T] {
         d.as_slice::<T>().unwrap_or_else(|e| {
@@ -419,20 +420,14 @@ impl Flat {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
-
-    fn into_data(self, shape: Vec<usize>) -> TensorData {
-        match self {
-            Flat::F32(v) => TensorData::new(v, shape),
-            Flat::F64(v) => TensorData::new(v, shape),
-        }
-    }
 }
 
-/// A parameter's values, flattened row-major, changed in place (the buffer of the
-/// tensor data [`update_parameters`] reads them into, not a copy of it).
+/// A parameter's values, flattened row-major, changed in place: the buffer of the tensor
+/// data that [`update_parameters`] takes from the parameter (`into_data` of a tensor the
+/// module still holds, so a copy of the module's buffer), not a further copy of it.
 #[derive(Debug, PartialEq)]
 pub enum FlatMut<'a> {
-    /// f32 values (every float type other than f64 is read as f32).
+    /// f32 values (a parameter of another float type than f32 or f64 is refused).
     F32(&'a mut [f32]),
     /// f64 values.
     F64(&'a mut [f64]),
@@ -442,8 +437,7 @@ impl<'a> FlatMut<'a> {
     /// The values of `data` in place; `what` and `id` name it in the panic message.
     ///
     /// # Panics
-    /// If the values cannot be read in the element type their dtype names (or `data`
-    /// is not [`aligned`] for it).
+    /// If the values are neither f32 nor f64, or `data` is not [`aligned`].
     pub fn of(data: &'a mut TensorData, what: &str, id: ParamId) -> Self {
         let fail = |e: burn::tensor::DataError| -> ! { panic!("{what} of parameter {id}: {e:?}") };
         match data.dtype() {
@@ -466,21 +460,30 @@ impl<'a> FlatMut<'a> {
     }
 }
 
-/// `data` itself if its bytes can be read in place as its element type (f64, or f32 for
-/// any other float type), otherwise a copy that can: burn's buffers are byte vectors, so
-/// their alignment for `f32` / `f64` is the allocator's (in practice always enough).
-/// `what` and `id` name the values in the panic message of a failed copy.
-pub fn aligned(data: TensorData, what: &str, id: ParamId) -> TensorData {
-    let readable = match data.dtype() {
-        DType::F64 => data.as_slice::<f64>().is_ok(),
-        _ => data.as_slice::<f32>().is_ok(),
-    };
-    if readable {
-        data
-    } else {
-        let shape = data.shape().to_vec();
-        Flat::of(data, what, id).into_data(shape)
+/// `data` itself if its bytes can be read in place as its element type, otherwise (f32 or
+/// f64 values whose buffer is not aligned for them) a copy that can: burn's buffers are
+/// byte vectors, so their alignment is the allocator's (in practice always enough). Other
+/// element types are returned as they are (the views refuse them, naming the parameter).
+pub fn aligned(data: TensorData) -> TensorData {
+    let shape = data.shape().to_vec();
+    match data.dtype() {
+        DType::F64 if data.as_slice::<f64>().is_err() => {
+            TensorData::new(decode(data.bytes(), f64::from_ne_bytes), shape)
+        }
+        DType::F32 if data.as_slice::<f32>().is_err() => {
+            TensorData::new(decode(data.bytes(), f32::from_ne_bytes), shape)
+        }
+        _ => data,
     }
+}
+
+/// The values whose native-endian bytes are `bytes`, in chunks of `N`, whatever their
+/// alignment.
+fn decode<T, const N: usize>(bytes: &[u8], from: fn([u8; N]) -> T) -> Vec<T> {
+    bytes
+        .chunks_exact(N)
+        .map(|b| from(b.try_into().expect("chunks of N bytes")))
+        .collect()
 }
 
 /// A tensor's values as a 1-D tensor on the inner backend (a view, no graph).
@@ -537,7 +540,7 @@ where
         .items
         .into_par_iter()
         .map(|item| {
-            let mut data = aligned(item.values.into_data(), "value", item.id);
+            let mut data = aligned(item.values.into_data());
             let out = update(
                 item.id,
                 item.job,
@@ -706,6 +709,24 @@ mod tests {
             assert_ne!(values(&ours), values(&start));
             assert_eq!(a.steps_of(ours.wide.weight.id), 4);
         }
+    }
+
+    /// `aligned` keeps a readable buffer as it is, and its copy of one that is not
+    /// aligned for its type (`decode`) reads the values at any byte offset.
+    #[test]
+    fn aligned_buffers_are_kept_and_unaligned_bytes_decoded() {
+        let data = TensorData::new(vec![1.5f32, -2.25, 3.0e-7], [3]);
+        assert_eq!(aligned(data.clone()), data);
+        let (f32s, f64s) = ([1.5f32, -2.25, 3.0e-7], [1.5f64, -2.25e300, 3.0e-300]);
+        let mut bytes = [0u8; 1 + 24];
+        for (k, v) in f32s.iter().enumerate() {
+            bytes[1 + 4 * k..5 + 4 * k].copy_from_slice(&v.to_ne_bytes());
+        }
+        assert_eq!(decode(&bytes[1..13], f32::from_ne_bytes), f32s);
+        for (k, v) in f64s.iter().enumerate() {
+            bytes[1 + 8 * k..9 + 8 * k].copy_from_slice(&v.to_ne_bytes());
+        }
+        assert_eq!(decode(&bytes[1..], f64::from_ne_bytes), f64s);
     }
 
     /// `update_parameters` changes exactly the parameters with a job, returns each job's
