@@ -389,7 +389,7 @@ impl<T: Element> AdamCoefficients<T> {
 /// A float parameter's values (or a gradient), flattened row-major, in its element type.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Flat {
-    /// f32 values (every float type other than f64 is read as f32).
+    /// f32 values ([`Flat::of`] refuses other float types than f32 and f64).
     F32(Vec<f32>),
     /// f64 values.
     F64(Vec<f64>),
@@ -444,19 +444,6 @@ impl<'a> FlatMut<'a> {
             DType::F64 => FlatMut::F64(data.as_mut_slice::<f64>().unwrap_or_else(|e| fail(e))),
             _ => FlatMut::F32(data.as_mut_slice::<f32>().unwrap_or_else(|e| fail(e))),
         }
-    }
-
-    /// Number of values.
-    pub fn len(&self) -> usize {
-        match self {
-            FlatMut::F32(v) => v.len(),
-            FlatMut::F64(v) => v.len(),
-        }
-    }
-
-    /// Whether there are no values.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
     }
 }
 
