@@ -30,7 +30,7 @@ use envs::pomdp::HALF_LN_2PI;
 use p3o::nets::checkpoint::{CheckpointError, SavedAdam, SavedModule, load_module, save_module};
 use p3o::nets::frozen::{FrozenLinear, FrozenMlp, tanh_via_sigmoid};
 use p3o::nets::init::dense;
-use p3o::nets::optim::{Adam, FlatMut, aligned, flatten, update_parameters};
+use p3o::nets::optim::{Adam, FlatMut, aligned, flatten, update_parameters, values_of};
 use p3o::nets::train::in_parallel;
 pub use p3o::nets::train::shard_rows;
 use p3o::nets::{Mlp, MlpConfig};
@@ -455,12 +455,10 @@ pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
     let (blended, _) = update_parameters(target, jobs, |id, online, values| {
         // `t·(1−τ) + s·τ` in the parameter's type, as the tensor expression computes it.
         let online = aligned(online.into_data());
-        let read = |e: burn::tensor::DataError| -> ! {
-            panic!("polyak: the online value of parameter {id} has another element type: {e:?}")
-        };
+        let what = "polyak: the online value";
         match values {
             FlatMut::F32(t) => {
-                let s = online.as_slice::<f32>().unwrap_or_else(|e| read(e));
+                let s = values_of::<f32>(&online, what, id);
                 assert_eq!(t.len(), s.len(), "polyak: shape of parameter {id}");
                 let (keep, take) = ((1.0 - tau) as f32, tau as f32);
                 t.iter_mut()
@@ -468,7 +466,7 @@ pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
                     .for_each(|(t, s)| *t = *t * keep + *s * take);
             }
             FlatMut::F64(t) => {
-                let s = online.as_slice::<f64>().unwrap_or_else(|e| read(e));
+                let s = values_of::<f64>(&online, what, id);
                 assert_eq!(t.len(), s.len(), "polyak: shape of parameter {id}");
                 t.iter_mut()
                     .zip(s)

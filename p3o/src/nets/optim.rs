@@ -270,18 +270,14 @@ impl AdamJob {
 /// If there is no part, or a part's element type is not the parameter's or its length
 /// differs from the first part's.
 fn summed<T: Element>(parts: &[TensorData], id: ParamId) -> std::borrow::Cow<'_, [T]> {
-    fn slice<T: Element>(d: &TensorData, id: ParamId) -> &[T] {
-        d.as_slice::<T>().unwrap_or_else(|e| {
-            panic!("Adam: the gradient of parameter {id} has another element type: {e:?}")
-        })
-    }
+    let slice = |d| values_of::<T>(d, "Adam: the gradient", id);
     match parts {
         [] => panic!("Adam: parameter {id} has no gradient part"),
-        [one] => std::borrow::Cow::Borrowed(slice(one, id)),
+        [one] => std::borrow::Cow::Borrowed(slice(one)),
         [first, rest @ ..] => {
-            let mut sum = slice::<T>(first, id).to_vec();
+            let mut sum = slice(first).to_vec();
             for part in rest {
-                let part = slice::<T>(part, id);
+                let part = slice(part);
                 assert_eq!(sum.len(), part.len(), "lengths of parameter {id}'s parts");
                 sum.iter_mut().zip(part).for_each(|(a, &b)| *a = *a + b);
             }
@@ -445,6 +441,20 @@ impl<'a> FlatMut<'a> {
             _ => FlatMut::F32(data.as_mut_slice::<f32>().unwrap_or_else(|e| fail(e))),
         }
     }
+}
+
+/// The values of `data` read in place as `E`; `what` and `id` name them in the panic
+/// message.
+///
+/// # Panics
+/// If `data` does not hold `E` values (or is not [`aligned`]).
+pub fn values_of<'a, E: burn::tensor::Element>(
+    data: &'a TensorData,
+    what: &str,
+    id: ParamId,
+) -> &'a [E] {
+    data.as_slice::<E>()
+        .unwrap_or_else(|e| panic!("{what} of parameter {id} has another element type: {e:?}"))
 }
 
 /// `data` itself if its bytes can be read in place as its element type, otherwise (f32 or
