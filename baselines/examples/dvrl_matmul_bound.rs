@@ -1,17 +1,20 @@
-//! How fast could any implementation of DVRL's gradient step be on this machine, given its
-//! arithmetic? Alternating in one process, this times
+//! How fast is DVRL's gradient step, and how fast could any implementation of it be on
+//! this machine, given its arithmetic? Alternating step by step in one process, this
+//! times
 //!
-//! * `Dvrl::gradient_step` (paper preset, light-dark-2d): burn's whole step, batch
-//!   sampling, features, both losses, Adam and the Polyak blend included;
-//! * only that step's matrix products, through the kernel burn-flex calls (`gemm` 0.19,
+//! * `Dvrl::gradient_step` (paper preset, light-dark-2d) with `gradients = "autodiff"`:
+//!   burn's whole step, batch sampling, features, both losses, Adam and the Polyak blend
+//!   included;
+//! * the same with `gradients = "fused"` (the default): the hand-written passes of
+//!   `baselines::fused`, the same Adam and Polyak;
+//! * only that step's matrix products, through the kernel both call (`gemm` 0.19,
 //!   single-threaded, transposed operands passed as strides), one thread per data-parallel
 //!   shard as the SAC core runs them, into buffers allocated once: no element-wise work,
 //!   no allocation, no autodiff graph.
 //!
-//! The second is a lower bound for a hand-written training path over the same FLOPs (the
-//! fused MLP path that issue #4 leaves to the owner): the products' share of burn's step
-//! bounds what such a path could save. The product list mirrors `dvrl_critic_loss` and
-//! `dvrl_actor_loss` layer by layer, and is checked against the modules' parameter counts.
+//! The third is a lower bound for any implementation over the same FLOPs. The product
+//! list mirrors `dvrl_critic_loss` and `dvrl_actor_loss` layer by layer, and is checked
+//! against the modules' parameter counts.
 //!
 //! `cargo run --release -p baselines --example dvrl_matmul_bound -- [ROUNDS] [STEPS]`
 //! (default 6 rounds of 60 steps each way, alternating step by step; the median of each).
@@ -21,11 +24,13 @@
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 use baselines::belief_actor::BeliefFeatures;
+use baselines::fused::Gradients;
 use baselines::sac::shard_rows;
 use baselines::{Dvrl, DvrlConfig, Method};
 use burn::module::Module;
 use burn::prelude::*;
 use envs::{Pomdp, Task, stream};
+use p3o::nets::frozen::{Stored, matmul};
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -184,45 +189,16 @@ impl Buffers {
     }
 
     fn run(&mut self, list: &[Product]) {
+        let stored = |t: bool| if t { Stored::Transposed } else { Stored::AsIs };
         for p in list {
             let (m, n, k) = (p.m, p.n, p.k);
-            // Column and row strides of A (m×k) and B (k×n): row-major, or the transpose
-            // of a row-major k×m (n×k) buffer.
-            let (a_cs, a_rs) = if p.a_t {
-                (m as isize, 1)
-            } else {
-                (1, k as isize)
-            };
-            let (b_cs, b_rs) = if p.b_t {
-                (k as isize, 1)
-            } else {
-                (1, n as isize)
-            };
-            // SAFETY: every buffer holds at least m·k, k·n and m·n values (`for_list`), and
-            // the strides above address only those.
-            unsafe {
-                gemm::gemm(
-                    m,
-                    n,
-                    k,
-                    self.c.as_mut_ptr(),
-                    1,
-                    n as isize,
-                    false,
-                    self.a.as_ptr(),
-                    a_cs,
-                    a_rs,
-                    self.b.as_ptr(),
-                    b_cs,
-                    b_rs,
-                    0.0f32,
-                    1.0f32,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
-            }
+            matmul(
+                &mut self.c[..m * n],
+                (m, n, k),
+                (&self.a[..m * k], stored(p.a_t)),
+                (&self.b[..k * n], stored(p.b_t)),
+                false,
+            );
         }
     }
 }
@@ -262,13 +238,21 @@ fn run() {
     let task = Task::from_name("light-dark-2d").expect("task");
     let config = DvrlConfig::paper();
     let device = Device::flex().autodiff();
-    let mut dvrl = Dvrl::new(task.clone(), config, 0, &device).expect("dvrl");
-    for e in 0..20 {
-        let ep = dvrl
-            .collect(false, &mut stream(0, &[e, 0]), &mut stream(0, &[e, 1]))
-            .expect("collection");
-        dvrl.store(&ep).expect("store");
-    }
+    let learner = |gradients| {
+        let config = DvrlConfig {
+            gradients,
+            ..config
+        };
+        let mut dvrl = Dvrl::new(task.clone(), config, 0, &device).expect("dvrl");
+        for e in 0..20 {
+            let ep = dvrl
+                .collect(false, &mut stream(0, &[e, 0]), &mut stream(0, &[e, 1]))
+                .expect("collection");
+            dvrl.store(&ep).expect("store");
+        }
+        dvrl
+    };
+    let (mut dvrl, mut fused) = (learner(Gradients::Autodiff), learner(Gradients::Fused));
     let nets = Nets::of(&task, &config);
     assert_eq!(
         (nets.actor_params(), nets.critic_params()),
@@ -285,10 +269,14 @@ fn run() {
         lists.len(),
         lists[0].len()
     );
-    println!("round | burn step ms | products only ms (GFLOP/s) | products / step");
+    println!(
+        "round | autodiff step ms | fused step ms | products only ms (GFLOP/s) | autodiff / fused | products / autodiff | products / fused"
+    );
     let mut rng = stream(1, &[]);
-    let mut shares = Vec::new();
+    let mut fused_rng = stream(1, &[]);
+    let (mut shares, mut speedups, mut fused_shares) = (Vec::new(), Vec::new(), Vec::new());
     let mut burn_step = || dvrl.gradient_step(&mut rng).expect("gradient step");
+    let mut fused_step = || fused.gradient_step(&mut fused_rng).expect("gradient step");
     let mut products = || {
         buffers
             .par_iter_mut()
@@ -297,29 +285,43 @@ fn run() {
     };
     // Warm-up.
     burn_step();
+    fused_step();
     products();
     for round in 1..=rounds {
-        // The two alternate step by step: this machine's speed drifts within seconds.
-        let (mut burn, mut bound) = (Vec::new(), Vec::new());
+        // The three alternate step by step: this machine's speed drifts within seconds.
+        let (mut burn, mut hand, mut bound) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..steps {
             burn.push(time_ms(|| {
                 burn_step();
             }));
+            hand.push(time_ms(|| {
+                fused_step();
+            }));
             bound.push(time_ms(&mut products));
         }
-        let (burn, bound) = (median(burn), median(bound));
+        let (burn, hand, bound) = (median(burn), median(hand), median(bound));
         shares.push(bound / burn);
+        speedups.push(burn / hand);
+        fused_shares.push(bound / hand);
         println!(
-            "{round:>5} | {burn:>12.3} | {bound:>8.3} ({:>5.1}) | {:.2}",
+            "{round:>5} | {burn:>16.3} | {hand:>13.3} | {bound:>8.3} ({:>5.1}) | {:>16.2} | {:>19.2} | {:.2}",
             gflop / bound * 1e3,
-            bound / burn
+            burn / hand,
+            bound / burn,
+            bound / hand
         );
     }
-    shares.sort_by(f64::total_cmp);
-    if let (Some(lo), Some(hi)) = (shares.first(), shares.last()) {
-        println!(
-            "products' share of the step: median {:.2} (range {lo:.2}-{hi:.2})",
-            shares[shares.len() / 2]
-        );
+    for (what, mut v) in [
+        ("autodiff step / fused step", speedups),
+        ("products / autodiff step", shares),
+        ("products / fused step", fused_shares),
+    ] {
+        v.sort_by(f64::total_cmp);
+        if let (Some(lo), Some(hi)) = (v.first(), v.last()) {
+            println!(
+                "{what}: median {:.2} (range {lo:.2}-{hi:.2})",
+                v[v.len() / 2]
+            );
+        }
     }
 }

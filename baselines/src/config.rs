@@ -14,6 +14,7 @@
 //! switch in [`Quirks`] that reproduces the reference, and
 //! [`Quirks::reference_compat`] turns every one of them back on at once.
 
+use crate::fused::Gradients;
 use envs::TaskName;
 use serde::{Deserialize, Serialize};
 
@@ -310,6 +311,16 @@ pub struct DvrlConfig {
     pub encoder_dim: usize,
     /// Reference quirks (only Q1 applies to DVRL).
     pub quirks: Quirks,
+    /// How the gradient step computes its gradients: `"fused"` (the default), by the
+    /// hand-written passes of [`crate::fused`], or `"autodiff"`, by burn's autodiff. The
+    /// two agree to f32 rounding. Not written to a resolved configuration at its default.
+    #[serde(skip_serializing_if = "is_default_gradients")]
+    pub gradients: Gradients,
+}
+
+/// `skip_serializing_if` predicate: `gradients` at its default.
+fn is_default_gradients(g: &Gradients) -> bool {
+    *g == Gradients::default()
 }
 
 impl Default for DvrlConfig {
@@ -320,6 +331,7 @@ impl Default for DvrlConfig {
             num_batches: 8,
             encoder_dim: 32,
             quirks: Quirks::default(),
+            gradients: Gradients::default(),
         }
     }
 }

@@ -17,6 +17,10 @@ use crate::belief_actor::{
 };
 use crate::config::{DvrlConfig, SacConfig};
 use crate::error::BaselineError;
+use crate::features::time_column;
+use crate::fused::{
+    FusedActor, FusedCritic, Gradients, ShardRows, actor_part, critic_part, row_slice,
+};
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
     ActorLoss, Critic, CriticLoss, SacCore, StepStats, Transitions, rows, shard_rows,
@@ -26,6 +30,7 @@ use crate::train::Method;
 use burn::prelude::*;
 use envs::{Pomdp, Rng, stream};
 use p3o::nets::init::NETS;
+use p3o::nets::train::in_parallel;
 
 /// Stream tag of DVRL's network initialisation.
 pub const DVRL: u64 = 0x44_56_52_4c; // "DVRL"
@@ -113,8 +118,21 @@ impl<P: Pomdp> Dvrl<P> {
         self.update_with(batch, &noise)
     }
 
-    /// One gradient step with explicit noise (for exact checks).
+    /// One gradient step with explicit noise (for exact checks), its gradients computed
+    /// as `config.gradients` says.
     pub fn update_with(
+        &mut self,
+        batch: &Batch,
+        noise: &DvrlNoise,
+    ) -> Result<StepStats, BaselineError> {
+        match self.config.gradients {
+            Gradients::Fused => self.update_fused(batch, noise),
+            Gradients::Autodiff => self.update_autodiff(batch, noise),
+        }
+    }
+
+    /// [`Dvrl::update_with`] through burn's autodiff.
+    fn update_autodiff(
         &mut self,
         batch: &Batch,
         noise: &DvrlNoise,
@@ -159,6 +177,80 @@ impl<P: Pomdp> Dvrl<P> {
                     alpha,
                     next_actor,
                 ))
+            },
+        )
+    }
+
+    /// [`Dvrl::update_with`] through the hand-written passes of [`crate::fused`]: each
+    /// network's weights are read out once per loss, and the shards run in parallel.
+    fn update_fused(
+        &mut self,
+        batch: &Batch,
+        noise: &DvrlNoise,
+    ) -> Result<StepStats, BaselineError> {
+        let (n, m, da) = (batch.rows, batch.layout.particles, self.task.action_dim());
+        let horizon = self.task.horizon();
+        let features = BeliefFeatures::Dvrl.build(&self.task, &batch.particles, &batch.weights, m);
+        let next_features =
+            BeliefFeatures::Dvrl.build(&self.task, &batch.next_particles, &batch.next_weights, m);
+        let (time, next_time) = (
+            time_column(&batch.t, 0, horizon),
+            time_column(&batch.t, 1, horizon),
+        );
+        let width = features.len() / n.max(1);
+        let (ranges, weights) = shard_rows(n, self.config.sac.gradient_shards);
+        let shards: Vec<ShardRows<'_>> = ranges
+            .iter()
+            .map(|r| ShardRows {
+                n: r.len(),
+                features: row_slice(&features, r, width),
+                next_features: row_slice(&next_features, r, width),
+                action: row_slice(&batch.action, r, da),
+                time: row_slice(&time, r, 1),
+                next_time: row_slice(&next_time, r, 1),
+                reward: row_slice(&batch.reward, r, 1),
+                done: row_slice(&batch.done, r, 1),
+            })
+            .collect();
+        let eps = |v, s: usize| row_slice(v, &ranges[s], da);
+        let next_actor = self.config.quirks.dvrl_actor_next_belief();
+        let (gamma, dev) = (self.config.sac.gamma, &self.device);
+        let count = shards.len();
+        // The actor does not change before its own loss: one snapshot serves both.
+        let actor = FusedActor::new(&self.actor);
+        self.core.update_from_parts(
+            &mut self.actor,
+            &mut self.critic,
+            &mut self.target,
+            |_, critic, target, alpha| {
+                let (critic, target) = (FusedCritic::new(critic), FusedCritic::new(target));
+                in_parallel(count, |s| {
+                    Ok(critic_part(
+                        &shards[s],
+                        &actor,
+                        &critic,
+                        &target,
+                        eps(&noise.next, s),
+                        (gamma, alpha),
+                        weights[s],
+                        dev,
+                    ))
+                })
+            },
+            |_, critic, alpha| {
+                let critic = FusedCritic::new(critic);
+                in_parallel(count, |s| {
+                    Ok(actor_part(
+                        &shards[s],
+                        &actor,
+                        &critic,
+                        eps(&noise.actor, s),
+                        alpha,
+                        next_actor,
+                        weights[s],
+                        dev,
+                    ))
+                })
             },
         )
     }

@@ -18,6 +18,8 @@
 //! * [`features`], [`belief_actor`]: network inputs built from stored beliefs and the
 //!   belief-input actor of DVRL and DualSMC;
 //! * [`slac`], [`dvrl`], [`dsmc`]: the three methods, each a [`train::Method`];
+//! * [`fused`]: DVRL's gradient step by hand-written passes (the default; burn's
+//!   autodiff with `gradients = "autodiff"`);
 //! * [`train`]: the outer loop, reporting through [`envs::Reporter`].
 //!
 //! ```no_run
@@ -41,6 +43,7 @@ pub mod dsmc;
 pub mod dvrl;
 pub mod error;
 pub mod features;
+pub mod fused;
 pub mod replay;
 pub mod sac;
 pub mod schedule;

@@ -541,6 +541,16 @@ pub struct ActorLoss {
     pub log_prob: Tensor<1>,
 }
 
+/// One data-parallel shard's part of a loss ([`SacCore::update_from_parts`]).
+pub struct LossPart {
+    /// The gradient of the shard's weighted loss `weights[s]·L_s`.
+    pub grads: GradientsParams,
+    /// The weighted loss `weights[s]·L_s`.
+    pub value: f64,
+    /// The loss's weighted diagnostic: mean online Q (critic), mean `log π` (actor).
+    pub stat: f64,
+}
+
 /// A [`SacCore`]'s state in a checkpoint ([`SacCore::save`]).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SavedCore {
@@ -730,48 +740,84 @@ impl SacCore {
     {
         let actors: Vec<A> = weights.iter().map(|_| actor.valid().train()).collect();
         let passes = in_parallel::<_, BaselineError>(weights.len(), |s| pass_fn(s, &actors[s]))?;
-        let alpha = self.alpha();
         let fresh = |m: &C| m.valid().train();
-        let actor_now: &A = actor;
-        let parts = in_parallel::<_, BaselineError>(weights.len(), |s| {
-            // The critic loss never differentiates through the actor: an inference copy.
-            let (a, c) = (actor_now.valid(), fresh(critic));
-            let CriticLoss { loss, mean_q } = critic_loss_fn(s, &a, &c, target, alpha, &passes[s])?;
-            let loss = loss * weights[s];
-            let value = scalar(&loss);
-            Ok((
-                GradientsParams::from_grads(loss.backward(), &c),
-                value,
-                mean_q * weights[s],
-            ))
-        })?;
-        let critic_value: f64 = parts.iter().map(|p| p.1).sum();
-        let mean_q: f64 = parts.iter().map(|p| p.2).sum();
+        self.update_from_parts(
+            actor,
+            critic,
+            target,
+            |actor, critic, target, alpha| {
+                in_parallel::<_, BaselineError>(weights.len(), |s| {
+                    // The critic loss never differentiates through the actor: an inference
+                    // copy.
+                    let (a, c) = (actor.valid(), fresh(critic));
+                    let CriticLoss { loss, mean_q } =
+                        critic_loss_fn(s, &a, &c, target, alpha, &passes[s])?;
+                    let loss = loss * weights[s];
+                    Ok(LossPart {
+                        value: scalar(&loss),
+                        grads: GradientsParams::from_grads(loss.backward(), &c),
+                        stat: mean_q * weights[s],
+                    })
+                })
+            },
+            |_, critic, alpha| {
+                in_parallel::<_, BaselineError>(weights.len(), |s| {
+                    // The actor loss differentiates through the critic's input only: its
+                    // parameters need no gradient.
+                    let (a, c) = (&actors[s], fresh(critic).no_grad());
+                    let ActorLoss { loss, log_prob } = actor_loss_fn(s, a, &c, alpha, &passes[s])?;
+                    let loss = loss * weights[s];
+                    Ok(LossPart {
+                        value: scalar(&loss),
+                        grads: GradientsParams::from_grads(loss.backward(), a),
+                        stat: scalar(&log_prob.detach().mean()) * weights[s],
+                    })
+                })
+            },
+        )
+    }
+
+    /// One SAC gradient step (§3.5) from the losses' gradients, however they are computed
+    /// (burn's autodiff in [`SacCore::update_with_pass`], the hand-written passes of
+    /// [`crate::fused`]):
+    /// 1. `critic_parts(actor, critic, target, α)`: each data-parallel shard's gradient of
+    ///    its weighted critic loss, the loss, and its weighted mean online Q → one Adam
+    ///    step on the critic with the parts' sum;
+    /// 2. `actor_parts(actor, updated critic, α)`: likewise for the actor loss, with the
+    ///    weighted mean `log π` of its samples → one Adam step on the actor;
+    /// 3. (with `auto_alpha`) one Adam step on `log α`;
+    /// 4. Polyak update of every target parameter.
+    ///
+    /// A loss that is not finite stops the step before its optimiser moves anything.
+    pub fn update_from_parts<A, C, FC, FA>(
+        &mut self,
+        actor: &mut A,
+        critic: &mut C,
+        target: &mut C,
+        critic_parts: FC,
+        actor_parts: FA,
+    ) -> Result<StepStats, BaselineError>
+    where
+        A: Module + Sync,
+        C: Module + Sync,
+        FC: FnOnce(&A, &C, &C, f64) -> Result<Vec<LossPart>, BaselineError>,
+        FA: FnOnce(&A, &C, f64) -> Result<Vec<LossPart>, BaselineError>,
+    {
+        let alpha = self.alpha();
+        let parts = critic_parts(actor, critic, target, alpha)?;
+        let critic_value: f64 = parts.iter().map(|p| p.value).sum();
+        let mean_q: f64 = parts.iter().map(|p| p.stat).sum();
         self.check("critic loss", critic_value)?;
-        let grads = parts.into_iter().map(|p| p.0).collect();
+        let grads = parts.into_iter().map(|p| p.grads).collect();
         *critic = self
             .critic_opt
             .step_sum(self.config.critic_lr, critic.clone(), grads);
 
-        let critic_now: &C = critic;
-        let parts = in_parallel::<_, BaselineError>(weights.len(), |s| {
-            // The actor loss differentiates through the critic's input only: its
-            // parameters need no gradient.
-            let (a, c) = (&actors[s], fresh(critic_now).no_grad());
-            let ActorLoss { loss, log_prob } = actor_loss_fn(s, a, &c, alpha, &passes[s])?;
-            let loss = loss * weights[s];
-            let value = scalar(&loss);
-            let mean_log_prob = scalar(&log_prob.detach().mean()) * weights[s];
-            Ok((
-                GradientsParams::from_grads(loss.backward(), a),
-                value,
-                mean_log_prob,
-            ))
-        })?;
-        let actor_value: f64 = parts.iter().map(|p| p.1).sum();
-        let mean_log_prob: f64 = parts.iter().map(|p| p.2).sum();
+        let parts = actor_parts(actor, critic, alpha)?;
+        let actor_value: f64 = parts.iter().map(|p| p.value).sum();
+        let mean_log_prob: f64 = parts.iter().map(|p| p.stat).sum();
         self.check("actor loss", actor_value)?;
-        let grads = parts.into_iter().map(|p| p.0).collect();
+        let grads = parts.into_iter().map(|p| p.grads).collect();
         // The actor's step and the target's blend are independent: run them side by side.
         let (policy_lr, tau) = (self.config.policy_lr, self.config.tau);
         let actor_opt = &mut self.actor_opt;

@@ -511,6 +511,237 @@ fn sharded_gradient_steps_equal_the_whole_batch_step() {
     }
 }
 
+/// Every parameter's gradient in `grads`, flattened in the module's visiting order.
+fn grads_in_order<M: Module>(m: &M, grads: &burn::optim::GradientsParams) -> Vec<Vec<f64>> {
+    struct V<'a>(&'a burn::optim::GradientsParams, Vec<Vec<f64>>);
+    impl ModuleVisitor for V<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            let g = self
+                .0
+                .get::<D>(p.id)
+                .expect("a gradient for every parameter");
+            self.1.push(values(g));
+        }
+    }
+    let mut v = V(grads, Vec::new());
+    m.visit(&mut v);
+    v.1
+}
+
+/// Two gradient lists agree to f32 rounding: each parameter's largest difference is below
+/// 1e-4 of its gradient's largest magnitude (plus 1e-7 absolute), and the loss values to
+/// 1e-5 relative.
+fn assert_same_gradients(
+    what: &str,
+    (fused, fused_value): (Vec<Vec<f64>>, f64),
+    (autodiff, autodiff_value): (Vec<Vec<f64>>, f64),
+) {
+    assert!(
+        (fused_value - autodiff_value).abs() <= 1e-5 * autodiff_value.abs().max(1.0),
+        "{what}: loss {fused_value} vs autodiff {autodiff_value}"
+    );
+    assert_eq!(fused.len(), autodiff.len(), "{what}: parameter count");
+    for (k, (f, a)) in fused.iter().zip(&autodiff).enumerate() {
+        assert_eq!(f.len(), a.len(), "{what}: parameter {k}'s length");
+        let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let worst = f
+            .iter()
+            .zip(a)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        assert!(
+            worst <= 1e-4 * scale + 1e-7,
+            "{what}: parameter {k}: difference {worst:e} against gradients up to {scale:e}"
+        );
+        assert!(scale > 0.0, "{what}: parameter {k} has no gradient at all");
+    }
+}
+
+/// DVRL's hand-written training passes (`baselines::fused`, the default path) against
+/// burn's autodiff on the same networks, batch and noise: the critic loss and its
+/// gradient with respect to every critic parameter, and the actor loss and its gradient
+/// with respect to every actor parameter (with the current and, quirk Q1, the next
+/// belief as the policy's input), on light-dark-2d and pendulum, with α = 0.2 and 0.05.
+#[test]
+fn fused_dvrl_gradients_equal_autodiff() {
+    use baselines::Method;
+    use baselines::features::time_column;
+    use baselines::fused::{FusedActor, FusedCritic, ShardRows, actor_part, critic_part};
+    use burn::optim::GradientsParams;
+    let d = dev();
+    for (name, alpha) in [("light-dark-2d", 0.2), ("pendulum", 0.05)] {
+        let task = Task::from_name(name).unwrap();
+        let mut config = DvrlConfig::paper();
+        config.batch_size = 48;
+        let mut dvrl = Dvrl::new(task.clone(), config, 7, &d).unwrap();
+        for e in 0..3 {
+            let ep = dvrl
+                .collect(false, &mut stream(8, &[e, 0]), &mut stream(8, &[e, 1]))
+                .unwrap();
+            dvrl.store(&ep).unwrap();
+        }
+        let mut rng = stream(9, &[]);
+        // A few steps first, so that the networks are not at their initialisation.
+        for _ in 0..3 {
+            dvrl.gradient_step(&mut rng).unwrap();
+        }
+        let batch = dvrl.buffer().sample(&mut rng, 48).unwrap();
+        let noise = DvrlNoise::draw(&batch, task.action_dim(), &mut rng);
+        let (n, m, da) = (batch.rows, batch.layout.particles, task.action_dim());
+        let gamma = config.sac.gamma;
+
+        // Autodiff, as `SacCore::update` runs it (one shard).
+        let inputs = DvrlInputs::new(&task, &batch, &d);
+        let eps = |v: &Vec<f32>| tensor2(v.clone(), n, da, &d);
+        let critic = dvrl.critic.valid().train();
+        let loss = dvrl_critic_loss(
+            &inputs,
+            &dvrl.actor.valid(),
+            &critic,
+            &dvrl.target,
+            eps(&noise.next),
+            gamma,
+            alpha,
+        )
+        .loss;
+        let value = scalar(&loss);
+        let auto_critic = GradientsParams::from_grads(loss.backward(), &critic);
+        let auto_critic = (grads_in_order(&critic, &auto_critic), value);
+
+        // The fused passes on the same rows.
+        let features = BeliefFeatures::Dvrl.build(&task, &batch.particles, &batch.weights, m);
+        let next_features =
+            BeliefFeatures::Dvrl.build(&task, &batch.next_particles, &batch.next_weights, m);
+        let (time, next_time) = (
+            time_column(&batch.t, 0, task.horizon()),
+            time_column(&batch.t, 1, task.horizon()),
+        );
+        let rows = ShardRows {
+            n,
+            features: &features,
+            next_features: &next_features,
+            action: &batch.action,
+            time: &time,
+            next_time: &next_time,
+            reward: &batch.reward,
+            done: &batch.done,
+        };
+        let (f_actor, f_critic, f_target) = (
+            FusedActor::new(&dvrl.actor),
+            FusedCritic::new(&dvrl.critic),
+            FusedCritic::new(&dvrl.target),
+        );
+        let part = critic_part(
+            &rows,
+            &f_actor,
+            &f_critic,
+            &f_target,
+            &noise.next,
+            (gamma, alpha),
+            1.0,
+            &d,
+        );
+        let fused_critic = (grads_in_order(&dvrl.critic, &part.grads), part.value);
+        assert_same_gradients(&format!("{name} critic"), fused_critic, auto_critic);
+
+        for next_belief in [false, true] {
+            let actor = dvrl.actor.valid().train();
+            let loss = dvrl_actor_loss(
+                &inputs,
+                &actor,
+                &dvrl.critic.valid().train().no_grad(),
+                eps(&noise.actor),
+                alpha,
+                next_belief,
+            )
+            .loss;
+            let value = scalar(&loss);
+            let auto = GradientsParams::from_grads(loss.backward(), &actor);
+            let auto = (grads_in_order(&actor, &auto), value);
+            let part = actor_part(
+                &rows,
+                &f_actor,
+                &f_critic,
+                &noise.actor,
+                alpha,
+                next_belief,
+                1.0,
+                &d,
+            );
+            let fused = (grads_in_order(&dvrl.actor, &part.grads), part.value);
+            assert_same_gradients(
+                &format!("{name} actor (next belief {next_belief})"),
+                fused,
+                auto,
+            );
+        }
+    }
+}
+
+/// A whole DVRL gradient step on the fused path and on the autodiff path, from the same
+/// learner, batch and noise: the losses and diagnostics it reports agree to f32 rounding,
+/// and so do the critic and target after it (the critic's Adam step normalises each
+/// gradient entry, so entries whose gradient is at rounding level may move differently:
+/// the check is on the parameters' mean absolute difference, against the step's size).
+#[test]
+fn fused_and_autodiff_dvrl_steps_agree() {
+    use baselines::Method;
+    use baselines::fused::Gradients;
+    let d = dev();
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let run = |gradients| {
+        let mut config = DvrlConfig::paper();
+        (config.batch_size, config.gradients) = (64, gradients);
+        config.sac.auto_alpha = true;
+        let mut dvrl = Dvrl::new(task.clone(), config, 11, &d).unwrap();
+        for e in 0..3 {
+            let ep = dvrl
+                .collect(false, &mut stream(12, &[e, 0]), &mut stream(12, &[e, 1]))
+                .unwrap();
+            dvrl.store(&ep).unwrap();
+        }
+        let before = (flat(&dvrl.actor), flat(&dvrl.critic), flat(&dvrl.target));
+        let mut rng = stream(13, &[]);
+        let stats: Vec<_> = (0..2)
+            .map(|_| dvrl.gradient_step(&mut rng).unwrap())
+            .collect();
+        let after = (flat(&dvrl.actor), flat(&dvrl.critic), flat(&dvrl.target));
+        (stats, before, after, dvrl.core().alpha())
+    };
+    let (fused, autodiff) = (run(Gradients::Fused), run(Gradients::Autodiff));
+    for (k, (f, a)) in fused.0.iter().zip(&autodiff.0).enumerate() {
+        for (what, x, y) in [
+            ("critic loss", f.critic_loss, a.critic_loss),
+            ("actor loss", f.actor_loss, a.actor_loss),
+            ("entropy", f.entropy, a.entropy),
+            ("mean Q", f.mean_q, a.mean_q),
+            ("alpha", f.alpha, a.alpha),
+        ] {
+            assert!(
+                (x - y).abs() <= 1e-4 * y.abs().max(1.0),
+                "step {k}: {what} {x} (fused) vs {y} (autodiff)"
+            );
+        }
+    }
+    assert!((fused.3 - autodiff.3).abs() < 1e-9, "alpha after the steps");
+    let mean_abs = |a: &[f64], b: &[f64]| {
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>() / a.len() as f64
+    };
+    for (what, before, f, a) in [
+        ("actor", &fused.1.0, &fused.2.0, &autodiff.2.0),
+        ("critic", &fused.1.1, &fused.2.1, &autodiff.2.1),
+        ("target", &fused.1.2, &fused.2.2, &autodiff.2.2),
+    ] {
+        let moved = mean_abs(before, a);
+        let apart = mean_abs(f, a);
+        assert!(moved > 0.0, "{what} moved");
+        assert!(
+            apart < 1e-2 * moved,
+            "{what}: the paths differ by {apart:e} on average, against a step of {moved:e}"
+        );
+    }
+    assert_eq!(fused.1, autodiff.1, "the two learners start equal");
+}
+
 #[path = "../../p3o/tests/support/reference_fixture.rs"]
 mod reference_fixture;
 use reference_fixture::{ReferenceFixture, assert_agrees_with, split_gru_cell, spread, welch_t};
@@ -1595,6 +1826,7 @@ fn a_short_dvrl_run_matches_the_reference_in_distribution() {
             batch_size: fx.size("batch_size"),
             num_batches: fx.size("num_batches"),
             quirks: baselines::Quirks::reference(), // the reference's actor loss (Q1)
+            ..DvrlConfig::default()
         };
         let task = Task::from_name("light-dark-2d").unwrap();
         Dvrl::new(task, config, 0, &dev()).unwrap()

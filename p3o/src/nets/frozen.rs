@@ -69,28 +69,155 @@ unsafe fn product_into(
     (rhs, rhs_cs, rhs_rs): (*const f32, isize, isize),
     beta: f32,
 ) {
-    // SAFETY: the caller's contract; with `read_dst` off gemm writes `dst = β · lhs · rhs`.
+    // SAFETY: the caller's contract.
+    unsafe {
+        strided_product(
+            (m, n, k),
+            (dst, 1, dst_rs),
+            false,
+            (lhs, 1, lhs_rs),
+            (rhs, rhs_cs, rhs_rs),
+            beta,
+        )
+    }
+}
+
+/// `dst = β · lhs · rhs` (or `dst += β · lhs · rhs` with `accumulate`) through `gemm`,
+/// single-threaded; every operand is `(pointer, column stride, row stride)`, in elements.
+///
+/// # Safety
+/// Every element the strides address for these sizes must lie inside its allocation, and
+/// `dst` must not overlap `lhs` or `rhs`.
+unsafe fn strided_product(
+    (m, n, k): (usize, usize, usize),
+    (dst, dst_cs, dst_rs): (*mut f32, isize, isize),
+    accumulate: bool,
+    (lhs, lhs_cs, lhs_rs): (*const f32, isize, isize),
+    (rhs, rhs_cs, rhs_rs): (*const f32, isize, isize),
+    beta: f32,
+) {
+    // SAFETY: the caller's contract; with `read_dst` off gemm writes `dst = β · lhs · rhs`,
+    // with it on `dst = 1 · dst + β · lhs · rhs`.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
             dst,
-            1,
+            dst_cs,
             dst_rs,
-            false,
+            accumulate,
             lhs,
-            1,
+            lhs_cs,
             lhs_rs,
             rhs,
             rhs_cs,
             rhs_rs,
-            0.0f32,
+            if accumulate { 1.0 } else { 0.0f32 },
             beta,
             false,
             false,
             false,
             gemm::Parallelism::None,
+        );
+    }
+}
+
+/// How a [`matmul`] operand is stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stored {
+    /// Row-major as the product reads it (`lhs` `m × k`, `rhs` `k × n`).
+    AsIs,
+    /// Row-major as its transpose (`lhs` `k × m`, `rhs` `n × k`): `Xᵀ` and `Wᵀ` of a
+    /// backward pass, read through strides without being copied.
+    Transposed,
+}
+
+/// `dst (m × n) = lhs · rhs`, or `dst += lhs · rhs` with `accumulate`, single-threaded
+/// through `gemm` (the kernel burn-flex calls), every buffer row-major; `lhs` holds
+/// `m × k` values and `rhs` `k × n`, stored as `lhs_stored` and `rhs_stored` say.
+///
+/// # Panics
+/// If a buffer's length is not the one its shape implies.
+pub fn matmul(
+    dst: &mut [f32],
+    (m, n, k): (usize, usize, usize),
+    lhs: (&[f32], Stored),
+    rhs: (&[f32], Stored),
+    accumulate: bool,
+) {
+    assert_eq!(dst.len(), m * n, "matmul: output length");
+    if k == 0 {
+        if !accumulate {
+            dst.fill(0.0);
+        }
+        return;
+    }
+    // SAFETY: `dst` holds the `m × n` values, and as a unique borrow overlaps neither
+    // operand.
+    unsafe { matmul_raw(dst.as_mut_ptr(), (m, n, k), lhs, rhs, accumulate) }
+}
+
+/// [`matmul`] into a new `m × n` buffer (not zero-filled first: `gemm` writes every value).
+///
+/// # Panics
+/// If an operand's length is not the one its shape implies.
+pub fn matmul_new(
+    (m, n, k): (usize, usize, usize),
+    lhs: (&[f32], Stored),
+    rhs: (&[f32], Stored),
+) -> Vec<f32> {
+    if k == 0 {
+        return vec![0.0; m * n];
+    }
+    let mut out: Vec<f32> = Vec::with_capacity(m * n);
+    // SAFETY: the new allocation holds `m × n` values and overlaps nothing else; with
+    // `accumulate` off and `k > 0`, gemm writes every one of them without reading any
+    // (`read_dst` off), so all are initialised when the length is set.
+    unsafe {
+        matmul_raw(out.as_mut_ptr(), (m, n, k), lhs, rhs, false);
+        out.set_len(m * n);
+    }
+    out
+}
+
+/// [`matmul`] on a raw output; checks the operands' lengths.
+///
+/// # Safety
+/// `dst` must be valid for writes (and, with `accumulate`, reads) of `m × n` values and
+/// must not overlap `lhs` or `rhs`.
+unsafe fn matmul_raw(
+    dst: *mut f32,
+    (m, n, k): (usize, usize, usize),
+    (lhs, lhs_stored): (&[f32], Stored),
+    (rhs, rhs_stored): (&[f32], Stored),
+    accumulate: bool,
+) {
+    assert_eq!(lhs.len(), m * k, "matmul: left operand length");
+    assert_eq!(rhs.len(), k * n, "matmul: right operand length");
+    if m == 0 || n == 0 {
+        return;
+    }
+    let (m_, n_, k_) = (m as isize, n as isize, k as isize);
+    let lhs_strides = match lhs_stored {
+        Stored::AsIs => (1, k_),
+        Stored::Transposed => (m_, 1),
+    };
+    let rhs_strides = match rhs_stored {
+        Stored::AsIs => (1, n_),
+        Stored::Transposed => (k_, 1),
+    };
+    // SAFETY: the operands' lengths are asserted above, and the strides address element
+    // (i, p) of a row-major `m × k` (or, transposed, `k × m`) buffer, likewise for `rhs`;
+    // `dst` is the caller's contract.
+    unsafe {
+        strided_product(
+            (m, n, k),
+            (dst, 1, n_),
+            accumulate,
+            (lhs.as_ptr(), lhs_strides.0, lhs_strides.1),
+            (rhs.as_ptr(), rhs_strides.0, rhs_strides.1),
+            1.0,
         );
     }
 }
@@ -107,10 +234,15 @@ pub struct FrozenLinear {
 }
 
 fn f32_values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("data converted to f32 reads back as f32")
+    let data = super::optim::aligned(t.into_data());
+    match data.as_slice::<f32>() {
+        // Copied once, out of burn's buffer.
+        Ok(values) => values.to_vec(),
+        Err(_) => data
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("data converted to f32 reads back as f32"),
+    }
 }
 
 impl FrozenLinear {
@@ -162,6 +294,11 @@ impl FrozenLinear {
         self.d_output
     }
 
+    /// The weight, `d_input × d_output` row-major.
+    pub fn weight(&self) -> &[f32] {
+        &self.weight
+    }
+
     /// `out = x W + b` for `x` of `n × d_input` into `out` of `n × d_output` (both
     /// row-major; `out`'s previous values are ignored).
     ///
@@ -199,6 +336,30 @@ impl FrozenLinear {
                 (self.weight.as_ptr(), 1, d_out),
                 1.0,
             );
+        }
+        self.bias_and_activation(out, activation);
+    }
+
+    /// `act(x W + b)` of `n` rows into a new buffer (written by the product, not zero-filled
+    /// first).
+    ///
+    /// # Panics
+    /// If `x.len() != n × d_input`.
+    pub fn forward_activated(&self, x: &[f32], n: usize, activation: Activation) -> Vec<f32> {
+        assert_eq!(x.len(), n * self.d_input, "FrozenLinear: input length");
+        let mut out = matmul_new(
+            (n, self.d_output, self.d_input),
+            (x, Stored::AsIs),
+            (&self.weight, Stored::AsIs),
+        );
+        self.bias_and_activation(&mut out, activation);
+        out
+    }
+
+    /// The bias added to every row of `out` and the activation applied, in one pass.
+    fn bias_and_activation(&self, out: &mut [f32], activation: Activation) {
+        if self.d_output == 0 {
+            return;
         }
         for row in out.chunks_exact_mut(self.d_output) {
             let pairs = row.iter_mut().zip(&self.bias);

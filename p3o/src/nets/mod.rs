@@ -13,6 +13,8 @@
 //!   go on with training later;
 //! * [`frozen`]: f32 inference snapshots of the Dense blocks ([`FrozenMlp`]) for hot
 //!   inference loops;
+//! * [`fused`]: hand-written training passes (forward with activations kept, backward by
+//!   hand) of ReLU Dense networks, for the SAC baselines' update;
 //! * [`denormals`]: run a computation with subnormal floats flushed to zero (what the
 //!   binaries do around all their work).
 
@@ -21,6 +23,7 @@ pub mod checkpoint;
 pub mod data;
 pub mod denormals;
 pub mod frozen;
+pub mod fused;
 pub mod init;
 pub mod optim;
 pub mod policies;
