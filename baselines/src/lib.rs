@@ -20,7 +20,7 @@
 //! * [`slac`], [`dvrl`], [`dsmc`]: the three methods, each a [`train::Method`];
 //! * [`fused`]: DVRL's gradient step by hand-written passes (the default; burn's
 //!   autodiff with `gradients = "autodiff"`);
-//! * [`train`]: the outer loop, reporting through [`envs::Reporter`].
+//! * [`train`](mod@train): the outer loop, reporting through [`envs::Reporter`].
 //!
 //! ```no_run
 //! use baselines::{DvrlConfig, dvrl::Dvrl, train::train};

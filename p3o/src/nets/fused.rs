@@ -5,8 +5,7 @@
 //! A pass copies a module's weights out once ([`FrozenLinear`]), keeps every layer's
 //! output, and runs the backward pass by hand: a layer `y = act(x W + b)` takes
 //! `g ← g ⊙ act'(y)`, `∂W = xᵀ g`, `∂b = Σ_rows g`, `∂x = g Wᵀ`, each product one `gemm`
-//! call on the stored buffers (transposes read through strides,
-//! [`matmul_new`](super::frozen::matmul_new)). The
+//! call on the stored buffers (transposes read through strides, [`matmul_new`]). The
 //! gradients go to the optimiser as burn [`GradientsParams`] under the parameters' ids, so
 //! the same [`super::optim::Adam`] takes the step.
 //!

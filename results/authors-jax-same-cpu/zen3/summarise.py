@@ -15,18 +15,20 @@ def ours(d):
     with open(d) as f:
         row = next(csv.DictReader(f))
     return float(row["per_1000_steps_s"]), float(row["gradient_step_ms"]), float(row["machine_gflops"])
-# (label, algorithm, which half-rounds): DualSMC's `ref-*` halves are ours in reference
-# mode (dsmc-ref.sh) against the same driver of theirs.
-for label, algo, ref in [("slac", "slac", False), ("dvrl", "dvrl", False),
-                         ("dualsmc", "dualsmc", False),
-                         ("dualsmc, ours in reference mode", "dualsmc", True)]:
+# (label, algorithm, which half-rounds, our runs' name): DualSMC's `ref-*` halves are ours
+# in reference mode (dsmc-ref.sh) against the same driver of theirs; `dvrl-auto` runs are
+# ours with `gradients = "autodiff"` (dvrl-fused.sh) in the same half-rounds as `dvrl`.
+for label, algo, ref, name in [("slac", "slac", False, "slac"), ("dvrl", "dvrl", False, "dvrl"),
+                               ("dvrl, ours with gradients = autodiff", "dvrl", False, "dvrl-auto"),
+                               ("dualsmc", "dualsmc", False, "dualsmc"),
+                               ("dualsmc, ours in reference mode", "dualsmc", True, "dualsmc")]:
     ratios = []
     print(f"\n{label}: half-round | authors s/1000 | ours s/1000 (gradient step ms, machine_gflops) | ratio")
     halves = sorted({os.path.basename(p)[len(f"authors-{algo}-"):-4] for p in glob.glob(f"{root}/logs/authors-{algo}-*.log")})
     halves = [h for h in halves if h.startswith("ref-") == ref]
     for h in halves:
         a = authors(f"{root}/logs/authors-{algo}-{h}.log")
-        d = f"{root}/ours/ours-{algo}-{h}.csv"
+        d = f"{root}/ours/ours-{name}-{h}.csv"
         if a is None or not os.path.exists(d):
             continue
         o, g, mg = ours(d)
