@@ -437,18 +437,27 @@ fn assert_close(a: &[f64], b: &[f64], what: &str) {
     assert!(worst < 1e-5, "{what}: relative difference {worst}");
 }
 
+/// Collect three random episodes (streams of `seed`) into `m`'s buffer.
+fn store_three_episodes<M: baselines::Method>(m: &mut M, seed: u64) {
+    for e in 0..3 {
+        let ep = m
+            .collect(
+                false,
+                &mut stream(seed, &[e, 0]),
+                &mut stream(seed, &[e, 1]),
+            )
+            .unwrap();
+        m.store(&ep).unwrap();
+    }
+}
+
 /// Three collected random episodes, then three gradient steps; the actor's and the
 /// critic's parameters after them.
 fn params_after_three_steps<M: baselines::Method>(
     mut m: M,
     params: impl Fn(&M) -> (Vec<f64>, Vec<f64>),
 ) -> (Vec<f64>, Vec<f64>) {
-    for e in 0..3 {
-        let ep = m
-            .collect(false, &mut stream(4, &[e, 0]), &mut stream(4, &[e, 1]))
-            .unwrap();
-        m.store(&ep).unwrap();
-    }
+    store_three_episodes(&mut m, 4);
     let mut rng = stream(5, &[]);
     for _ in 0..3 {
         m.gradient_step(&mut rng).unwrap();
@@ -573,12 +582,7 @@ fn fused_dvrl_gradients_equal_autodiff() {
         let mut config = DvrlConfig::paper();
         config.batch_size = 48;
         let mut dvrl = Dvrl::new(task.clone(), config, 7, &d).unwrap();
-        for e in 0..3 {
-            let ep = dvrl
-                .collect(false, &mut stream(8, &[e, 0]), &mut stream(8, &[e, 1]))
-                .unwrap();
-            dvrl.store(&ep).unwrap();
-        }
+        store_three_episodes(&mut dvrl, 8);
         let mut rng = stream(9, &[]);
         // A few steps first, so that the networks are not at their initialisation.
         for _ in 0..3 {
@@ -693,12 +697,7 @@ fn fused_and_autodiff_dvrl_steps_agree() {
         (config.batch_size, config.gradients) = (64, gradients);
         config.sac.auto_alpha = true;
         let mut dvrl = Dvrl::new(task.clone(), config, 11, &d).unwrap();
-        for e in 0..3 {
-            let ep = dvrl
-                .collect(false, &mut stream(12, &[e, 0]), &mut stream(12, &[e, 1]))
-                .unwrap();
-            dvrl.store(&ep).unwrap();
-        }
+        store_three_episodes(&mut dvrl, 12);
         let before = (flat(&dvrl.actor), flat(&dvrl.critic), flat(&dvrl.target));
         let mut rng = stream(13, &[]);
         let stats: Vec<_> = (0..2)
