@@ -190,21 +190,37 @@ impl<P: Pomdp> Dvrl<P> {
     ) -> Result<StepStats, BaselineError> {
         let (n, m, da) = (batch.rows, batch.layout.particles, self.task.action_dim());
         let horizon = self.task.horizon();
-        let features = BeliefFeatures::Dvrl.build(&self.task, &batch.particles, &batch.weights, m);
-        let next_features =
-            BeliefFeatures::Dvrl.build(&self.task, &batch.next_particles, &batch.next_weights, m);
         let (time, next_time) = (
             time_column(&batch.t, 0, horizon),
             time_column(&batch.t, 1, horizon),
         );
-        let width = features.len() / n.max(1);
         let (ranges, weights) = shard_rows(n, self.config.sac.gradient_shards);
-        let shards: Vec<ShardRows<'_>> = ranges
-            .iter()
-            .map(|r| ShardRows {
+        let count = ranges.len();
+        let (ds, task) = (batch.layout.state_dim, &self.task);
+        // Each shard's belief features on its own core, beside the actor's snapshot (the
+        // actor does not change before its own loss: one snapshot serves both losses).
+        let (features, actor) = rayon::join(
+            || {
+                in_parallel::<_, BaselineError>(count, |s| {
+                    let r = &ranges[s];
+                    let build = |x: &[f32], w: &[f32]| {
+                        let (x, w) = (row_slice(x, r, m * ds), row_slice(w, r, m));
+                        BeliefFeatures::Dvrl.build(task, x, w, m)
+                    };
+                    Ok((
+                        build(&batch.particles, &batch.weights),
+                        build(&batch.next_particles, &batch.next_weights),
+                    ))
+                })
+            },
+            || FusedActor::new(&self.actor),
+        );
+        let features = features?;
+        let shards: Vec<ShardRows<'_>> = (ranges.iter().zip(&features))
+            .map(|(r, (f, f_next))| ShardRows {
                 n: r.len(),
-                features: row_slice(&features, r, width),
-                next_features: row_slice(&next_features, r, width),
+                features: f,
+                next_features: f_next,
                 action: row_slice(&batch.action, r, da),
                 time: row_slice(&time, r, 1),
                 next_time: row_slice(&next_time, r, 1),
@@ -215,15 +231,13 @@ impl<P: Pomdp> Dvrl<P> {
         let eps = |v, s: usize| row_slice(v, &ranges[s], da);
         let next_actor = self.config.quirks.dvrl_actor_next_belief();
         let (gamma, dev) = (self.config.sac.gamma, &self.device);
-        let count = shards.len();
-        // The actor does not change before its own loss: one snapshot serves both.
-        let actor = FusedActor::new(&self.actor);
         self.core.update_from_parts(
             &mut self.actor,
             &mut self.critic,
             &mut self.target,
             |_, critic, target, alpha| {
-                let (critic, target) = (FusedCritic::new(critic), FusedCritic::new(target));
+                let (critic, target) =
+                    rayon::join(|| FusedCritic::new(critic), || FusedCritic::new(target));
                 in_parallel(count, |s| {
                     Ok(critic_part(
                         &shards[s],

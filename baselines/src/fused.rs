@@ -186,13 +186,14 @@ pub struct CriticPass {
 }
 
 impl FusedCritic {
-    /// The current weights of `critic`.
+    /// The current weights of `critic` (the heads read out in parallel).
     pub fn new(critic: &Critic) -> Self {
+        use rayon::prelude::*;
         Self {
             encoder: critic.encoder.as_ref().map(GradDense::new),
             heads: critic
                 .heads
-                .iter()
+                .par_iter()
                 .map(|h| GradMlp::new(h, Activation::Identity))
                 .collect(),
         }
