@@ -1,9 +1,9 @@
 //! DVRL's gradient step by hand-written passes ([`p3o::nets::fused`]) instead of burn's
 //! autodiff: the same losses (BASELINES.md §5.3), the same Adam and Polyak steps of the
 //! [`SacCore`](crate::sac::SacCore), with none of autodiff's graph bookkeeping
-//! (`DvrlConfig::gradients`, default [`Gradients::Fused`]). A step takes about 0.85 of
+//! (`DvrlConfig::gradients`, default [`Gradients::Fused`]). A step takes about 0.8 of
 //! the autodiff step's time on this project's 2-vCPU machine, of which the matrix
-//! products are about two thirds (`examples/dvrl_matmul_bound.rs`).
+//! products are about 0.7 (`examples/dvrl_matmul_bound.rs`).
 //!
 //! * [`FusedActor`]: the belief actor `DECODER(ENC_π(features))` with its squashed-Gaussian
 //!   sample and log-density, forward and backward;

@@ -1,10 +1,11 @@
 #!/bin/bash
-# DVRL after the hand-written gradient step (2e755c4): the authors' DVRL driver against
-# ours with `gradients = "fused"` (the default) and with `gradients = "autodiff"`, in the
-# order authors, fused, autodiff, autodiff, fused, authors per round (ROUNDS, default
-# "1 2 3 4": halves <r>a, <r>b). Logs and bench directories go to $OUT (lib.sh);
-# `python3 summarise.py fused-2e755c4` pairs them once copied to fused-2e755c4/logs and
-# fused-2e755c4/ours (the autodiff runs as ours-dvrl-auto-<half>).
+# DVRL after the hand-written gradient step: the authors' DVRL driver against ours with
+# `gradients = "fused"` (the default) and with `gradients = "autodiff"`, in the order
+# authors, fused, autodiff, autodiff, fused, authors per round (ROUNDS, default "1 2 3 4":
+# halves <r>a, <r>b). Logs and bench directories go to $OUT (lib.sh); `python3
+# summarise.py fused-<commit>` pairs them once copied to fused-<commit>/logs and
+# fused-<commit>/ours (the autodiff runs as ours-dvrl-auto-<half>). Run at 2e755c4
+# (OUT=/tmp/ab-fused) and at 1e80667 (OUT=/tmp/ab-fused2).
 source "$(dirname "$0")/lib.sh"
 mkdir -p $OUT
 for r in ${ROUNDS:-1 2 3 4}; do
