@@ -16,9 +16,8 @@
 //! between them only as far as f32 rounding grows over training.
 
 use crate::belief_actor::BeliefActor;
-use crate::sac::{Critic, LossPart};
+use crate::sac::{Critic, LossPart, squashed_entry};
 use burn::prelude::*;
-use envs::pomdp::HALF_LN_2PI;
 use p3o::nets::Activation;
 use p3o::nets::fused::{GradDense, GradMlp, Grads};
 use serde::{Deserialize, Serialize};
@@ -102,15 +101,10 @@ impl FusedActor {
         for i in 0..len {
             let t = (rho[i] as f64).tanh();
             let ls = (t + 1.0) * half + self.log_std_min;
-            let (sd, e) = (ls.exp(), eps[i] as f64);
-            let x = m[i] as f64 + sd * e;
-            // log 2 − x − softplus(−2x): the log-det of tanh at x, over 2.
-            let z = -2.0 * x;
-            let softplus = z.max(0.0) + (-z.abs()).exp().ln_1p();
-            log_prob[i / da] +=
-                -0.5 * e * e - ls - HALF_LN_2PI - 2.0 * (std::f64::consts::LN_2 - x - softplus);
+            let (x, term) = squashed_entry(m[i] as f64, ls, eps[i] as f64);
+            log_prob[i / da] += term;
             tanh_rho.push(t);
-            std.push(sd);
+            std.push(ls.exp());
             pre.push(x);
             action.push(x.tanh() as f32);
         }

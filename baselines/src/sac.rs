@@ -119,19 +119,25 @@ pub fn squashed_sample_values(
         .map(|r| {
             let mut lp = 0.0;
             for i in r * da..(r + 1) * da {
-                let (m, ls, e) = (mean[i] as f64, log_std[i] as f64, eps[i] as f64);
-                let x = m + ls.exp() * e;
-                // softplus(−2x), stably.
-                let z = -2.0 * x;
-                let softplus = z.max(0.0) + (-z.abs()).exp().ln_1p();
-                lp +=
-                    -0.5 * e * e - ls - HALF_LN_2PI - 2.0 * (std::f64::consts::LN_2 - x - softplus);
+                let (x, term) = squashed_entry(mean[i] as f64, log_std[i] as f64, eps[i] as f64);
+                lp += term;
                 actions.push(x.tanh());
             }
             lp
         })
         .collect();
     (actions, log_probs)
+}
+
+/// One entry of a squashed-Gaussian sample in f64: the pre-squash `x = m + exp(log σ) ε`
+/// and its term `−½ε² − log σ − ½ log 2π − 2(log 2 − x − softplus(−2x))` of `log π`.
+pub fn squashed_entry(m: f64, log_std: f64, e: f64) -> (f64, f64) {
+    let x = m + log_std.exp() * e;
+    // softplus(−2x), stably.
+    let z = -2.0 * x;
+    let softplus = z.max(0.0) + (-z.abs()).exp().ln_1p();
+    let term = -0.5 * e * e - log_std - HALF_LN_2PI - 2.0 * (std::f64::consts::LN_2 - x - softplus);
+    (x, term)
 }
 
 /// The evaluation actions from a decoder's `(m, log σ)` (`n × d_a` each): a squashed

@@ -148,6 +148,7 @@ pub fn matmul(
 ) {
     assert_eq!(dst.len(), m * n, "matmul: output length");
     if k == 0 {
+        check_operands((m, n, k), lhs.0, rhs.0);
         if !accumulate {
             dst.fill(0.0);
         }
@@ -168,6 +169,7 @@ pub fn matmul_new(
     rhs: (&[f32], Stored),
 ) -> Vec<f32> {
     if k == 0 {
+        check_operands((m, n, k), lhs.0, rhs.0);
         return vec![0.0; m * n];
     }
     let mut out: Vec<f32> = Vec::with_capacity(m * n);
@@ -179,6 +181,12 @@ pub fn matmul_new(
         out.set_len(m * n);
     }
     out
+}
+
+/// Panics unless `lhs` holds `m × k` values and `rhs` `k × n`.
+fn check_operands((m, n, k): (usize, usize, usize), lhs: &[f32], rhs: &[f32]) {
+    assert_eq!(lhs.len(), m * k, "matmul: left operand length");
+    assert_eq!(rhs.len(), k * n, "matmul: right operand length");
 }
 
 /// [`matmul`] on a raw output; checks the operands' lengths.
@@ -193,8 +201,7 @@ unsafe fn matmul_raw(
     (rhs, rhs_stored): (&[f32], Stored),
     accumulate: bool,
 ) {
-    assert_eq!(lhs.len(), m * k, "matmul: left operand length");
-    assert_eq!(rhs.len(), k * n, "matmul: right operand length");
+    check_operands((m, n, k), lhs, rhs);
     if m == 0 || n == 0 {
         return;
     }

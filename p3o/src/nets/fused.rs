@@ -157,12 +157,13 @@ fn through_activation(g: &mut [f32], y: &[f32], activation: Activation) {
     }
 }
 
-/// An [`Mlp`] for hand-written training passes: its hidden layers with ReLU, the output
-/// linear, or with ReLU too when the caller applies one after it (the SAC decoder's
-/// trunk).
+/// An [`Mlp`] for hand-written training passes: its hidden layers with the Mlp's
+/// activation (ReLU or the identity), the output linear, or with ReLU when the caller
+/// applies one after it (the SAC decoder's trunk).
 #[derive(Debug, Clone)]
 pub struct GradMlp {
     layers: Vec<GradDense>,
+    hidden_activation: Activation,
     output_activation: Activation,
 }
 
@@ -178,12 +179,9 @@ impl GradMlp {
                 "hand-written training passes support ReLU and identity, not {a:?}"
             );
         }
-        assert!(
-            mlp.activation == Activation::Relu || mlp.layers.len() == 1,
-            "GradMlp: hidden layers without ReLU"
-        );
         Self {
             layers: mlp.layers.iter().map(GradDense::new).collect(),
+            hidden_activation: mlp.activation,
             output_activation,
         }
     }
@@ -202,7 +200,7 @@ impl GradMlp {
         if layer + 1 == self.layers.len() {
             self.output_activation
         } else {
-            Activation::Relu
+            self.hidden_activation
         }
     }
 
