@@ -537,6 +537,13 @@ fn grads_in_order<M: Module>(m: &M, grads: &burn::optim::GradientsParams) -> Vec
     v.1
 }
 
+/// `loss.backward()`'s gradient of every parameter of `m` (in visiting order) and the loss.
+fn autodiff_grads<M: Module>(loss: Tensor<1>, m: &M) -> (Vec<Vec<f64>>, f64) {
+    let value = scalar(&loss);
+    let grads = burn::optim::GradientsParams::from_grads(loss.backward(), m);
+    (grads_in_order(m, &grads), value)
+}
+
 /// Two gradient lists agree to f32 rounding: each parameter's largest difference is below
 /// 1e-4 of its gradient's largest magnitude (plus 1e-7 absolute), and the loss values to
 /// 1e-5 relative.
@@ -575,7 +582,6 @@ fn fused_dvrl_gradients_equal_autodiff() {
     use baselines::Method;
     use baselines::features::time_column;
     use baselines::fused::{FusedActor, FusedCritic, ShardRows, actor_part, critic_part};
-    use burn::optim::GradientsParams;
     let d = dev();
     for (name, alpha) in [("light-dark-2d", 0.2), ("pendulum", 0.05)] {
         let task = Task::from_name(name).unwrap();
@@ -607,9 +613,7 @@ fn fused_dvrl_gradients_equal_autodiff() {
             alpha,
         )
         .loss;
-        let value = scalar(&loss);
-        let auto_critic = GradientsParams::from_grads(loss.backward(), &critic);
-        let auto_critic = (grads_in_order(&critic, &auto_critic), value);
+        let auto_critic = autodiff_grads(loss, &critic);
 
         // The fused passes on the same rows.
         let features = BeliefFeatures::Dvrl.build(&task, &batch.particles, &batch.weights, m);
@@ -658,9 +662,7 @@ fn fused_dvrl_gradients_equal_autodiff() {
                 next_belief,
             )
             .loss;
-            let value = scalar(&loss);
-            let auto = GradientsParams::from_grads(loss.backward(), &actor);
-            let auto = (grads_in_order(&actor, &auto), value);
+            let auto = autodiff_grads(loss, &actor);
             let part = actor_part(
                 &rows,
                 &f_actor,
