@@ -16,7 +16,7 @@
 //! between them only as far as f32 rounding grows over training.
 
 use crate::belief_actor::BeliefActor;
-use crate::sac::{Critic, LossPart, squashed_entry};
+use crate::sac::{Critic, LossPart, head_input, squashed_entry};
 use burn::prelude::*;
 use p3o::nets::Activation;
 use p3o::nets::fused::{GradDense, GradMlp, Grads};
@@ -209,16 +209,9 @@ impl FusedCritic {
             .as_ref()
             .map(|e| e.forward(input, n, Activation::Identity));
         let enc = encoded.as_deref().unwrap_or(input);
-        let (d_enc, da) = (enc.len() / n.max(1), action.len() / n.max(1));
-        let d_head = self.heads[0].d_input();
-        assert_eq!(d_enc + da + 1, d_head, "FusedCritic: input widths");
         assert_eq!(time.len(), n, "FusedCritic: one time a row");
-        let mut x = Vec::with_capacity(n * d_head);
-        for r in 0..n {
-            x.extend_from_slice(&enc[r * d_enc..(r + 1) * d_enc]);
-            x.extend_from_slice(&action[r * da..(r + 1) * da]);
-            x.push(time[r]);
-        }
+        let d_enc = enc.len() / n.max(1);
+        let x = head_input(enc, action, time, self.heads[0].d_input(), "FusedCritic");
         let outs: Vec<Vec<Vec<f32>>> = self.heads.iter().map(|h| h.forward(&x, n)).collect();
         let nh = self.heads.len();
         let mut q = vec![0.0; n * nh];

@@ -295,20 +295,30 @@ impl FrozenCritic {
             Some(e) => std::borrow::Cow::Owned(e.forward(input, n)),
             None => std::borrow::Cow::Borrowed(input),
         };
-        let d_head = self.heads[0].d_input();
-        let (d_enc, d_a) = (enc.len() / n.max(1), action.len() / n.max(1));
-        assert_eq!(d_enc + d_a + 1, d_head, "FrozenCritic: input widths");
-        let mut x = Vec::with_capacity(n * d_head);
-        for r in 0..n {
-            x.extend_from_slice(&enc[r * d_enc..(r + 1) * d_enc]);
-            x.extend_from_slice(&action[r * d_a..(r + 1) * d_a]);
-            x.push(time[r]);
-        }
+        let x = head_input(&enc, action, time, self.heads[0].d_input(), "FrozenCritic");
         let outs: Vec<Vec<f32>> = self.heads.iter().map(|h| h.forward(&x, n)).collect();
         (0..n)
             .flat_map(|r| outs.iter().map(move |o| o[r]))
             .collect()
     }
+}
+
+/// The critic heads' input rows `[enc, a, t/T]` (`n × d_head`, `n = time.len()`) from the
+/// encoded input (`n × d_enc`) and the actions (`n × d_a`).
+///
+/// # Panics
+/// If `d_enc + d_a + 1 != d_head` (`who` names the caller).
+pub fn head_input(enc: &[f32], action: &[f32], time: &[f32], d_head: usize, who: &str) -> Vec<f32> {
+    let n = time.len();
+    let (d_enc, d_a) = (enc.len() / n.max(1), action.len() / n.max(1));
+    assert_eq!(d_enc + d_a + 1, d_head, "{who}: input widths");
+    let mut x = Vec::with_capacity(n * d_head);
+    for r in 0..n {
+        x.extend_from_slice(&enc[r * d_enc..(r + 1) * d_enc]);
+        x.extend_from_slice(&action[r * d_a..(r + 1) * d_a]);
+        x.push(time[r]);
+    }
+    x
 }
 
 /// `y = r + γ(1−d)·(q_next − α·log π(a'))`, detached (no gradient flows through the
