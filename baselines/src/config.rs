@@ -265,6 +265,12 @@ pub struct SlacConfig {
     /// `G` do. Not written to a resolved configuration when it is 1.
     #[serde(skip_serializing_if = "is_one")]
     pub num_batches: usize,
+    /// How the gradient step computes its gradients: `"fused"` (the default), by the
+    /// hand-written passes of [`crate::fused`] (back-propagation through time included),
+    /// or `"autodiff"`, by burn's autodiff. The two agree to f32 rounding. Not written to
+    /// a resolved configuration at its default.
+    #[serde(skip_serializing_if = "is_default_gradients")]
+    pub gradients: Gradients,
 }
 
 impl Default for SlacConfig {
@@ -273,6 +279,7 @@ impl Default for SlacConfig {
             sac: SacConfig::default(),
             batch_size: 16,
             num_batches: 1,
+            gradients: Gradients::default(),
         }
     }
 }

@@ -1,28 +1,36 @@
-//! DVRL's gradient step by hand-written passes ([`p3o::nets::fused`]) instead of burn's
-//! autodiff: the same losses (BASELINES.md §5.3), the same Adam and Polyak steps of the
-//! [`SacCore`](crate::sac::SacCore), with none of autodiff's graph bookkeeping
-//! (`DvrlConfig::gradients`, default [`Gradients::Fused`]). A step takes about 0.8 of
-//! the autodiff step's time on this project's 2-vCPU machine, of which the matrix
-//! products are about 0.7 (`examples/dvrl_matmul_bound.rs`).
+//! The gradient steps of DVRL and SLAC by hand-written passes ([`p3o::nets::fused`])
+//! instead of burn's autodiff: the same losses (BASELINES.md §5.3, §4.3–§4.4), the same
+//! Adam and Polyak steps of the [`SacCore`](crate::sac::SacCore), with none of autodiff's
+//! graph bookkeeping (`DvrlConfig::gradients` and `SlacConfig::gradients`, default
+//! [`Gradients::Fused`]). On this project's 2-vCPU machine a DVRL step takes about 0.8 of
+//! the autodiff step's time, of which the matrix products are about 0.7
+//! (`examples/dvrl_matmul_bound.rs`); a SLAC step, whose GRU autodiff records step by
+//! step, about 0.5 (`examples/gradient_paths.rs`).
 //!
-//! * [`FusedActor`]: the belief actor `DECODER(ENC_π(features))` with its squashed-Gaussian
-//!   sample and log-density, forward and backward;
-//! * [`FusedCritic`]: the critic's shared encoder and heads, forward, the parameters'
-//!   gradients (critic loss) and the action's gradient (actor loss);
-//! * [`critic_part`] and [`actor_part`]: one shard's weighted loss and its gradient.
+//! * [`FusedDecoder`]: the SAC decoder's heads and its squashed-Gaussian sample and
+//!   log-density, forward and backward; the actors' common part;
+//! * [`FusedActor`]: DVRL's belief actor `DECODER(ENC_π(features))`;
+//! * [`FusedRecurrentActor`]: SLAC's GRU actor over whole episodes, back-propagated
+//!   through time;
+//! * [`FusedCritic`]: the critic's optional shared encoder and heads, forward, the
+//!   parameters' gradients (critic loss) and the action's gradient (actor loss);
+//! * [`soft_q_part`] and [`soft_policy_part`]: the SAC losses of one shard and their
+//!   gradients; [`critic_part`] and [`actor_part`] are DVRL's
+//!   (SLAC's are `slac::SlacShard::critic_part` and `actor_part`).
 //!
 //! Values and gradients agree with the autodiff path to f32 rounding (tests in
 //! `tests/networks.rs`), so the two paths are the same algorithm; a run's numbers differ
 //! between them only as far as f32 rounding grows over training.
 
 use crate::belief_actor::BeliefActor;
-use crate::sac::{Critic, LossPart, head_input, squashed_entry};
+use crate::sac::{Critic, Decoder, LossPart, head_input, squashed_entry};
+use crate::slac::RecurrentActor;
 use burn::prelude::*;
 use p3o::nets::Activation;
-use p3o::nets::fused::{GradDense, GradMlp, Grads};
+use p3o::nets::fused::{EncoderPass, GradDense, GradGruEncoder, GradMlp, Grads};
 use serde::{Deserialize, Serialize};
 
-/// How DVRL's gradient step computes its gradients.
+/// How DVRL's and SLAC's gradient steps compute their gradients.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Gradients {
@@ -33,10 +41,10 @@ pub enum Gradients {
     Autodiff,
 }
 
-/// The belief actor for hand-written training passes.
+/// The SAC decoder (§3.3: trunk, mean and log-std heads) and its squashed-Gaussian
+/// sample, for hand-written training passes; the actors' common part.
 #[derive(Debug, Clone)]
-pub struct FusedActor {
-    encoder: GradDense,
+pub struct FusedDecoder {
     trunk: GradMlp,
     mean: GradDense,
     log_std: GradDense,
@@ -44,11 +52,19 @@ pub struct FusedActor {
     log_std_max: f64,
 }
 
-/// What [`FusedActor::sample`] keeps for the backward pass.
+/// What [`FusedDecoder::heads`] keeps for the backward pass.
 #[derive(Debug, Clone)]
-pub struct ActorPass {
-    encoded: Vec<f32>,
+pub struct HeadsPass {
     trunk: Vec<Vec<f32>>,
+    /// Means `m`, `n × d_a`.
+    pub mean: Vec<f32>,
+    /// Pre-squash log-stds `ρ`, `n × d_a`.
+    pub rho: Vec<f32>,
+}
+
+/// What [`FusedDecoder::sample`] keeps for the backward pass.
+#[derive(Debug, Clone)]
+pub struct SamplePass {
     /// `tanh ρ` of the log-std head.
     tanh_rho: Vec<f64>,
     /// `σ = exp(log σ)`.
@@ -61,61 +77,164 @@ pub struct ActorPass {
     pub log_prob: Vec<f64>,
 }
 
-impl FusedActor {
-    /// The current weights of `actor`.
-    pub fn new(actor: &BeliefActor) -> Self {
-        let d = &actor.decoder;
+impl FusedDecoder {
+    /// The current weights of `decoder`.
+    pub fn new(decoder: &Decoder) -> Self {
         Self {
-            encoder: GradDense::new(&actor.encoder),
-            trunk: GradMlp::new(&d.trunk, Activation::Relu),
-            mean: GradDense::new(&d.mean),
-            log_std: GradDense::new(&d.log_std),
-            log_std_min: d.log_std_min,
-            log_std_max: d.log_std_max,
+            trunk: GradMlp::new(&decoder.trunk, Activation::Relu),
+            mean: GradDense::new(&decoder.mean),
+            log_std: GradDense::new(&decoder.log_std),
+            log_std_min: decoder.log_std_min,
+            log_std_max: decoder.log_std_max,
         }
+    }
+
+    /// Action width `d_a`.
+    pub fn d_action(&self) -> usize {
+        self.mean.d_output()
     }
 
     fn half_range(&self) -> f64 {
         0.5 * (self.log_std_max - self.log_std_min)
     }
 
-    /// Reparameterised samples for `n` rows of `features` and standard normals `eps`
-    /// (`n × d_a`), as [`BeliefActor::sample`] computes them (elementwise in f64).
-    pub fn sample(&self, features: &[f32], n: usize, eps: &[f32]) -> ActorPass {
-        let encoded = self.encoder.forward(features, n, Activation::Identity);
-        let trunk = self.trunk.forward(&encoded, n);
-        let u = trunk.last().expect("the trunk has layers");
-        let m = self.mean.forward(u, n, Activation::Identity);
-        let rho = self.log_std.forward(u, n, Activation::Identity);
-        let da = self.mean.d_output();
-        assert_eq!(eps.len(), n * da, "FusedActor: noise length");
+    /// The heads `(m, ρ)` of `n` rows of input `u`.
+    pub fn heads(&self, u: &[f32], n: usize) -> HeadsPass {
+        let trunk = self.trunk.forward(u, n);
+        let last = trunk.last().expect("the trunk has layers");
+        let mean = self.mean.forward(last, n, Activation::Identity);
+        let rho = self.log_std.forward(last, n, Activation::Identity);
+        HeadsPass { trunk, mean, rho }
+    }
+
+    /// Reparameterised samples from rows of heads `mean` and `rho` with standard normals
+    /// `eps` (all `n × d_a`), as [`crate::sac::squashed_sample`] computes them
+    /// (elementwise in f64).
+    ///
+    /// # Panics
+    /// If the lengths differ.
+    pub fn sample(&self, mean: &[f32], rho: &[f32], eps: &[f32]) -> SamplePass {
+        let (da, len) = (self.d_action(), eps.len());
+        assert!(
+            mean.len() == len && rho.len() == len,
+            "FusedDecoder: noise length"
+        );
         let half = self.half_range();
-        let len = n * da;
         let (mut tanh_rho, mut std, mut pre) = (
             Vec::with_capacity(len),
             Vec::with_capacity(len),
             Vec::with_capacity(len),
         );
         let mut action = Vec::with_capacity(len);
-        let mut log_prob = vec![0.0; n];
+        let mut log_prob = vec![0.0; len / da.max(1)];
         for i in 0..len {
             let t = (rho[i] as f64).tanh();
             let ls = (t + 1.0) * half + self.log_std_min;
-            let (x, term) = squashed_entry(m[i] as f64, ls, eps[i] as f64);
+            let (x, term) = squashed_entry(mean[i] as f64, ls, eps[i] as f64);
             log_prob[i / da] += term;
             tanh_rho.push(t);
             std.push(ls.exp());
             pre.push(x);
             action.push(x.tanh() as f32);
         }
-        ActorPass {
-            encoded,
-            trunk,
+        SamplePass {
             tanh_rho,
             std,
             pre,
             action,
             log_prob,
+        }
+    }
+
+    /// The gradients `(∂m, ∂ρ)` of a loss with gradient `g_action` with respect to the
+    /// sample's actions (`n × d_a`) and `g_log_prob` with respect to its log-densities
+    /// (`n`); `eps` are the sample's normals.
+    pub fn sample_grads(
+        &self,
+        sample: &SamplePass,
+        eps: &[f32],
+        (g_action, g_log_prob): (&[f32], &[f64]),
+    ) -> (Vec<f32>, Vec<f32>) {
+        let (da, len) = (self.d_action(), sample.pre.len());
+        let half = self.half_range();
+        let (mut g_m, mut g_rho) = (vec![0.0f32; len], vec![0.0f32; len]);
+        for i in 0..len {
+            let (x, gl) = (sample.pre[i], g_log_prob[i / da]);
+            let a = x.tanh();
+            // ∂ log π / ∂x = 2 − 4 sigmoid(−2x); ∂a/∂x = 1 − a².
+            let sig = 1.0 / (1.0 + (2.0 * x).exp());
+            let gx = g_action[i] as f64 * (1.0 - a * a) + gl * (2.0 - 4.0 * sig);
+            // x = m + σ ε with σ = exp(log σ), and log π holds −log σ directly.
+            let g_ls = gx * sample.std[i] * eps[i] as f64 - gl;
+            let t = sample.tanh_rho[i];
+            g_m[i] = gx as f32;
+            g_rho[i] = (g_ls * half * (1.0 - t * t)) as f32;
+        }
+        (g_m, g_rho)
+    }
+
+    /// The backward pass of [`Self::heads`] on input `u` from the gradients of its heads:
+    /// every parameter's gradient into `grads`, and the input gradient (`n × d_input`).
+    pub fn backward(
+        &self,
+        u: &[f32],
+        heads: &HeadsPass,
+        (g_m, g_rho): (&[f32], &[f32]),
+        n: usize,
+        grads: &mut Grads,
+    ) -> Vec<f32> {
+        let last = heads.trunk.last().expect("the trunk has layers");
+        self.mean.param_grads(last, g_m, n, grads);
+        self.log_std.param_grads(last, g_rho, n, grads);
+        let mut g_u = self.mean.input_grad(g_m, n);
+        let g_u_rho = self.log_std.input_grad(g_rho, n);
+        g_u.iter_mut().zip(&g_u_rho).for_each(|(a, b)| *a += b);
+        self.trunk
+            .backward(u, &heads.trunk, g_u, n, Some(grads), true)
+            .expect("the input gradient was asked for")
+    }
+}
+
+/// The belief actor for hand-written training passes.
+#[derive(Debug, Clone)]
+pub struct FusedActor {
+    encoder: GradDense,
+    decoder: FusedDecoder,
+}
+
+/// What [`FusedActor::sample`] keeps for the backward pass.
+#[derive(Debug, Clone)]
+pub struct ActorPass {
+    encoded: Vec<f32>,
+    heads: HeadsPass,
+    /// The sample.
+    pub sample: SamplePass,
+}
+
+impl FusedActor {
+    /// The current weights of `actor`.
+    pub fn new(actor: &BeliefActor) -> Self {
+        Self {
+            encoder: GradDense::new(&actor.encoder),
+            decoder: FusedDecoder::new(&actor.decoder),
+        }
+    }
+
+    /// Reparameterised samples for `n` rows of `features` and standard normals `eps`
+    /// (`n × d_a`), as [`BeliefActor::sample`] computes them (elementwise in f64).
+    pub fn sample(&self, features: &[f32], n: usize, eps: &[f32]) -> ActorPass {
+        let encoded = self.encoder.forward(features, n, Activation::Identity);
+        let heads = self.decoder.heads(&encoded, n);
+        assert_eq!(
+            eps.len(),
+            n * self.decoder.d_action(),
+            "FusedActor: noise length"
+        );
+        let sample = self.decoder.sample(&heads.mean, &heads.rho, eps);
+        ActorPass {
+            encoded,
+            heads,
+            sample,
         }
     }
 
@@ -127,36 +246,60 @@ impl FusedActor {
         features: &[f32],
         pass: &ActorPass,
         eps: &[f32],
-        (g_action, g_log_prob): (&[f32], &[f64]),
+        g: (&[f32], &[f64]),
         n: usize,
         grads: &mut Grads,
     ) {
-        let da = self.mean.d_output();
-        let half = self.half_range();
-        let (mut g_m, mut g_rho) = (vec![0.0f32; n * da], vec![0.0f32; n * da]);
-        for i in 0..n * da {
-            let (x, gl) = (pass.pre[i], g_log_prob[i / da]);
-            let a = x.tanh();
-            // ∂ log π / ∂x = 2 − 4 sigmoid(−2x); ∂a/∂x = 1 − a².
-            let sig = 1.0 / (1.0 + (2.0 * x).exp());
-            let gx = g_action[i] as f64 * (1.0 - a * a) + gl * (2.0 - 4.0 * sig);
-            // x = m + σ ε with σ = exp(log σ), and log π holds −log σ directly.
-            let g_ls = gx * pass.std[i] * eps[i] as f64 - gl;
-            let t = pass.tanh_rho[i];
-            g_m[i] = gx as f32;
-            g_rho[i] = (g_ls * half * (1.0 - t * t)) as f32;
-        }
-        let u = pass.trunk.last().expect("the trunk has layers");
-        self.mean.param_grads(u, &g_m, n, grads);
-        self.log_std.param_grads(u, &g_rho, n, grads);
-        let mut g_u = self.mean.input_grad(&g_m, n);
-        let g_u_rho = self.log_std.input_grad(&g_rho, n);
-        g_u.iter_mut().zip(&g_u_rho).for_each(|(a, b)| *a += b);
+        let (g_m, g_rho) = self.decoder.sample_grads(&pass.sample, eps, g);
         let g_enc = self
-            .trunk
-            .backward(&pass.encoded, &pass.trunk, g_u, n, Some(grads), true)
-            .expect("the input gradient was asked for");
+            .decoder
+            .backward(&pass.encoded, &pass.heads, (&g_m, &g_rho), n, grads);
         self.encoder.param_grads(features, &g_enc, n, grads);
+    }
+}
+
+/// SLAC's recurrent actor (§4.1: GRU encoder and decoder) for hand-written training
+/// passes over whole episodes, time-major (`row = k·B + b`).
+#[derive(Debug, Clone)]
+pub struct FusedRecurrentActor {
+    encoder: GradGruEncoder,
+    /// The decoder.
+    pub decoder: FusedDecoder,
+}
+
+/// What [`FusedRecurrentActor::forward`] keeps for the backward pass.
+#[derive(Debug, Clone)]
+pub struct RecurrentPass {
+    encoder: EncoderPass,
+    /// The decoder's heads on every row.
+    pub heads: HeadsPass,
+}
+
+impl FusedRecurrentActor {
+    /// The current weights of `actor`.
+    pub fn new(actor: &RecurrentActor) -> Self {
+        Self {
+            encoder: GradGruEncoder::new(&actor.encoder),
+            decoder: FusedDecoder::new(&actor.decoder),
+        }
+    }
+
+    /// `(m, ρ)` over `steps` observations of `batch` sequences (`steps · batch × d_z`,
+    /// time-major) from the zero carry: row `k·B + b` has seen `z_0..z_k` of sequence `b`.
+    pub fn forward(&self, obs: &[f32], batch: usize, steps: usize) -> RecurrentPass {
+        let encoder = self.encoder.forward_sequence(obs, None, batch, steps);
+        let heads = self.decoder.heads(&encoder.out, batch * steps);
+        RecurrentPass { encoder, heads }
+    }
+
+    /// Every parameter's gradient, into `grads`, from the gradients of the heads on every
+    /// row of `pass`, back-propagated through time.
+    pub fn backward(&self, pass: &RecurrentPass, g: (&[f32], &[f32]), grads: &mut Grads) {
+        let rows = pass.encoder.out.len() / self.encoder.output_dim().max(1);
+        let g_e = self
+            .decoder
+            .backward(&pass.encoder.out, &pass.heads, g, rows, grads);
+        self.encoder.backward(&pass.encoder, g_e, grads);
     }
 }
 
@@ -340,22 +483,21 @@ fn argmin(row: &[f32]) -> usize {
     (1..row.len()).fold(0, |best, j| if row[j] < row[best] { j } else { best })
 }
 
-/// One shard's weighted critic loss `weight · ½ mean_{b,j}(Q_j − y)²` (§5.3) and its
-/// gradient, `y` from the target critic and the actor's sample `a'` with normals
-/// `eps_next`, as `dvrl_critic_loss`; the stat is the weighted mean online Q.
+/// One shard's critic loss `½ mean_{b,j}(Q_j − y)²` (§3.5) times `weight · factor`, and
+/// its gradient: `y` from the target critic at `rows.next_features` with the actor's
+/// sample `next` there, `Q` of the critic at `rows.features`; the stat is `weight` times
+/// the mean online Q. DVRL's loss has `factor` 1; SLAC's sums `T + 1` per-time means.
 #[allow(clippy::too_many_arguments)]
-pub fn critic_part(
+pub fn soft_q_part(
     rows: &ShardRows<'_>,
-    actor: &FusedActor,
+    next: &SamplePass,
     critic: &FusedCritic,
     target: &FusedCritic,
-    eps_next: &[f32],
     (gamma, alpha): (f64, f64),
-    weight: f64,
+    (weight, factor): (f64, f64),
     device: &Device,
 ) -> LossPart {
     let n = rows.n;
-    let next = actor.sample(rows.next_features, n, eps_next);
     let q_next = target.forward(rows.next_features, &next.action, rows.next_time, n);
     let nh = critic.heads();
     let y: Vec<f64> = (0..n)
@@ -376,16 +518,86 @@ pub fn critic_part(
             let diff = q - y[i / nh];
             value += 0.5 * diff * diff;
             sum_q += q;
-            (scale * diff) as f32
+            (scale * factor * diff) as f32
         })
         .collect();
     let mut grads = Grads::new();
     critic.param_grads(rows.features, &pass, &g_q, n, &mut grads);
     LossPart {
         grads: grads.into_params(device),
-        value: value * scale,
+        value: value * scale * factor,
         stat: sum_q * scale,
     }
+}
+
+/// The policy loss `mean_b(α log π(ã) − min_j Q_j(input, ã))` (§3.5) of `n` rows of the
+/// actor's `sample`, times `weight · factor`: its gradients with respect to the sample's
+/// actions and log-densities, the loss, and `weight` times the mean `log π`.
+pub fn soft_policy_part(
+    critic: &FusedCritic,
+    (input, time): (&[f32], &[f32]),
+    sample: &SamplePass,
+    alpha: f64,
+    (weight, factor): (f64, f64),
+) -> PolicyPart {
+    let n = time.len();
+    let pass = critic.forward(input, &sample.action, time, n);
+    let nh = critic.heads();
+    let scale = weight / n as f64;
+    let mut g_q = vec![0.0f32; n * nh];
+    let (mut value, mut sum_log_prob) = (0.0, 0.0);
+    for r in 0..n {
+        let row = &pass.q[r * nh..(r + 1) * nh];
+        let j = argmin(row);
+        value += alpha * sample.log_prob[r] - row[j] as f64;
+        sum_log_prob += sample.log_prob[r];
+        g_q[r * nh + j] = -(scale * factor) as f32;
+    }
+    PolicyPart {
+        g_action: critic.action_grad(&pass, &g_q, n),
+        g_log_prob: vec![alpha * scale * factor; n],
+        value: value * scale * factor,
+        stat: sum_log_prob * scale,
+    }
+}
+
+/// What [`soft_policy_part`] returns.
+#[derive(Debug, Clone)]
+pub struct PolicyPart {
+    /// The loss's gradient with respect to the sample's actions, `n × d_a`.
+    pub g_action: Vec<f32>,
+    /// Its gradient with respect to the sample's log-densities, `n`.
+    pub g_log_prob: Vec<f64>,
+    /// The weighted loss.
+    pub value: f64,
+    /// The weighted mean `log π`.
+    pub stat: f64,
+}
+
+/// One shard's weighted critic loss `weight · ½ mean_{b,j}(Q_j − y)²` (§5.3) and its
+/// gradient, `y` from the target critic and the actor's sample `a'` with normals
+/// `eps_next`, as `dvrl_critic_loss`; the stat is the weighted mean online Q.
+#[allow(clippy::too_many_arguments)]
+pub fn critic_part(
+    rows: &ShardRows<'_>,
+    actor: &FusedActor,
+    critic: &FusedCritic,
+    target: &FusedCritic,
+    eps_next: &[f32],
+    gamma_alpha: (f64, f64),
+    weight: f64,
+    device: &Device,
+) -> LossPart {
+    let next = actor.sample(rows.next_features, rows.n, eps_next);
+    soft_q_part(
+        rows,
+        &next.sample,
+        critic,
+        target,
+        gamma_alpha,
+        (weight, 1.0),
+        device,
+    )
 }
 
 /// One shard's weighted actor loss `weight · mean_b(α log π(ã) − min_j Q_j(ã))` (§5.3)
@@ -409,32 +621,25 @@ pub fn actor_part(
         rows.features
     };
     let sample = actor.sample(policy_input, n, eps);
-    let pass = critic.forward(rows.features, &sample.action, rows.time, n);
-    let nh = critic.heads();
-    let scale = weight / n as f64;
-    let mut g_q = vec![0.0f32; n * nh];
-    let (mut value, mut sum_log_prob) = (0.0, 0.0);
-    for r in 0..n {
-        let row = &pass.q[r * nh..(r + 1) * nh];
-        let j = argmin(row);
-        value += alpha * sample.log_prob[r] - row[j] as f64;
-        sum_log_prob += sample.log_prob[r];
-        g_q[r * nh + j] = -scale as f32;
-    }
-    let g_action = critic.action_grad(&pass, &g_q, n);
-    let g_log_prob = vec![alpha * scale; n];
+    let part = soft_policy_part(
+        critic,
+        (rows.features, rows.time),
+        &sample.sample,
+        alpha,
+        (weight, 1.0),
+    );
     let mut grads = Grads::new();
     actor.param_grads(
         policy_input,
         &sample,
         eps,
-        (&g_action, &g_log_prob),
+        (&part.g_action, &part.g_log_prob),
         n,
         &mut grads,
     );
     LossPart {
         grads: grads.into_params(device),
-        value: value * scale,
-        stat: sum_log_prob * scale,
+        value: part.value,
+        stat: part.stat,
     }
 }

@@ -15,17 +15,23 @@ use crate::collect::Actor;
 use crate::config::{SacConfig, SlacConfig};
 use crate::error::BaselineError;
 use crate::features::sampled_state_features;
+use crate::fused::{
+    FusedCritic, FusedRecurrentActor, Gradients, RecurrentPass, ShardRows, soft_policy_part,
+    soft_q_part,
+};
 use crate::replay::{Batch, Episode, EpisodeBuffer, Layout};
 use crate::sac::{
-    ActorLoss, Critic, CriticLoss, Decoder, FrozenDecoder, SacCore, StepStats, Transitions,
-    eval_actions, normals, rows, shard_rows, soft_policy_loss, soft_q_loss, squashed_sample,
-    squashed_sample_values, tensor1, tensor2,
+    ActorLoss, Critic, CriticLoss, Decoder, FrozenDecoder, LossPart, SacCore, StepStats,
+    Transitions, eval_actions, normals, rows, shard_rows, soft_policy_loss, soft_q_loss,
+    squashed_sample, squashed_sample_values, tensor1, tensor2,
 };
 use crate::train::Method;
 use burn::prelude::*;
 use envs::rollout::{ActContext, Policy, PolicyInput};
 use envs::{Belief, Pomdp, Rng, stream};
+use p3o::nets::fused::Grads;
 use p3o::nets::init::NETS;
+use p3o::nets::train::in_parallel;
 use p3o::nets::{FrozenGruEncoder, GruEncoder, GruEncoderConfig};
 
 /// Stream tag of SLAC's network initialisation.
@@ -188,24 +194,17 @@ impl<P: Pomdp> Slac<P> {
         &self.core
     }
 
-    /// The tensors of an episode batch; the three belief draws (`s_t`, `s'_{t+1}` and
-    /// the actor's fresh `s_t`) come from `rng`, the policy noise from `noise`.
-    pub fn inputs(&self, batch: &Batch, noise: &SlacNoise, rng: &mut Rng) -> SlacInputs {
+    /// The plain values of an episode batch, batch-major, with the three belief draws
+    /// (`s_t`, `s'_{t+1}` and the actor's fresh `s_t`) from `rng`.
+    fn rows(&self, batch: &Batch, rng: &mut Rng) -> SlacRows {
         let task = &self.task;
         let (nb, steps) = (batch.batch, batch.rows / batch.batch.max(1));
-        let (da, dz, df, m) = (
-            task.action_dim(),
-            task.obs_dim(),
-            task.feature_dim(),
-            batch.layout.particles,
-        );
+        let (da, dz, m) = (task.action_dim(), task.obs_dim(), batch.layout.particles);
         let horizon = task.horizon() as f32;
-        let dev = &self.device;
         // Batch-major order of the time-major batch rows.
         let order: Vec<usize> = (0..nb)
             .flat_map(|b| (0..steps).map(move |t| t * nb + b))
             .collect();
-        let n = order.len();
         let pick = |src: &[f32], w: usize| -> Vec<f32> {
             order
                 .iter()
@@ -227,27 +226,54 @@ impl<P: Pomdp> Slac<P> {
             pick(&batch.next_particles, m * task.state_dim()),
             pick(&batch.next_weights, m),
         );
-        let t: Vec<f32> = order.iter().map(|&r| batch.t[r] as f32 / horizon).collect();
-        let tn: Vec<f32> = order
-            .iter()
-            .map(|&r| (batch.t[r] + 1) as f32 / horizon)
-            .collect();
         let state = sampled_state_features(task, &x, &w, m, rng);
         let next_state = sampled_state_features(task, &xn, &wn, m, rng);
         let actor_state = sampled_state_features(task, &x, &w, m, rng);
+        SlacRows {
+            obs_ext,
+            action: pick(&batch.action, da),
+            time: order.iter().map(|&r| batch.t[r] as f32 / horizon).collect(),
+            next_time: order
+                .iter()
+                .map(|&r| (batch.t[r] + 1) as f32 / horizon)
+                .collect(),
+            reward: pick(&batch.reward, 1),
+            done: pick(&batch.done, 1),
+            state,
+            next_state,
+            actor_state,
+            steps,
+            batch: nb,
+        }
+    }
+
+    /// The tensors of an episode batch; the three belief draws (`s_t`, `s'_{t+1}` and
+    /// the actor's fresh `s_t`) come from `rng`, the policy noise from `noise`.
+    pub fn inputs(&self, batch: &Batch, noise: &SlacNoise, rng: &mut Rng) -> SlacInputs {
+        let r = self.rows(batch, rng);
+        let (nb, steps, n) = (r.batch, r.steps, r.batch * r.steps);
+        let (da, dz, df) = (
+            self.task.action_dim(),
+            self.task.obs_dim(),
+            self.task.feature_dim(),
+        );
+        let dev = &self.device;
         SlacInputs {
-            obs_ext: Tensor::<1>::from_data(TensorData::new(obs_ext, [nb * (steps + 1) * dz]), dev)
-                .reshape([nb, steps + 1, dz]),
+            obs_ext: Tensor::<1>::from_data(
+                TensorData::new(r.obs_ext, [nb * (steps + 1) * dz]),
+                dev,
+            )
+            .reshape([nb, steps + 1, dz]),
             transitions: Transitions {
-                action: tensor2(pick(&batch.action, da), n, da, dev),
-                time: tensor2(t, n, 1, dev),
-                next_time: tensor2(tn, n, 1, dev),
-                reward: tensor1(pick(&batch.reward, 1), dev),
-                done: tensor1(pick(&batch.done, 1), dev),
+                action: tensor2(r.action, n, da, dev),
+                time: tensor2(r.time, n, 1, dev),
+                next_time: tensor2(r.next_time, n, 1, dev),
+                reward: tensor1(r.reward, dev),
+                done: tensor1(r.done, dev),
             },
-            state: tensor2(state, n, df, dev),
-            next_state: tensor2(next_state, n, df, dev),
-            actor_state: tensor2(actor_state, n, df, dev),
+            state: tensor2(r.state, n, df, dev),
+            next_state: tensor2(r.next_state, n, df, dev),
+            actor_state: tensor2(r.actor_state, n, df, dev),
             eps_next: tensor2(noise.next.clone(), n, da, dev),
             eps_actor: tensor2(noise.actor.clone(), n, da, dev),
             steps,
@@ -255,10 +281,24 @@ impl<P: Pomdp> Slac<P> {
         }
     }
 
-    /// One gradient step on an episode batch (time-major, from [`EpisodeBuffer`]).
+    /// One gradient step on an episode batch (time-major, from [`EpisodeBuffer`]), its
+    /// gradients computed as `config.gradients` says.
     pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<StepStats, BaselineError> {
         let noise = SlacNoise::draw(batch, self.task.action_dim(), rng);
-        let inp = self.inputs(batch, &noise, rng);
+        match self.config.gradients {
+            Gradients::Fused => self.update_fused(batch, &noise, rng),
+            Gradients::Autodiff => self.update_autodiff(batch, &noise, rng),
+        }
+    }
+
+    /// [`Slac::update`] through burn's autodiff.
+    fn update_autodiff(
+        &mut self,
+        batch: &Batch,
+        noise: &SlacNoise,
+        rng: &mut Rng,
+    ) -> Result<StepStats, BaselineError> {
+        let inp = self.inputs(batch, noise, rng);
         let gamma = self.config.sac.gamma;
         let (ranges, weights) = shard_rows(inp.batch, self.config.sac.gradient_shards);
         let shards: Vec<SlacInputs> = ranges.iter().map(|r| inp.episodes(r)).collect();
@@ -277,6 +317,221 @@ impl<P: Pomdp> Slac<P> {
             },
             |s, _, critic, alpha, pass| Ok(slac_actor_loss(&shards[s], pass, critic, alpha)),
         )
+    }
+
+    /// [`Slac::update`] by the hand-written passes of [`crate::fused`]: the same losses
+    /// on the same draws. Each shard's GRU pass runs once, before the critic's step, and
+    /// serves both losses (the actor does not change before its own step).
+    fn update_fused(
+        &mut self,
+        batch: &Batch,
+        noise: &SlacNoise,
+        rng: &mut Rng,
+    ) -> Result<StepStats, BaselineError> {
+        let rows = self.rows(batch, rng);
+        let (ranges, weights) = shard_rows(rows.batch, self.config.sac.gradient_shards);
+        let shards: Vec<SlacShard> = ranges
+            .iter()
+            .map(|r| SlacShard::new(&rows, noise, r, self.widths()))
+            .collect();
+        let count = shards.len();
+        let actor = FusedRecurrentActor::new(&self.actor);
+        let passes = in_parallel::<_, BaselineError>(count, |s| Ok(shards[s].forward(&actor)))?;
+        let (gamma, dev) = (self.config.sac.gamma, &self.device);
+        self.core.update_from_parts(
+            &mut self.actor,
+            &mut self.critic,
+            &mut self.target,
+            |_, critic, target, alpha| {
+                let (critic, target) =
+                    rayon::join(|| FusedCritic::new(critic), || FusedCritic::new(target));
+                in_parallel(count, |s| {
+                    Ok(shards[s].critic_part(
+                        (&actor, &passes[s]),
+                        (&critic, &target),
+                        (gamma, alpha),
+                        weights[s],
+                        dev,
+                    ))
+                })
+            },
+            |_, critic, alpha| {
+                let critic = FusedCritic::new(critic);
+                in_parallel(count, |s| {
+                    Ok(shards[s].actor_part((&actor, &passes[s]), &critic, alpha, weights[s], dev))
+                })
+            },
+        )
+    }
+
+    /// `(d_z, d_φ, d_a)`.
+    fn widths(&self) -> (usize, usize, usize) {
+        (
+            self.task.obs_dim(),
+            self.task.feature_dim(),
+            self.task.action_dim(),
+        )
+    }
+
+    /// The whole of `batch` as one shard for the hand-written passes, with the same draws
+    /// from `rng` as [`Slac::inputs`] (for exact checks against the autodiff path).
+    pub fn fused_batch(&self, batch: &Batch, noise: &SlacNoise, rng: &mut Rng) -> SlacShard {
+        let rows = self.rows(batch, rng);
+        SlacShard::new(&rows, noise, &(0..rows.batch), self.widths())
+    }
+}
+
+/// SLAC's batch as plain values, batch-major (`row = b·(T+1) + t`; `obs_ext` is
+/// `[B, T+2, d_z]`).
+struct SlacRows {
+    obs_ext: Vec<f32>,
+    action: Vec<f32>,
+    time: Vec<f32>,
+    next_time: Vec<f32>,
+    reward: Vec<f32>,
+    done: Vec<f32>,
+    state: Vec<f32>,
+    next_state: Vec<f32>,
+    actor_state: Vec<f32>,
+    steps: usize,
+    batch: usize,
+}
+
+/// One data-parallel shard of a SLAC batch for the hand-written passes: its episodes'
+/// values time-major (`row = t·B_s + b`), as the GRU steps through them.
+pub struct SlacShard {
+    /// `z_0..z_{T+1}`: `(T+2)·B_s × d_z`.
+    obs: Vec<f32>,
+    state: Vec<f32>,
+    next_state: Vec<f32>,
+    actor_state: Vec<f32>,
+    action: Vec<f32>,
+    time: Vec<f32>,
+    next_time: Vec<f32>,
+    reward: Vec<f32>,
+    done: Vec<f32>,
+    eps_next: Vec<f32>,
+    eps_actor: Vec<f32>,
+    /// `T + 1`.
+    steps: usize,
+    /// Episodes `B_s`.
+    batch: usize,
+}
+
+impl SlacShard {
+    /// Episodes `range` of `rows` and `noise` (both batch-major), time-major;
+    /// `(d_z, d_φ, d_a)` are the widths.
+    fn new(
+        rows: &SlacRows,
+        noise: &SlacNoise,
+        range: &std::ops::Range<usize>,
+        (dz, df, da): (usize, usize, usize),
+    ) -> Self {
+        let steps = rows.steps;
+        // Row (b, t) of a batch-major buffer with `slots` rows per episode.
+        let tm = |v: &[f32], w: usize, slots: usize| -> Vec<f32> {
+            (0..slots)
+                .flat_map(|t| range.clone().map(move |b| (b * slots + t) * w))
+                .flat_map(|i| v[i..i + w].iter().copied())
+                .collect()
+        };
+        Self {
+            obs: tm(&rows.obs_ext, dz, steps + 1),
+            state: tm(&rows.state, df, steps),
+            next_state: tm(&rows.next_state, df, steps),
+            actor_state: tm(&rows.actor_state, df, steps),
+            action: tm(&rows.action, da, steps),
+            time: tm(&rows.time, 1, steps),
+            next_time: tm(&rows.next_time, 1, steps),
+            reward: tm(&rows.reward, 1, steps),
+            done: tm(&rows.done, 1, steps),
+            eps_next: tm(&noise.next, da, steps),
+            eps_actor: tm(&noise.actor, da, steps),
+            steps,
+            batch: range.len(),
+        }
+    }
+
+    /// The critic loss's rows.
+    fn q_rows(&self) -> ShardRows<'_> {
+        ShardRows {
+            n: self.batch * self.steps,
+            features: &self.state,
+            next_features: &self.next_state,
+            action: &self.action,
+            time: &self.time,
+            next_time: &self.next_time,
+            reward: &self.reward,
+            done: &self.done,
+        }
+    }
+
+    /// The actor's pass over `z_0..z_{T+1}` of every episode.
+    pub fn forward(&self, actor: &FusedRecurrentActor) -> RecurrentPass {
+        actor.forward(&self.obs, self.batch, self.steps + 1)
+    }
+
+    /// The shard's critic loss (§4.3) times `weight`, and its gradient, as
+    /// [`slac_critic_loss`]: `a'_{t+1} ~ π(·|z_{0:t+1})` from slots `1..=T+1` of the
+    /// actor's `pass`; the stat is `weight` times the mean online Q.
+    pub fn critic_part(
+        &self,
+        (actor, pass): (&FusedRecurrentActor, &RecurrentPass),
+        (critic, target): (&FusedCritic, &FusedCritic),
+        gamma_alpha: (f64, f64),
+        weight: f64,
+        device: &Device,
+    ) -> LossPart {
+        let heads = &pass.heads;
+        let from = self.batch * actor.decoder.d_action();
+        let next = (actor.decoder).sample(&heads.mean[from..], &heads.rho[from..], &self.eps_next);
+        soft_q_part(
+            &self.q_rows(),
+            &next,
+            critic,
+            target,
+            gamma_alpha,
+            (weight, self.steps as f64),
+            device,
+        )
+    }
+
+    /// The shard's actor loss (§4.4) times `weight`, and its gradient back-propagated
+    /// through time, as [`slac_actor_loss`]: `ã_t ~ π(·|z_{0:t})` from slots `0..=T` of
+    /// `pass`; the stat is `weight` times the mean `log π`.
+    pub fn actor_part(
+        &self,
+        (actor, pass): (&FusedRecurrentActor, &RecurrentPass),
+        critic: &FusedCritic,
+        alpha: f64,
+        weight: f64,
+        device: &Device,
+    ) -> LossPart {
+        let heads = &pass.heads;
+        let len = self.batch * self.steps * actor.decoder.d_action();
+        let sample = (actor.decoder).sample(&heads.mean[..len], &heads.rho[..len], &self.eps_actor);
+        let part = soft_policy_part(
+            critic,
+            (&self.actor_state, &self.time),
+            &sample,
+            alpha,
+            (weight, self.steps as f64),
+        );
+        let (mut g_m, mut g_rho) = actor.decoder.sample_grads(
+            &sample,
+            &self.eps_actor,
+            (&part.g_action, &part.g_log_prob),
+        );
+        // Slot T+1 does not enter the actor loss.
+        g_m.resize(heads.mean.len(), 0.0);
+        g_rho.resize(heads.rho.len(), 0.0);
+        let mut grads = Grads::new();
+        actor.backward(pass, (&g_m, &g_rho), &mut grads);
+        LossPart {
+            grads: grads.into_params(device),
+            value: part.value,
+            stat: part.stat,
+        }
     }
 }
 

@@ -683,32 +683,21 @@ fn fused_dvrl_gradients_equal_autodiff() {
     }
 }
 
-/// A whole DVRL gradient step on the fused path and on the autodiff path, from the same
-/// learner, batch and noise: the losses and diagnostics it reports agree to f32 rounding,
-/// and so do the critic and target after it (the critic's Adam step normalises each
-/// gradient entry, so entries whose gradient is at rounding level may move differently:
-/// the check is on the parameters' mean absolute difference, against the step's size).
-#[test]
-fn fused_and_autodiff_dvrl_steps_agree() {
-    use baselines::Method;
-    use baselines::fused::Gradients;
-    let d = dev();
-    let task = Task::from_name("light-dark-2d").unwrap();
-    let run = |gradients| {
-        let mut config = DvrlConfig::paper();
-        (config.batch_size, config.gradients) = (64, gradients);
-        config.sac.auto_alpha = true;
-        let mut dvrl = Dvrl::new(task.clone(), config, 11, &d).unwrap();
-        store_three_episodes(&mut dvrl, 12);
-        let before = (flat(&dvrl.actor), flat(&dvrl.critic), flat(&dvrl.target));
-        let mut rng = stream(13, &[]);
-        let stats: Vec<_> = (0..2)
-            .map(|_| dvrl.gradient_step(&mut rng).unwrap())
-            .collect();
-        let after = (flat(&dvrl.actor), flat(&dvrl.critic), flat(&dvrl.target));
-        (stats, before, after, dvrl.core().alpha())
-    };
-    let (fused, autodiff) = (run(Gradients::Fused), run(Gradients::Autodiff));
+/// What two gradient steps of a learner produced: their statistics, the actor, critic and
+/// target before and after them, and α after them.
+type TwoSteps = (
+    Vec<baselines::sac::StepStats>,
+    (Vec<f64>, Vec<f64>, Vec<f64>),
+    (Vec<f64>, Vec<f64>, Vec<f64>),
+    f64,
+);
+
+/// Two steps on the fused and on the autodiff path agree: the losses and diagnostics
+/// they report to f32 rounding, and the networks after them (the critic's Adam step
+/// normalises each gradient entry, so entries whose gradient is at rounding level may
+/// move differently: the check is on the parameters' mean absolute difference, against
+/// the step's size).
+fn assert_steps_agree(fused: TwoSteps, autodiff: TwoSteps) {
     for (k, (f, a)) in fused.0.iter().zip(&autodiff.0).enumerate() {
         for (what, x, y) in [
             ("critic loss", f.critic_loss, a.critic_loss),
@@ -741,6 +730,120 @@ fn fused_and_autodiff_dvrl_steps_agree() {
         );
     }
     assert_eq!(fused.1, autodiff.1, "the two learners start equal");
+}
+
+/// A whole DVRL gradient step on the fused path and on the autodiff path, from the same
+/// learner, batch and noise ([`assert_steps_agree`]).
+#[test]
+fn fused_and_autodiff_dvrl_steps_agree() {
+    use baselines::Method;
+    use baselines::fused::Gradients;
+    let d = dev();
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let run = |gradients| {
+        let mut config = DvrlConfig::paper();
+        (config.batch_size, config.gradients) = (64, gradients);
+        config.sac.auto_alpha = true;
+        let mut dvrl = Dvrl::new(task.clone(), config, 11, &d).unwrap();
+        store_three_episodes(&mut dvrl, 12);
+        let before = (flat(&dvrl.actor), flat(&dvrl.critic), flat(&dvrl.target));
+        let mut rng = stream(13, &[]);
+        let stats: Vec<_> = (0..2)
+            .map(|_| dvrl.gradient_step(&mut rng).unwrap())
+            .collect();
+        let after = (flat(&dvrl.actor), flat(&dvrl.critic), flat(&dvrl.target));
+        (stats, before, after, dvrl.core().alpha())
+    };
+    assert_steps_agree(run(Gradients::Fused), run(Gradients::Autodiff));
+}
+
+/// SLAC's hand-written passes (the default path: back-propagation through time of the
+/// GRU encoder included) against burn's autodiff on the same networks, episodes, belief
+/// draws and noise: the critic loss (§4.3) and its gradient with respect to every critic
+/// parameter, and the actor loss (§4.4) and its gradient with respect to every actor
+/// parameter, on light-dark-2d and pendulum, with α = 0.2 and 0.05.
+#[test]
+fn fused_slac_gradients_equal_autodiff() {
+    use baselines::Method;
+    use baselines::fused::{FusedCritic, FusedRecurrentActor};
+    use baselines::slac::{SlacActorPass, SlacNoise, slac_actor_loss, slac_critic_loss};
+    let d = dev();
+    for (name, alpha) in [("light-dark-2d", 0.2), ("pendulum", 0.05)] {
+        let task = Task::from_name(name).unwrap();
+        let mut config = SlacConfig::paper();
+        config.batch_size = 4;
+        let mut slac = Slac::new(task.clone(), config, 7, &d).unwrap();
+        store_three_episodes(&mut slac, 8);
+        let mut rng = stream(9, &[]);
+        for _ in 0..3 {
+            slac.gradient_step(&mut rng).unwrap();
+        }
+        let batch = slac.buffer().sample(&mut rng, 4).unwrap();
+        let noise = SlacNoise::draw(&batch, task.action_dim(), &mut rng);
+        let gamma = config.sac.gamma;
+        // The same belief draws on both sides.
+        let inputs = slac.inputs(&batch, &noise, &mut stream(10, &[]));
+        let shard = slac.fused_batch(&batch, &noise, &mut stream(10, &[]));
+
+        let critic = slac.critic.valid().train();
+        let pass = SlacActorPass::new(&inputs, &slac.actor);
+        let loss = slac_critic_loss(&inputs, &pass, &critic, &slac.target, gamma, alpha).loss;
+        let auto_critic = autodiff_grads(loss, &critic);
+        let f_actor = FusedRecurrentActor::new(&slac.actor);
+        let (f_critic, f_target) = (
+            FusedCritic::new(&slac.critic),
+            FusedCritic::new(&slac.target),
+        );
+        let f_pass = shard.forward(&f_actor);
+        let part = shard.critic_part(
+            (&f_actor, &f_pass),
+            (&f_critic, &f_target),
+            (gamma, alpha),
+            1.0,
+            &d,
+        );
+        let fused_critic = (grads_in_order(&slac.critic, &part.grads), part.value);
+        assert_same_gradients(&format!("{name} SLAC critic"), fused_critic, auto_critic);
+
+        let actor = slac.actor.valid().train();
+        let pass = SlacActorPass::new(&inputs, &actor);
+        let loss = slac_actor_loss(
+            &inputs,
+            &pass,
+            &slac.critic.valid().train().no_grad(),
+            alpha,
+        )
+        .loss;
+        let auto = autodiff_grads(loss, &actor);
+        let part = shard.actor_part((&f_actor, &f_pass), &f_critic, alpha, 1.0, &d);
+        let fused = (grads_in_order(&slac.actor, &part.grads), part.value);
+        assert_same_gradients(&format!("{name} SLAC actor"), fused, auto);
+    }
+}
+
+/// Two whole SLAC gradient steps (two shards, α tuned) on the fused and on the autodiff
+/// path, from the same learner and stream ([`assert_steps_agree`]).
+#[test]
+fn fused_and_autodiff_slac_steps_agree() {
+    use baselines::Method;
+    use baselines::fused::Gradients;
+    let d = dev();
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let run = |gradients| {
+        let mut config = SlacConfig::paper();
+        (config.batch_size, config.gradients) = (6, gradients);
+        config.sac.auto_alpha = true;
+        let mut slac = Slac::new(task.clone(), config, 11, &d).unwrap();
+        store_three_episodes(&mut slac, 12);
+        let before = (flat(&slac.actor), flat(&slac.critic), flat(&slac.target));
+        let mut rng = stream(13, &[]);
+        let stats: Vec<_> = (0..2)
+            .map(|_| slac.gradient_step(&mut rng).unwrap())
+            .collect();
+        let after = (flat(&slac.actor), flat(&slac.critic), flat(&slac.target));
+        (stats, before, after, slac.core().alpha())
+    };
+    assert_steps_agree(run(Gradients::Fused), run(Gradients::Autodiff));
 }
 
 #[path = "../../p3o/tests/support/reference_fixture.rs"]
@@ -1905,6 +2008,7 @@ fn a_short_slac_run_matches_the_reference_in_distribution() {
         sac: run_fixture_sac(&fx, &net, horizon as u64),
         batch_size: fx.size("batch_size"),
         num_batches: fx.size("num_batches"),
+        ..SlacConfig::default()
     };
     // The fixture is time-major: row k·B + b holds slot k of episode b.
     let (z, x, w) = (

@@ -240,7 +240,7 @@ pub struct FrozenLinear {
     bias: Vec<f32>,
 }
 
-fn f32_values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn f32_values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     let data = super::optim::aligned(t.into_data());
     match data.as_slice::<f32>() {
         // Copied once, out of burn's buffer.
@@ -398,7 +398,7 @@ impl FrozenLinear {
 
 /// `f` applied to `v` in place, eight values at a time (the last lanes of a short tail
 /// padded with zeros and dropped), so that every value goes through the same vector code.
-fn map_lanes(v: &mut [f32], f: impl Fn(f32x8) -> f32x8) {
+pub(crate) fn map_lanes(v: &mut [f32], f: impl Fn(f32x8) -> f32x8) {
     let mut chunks = v.chunks_exact_mut(LANES);
     for c in &mut chunks {
         let x: [f32; LANES] = (*c).try_into().expect("a chunk of LANES values");
@@ -439,13 +439,13 @@ fn lane_sum(v: &[f32], f: impl Fn(f32x8) -> f32x8) -> f32 {
 
 /// `σ(x) = 1/(1 + e^{−x})` on eight lanes (`wide`'s vectorised `exp`, within a few ulp
 /// of libm's).
-fn sigmoid8(x: f32x8) -> f32x8 {
+pub(crate) fn sigmoid8(x: f32x8) -> f32x8 {
     f32x8::ONE / (f32x8::ONE + (-x).exp())
 }
 
 /// `tanh x = 2σ(2x) − 1` on eight lanes, as [`super::blocks::tanh_via_sigmoid`] computes
 /// it for tensors.
-fn tanh_via_sigmoid8(x: f32x8) -> f32x8 {
+pub(crate) fn tanh_via_sigmoid8(x: f32x8) -> f32x8 {
     sigmoid8(x + x) * 2.0 - f32x8::ONE
 }
 
@@ -537,9 +537,9 @@ pub const ROW_BLOCK: usize = 128;
 /// biased variance, as burn computes it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrozenLayerNorm {
-    gamma: Vec<f32>,
-    beta: Vec<f32>,
-    epsilon: f32,
+    pub(crate) gamma: Vec<f32>,
+    pub(crate) beta: Vec<f32>,
+    pub(crate) epsilon: f32,
 }
 
 impl FrozenLayerNorm {

@@ -13,10 +13,13 @@
 //! the output: `y > 0`). The values and gradients agree with burn's autodiff to f32
 //! rounding (tested on the baselines' networks against `loss.backward()`).
 
-use super::blocks::{Activation, Mlp};
-use super::frozen::{FrozenLinear, Stored, matmul_new};
+use super::blocks::{Activation, EncoderLayout, GruCell, GruEncoder, Mlp};
+use super::frozen::{
+    FrozenLayerNorm, FrozenLinear, Stored, map_lanes, matmul, matmul_new, sigmoid8,
+    tanh_via_sigmoid8,
+};
 use burn::module::ParamId;
-use burn::nn::Linear;
+use burn::nn::{LayerNorm, Linear};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 
@@ -249,12 +252,569 @@ impl GradMlp {
     }
 }
 
+// ----- LayerNorm and the GRU history encoder -------------------------------------------
+
+/// A LayerNorm over the last axis for hand-written training passes (the biased variance,
+/// ε as the blocks build it, like [`FrozenLayerNorm`]).
+#[derive(Debug, Clone)]
+pub struct GradLayerNorm {
+    norm: FrozenLayerNorm,
+    gamma_id: ParamId,
+    beta_id: Option<ParamId>,
+}
+
+/// What [`GradLayerNorm::forward`] keeps for the backward pass.
+#[derive(Debug, Clone)]
+pub struct NormPass {
+    /// `x̂ = (x − mean)/√(var + ε)`, `n × d`.
+    x_hat: Vec<f32>,
+    /// `1/√(var + ε)` of every row.
+    inv_std: Vec<f32>,
+}
+
+impl GradLayerNorm {
+    /// The current scale and bias of `norm`.
+    pub fn new(norm: &LayerNorm) -> Self {
+        Self {
+            norm: FrozenLayerNorm::new(norm),
+            gamma_id: norm.gamma.id,
+            beta_id: norm.beta.as_ref().map(|b| b.id),
+        }
+    }
+
+    /// Width `d`.
+    pub fn d(&self) -> usize {
+        self.norm.gamma.len()
+    }
+
+    /// `x̂ γ + β` of every row of `x` (rows of `d` values).
+    pub fn forward(&self, x: &[f32]) -> (Vec<f32>, NormPass) {
+        let d = self.d();
+        let (gamma, beta) = (&self.norm.gamma, &self.norm.beta);
+        let mut x_hat = Vec::with_capacity(x.len());
+        let mut y = Vec::with_capacity(x.len());
+        let mut inv_std = Vec::with_capacity(x.len() / d.max(1));
+        for row in x.chunks_exact(d) {
+            let mean = row.iter().sum::<f32>() / d as f32;
+            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+            let inv = 1.0 / (var + self.norm.epsilon).sqrt();
+            inv_std.push(inv);
+            for ((v, g), b) in row.iter().zip(gamma).zip(beta) {
+                let h = (v - mean) * inv;
+                x_hat.push(h);
+                y.push(h * g + b);
+            }
+        }
+        (y, NormPass { x_hat, inv_std })
+    }
+
+    /// The backward pass from the gradient `g` of the output: `∂γ = Σ g ⊙ x̂`, `∂β = Σ g`
+    /// into `grads`, and the input gradient
+    /// `∂x = (ĝ − mean(ĝ) − x̂ · mean(ĝ ⊙ x̂)) / √(var + ε)` with `ĝ = g ⊙ γ`.
+    pub fn backward(&self, pass: &NormPass, g: &[f32], grads: &mut Grads) -> Vec<f32> {
+        let d = self.d();
+        assert_eq!(g.len(), pass.x_hat.len(), "GradLayerNorm: gradient length");
+        let (mut d_gamma, mut d_beta) = (vec![0.0f32; d], vec![0.0f32; d]);
+        let mut dx = Vec::with_capacity(g.len());
+        let mut g_hat = vec![0.0f32; d];
+        for ((gr, xr), &inv) in g
+            .chunks_exact(d)
+            .zip(pass.x_hat.chunks_exact(d))
+            .zip(&pass.inv_std)
+        {
+            let (mut mean_g, mut mean_gx) = (0.0f32, 0.0f32);
+            for i in 0..d {
+                d_gamma[i] += gr[i] * xr[i];
+                d_beta[i] += gr[i];
+                g_hat[i] = gr[i] * self.norm.gamma[i];
+                mean_g += g_hat[i];
+                mean_gx += g_hat[i] * xr[i];
+            }
+            let (mean_g, mean_gx) = (mean_g / d as f32, mean_gx / d as f32);
+            dx.extend((0..d).map(|i| (g_hat[i] - mean_g - xr[i] * mean_gx) * inv));
+        }
+        grads.add(self.gamma_id, d_gamma, vec![d]);
+        if let Some(id) = self.beta_id {
+            grads.add(id, d_beta, vec![d]);
+        }
+        dx
+    }
+}
+
+/// A [`GruCell`] for hand-written training passes over whole sequences, stored
+/// time-major (`row = k·B + b` for step `k` of sequence `b`), from the zero state.
+#[derive(Debug, Clone)]
+pub struct GradGruCell {
+    input: GradDense,
+    gates: GradDense,
+    candidate: GradDense,
+    /// `H → 3H`: the recurrent transforms of `r`, `u` and `n` in one product.
+    hidden: FrozenLinear,
+    d_hidden: usize,
+}
+
+/// What [`GradGruCell::forward_sequence`] keeps for the backward pass (`steps · B × H`
+/// each, time-major).
+#[derive(Debug, Clone)]
+pub struct GruPass {
+    r: Vec<f32>,
+    u: Vec<f32>,
+    n: Vec<f32>,
+    /// `W_hn h + b_hn`.
+    gn: Vec<f32>,
+    /// The states `h_k`, the cell's output.
+    pub h: Vec<f32>,
+}
+
+impl GradGruCell {
+    /// The current weights of `cell`.
+    pub fn new(cell: &GruCell) -> Self {
+        let (gates, candidate) = (
+            GradDense::new(&cell.hidden_gates),
+            GradDense::new(&cell.hidden_candidate),
+        );
+        Self {
+            input: GradDense::new(&cell.input),
+            hidden: FrozenLinear::side_by_side(&[gates.layer.clone(), candidate.layer.clone()]),
+            gates,
+            candidate,
+            d_hidden: cell.d_hidden,
+        }
+    }
+
+    /// Hidden size `H`.
+    pub fn d_hidden(&self) -> usize {
+        self.d_hidden
+    }
+
+    /// The cell over `steps` steps of `batch` sequences from the zero state: input `y`
+    /// (`steps · batch × in`, time-major) → every state, as [`GruCell::forward`] steps.
+    pub fn forward_sequence(&self, y: &[f32], batch: usize, steps: usize) -> GruPass {
+        let hd = self.d_hidden;
+        let rows = batch * steps;
+        let x = self.input.forward(y, rows, Activation::Identity);
+        let len = rows * hd;
+        let mut pass = GruPass {
+            r: vec![0.0; len],
+            u: vec![0.0; len],
+            n: vec![0.0; len],
+            gn: vec![0.0; len],
+            h: vec![0.0; len],
+        };
+        let zero = vec![0.0f32; batch * hd];
+        for k in 0..steps {
+            let block = k * batch * hd..(k + 1) * batch * hd;
+            let g = {
+                let h_prev = if k == 0 {
+                    &zero[..]
+                } else {
+                    &pass.h[block.start - batch * hd..block.start]
+                };
+                self.hidden.forward(h_prev, batch)
+            };
+            for b in 0..batch {
+                let row = k * batch + b;
+                let (xr, gr) = (
+                    &x[row * 3 * hd..(row + 1) * 3 * hd],
+                    &g[b * 3 * hd..(b + 1) * 3 * hd],
+                );
+                let o = row * hd;
+                let mut ru: Vec<f32> = (0..2 * hd).map(|i| xr[i] + gr[i]).collect();
+                map_lanes(&mut ru, sigmoid8);
+                pass.r[o..o + hd].copy_from_slice(&ru[..hd]);
+                pass.u[o..o + hd].copy_from_slice(&ru[hd..]);
+                pass.gn[o..o + hd].copy_from_slice(&gr[2 * hd..]);
+                let mut cand: Vec<f32> = (0..hd)
+                    .map(|i| xr[2 * hd + i] + ru[i] * gr[2 * hd + i])
+                    .collect();
+                map_lanes(&mut cand, tanh_via_sigmoid8);
+                for i in 0..hd {
+                    let h_prev = if k == 0 {
+                        0.0
+                    } else {
+                        pass.h[o - batch * hd + i]
+                    };
+                    pass.h[o + i] = cand[i] + ru[hd + i] * (h_prev - cand[i]);
+                }
+                pass.n[o..o + hd].copy_from_slice(&cand);
+            }
+        }
+        pass
+    }
+
+    /// Back-propagation through time of [`Self::forward_sequence`]'s `pass` on input `y`,
+    /// from the gradient `g_h` of every state (`steps · batch × H`): every parameter's
+    /// gradient into `grads`, and the input gradient (`steps · batch × in`) if
+    /// `want_input`.
+    pub fn backward_sequence(
+        &self,
+        y: &[f32],
+        pass: &GruPass,
+        g_h: &[f32],
+        (batch, steps): (usize, usize),
+        grads: &mut Grads,
+        want_input: bool,
+    ) -> Option<Vec<f32>> {
+        let hd = self.d_hidden;
+        let rows = batch * steps;
+        assert_eq!(g_h.len(), rows * hd, "GradGruCell: state gradient length");
+        // Pre-activation gradients of the input transform [r | u | n] and of the
+        // recurrent one [r | u | W_hn h + b_hn].
+        let mut dx = vec![0.0f32; rows * 3 * hd];
+        let mut dg = vec![0.0f32; rows * 3 * hd];
+        let mut carry = vec![0.0f32; batch * hd];
+        for k in (0..steps).rev() {
+            let mut next_carry = vec![0.0f32; batch * hd];
+            for b in 0..batch {
+                let row = k * batch + b;
+                let o = row * hd;
+                for i in 0..hd {
+                    let g = g_h[o + i] + carry[b * hd + i];
+                    let (r, u, n, gn) =
+                        (pass.r[o + i], pass.u[o + i], pass.n[o + i], pass.gn[o + i]);
+                    let h_prev = if k == 0 {
+                        0.0
+                    } else {
+                        pass.h[o - batch * hd + i]
+                    };
+                    let dn = g * (1.0 - u);
+                    let du = g * (h_prev - n);
+                    next_carry[b * hd + i] = g * u;
+                    let dan = dn * (1.0 - n * n);
+                    let dar = dan * gn * r * (1.0 - r);
+                    let dau = du * u * (1.0 - u);
+                    let base = row * 3 * hd;
+                    dx[base + i] = dar;
+                    dx[base + hd + i] = dau;
+                    dx[base + 2 * hd + i] = dan;
+                    dg[base + i] = dar;
+                    dg[base + hd + i] = dau;
+                    dg[base + 2 * hd + i] = dan * r;
+                }
+            }
+            if k > 0 {
+                let block = &dg[k * batch * 3 * hd..(k + 1) * batch * 3 * hd];
+                matmul(
+                    &mut next_carry,
+                    (batch, hd, 3 * hd),
+                    (block, Stored::AsIs),
+                    (self.hidden.weight(), Stored::Transposed),
+                    true,
+                );
+            }
+            carry = next_carry;
+        }
+        // ∂W_h = Σ_k h_{k−1}ᵀ dG_k: the zero state at k = 0 adds nothing.
+        let tail = (steps.max(1) - 1) * batch;
+        let dw = matmul_new(
+            (hd, 3 * hd, tail),
+            (&pass.h[..tail * hd], Stored::Transposed),
+            (&dg[batch * 3 * hd..], Stored::AsIs),
+        );
+        let (mut d_gates, mut d_cand) =
+            (Vec::with_capacity(hd * 2 * hd), Vec::with_capacity(hd * hd));
+        for row in dw.chunks_exact(3 * hd) {
+            d_gates.extend_from_slice(&row[..2 * hd]);
+            d_cand.extend_from_slice(&row[2 * hd..]);
+        }
+        grads.add(self.gates.weight_id, d_gates, vec![hd, 2 * hd]);
+        grads.add(self.candidate.weight_id, d_cand, vec![hd, hd]);
+        if let Some(id) = self.candidate.bias_id {
+            let mut db = vec![0.0f32; hd];
+            for row in dg.chunks_exact(3 * hd) {
+                db.iter_mut().zip(&row[2 * hd..]).for_each(|(s, v)| *s += v);
+            }
+            grads.add(id, db, vec![hd]);
+        }
+        self.input.param_grads(y, &dx, rows, grads);
+        want_input.then(|| self.input.input_grad(&dx, rows))
+    }
+}
+
+/// A [`GruEncoder`] for hand-written training passes over whole sequences from the zero
+/// carry (both layouts), time-major (`row = k·B + b`).
+#[derive(Debug, Clone)]
+pub struct GradGruEncoder {
+    dense: Vec<GradDense>,
+    norms: Vec<GradLayerNorm>,
+    cells: Vec<GradGruCell>,
+    output: Option<GradDense>,
+    layout: EncoderLayout,
+    d_obs: usize,
+    d_action: usize,
+}
+
+/// What [`GradGruEncoder::forward_sequence`] keeps for the backward pass.
+#[derive(Debug, Clone)]
+pub struct EncoderPass {
+    /// The input of every Dense layer (the first: the observations, with the previous
+    /// actions in the `Appendix` layout).
+    dense_in: Vec<Vec<f32>>,
+    /// `Appendix`: the ReLU outputs before each LayerNorm.
+    relu: Vec<Vec<f32>>,
+    norms: Vec<NormPass>,
+    /// The embedding (the first cell's input).
+    embedded: Vec<f32>,
+    cells: Vec<GruPass>,
+    /// The encoder's output (`steps · B × output_dim`).
+    pub out: Vec<f32>,
+    batch: usize,
+    steps: usize,
+}
+
+impl GradGruEncoder {
+    /// The current weights of `encoder`.
+    pub fn new(encoder: &GruEncoder) -> Self {
+        Self {
+            dense: encoder.dense.iter().map(GradDense::new).collect(),
+            norms: encoder.norms.iter().map(GradLayerNorm::new).collect(),
+            cells: encoder.cells.iter().map(GradGruCell::new).collect(),
+            output: encoder.output.as_ref().map(GradDense::new),
+            layout: encoder.layout,
+            d_obs: encoder.d_obs,
+            d_action: encoder.d_action,
+        }
+    }
+
+    /// Width of the output.
+    pub fn output_dim(&self) -> usize {
+        match &self.output {
+            Some(o) => o.d_output(),
+            None => self.cells.last().map_or(0, |c| c.d_hidden),
+        }
+    }
+
+    /// The encoder over `steps` steps of `batch` sequences from the zero carry, as
+    /// [`GruEncoder::forward_sequence`]: observations `steps · batch × d_z` and (read by
+    /// the `Appendix` layout only; zeros if `None`) previous actions `steps · batch × d_a`,
+    /// both time-major. The output is [`EncoderPass::out`].
+    ///
+    /// # Panics
+    /// If a length does not fit.
+    pub fn forward_sequence(
+        &self,
+        obs: &[f32],
+        prev_action: Option<&[f32]>,
+        batch: usize,
+        steps: usize,
+    ) -> EncoderPass {
+        let rows = batch * steps;
+        let (dz, da) = (self.d_obs, self.d_action);
+        assert_eq!(obs.len(), rows * dz, "GradGruEncoder: observation length");
+        let mut y = match self.layout {
+            EncoderLayout::Reference => obs.to_vec(),
+            EncoderLayout::Appendix => {
+                let mut y = Vec::with_capacity(rows * (dz + da));
+                for r in 0..rows {
+                    y.extend_from_slice(&obs[r * dz..(r + 1) * dz]);
+                    match prev_action {
+                        Some(a) => y.extend_from_slice(&a[r * da..(r + 1) * da]),
+                        None => y.extend(std::iter::repeat_n(0.0, da)),
+                    }
+                }
+                y
+            }
+        };
+        let last = self.dense.len() - 1;
+        let (mut dense_in, mut relu, mut norms) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, (layer, norm)) in self.dense.iter().zip(&self.norms).enumerate() {
+            let (z, pass) = match self.layout {
+                EncoderLayout::Reference => {
+                    let (mut z, pass) =
+                        norm.forward(&layer.forward(&y, rows, Activation::Identity));
+                    if i < last {
+                        z.iter_mut().for_each(|v| *v = v.max(0.0));
+                    }
+                    (z, pass)
+                }
+                EncoderLayout::Appendix => {
+                    let a = layer.forward(&y, rows, Activation::Relu);
+                    let out = norm.forward(&a);
+                    relu.push(a);
+                    out
+                }
+            };
+            dense_in.push(std::mem::replace(&mut y, z));
+            norms.push(pass);
+        }
+        let mut cells: Vec<GruPass> = Vec::with_capacity(self.cells.len());
+        for cell in &self.cells {
+            let input = cells.last().map_or(&y[..], |p| &p.h[..]);
+            let pass = cell.forward_sequence(input, batch, steps);
+            cells.push(pass);
+        }
+        let h = &cells.last().expect("the encoder has cells").h;
+        let out = match &self.output {
+            Some(o) => o.forward(h, rows, Activation::Relu),
+            None => h.iter().map(|v| v.max(0.0)).collect(),
+        };
+        EncoderPass {
+            dense_in,
+            relu,
+            norms,
+            embedded: y,
+            cells,
+            out,
+            batch,
+            steps,
+        }
+    }
+
+    /// The backward pass of `pass` from the gradient `g_out` of its output: every
+    /// parameter's gradient into `grads` (the input's is not needed by any caller).
+    ///
+    /// # Panics
+    /// If a length does not fit.
+    pub fn backward(&self, pass: &EncoderPass, mut g: Vec<f32>, grads: &mut Grads) {
+        let (batch, steps) = (pass.batch, pass.steps);
+        let rows = batch * steps;
+        assert_eq!(
+            g.len(),
+            pass.out.len(),
+            "GradGruEncoder: output gradient length"
+        );
+        through_activation(&mut g, &pass.out, Activation::Relu);
+        let last_h = &pass.cells.last().expect("the encoder has cells").h;
+        if let Some(o) = &self.output {
+            o.param_grads(last_h, &g, rows, grads);
+            g = o.input_grad(&g, rows);
+        }
+        for (l, cell) in self.cells.iter().enumerate().rev() {
+            let input = if l == 0 {
+                &pass.embedded[..]
+            } else {
+                &pass.cells[l - 1].h[..]
+            };
+            g = cell
+                .backward_sequence(input, &pass.cells[l], &g, (batch, steps), grads, true)
+                .expect("the input gradient was asked for");
+        }
+        let last = self.dense.len() - 1;
+        for (i, (layer, norm)) in self.dense.iter().zip(&self.norms).enumerate().rev() {
+            let g_pre = match self.layout {
+                EncoderLayout::Reference => {
+                    if i < last {
+                        // The ReLU after the norm passed where its output (the next
+                        // layer's input) is positive.
+                        through_activation(&mut g, &pass.dense_in[i + 1], Activation::Relu);
+                    }
+                    norm.backward(&pass.norms[i], &g, grads)
+                }
+                EncoderLayout::Appendix => {
+                    let mut g_a = norm.backward(&pass.norms[i], &g, grads);
+                    through_activation(&mut g_a, &pass.relu[i], Activation::Relu);
+                    g_a
+                }
+            };
+            layer.param_grads(&pass.dense_in[i], &g_pre, rows, grads);
+            if i > 0 {
+                g = layer.input_grad(&g_pre, rows);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::nets::MlpConfig;
     use crate::nets::data::to_f64_vec;
     use burn::module::{Module, ModuleVisitor, Param};
+
+    /// Every parameter's gradient in `ours` against autodiff's `want`, to `tol` relative
+    /// to the parameter's largest gradient (and 1e-7 absolute); the number checked.
+    fn check_param_grads<M: Module>(
+        module: &M,
+        want: &burn::tensor::Gradients,
+        ours: &GradientsParams,
+        tol: f64,
+    ) -> usize {
+        struct Check<'a>(&'a burn::tensor::Gradients, &'a GradientsParams, f64, usize);
+        impl ModuleVisitor for Check<'_> {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                let want = to_f64_vec(p.val().grad(self.0).expect("autodiff gradient"));
+                let got = to_f64_vec(self.1.get::<D>(p.id).expect("hand-written gradient"));
+                assert_eq!(got.len(), want.len(), "parameter {}", p.id);
+                let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                for (u, v) in got.iter().zip(&want) {
+                    assert!(
+                        (u - v).abs() <= self.2 * scale + 1e-7,
+                        "parameter {} (largest gradient {scale}): {u} vs {v}",
+                        p.id
+                    );
+                }
+                self.3 += 1;
+            }
+        }
+        let mut check = Check(want, ours, tol, 0);
+        module.visit(&mut check);
+        check.3
+    }
+
+    /// The hand-written back-propagation through time of the GRU encoder (both layouts,
+    /// two stacked cells, over time-major rows) against burn's autodiff of
+    /// `Σ c ⊙ forward_sequence(obs)`: the outputs, and every parameter's gradient.
+    #[test]
+    fn grad_gru_encoder_matches_autodiff() {
+        let d = Device::flex().autodiff();
+        let (batch, steps, dz, da) = (3, 5, 3, 2);
+        for layout in [EncoderLayout::Reference, EncoderLayout::Appendix] {
+            let enc = crate::nets::GruEncoderConfig::new(dz, da)
+                .with_dense(vec![7])
+                .with_d_embed(6)
+                .with_recurrent(vec![5, 4])
+                .with_d_output(3)
+                .with_layout(layout)
+                .with_seed(11)
+                .init(&d);
+            let width = enc.output_dim();
+            // Batch-major values [b][k][·] for burn, time-major rows k·B + b for ours.
+            let value =
+                |b: usize, k: usize, i: usize, f: f32| ((b * 31 + k * 7 + i) as f32 * f).sin();
+            let bm = |w: usize, f: f32| -> Vec<f32> {
+                (0..batch * steps * w)
+                    .map(|j| value(j / (steps * w), (j / w) % steps, j % w, f))
+                    .collect()
+            };
+            let tm = |w: usize, f: f32| -> Vec<f32> {
+                (0..batch * steps * w)
+                    .map(|j| value((j / w) % batch, j / (batch * w), j % w, f))
+                    .collect()
+            };
+            let t3 = |v: Vec<f32>, w: usize| {
+                Tensor::<3>::from_data(TensorData::new(v, [batch, steps, w]), &d)
+            };
+            let (out, _) = enc.forward_sequence(t3(bm(dz, 0.7), dz), Some(t3(bm(da, 1.3), da)));
+            let c = t3(bm(width, 0.37), width);
+            let got_out = to_f64_vec(out.clone());
+            let grads = (out * c).sum().backward();
+
+            let fused = GradGruEncoder::new(&enc);
+            let pass = fused.forward_sequence(&tm(dz, 0.7), Some(&tm(da, 1.3)), batch, steps);
+            for j in 0..batch * steps * width {
+                let (b, k, i) = ((j / width) % batch, j / (batch * width), j % width);
+                let want = got_out[(b * steps + k) * width + i];
+                assert!(
+                    (pass.out[j] as f64 - want).abs() < 1e-5,
+                    "{layout:?} output {j}"
+                );
+            }
+            let mut ours = Grads::new();
+            fused.backward(&pass, tm(width, 0.37), &mut ours);
+            let ours = ours.into_params(&d);
+            let n_params = match layout {
+                // Two Dense + LayerNorm pairs (4 each), two cells (5 each).
+                EncoderLayout::Reference => 18,
+                // And the output Dense.
+                EncoderLayout::Appendix => 20,
+            };
+            assert_eq!(
+                check_param_grads(&enc, &grads, &ours, 1e-5),
+                n_params,
+                "{layout:?}"
+            );
+        }
+    }
 
     /// Every storage of both operands, with and without accumulation, against the
     /// triple loop.
@@ -338,21 +898,8 @@ mod tests {
             let got_dx: Vec<f64> = dx.iter().map(|&v| v as f64).collect();
             close(&got_dx, &want_dx, "input gradient");
 
-            struct Check<'a>(&'a burn::tensor::Gradients, &'a GradientsParams, usize);
-            impl ModuleVisitor for Check<'_> {
-                fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-                    let want = to_f64_vec(p.val().grad(self.0).unwrap());
-                    let got = to_f64_vec(self.1.get::<D>(p.id).unwrap());
-                    assert_eq!(got.len(), want.len());
-                    for (u, v) in got.iter().zip(&want) {
-                        assert!((u - v).abs() < 1e-5 * (1.0 + v.abs()), "{u} vs {v}");
-                    }
-                    self.2 += 1;
-                }
-            }
-            let mut check = Check(&grads, &ours, 0);
-            mlp.visit(&mut check);
-            assert_eq!(check.2, 6, "three layers' weights and biases");
+            let checked = check_param_grads(&mlp, &grads, &ours, 1e-5);
+            assert_eq!(checked, 6, "three layers' weights and biases");
         }
     }
 }
