@@ -17,8 +17,11 @@ def ours(d):
     return float(row["per_1000_steps_s"]), float(row["gradient_step_ms"]), float(row["machine_gflops"])
 # (label, algorithm, which half-rounds, our runs' name): DualSMC's `ref-*` halves are ours
 # in reference mode (dsmc-ref.sh) against the same driver of theirs; `dvrl-auto` runs are
-# ours with `gradients = "autodiff"` (dvrl-fused.sh) in the same half-rounds as `dvrl`.
-for label, algo, ref, name in [("slac", "slac", False, "slac"), ("dvrl", "dvrl", False, "dvrl"),
+# ours with `gradients = "autodiff"` (dvrl-fused.sh) in the same half-rounds as `dvrl`,
+# and `slac-auto` likewise for SLAC (slac-fused.sh).
+for label, algo, ref, name in [("slac", "slac", False, "slac"),
+                               ("slac, ours with gradients = autodiff", "slac", False, "slac-auto"),
+                               ("dvrl", "dvrl", False, "dvrl"),
                                ("dvrl, ours with gradients = autodiff", "dvrl", False, "dvrl-auto"),
                                ("dualsmc", "dualsmc", False, "dualsmc"),
                                ("dualsmc, ours in reference mode", "dualsmc", True, "dualsmc")]:
