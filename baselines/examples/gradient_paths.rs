@@ -100,7 +100,9 @@ fn run() {
             "{method} round {round}: autodiff {a:.2} ms, fused {f:.2} ms a step: {:.2}x",
             a / f
         );
-        (ta.push(a), tf.push(f), ratio.push(a / f));
+        ta.push(a);
+        tf.push(f);
+        ratio.push(a / f);
     }
     println!(
         "{method} medians over {rounds} rounds of {steps} steps: autodiff {:.2} ms, fused {:.2} ms, ratio {:.2}x",

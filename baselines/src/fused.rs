@@ -28,18 +28,8 @@ use crate::slac::RecurrentActor;
 use burn::prelude::*;
 use p3o::nets::Activation;
 use p3o::nets::fused::{EncoderPass, GradDense, GradGruEncoder, GradMlp, Grads};
-use serde::{Deserialize, Serialize};
 
-/// How DVRL's and SLAC's gradient steps compute their gradients.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Gradients {
-    /// Hand-written passes over the same weights ([`crate::fused`]); the default.
-    #[default]
-    Fused,
-    /// burn's autodiff on the modules (`loss.backward()`).
-    Autodiff,
-}
+pub use p3o::nets::fused::Gradients;
 
 /// The SAC decoder (§3.3: trunk, mean and log-std heads) and its squashed-Gaussian
 /// sample, for hand-written training passes; the actors' common part.

@@ -21,6 +21,7 @@ use crate::nets::checkpoint::{
     CheckpointError, Checkpoints, SavedReport, SavedRun, check_build, check_settings, from_cbor,
     to_cbor,
 };
+use crate::nets::fused::Gradients;
 use crate::nets::train::SavedTrainer;
 use crate::nets::{
     self, AttentionPolicyConfig, EncoderLayout, Fit, LinearPolicy, LinearPolicyConfig, NetError,
@@ -107,6 +108,13 @@ pub struct P3oConfig {
     /// run is reproducible on any machine. Not written to a resolved configuration at 2.
     #[serde(skip_serializing_if = "is_two")]
     pub fit_shards: usize,
+    /// How the recurrent policy's Adam steps compute their gradients: `"fused"` (the
+    /// default), by the hand-written passes of [`crate::nets::fused`] (back-propagation
+    /// through time included), or `"autodiff"`, by burn's autodiff; the two agree to f32
+    /// rounding. The belief policies always use autodiff. Not written to a resolved
+    /// configuration at its default.
+    #[serde(skip_serializing_if = "is_default_gradients")]
+    pub fit_gradients: Gradients,
     /// Initial policy standard deviation `exp(ρ)` (pre-squash).
     pub init_std: f64,
     /// `ρ`'s Adam learning rate as a multiple of `learning_rate` (1: the reference's one
@@ -136,6 +144,7 @@ impl Default for P3oConfig {
             fit_epochs: 1,
             fit_method: FitMethod::Adam,
             fit_shards: 2,
+            fit_gradients: Gradients::default(),
             init_std: 1.0,
             log_std_lr_scale: 1.0,
             attention_heads: 8,
@@ -714,7 +723,8 @@ pub fn train_with(
     let device = Device::flex().autodiff();
     let trainer_config = TrainerConfig::new()
         .with_learning_rate(config.learning_rate)
-        .with_log_std_lr_scale(config.log_std_lr_scale);
+        .with_log_std_lr_scale(config.log_std_lr_scale)
+        .with_gradients(config.fit_gradients);
     match config.policy {
         PolicyKind::Recurrent => {
             let mut enc = nets::GruEncoderConfig::new(task.obs_dim(), task.action_dim());
@@ -784,7 +794,8 @@ fn linear_with(
     let device = Device::flex().autodiff();
     let trainer_config = TrainerConfig::new()
         .with_learning_rate(config.learning_rate)
-        .with_log_std_lr_scale(config.log_std_lr_scale);
+        .with_log_std_lr_scale(config.log_std_lr_scale)
+        .with_gradients(config.fit_gradients);
     let policy = LinearPolicyConfig::new(task.state_dim(), task.action_dim())
         .with_squashed(task.squashed_actions())
         .with_init_std(config.init_std)
@@ -1195,6 +1206,11 @@ where
         extract_time,
         fit_time,
     })
+}
+
+/// `skip_serializing_if` predicate: `fit_gradients` at its default.
+fn is_default_gradients(g: &Gradients) -> bool {
+    *g == Gradients::default()
 }
 
 /// `skip_serializing_if` predicate: the value is the default 1.

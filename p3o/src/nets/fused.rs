@@ -1,6 +1,8 @@
-//! Hand-written training passes of ReLU Dense networks, for the SAC baselines' update
-//! (DVRL's belief actor and twin critic), where burn's autodiff spends about as long on
-//! its bookkeeping as on the products (`baselines/examples/dvrl_matmul_bound.rs`).
+//! Hand-written training passes of the networks, where burn's autodiff spends about as
+//! long on its bookkeeping as on the products (`baselines/examples/dvrl_matmul_bound.rs`),
+//! or, stepping a GRU through time, longer: the SAC baselines' updates (DVRL's belief
+//! actor and twin critic, SLAC's GRU actor) and P3O's pathwise fit of the recurrent
+//! policy ([`GradRecurrentPolicy`], `fit_gradients`; [`Gradients`] picks the path).
 //!
 //! A pass copies a module's weights out once ([`FrozenLinear`]), keeps every layer's
 //! output, and runs the backward pass by hand: a layer `y = act(x W + b)` takes
@@ -9,19 +11,42 @@
 //! gradients go to the optimiser as burn [`GradientsParams`] under the parameters' ids, so
 //! the same [`super::optim::Adam`] takes the step.
 //!
-//! Only the identity and ReLU are supported as activations (the derivative is read off
-//! the output: `y > 0`). The values and gradients agree with burn's autodiff to f32
-//! rounding (tested on the baselines' networks against `loss.backward()`).
+//! * [`GradDense`], [`GradMlp`]: Dense layers and MLPs (identity and ReLU activations,
+//!   whose derivative is read off the output: `y > 0`);
+//! * [`GradLayerNorm`]: `∂x = (ĝ − mean ĝ − x̂ · mean(ĝ x̂))/σ` with `ĝ = g γ`;
+//! * [`GradGruCell`], [`GradGruEncoder`]: whole sequences from the zero state, time-major,
+//!   back-propagated through time (the gates' and the candidate's pre-activation
+//!   gradients per step, the recurrent products one per step, the weight gradients one
+//!   product over all steps).
+//!
+//! The values and gradients agree with burn's autodiff to f32 rounding (tested here
+//! against `loss.backward()`, and in `baselines/tests/networks.rs` on the baselines'
+//! losses).
 
 use super::blocks::{Activation, EncoderLayout, GruCell, GruEncoder, Mlp};
+use super::data::{ActionTargets, NetError, Paths, check};
 use super::frozen::{
-    FrozenLayerNorm, FrozenLinear, Stored, map_lanes, matmul, matmul_new, sigmoid8,
+    FrozenLayerNorm, FrozenLinear, Stored, f32_values, map_lanes, matmul, matmul_new, sigmoid8,
     tanh_via_sigmoid8,
 };
+use super::policies::RecurrentPolicy;
 use burn::module::ParamId;
 use burn::nn::{LayerNorm, Linear};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
+use envs::pomdp::HALF_LN_2PI;
+
+/// How a gradient step computes its gradients: the P3O fit of the recurrent policy
+/// (`p3o.fit_gradients`) and the SAC steps of DVRL and SLAC (`<baseline>.gradients`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Gradients {
+    /// Hand-written passes over the same weights (this module); the default.
+    #[default]
+    Fused,
+    /// burn's autodiff on the modules (`loss.backward()`).
+    Autodiff,
+}
 
 /// Gradients of f32 parameters, gathered by hand and handed over as [`GradientsParams`].
 #[derive(Debug, Default)]
@@ -714,6 +739,95 @@ impl GradGruEncoder {
     }
 }
 
+// ----- the recurrent policy's pathwise fit --------------------------------------------
+
+/// The recurrent policy (GRU encoder, decoder MLP, free log-std `ρ`) for hand-written
+/// training passes: the pathwise fit's loss (P3O.md §9.1,
+/// `−(1/B) Σ_b Σ_{k=0}^{T−1} log π(A[k+1,b] | Z[0..k,b])`) and its gradient, as
+/// [`RecurrentPolicy::sequence_log_likelihood`] computes the loss.
+#[derive(Debug, Clone)]
+pub struct GradRecurrentPolicy {
+    encoder: GradGruEncoder,
+    decoder: GradMlp,
+    log_std: Vec<f32>,
+    log_std_id: ParamId,
+    squashed: bool,
+}
+
+impl GradRecurrentPolicy {
+    /// The current weights of `policy`.
+    pub fn new(policy: &RecurrentPolicy) -> Self {
+        Self {
+            encoder: GradGruEncoder::new(&policy.encoder),
+            decoder: GradMlp::new(&policy.decoder, Activation::Identity),
+            log_std: f32_values(policy.log_std.val()),
+            log_std_id: policy.log_std.id,
+            squashed: policy.squashed,
+        }
+    }
+
+    /// `weight` times the loss on `paths`, with its gradient added to `grads` (every
+    /// parameter's, `ρ`'s included).
+    ///
+    /// # Errors
+    /// The shape errors of the autodiff path ([`ActionTargets::new`]; widths that do not
+    /// fit the policy's).
+    pub fn loss_grads(
+        &self,
+        paths: &Paths,
+        weight: f64,
+        grads: &mut Grads,
+    ) -> Result<f64, NetError> {
+        let (b, t, dz, da) = (paths.count, paths.steps(), paths.obs_dim, paths.action_dim);
+        check("action dimension", self.log_std.len(), da)?;
+        check("observation dimension", self.encoder.d_obs, dz)?;
+        let rows = b * t;
+        // Slot-major buffers are time-major rows `k·B + b` already: slots 0..T−1 of the
+        // observations and previous actions, slots 1..T of the targets.
+        let to_f32 = |v: &[f64]| -> Vec<f32> { v.iter().map(|&x| x as f32).collect() };
+        let obs = to_f32(&paths.observations[..rows * dz]);
+        let prev = to_f32(&paths.actions[..rows * da]);
+        let targets =
+            ActionTargets::new(&paths.actions[b * da..(rows + b) * da], da, self.squashed)?;
+        let pass = self.encoder.forward_sequence(&obs, Some(&prev), b, t);
+        let outs = self.decoder.forward(&pass.out, rows);
+        let mean = outs.last().expect("the decoder has layers");
+        let scale = weight / b as f64;
+        let inv_var: Vec<f64> = self
+            .log_std
+            .iter()
+            .map(|&r| (-2.0 * r as f64).exp())
+            .collect();
+        let mut log_lik = 0.0;
+        let mut g_mean = vec![0.0f32; rows * da];
+        let mut g_rho = vec![0.0f64; da];
+        for r in 0..rows {
+            for i in 0..da {
+                let j = r * da + i;
+                let diff = targets.pre_images[j] - mean[j] as f64;
+                let rho = self.log_std[i] as f64;
+                let z2 = diff * diff * inv_var[i];
+                log_lik += -0.5 * z2 - rho;
+                // ∂(−log π)/∂μ = −(x − μ)/σ², ∂(−log π)/∂ρ = 1 − (x − μ)²/σ².
+                g_mean[j] = (-scale * diff * inv_var[i]) as f32;
+                g_rho[i] += scale * (1.0 - z2);
+            }
+            log_lik -= HALF_LN_2PI * da as f64 + targets.log_det[r];
+        }
+        let g_e = self
+            .decoder
+            .backward(&pass.out, &outs, g_mean, rows, Some(grads), true)
+            .expect("the input gradient was asked for");
+        self.encoder.backward(&pass, g_e, grads);
+        grads.add(
+            self.log_std_id,
+            g_rho.into_iter().map(|v| v as f32).collect(),
+            vec![da],
+        );
+        Ok(-scale * log_lik)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -810,6 +924,67 @@ mod tests {
             };
             assert_eq!(
                 check_param_grads(&enc, &grads, &ours, 1e-5),
+                n_params,
+                "{layout:?}"
+            );
+        }
+    }
+
+    /// The recurrent policy's pathwise-fit loss and its gradient by hand-written passes
+    /// against burn's autodiff of `weight · loss`: both encoder layouts, squashed and
+    /// plain actions, a perturbed log-std; every parameter, `ρ` included.
+    #[test]
+    fn grad_recurrent_policy_matches_autodiff() {
+        use crate::nets::{Fit, GruEncoderConfig, RecurrentPolicyConfig};
+        use rand::RngExt;
+        let d = Device::flex().autodiff();
+        let (b, slots, dz, da) = (4, 6, 3, 2);
+        let mut rng = envs::stream(5, &[]);
+        let obs: Vec<f64> = (0..slots * b * dz)
+            .map(|_| rng.random_range(-2.0..2.0))
+            .collect();
+        let mut act: Vec<f64> = (0..slots * b * da)
+            .map(|_| rng.random_range(-0.9..0.9))
+            .collect();
+        act[..b * da].fill(0.0);
+        let paths = Paths::new(b, slots, dz, da, obs, act).unwrap();
+        for (layout, squashed) in [
+            (EncoderLayout::Reference, true),
+            (EncoderLayout::Appendix, false),
+        ] {
+            let enc = GruEncoderConfig::new(dz, da)
+                .with_dense(vec![9])
+                .with_d_embed(7)
+                .with_recurrent(vec![6, 5])
+                .with_d_output(4)
+                .with_layout(layout);
+            let mut policy = RecurrentPolicyConfig::new(enc)
+                .with_decoder_hidden(vec![8, 8])
+                .with_squashed(squashed)
+                .with_init_std(0.6)
+                .with_seed(3)
+                .init(&d);
+            let rho = Tensor::<1>::from_data(TensorData::new(vec![-0.4f32, 0.3], [da]), &d);
+            policy.log_std = Param::from_tensor(rho);
+            let weight = 0.7;
+            let loss = policy.loss(&paths).unwrap() * weight;
+            let want_value = to_f64_vec(loss.clone())[0];
+            let grads = loss.backward();
+            let mut ours = Grads::new();
+            let value = GradRecurrentPolicy::new(&policy)
+                .loss_grads(&paths, weight, &mut ours)
+                .unwrap();
+            assert!(
+                (value - want_value).abs() < 1e-5 * want_value.abs().max(1.0),
+                "{layout:?}: loss {value} vs {want_value}"
+            );
+            let ours = ours.into_params(&d);
+            let n_params = match layout {
+                EncoderLayout::Reference => 18 + 6 + 1,
+                EncoderLayout::Appendix => 20 + 6 + 1,
+            };
+            assert_eq!(
+                check_param_grads(&policy, &grads, &ours, 1e-5),
                 n_params,
                 "{layout:?}"
             );

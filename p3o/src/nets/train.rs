@@ -13,6 +13,7 @@
 
 use super::checkpoint::{CheckpointError, SavedAdam, SavedModule, load_module, save_module};
 use super::data::{BeliefPairs, NetError, Paths};
+use super::fused::{GradRecurrentPolicy, Gradients, Grads};
 use super::optim::Adam;
 use super::policies::{
     AttentionPolicy, FrozenAttentionPolicy, FrozenRecurrentPolicy, LinearPolicy, RecurrentPolicy,
@@ -49,6 +50,16 @@ pub trait Fit: Module {
     type Snapshot: SmcPolicy + Sync;
     /// The snapshot of the current parameters.
     fn snapshot(&self) -> Self::Snapshot;
+    /// The gradients of `Σ_s weights[s]·loss(shards[s])` (one part per shard, computed in
+    /// parallel) and that loss, by hand-written passes ([`super::fused`]) where the policy
+    /// has them (the recurrent policy); `None` where it has none (the autodiff path runs).
+    fn fused_grads(
+        &self,
+        _shards: &[&Self::Batch],
+        _weights: &[f64],
+    ) -> Option<Result<(Vec<GradientsParams>, f64), NetError>> {
+        None
+    }
 }
 
 impl Fit for RecurrentPolicy {
@@ -63,6 +74,23 @@ impl Fit for RecurrentPolicy {
     }
     fn log_std_id(&self) -> Option<ParamId> {
         Some(self.log_std.id)
+    }
+    fn fused_grads(
+        &self,
+        shards: &[&Paths],
+        weights: &[f64],
+    ) -> Option<Result<(Vec<GradientsParams>, f64), NetError>> {
+        let fused = GradRecurrentPolicy::new(self);
+        let device = self.log_std.val().device();
+        let parts = in_parallel(shards.len(), |s| {
+            let mut grads = Grads::new();
+            let value = fused.loss_grads(shards[s], weights[s], &mut grads)?;
+            Ok((grads.into_params(&device), value))
+        });
+        Some(parts.map(|parts| {
+            let value = parts.iter().map(|p| p.1).sum();
+            (parts.into_iter().map(|p| p.0).collect(), value)
+        }))
     }
 }
 
@@ -189,6 +217,10 @@ pub struct TrainerConfig {
     /// steps per iteration `ρ` can move only ≈ 0.15 over a 64-iteration run.
     #[config(default = 1.0)]
     pub log_std_lr_scale: f64,
+    /// How a step computes its gradients where the policy has hand-written passes (the
+    /// recurrent policy: [`Fit::fused_grads`]); the other policies always use autodiff.
+    #[config(default = "Gradients::Fused")]
+    pub gradients: Gradients,
 }
 
 /// A [`Trainer`]'s state in a checkpoint ([`Trainer::save`]).
@@ -204,6 +236,7 @@ pub struct Trainer<P: Fit> {
     policy: P,
     optim: Adam,
     learning_rate: f64,
+    gradients: Gradients,
     steps: usize,
 }
 
@@ -218,6 +251,7 @@ impl<P: Fit> Trainer<P> {
             policy,
             optim,
             learning_rate: config.learning_rate,
+            gradients: config.gradients,
             steps: 0,
         }
     }
@@ -241,6 +275,24 @@ impl<P: Fit> Trainer<P> {
         Ok(())
     }
 
+    /// One step by the policy's hand-written passes, if it has them and the configuration
+    /// asks for them; `None` otherwise.
+    fn fused_step(
+        &mut self,
+        shards: &[&P::Batch],
+        weights: &[f64],
+    ) -> Option<Result<f64, NetError>> {
+        if self.gradients != Gradients::Fused {
+            return None;
+        }
+        let result = self.policy.fused_grads(shards, weights)?;
+        Some(result.map(|(parts, value)| {
+            self.apply(parts);
+            self.steps += 1;
+            value
+        }))
+    }
+
     /// One optimiser step with the sum of the gradient `parts` (ρ at its own rate if it
     /// has one).
     fn apply(&mut self, parts: Vec<GradientsParams>) {
@@ -255,6 +307,9 @@ impl<P: Fit> Trainer<P> {
     /// [`NetError::NotTrainable`] if the policy is not on an autodiff device; shape errors
     /// of the batch.
     pub fn step(&mut self, batch: &P::Batch) -> Result<f64, NetError> {
+        if let Some(value) = self.fused_step(&[batch], &[1.0]) {
+            return value;
+        }
         let loss = self.policy.loss(batch)?;
         if !loss.is_autodiff() {
             return Err(NetError::NotTrainable);
@@ -281,6 +336,10 @@ impl<P: Fit> Trainer<P> {
     {
         if shards.len() == 1 {
             return self.step(&shards[0]);
+        }
+        let refs: Vec<&P::Batch> = shards.iter().collect();
+        if let Some(value) = self.fused_step(&refs, weights) {
+            return value;
         }
         let policy = &self.policy;
         let parts = in_parallel(shards.len(), |s| {
