@@ -6,6 +6,7 @@ H=${H:-/work/main/target/release/harness}
 A=${A:-/tmp/authors/particle-pomdp/experiments}
 PY=${PY:-/tmp/authors/venv/bin/python}
 OUT=${OUT:-/tmp/ab}
+mkdir -p "$OUT"
 HERE=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 export JAX_PLATFORMS=cpu
 COMMON="--env_id light-dark-2d --num_seeds 1 --cuda_device 0 --project_name particle-pomdp --total_time_steps 8401 --num_belief_particles 32 --buffer_size 10_000 --learning_starts 5000 --policy_lr 0.0003 --critic_lr 0.001 --alpha 0.2 --gamma 0.99 --tau 0.005 --no-use_logger"
