@@ -19,7 +19,7 @@ use crate::config::{DvrlConfig, SacConfig};
 use crate::error::BaselineError;
 use crate::features::time_column;
 use crate::fused::{
-    FusedActor, FusedCritic, Gradients, ShardRows, actor_part, critic_part, row_slice,
+    FusedActor, Gradients, ShardRows, actor_part, critic_part, fused_update, row_slice,
 };
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
@@ -231,40 +231,33 @@ impl<P: Pomdp> Dvrl<P> {
         let eps = |v, s: usize| row_slice(v, &ranges[s], da);
         let next_actor = self.config.quirks.dvrl_actor_next_belief();
         let (gamma, dev) = (self.config.sac.gamma, &self.device);
-        self.core.update_from_parts(
-            &mut self.actor,
-            &mut self.critic,
-            &mut self.target,
-            |_, critic, target, alpha| {
-                let (critic, target) =
-                    rayon::join(|| FusedCritic::new(critic), || FusedCritic::new(target));
-                in_parallel(count, |s| {
-                    Ok(critic_part(
-                        &shards[s],
-                        &actor,
-                        &critic,
-                        &target,
-                        eps(&noise.next, s),
-                        (gamma, alpha),
-                        weights[s],
-                        dev,
-                    ))
-                })
+        fused_update(
+            &mut self.core,
+            (&mut self.actor, &mut self.critic, &mut self.target),
+            count,
+            |s, critic, target, alpha| {
+                critic_part(
+                    &shards[s],
+                    &actor,
+                    critic,
+                    target,
+                    eps(&noise.next, s),
+                    (gamma, alpha),
+                    weights[s],
+                    dev,
+                )
             },
-            |_, critic, alpha| {
-                let critic = FusedCritic::new(critic);
-                in_parallel(count, |s| {
-                    Ok(actor_part(
-                        &shards[s],
-                        &actor,
-                        &critic,
-                        eps(&noise.actor, s),
-                        alpha,
-                        next_actor,
-                        weights[s],
-                        dev,
-                    ))
-                })
+            |s, critic, alpha| {
+                actor_part(
+                    &shards[s],
+                    &actor,
+                    critic,
+                    eps(&noise.actor, s),
+                    alpha,
+                    next_actor,
+                    weights[s],
+                    dev,
+                )
             },
         )
     }

@@ -23,11 +23,13 @@
 //! between them only as far as f32 rounding grows over training.
 
 use crate::belief_actor::BeliefActor;
-use crate::sac::{Critic, Decoder, LossPart, head_input, squashed_entry};
+use crate::error::BaselineError;
+use crate::sac::{Critic, Decoder, LossPart, SacCore, StepStats, head_input, squashed_entry};
 use crate::slac::RecurrentActor;
 use burn::prelude::*;
 use p3o::nets::Activation;
 use p3o::nets::fused::{EncoderPass, GradDense, GradGruEncoder, GradMlp, Grads};
+use p3o::nets::train::in_parallel;
 
 pub use p3o::nets::fused::Gradients;
 
@@ -431,6 +433,37 @@ impl FusedCritic {
         }
         g_a
     }
+}
+
+/// One SAC step ([`SacCore::update_from_parts`]) whose `count` data-parallel shards'
+/// loss parts come from hand-written passes on f32 copies of the networks, computed on
+/// the shards' own cores: `critic_part(s, critic, target, α)` against the critic and the
+/// target before the critic's step, then `actor_part(s, critic, α)` against the critic
+/// after it.
+///
+/// # Errors
+/// A loss that is not finite ([`SacCore::update_from_parts`]).
+pub fn fused_update<A: burn::module::Module + Sync>(
+    core: &mut SacCore,
+    (actor, critic, target): (&mut A, &mut Critic, &mut Critic),
+    count: usize,
+    critic_part: impl Fn(usize, &FusedCritic, &FusedCritic, f64) -> LossPart + Sync,
+    actor_part: impl Fn(usize, &FusedCritic, f64) -> LossPart + Sync,
+) -> Result<StepStats, BaselineError> {
+    core.update_from_parts(
+        actor,
+        critic,
+        target,
+        |_, critic, target, alpha| {
+            let (critic, target) =
+                rayon::join(|| FusedCritic::new(critic), || FusedCritic::new(target));
+            in_parallel(count, |s| Ok(critic_part(s, &critic, &target, alpha)))
+        },
+        |_, critic, alpha| {
+            let critic = FusedCritic::new(critic);
+            in_parallel(count, |s| Ok(actor_part(s, &critic, alpha)))
+        },
+    )
 }
 
 /// The rows `rows` of a row-major buffer of rows `width` wide, in that order.

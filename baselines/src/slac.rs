@@ -16,8 +16,8 @@ use crate::config::{SacConfig, SlacConfig};
 use crate::error::BaselineError;
 use crate::features::sampled_state_features;
 use crate::fused::{
-    FusedCritic, FusedRecurrentActor, Gradients, RecurrentPass, ShardRows, soft_policy_part,
-    soft_q_part,
+    FusedCritic, FusedRecurrentActor, Gradients, RecurrentPass, ShardRows, fused_update,
+    soft_policy_part, soft_q_part,
 };
 use crate::replay::{Batch, Episode, EpisodeBuffer, Layout};
 use crate::sac::{
@@ -338,28 +338,21 @@ impl<P: Pomdp> Slac<P> {
         let actor = FusedRecurrentActor::new(&self.actor);
         let passes = in_parallel::<_, BaselineError>(count, |s| Ok(shards[s].forward(&actor)))?;
         let (gamma, dev) = (self.config.sac.gamma, &self.device);
-        self.core.update_from_parts(
-            &mut self.actor,
-            &mut self.critic,
-            &mut self.target,
-            |_, critic, target, alpha| {
-                let (critic, target) =
-                    rayon::join(|| FusedCritic::new(critic), || FusedCritic::new(target));
-                in_parallel(count, |s| {
-                    Ok(shards[s].critic_part(
-                        (&actor, &passes[s]),
-                        (&critic, &target),
-                        (gamma, alpha),
-                        weights[s],
-                        dev,
-                    ))
-                })
+        fused_update(
+            &mut self.core,
+            (&mut self.actor, &mut self.critic, &mut self.target),
+            count,
+            |s, critic, target, alpha| {
+                shards[s].critic_part(
+                    (&actor, &passes[s]),
+                    (critic, target),
+                    (gamma, alpha),
+                    weights[s],
+                    dev,
+                )
             },
-            |_, critic, alpha| {
-                let critic = FusedCritic::new(critic);
-                in_parallel(count, |s| {
-                    Ok(shards[s].actor_part((&actor, &passes[s]), &critic, alpha, weights[s], dev))
-                })
+            |s, critic, alpha| {
+                shards[s].actor_part((&actor, &passes[s]), critic, alpha, weights[s], dev)
             },
         )
     }

@@ -572,6 +572,17 @@ fn assert_same_gradients(
     }
 }
 
+/// Three episodes stored in `m` (seed 8) and three gradient steps taken, so that the
+/// networks are not at their initialisation; returns the stream (9) the steps drew from.
+fn trained_off_init<M: baselines::Method>(m: &mut M) -> envs::Rng {
+    store_three_episodes(m, 8);
+    let mut rng = stream(9, &[]);
+    for _ in 0..3 {
+        m.gradient_step(&mut rng).unwrap();
+    }
+    rng
+}
+
 /// DVRL's hand-written training passes (`baselines::fused`, the default path) against
 /// burn's autodiff on the same networks, batch and noise: the critic loss and its
 /// gradient with respect to every critic parameter, and the actor loss and its gradient
@@ -579,7 +590,6 @@ fn assert_same_gradients(
 /// belief as the policy's input), on light-dark-2d and pendulum, with α = 0.2 and 0.05.
 #[test]
 fn fused_dvrl_gradients_equal_autodiff() {
-    use baselines::Method;
     use baselines::features::time_column;
     use baselines::fused::{FusedActor, FusedCritic, ShardRows, actor_part, critic_part};
     let d = dev();
@@ -588,12 +598,7 @@ fn fused_dvrl_gradients_equal_autodiff() {
         let mut config = DvrlConfig::paper();
         config.batch_size = 48;
         let mut dvrl = Dvrl::new(task.clone(), config, 7, &d).unwrap();
-        store_three_episodes(&mut dvrl, 8);
-        let mut rng = stream(9, &[]);
-        // A few steps first, so that the networks are not at their initialisation.
-        for _ in 0..3 {
-            dvrl.gradient_step(&mut rng).unwrap();
-        }
+        let mut rng = trained_off_init(&mut dvrl);
         let batch = dvrl.buffer().sample(&mut rng, 48).unwrap();
         let noise = DvrlNoise::draw(&batch, task.action_dim(), &mut rng);
         let (n, m, da) = (batch.rows, batch.layout.particles, task.action_dim());
@@ -732,11 +737,24 @@ fn assert_steps_agree(fused: TwoSteps, autodiff: TwoSteps) {
     assert_eq!(fused.1, autodiff.1, "the two learners start equal");
 }
 
+/// Three episodes stored in `m` (seed 12), then two gradient steps from stream 13: their
+/// statistics, and `read(m)`'s (actor, critic, target) before and after them with α after.
+fn two_steps<M: baselines::Method>(
+    mut m: M,
+    read: impl Fn(&M) -> ((Vec<f64>, Vec<f64>, Vec<f64>), f64),
+) -> TwoSteps {
+    store_three_episodes(&mut m, 12);
+    let (before, _) = read(&m);
+    let mut rng = stream(13, &[]);
+    let stats: Vec<_> = (0..2).map(|_| m.gradient_step(&mut rng).unwrap()).collect();
+    let (after, alpha) = read(&m);
+    (stats, before, after, alpha)
+}
+
 /// A whole DVRL gradient step on the fused path and on the autodiff path, from the same
 /// learner, batch and noise ([`assert_steps_agree`]).
 #[test]
 fn fused_and_autodiff_dvrl_steps_agree() {
-    use baselines::Method;
     use baselines::fused::Gradients;
     let d = dev();
     let task = Task::from_name("light-dark-2d").unwrap();
@@ -744,15 +762,11 @@ fn fused_and_autodiff_dvrl_steps_agree() {
         let mut config = DvrlConfig::paper();
         (config.batch_size, config.gradients) = (64, gradients);
         config.sac.auto_alpha = true;
-        let mut dvrl = Dvrl::new(task.clone(), config, 11, &d).unwrap();
-        store_three_episodes(&mut dvrl, 12);
-        let before = (flat(&dvrl.actor), flat(&dvrl.critic), flat(&dvrl.target));
-        let mut rng = stream(13, &[]);
-        let stats: Vec<_> = (0..2)
-            .map(|_| dvrl.gradient_step(&mut rng).unwrap())
-            .collect();
-        let after = (flat(&dvrl.actor), flat(&dvrl.critic), flat(&dvrl.target));
-        (stats, before, after, dvrl.core().alpha())
+        let dvrl = Dvrl::new(task.clone(), config, 11, &d).unwrap();
+        two_steps(dvrl, |m| {
+            let nets = (flat(&m.actor), flat(&m.critic), flat(&m.target));
+            (nets, m.core().alpha())
+        })
     };
     assert_steps_agree(run(Gradients::Fused), run(Gradients::Autodiff));
 }
@@ -764,7 +778,6 @@ fn fused_and_autodiff_dvrl_steps_agree() {
 /// parameter, on light-dark-2d and pendulum, with α = 0.2 and 0.05.
 #[test]
 fn fused_slac_gradients_equal_autodiff() {
-    use baselines::Method;
     use baselines::fused::{FusedCritic, FusedRecurrentActor};
     use baselines::slac::{SlacActorPass, SlacNoise, slac_actor_loss, slac_critic_loss};
     let d = dev();
@@ -773,11 +786,7 @@ fn fused_slac_gradients_equal_autodiff() {
         let mut config = SlacConfig::paper();
         config.batch_size = 4;
         let mut slac = Slac::new(task.clone(), config, 7, &d).unwrap();
-        store_three_episodes(&mut slac, 8);
-        let mut rng = stream(9, &[]);
-        for _ in 0..3 {
-            slac.gradient_step(&mut rng).unwrap();
-        }
+        let mut rng = trained_off_init(&mut slac);
         let batch = slac.buffer().sample(&mut rng, 4).unwrap();
         let noise = SlacNoise::draw(&batch, task.action_dim(), &mut rng);
         let gamma = config.sac.gamma;
@@ -825,7 +834,6 @@ fn fused_slac_gradients_equal_autodiff() {
 /// path, from the same learner and stream ([`assert_steps_agree`]).
 #[test]
 fn fused_and_autodiff_slac_steps_agree() {
-    use baselines::Method;
     use baselines::fused::Gradients;
     let d = dev();
     let task = Task::from_name("light-dark-2d").unwrap();
@@ -833,15 +841,11 @@ fn fused_and_autodiff_slac_steps_agree() {
         let mut config = SlacConfig::paper();
         (config.batch_size, config.gradients) = (6, gradients);
         config.sac.auto_alpha = true;
-        let mut slac = Slac::new(task.clone(), config, 11, &d).unwrap();
-        store_three_episodes(&mut slac, 12);
-        let before = (flat(&slac.actor), flat(&slac.critic), flat(&slac.target));
-        let mut rng = stream(13, &[]);
-        let stats: Vec<_> = (0..2)
-            .map(|_| slac.gradient_step(&mut rng).unwrap())
-            .collect();
-        let after = (flat(&slac.actor), flat(&slac.critic), flat(&slac.target));
-        (stats, before, after, slac.core().alpha())
+        let slac = Slac::new(task.clone(), config, 11, &d).unwrap();
+        two_steps(slac, |m| {
+            let nets = (flat(&m.actor), flat(&m.critic), flat(&m.target));
+            (nets, m.core().alpha())
+        })
     };
     assert_steps_agree(run(Gradients::Fused), run(Gradients::Autodiff));
 }
