@@ -444,24 +444,33 @@ impl GradGruCell {
                     &g[b * 3 * hd..(b + 1) * 3 * hd],
                 );
                 let o = row * hd;
-                let mut ru: Vec<f32> = (0..2 * hd).map(|i| xr[i] + gr[i]).collect();
-                map_lanes(&mut ru, sigmoid8);
-                pass.r[o..o + hd].copy_from_slice(&ru[..hd]);
-                pass.u[o..o + hd].copy_from_slice(&ru[hd..]);
+                // The gates and the candidate straight into the pass's buffers.
+                let (r, u) = (&mut pass.r[o..o + hd], &mut pass.u[o..o + hd]);
+                r.iter_mut()
+                    .zip(&xr[..hd])
+                    .zip(&gr[..hd])
+                    .for_each(|((r, x), g)| *r = x + g);
+                u.iter_mut()
+                    .zip(&xr[hd..2 * hd])
+                    .zip(&gr[hd..2 * hd])
+                    .for_each(|((u, x), g)| *u = x + g);
+                map_lanes(r, sigmoid8);
+                map_lanes(u, sigmoid8);
                 pass.gn[o..o + hd].copy_from_slice(&gr[2 * hd..]);
-                let mut cand: Vec<f32> = (0..hd)
-                    .map(|i| xr[2 * hd + i] + ru[i] * gr[2 * hd + i])
-                    .collect();
-                map_lanes(&mut cand, tanh_via_sigmoid8);
+                let n = &mut pass.n[o..o + hd];
+                for i in 0..hd {
+                    n[i] = xr[2 * hd + i] + r[i] * gr[2 * hd + i];
+                }
+                map_lanes(n, tanh_via_sigmoid8);
+                let (done, now) = pass.h.split_at_mut(o);
                 for i in 0..hd {
                     let h_prev = if k == 0 {
                         0.0
                     } else {
-                        pass.h[o - batch * hd + i]
+                        done[o - batch * hd + i]
                     };
-                    pass.h[o + i] = cand[i] + ru[hd + i] * (h_prev - cand[i]);
+                    now[i] = n[i] + u[i] * (h_prev - n[i]);
                 }
-                pass.n[o..o + hd].copy_from_slice(&cand);
             }
         }
         pass
