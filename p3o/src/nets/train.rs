@@ -304,7 +304,8 @@ impl<P: Fit> Trainer<P> {
     /// One Adam step on `batch`; returns the loss before the step.
     ///
     /// # Errors
-    /// [`NetError::NotTrainable`] if the policy is not on an autodiff device; shape errors
+    /// [`NetError::NotTrainable`] if the step runs through autodiff (the belief policies,
+    /// or `gradients = autodiff`) and the policy is not on an autodiff device; shape errors
     /// of the batch.
     pub fn step(&mut self, batch: &P::Batch) -> Result<f64, NetError> {
         if let Some(value) = self.fused_step(&[batch], &[1.0]) {
