@@ -238,9 +238,10 @@ mod tests {
         t
     }
 
-    /// Options written only away from their defaults (`fit_epochs`, `fit_shards`, SLAC's
-    /// `num_batches`, `sac.gradient_shards`) may be set to the default explicitly; a
-    /// misspelt key is still refused, and a non-default value shows in the resolution.
+    /// Options written only away from their defaults (`fit_epochs`, `fit_shards`,
+    /// `fit_gradients`, SLAC's `num_batches` and `gradients`, `sac.gradient_shards`) may be
+    /// set to the default explicitly; a misspelt key is still refused, and a non-default
+    /// value shows in the resolution.
     #[test]
     fn options_omitted_at_their_default_can_be_set_to_it() {
         let p3o = TypedRunner::<P3oRecurrent>::new(Algorithm::P3o);
@@ -251,6 +252,7 @@ mod tests {
         let explicit = set(&[
             ("fit_epochs", toml::Value::Integer(1)),
             ("fit_shards", toml::Value::Integer(2)),
+            ("fit_gradients", toml::Value::String("fused".into())),
         ]);
         assert_eq!(
             p3o.resolve(src, TaskName::Pendulum, &explicit).unwrap(),
@@ -265,6 +267,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("fit_epoch"), "{err}");
+        let autodiff = set(&[("fit_gradients", toml::Value::String("autodiff".into()))]);
+        let r = p3o.resolve(src, TaskName::Pendulum, &autodiff).unwrap();
+        assert_eq!(
+            r.get("fit_gradients"),
+            Some(&toml::Value::String("autodiff".into()))
+        );
 
         let slac = TypedRunner::<Slac>::new(Algorithm::Slac);
         let plain = slac
@@ -273,6 +281,7 @@ mod tests {
         let explicit = set(&[
             ("num_batches", toml::Value::Integer(1)),
             ("sac.gradient_shards", toml::Value::Integer(2)),
+            ("gradients", toml::Value::String("fused".into())),
         ]);
         assert_eq!(
             slac.resolve(src, TaskName::Pendulum, &explicit).unwrap(),
