@@ -712,15 +712,7 @@ impl FrozenGruEncoder {
             let mut y = match self.layout {
                 EncoderLayout::Reference => obs[r0 * dz..(r0 + rows) * dz].to_vec(),
                 EncoderLayout::Appendix => {
-                    let mut y = Vec::with_capacity(rows * (dz + da));
-                    for r in r0..r0 + rows {
-                        y.extend_from_slice(&obs[r * dz..(r + 1) * dz]);
-                        match prev_action {
-                            Some(a) => y.extend_from_slice(&a[r * da..(r + 1) * da]),
-                            None => y.extend(std::iter::repeat_n(0.0, da)),
-                        }
-                    }
-                    y
+                    appendix_input(obs, prev_action, r0..r0 + rows, (dz, da))
                 }
             };
             let last = self.dense.len() - 1;
@@ -757,6 +749,25 @@ impl FrozenGruEncoder {
         }
         (next, out)
     }
+}
+
+/// The `Appendix` layout's input rows `[z, a_prev]` of `rows` (`obs` `· × d_z`,
+/// `prev_action` `· × d_a`, zeros if `None`), as [`GruEncoder::embed`] concatenates them.
+pub(crate) fn appendix_input(
+    obs: &[f32],
+    prev_action: Option<&[f32]>,
+    rows: std::ops::Range<usize>,
+    (dz, da): (usize, usize),
+) -> Vec<f32> {
+    let mut y = Vec::with_capacity(rows.len() * (dz + da));
+    for r in rows {
+        y.extend_from_slice(&obs[r * dz..(r + 1) * dz]);
+        match prev_action {
+            Some(a) => y.extend_from_slice(&a[r * da..(r + 1) * da]),
+            None => y.extend(std::iter::repeat_n(0.0, da)),
+        }
+    }
+    y
 }
 
 /// An [`AttentionEncoder`] as f32 data, for the SMC's and the evaluation's many beliefs:

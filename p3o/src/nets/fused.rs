@@ -26,8 +26,8 @@
 use super::blocks::{Activation, EncoderLayout, GruCell, GruEncoder, Mlp};
 use super::data::{ActionTargets, NetError, Paths, check};
 use super::frozen::{
-    FrozenLayerNorm, FrozenLinear, Stored, f32_values, map_lanes, matmul, matmul_new, sigmoid8,
-    tanh_via_sigmoid8,
+    FrozenLayerNorm, FrozenLinear, Stored, appendix_input, f32_values, map_lanes, matmul,
+    matmul_new, sigmoid8, tanh_via_sigmoid8,
 };
 use super::policies::RecurrentPolicy;
 use burn::module::ParamId;
@@ -637,17 +637,7 @@ impl GradGruEncoder {
         assert_eq!(obs.len(), rows * dz, "GradGruEncoder: observation length");
         let mut y = match self.layout {
             EncoderLayout::Reference => obs.to_vec(),
-            EncoderLayout::Appendix => {
-                let mut y = Vec::with_capacity(rows * (dz + da));
-                for r in 0..rows {
-                    y.extend_from_slice(&obs[r * dz..(r + 1) * dz]);
-                    match prev_action {
-                        Some(a) => y.extend_from_slice(&a[r * da..(r + 1) * da]),
-                        None => y.extend(std::iter::repeat_n(0.0, da)),
-                    }
-                }
-                y
-            }
+            EncoderLayout::Appendix => appendix_input(obs, prev_action, 0..rows, (dz, da)),
         };
         let last = self.dense.len() - 1;
         let (mut dense_in, mut relu, mut norms) = (Vec::new(), Vec::new(), Vec::new());
