@@ -611,22 +611,49 @@ impl FrozenGruCell {
             .zip(g.chunks_exact_mut(3 * hd))
             .zip(h.chunks_exact(hd).zip(out.chunks_exact_mut(hd)));
         for ((xr, gr), (hr, or)) in rows {
-            // Gates r and u: σ(x + g) over both at once, into g's first 2H entries.
-            let (gates, cand) = gr.split_at_mut(2 * hd);
-            gates.iter_mut().zip(xr).for_each(|(g, x)| *g += x);
-            map_lanes(gates, sigmoid8);
-            let (reset, update) = gates.split_at(hd);
-            // Candidate n = tanh(x_n + r ⊙ g_n), then h' = n + u ⊙ (h − n).
-            let xn = &xr[2 * hd..];
-            for ((c, x), r) in cand.iter_mut().zip(xn).zip(reset) {
-                *c = x + r * *c;
-            }
-            map_lanes(cand, tanh_via_sigmoid8);
-            for (((o, c), u), h) in or.iter_mut().zip(&*cand).zip(update).zip(hr) {
-                *o = c + u * (h - c);
-            }
+            // The gates and the candidate in place of the recurrent transform's values.
+            let (reset, rest) = gr.split_at_mut(hd);
+            let (update, cand) = rest.split_at_mut(hd);
+            gru_elementwise(xr, (reset, update, cand), Some(hr), or);
         }
         out
+    }
+}
+
+/// The element-wise part of one GRU step on one row, as [`GruCell::forward`] computes it
+/// (`H = h.len()`): `x` is the input transform `[x_r | x_u | x_n]` (`3H`); `r`, `u`, `n`
+/// hold the recurrent transform's `W_hr h`, `W_hu h` and `W_hn h + b_hn` on entry and the
+/// gates `r = σ(x_r + ·)`, `u = σ(x_u + ·)` and the candidate `n = tanh(x_n + r ⊙ ·)` on
+/// return; `h` gets the new state `n + u ⊙ (h_prev − n)` (`h_prev = None`: the zero state).
+/// Inference ([`FrozenGruCell::step`]) and training ([`super::fused::GradGruCell`], which
+/// keeps `r`, `u`, `n` for the backward pass) share it.
+pub(crate) fn gru_elementwise(
+    x: &[f32],
+    (r, u, n): (&mut [f32], &mut [f32], &mut [f32]),
+    h_prev: Option<&[f32]>,
+    h: &mut [f32],
+) {
+    let hd = h.len();
+    let (xr, xu, xn) = (&x[..hd], &x[hd..2 * hd], &x[2 * hd..3 * hd]);
+    r.iter_mut().zip(xr).for_each(|(g, x)| *g += x);
+    u.iter_mut().zip(xu).for_each(|(g, x)| *g += x);
+    map_lanes(r, sigmoid8);
+    map_lanes(u, sigmoid8);
+    for ((c, x), r) in n.iter_mut().zip(xn).zip(&*r) {
+        *c = x + r * *c;
+    }
+    map_lanes(n, tanh_via_sigmoid8);
+    match h_prev {
+        Some(hp) => {
+            for (((o, c), u), hp) in h.iter_mut().zip(&*n).zip(&*u).zip(hp) {
+                *o = c + u * (hp - c);
+            }
+        }
+        None => {
+            for ((o, c), u) in h.iter_mut().zip(&*n).zip(&*u) {
+                *o = c + u * (0.0 - c);
+            }
+        }
     }
 }
 

@@ -26,8 +26,8 @@
 use super::blocks::{Activation, EncoderLayout, GruCell, GruEncoder, Mlp};
 use super::data::{ActionTargets, NetError, Paths, check};
 use super::frozen::{
-    FrozenLayerNorm, FrozenLinear, Stored, appendix_input, f32_values, map_lanes, matmul,
-    matmul_new, sigmoid8, tanh_via_sigmoid8,
+    FrozenLayerNorm, FrozenLinear, Stored, appendix_input, f32_values, gru_elementwise, matmul,
+    matmul_new,
 };
 use super::policies::RecurrentPolicy;
 use burn::module::ParamId;
@@ -444,33 +444,24 @@ impl GradGruCell {
                     &g[b * 3 * hd..(b + 1) * 3 * hd],
                 );
                 let o = row * hd;
-                // The gates and the candidate straight into the pass's buffers.
-                let (r, u) = (&mut pass.r[o..o + hd], &mut pass.u[o..o + hd]);
-                r.iter_mut()
-                    .zip(&xr[..hd])
-                    .zip(&gr[..hd])
-                    .for_each(|((r, x), g)| *r = x + g);
-                u.iter_mut()
-                    .zip(&xr[hd..2 * hd])
-                    .zip(&gr[hd..2 * hd])
-                    .for_each(|((u, x), g)| *u = x + g);
-                map_lanes(r, sigmoid8);
-                map_lanes(u, sigmoid8);
+                // The recurrent transform into the pass's buffers, the gates and the
+                // candidate computed there in place.
+                pass.r[o..o + hd].copy_from_slice(&gr[..hd]);
+                pass.u[o..o + hd].copy_from_slice(&gr[hd..2 * hd]);
+                pass.n[o..o + hd].copy_from_slice(&gr[2 * hd..]);
                 pass.gn[o..o + hd].copy_from_slice(&gr[2 * hd..]);
-                let n = &mut pass.n[o..o + hd];
-                for i in 0..hd {
-                    n[i] = xr[2 * hd + i] + r[i] * gr[2 * hd + i];
-                }
-                map_lanes(n, tanh_via_sigmoid8);
                 let (done, now) = pass.h.split_at_mut(o);
-                for i in 0..hd {
-                    let h_prev = if k == 0 {
-                        0.0
-                    } else {
-                        done[o - batch * hd + i]
-                    };
-                    now[i] = n[i] + u[i] * (h_prev - n[i]);
-                }
+                let h_prev = (k > 0).then(|| &done[o - batch * hd..o - batch * hd + hd]);
+                gru_elementwise(
+                    xr,
+                    (
+                        &mut pass.r[o..o + hd],
+                        &mut pass.u[o..o + hd],
+                        &mut pass.n[o..o + hd],
+                    ),
+                    h_prev,
+                    &mut now[..hd],
+                );
             }
         }
         pass
