@@ -419,7 +419,7 @@ impl<L: Learner> Runner for TypedRunner<L> {
         let what = format!("algorithm {}", self.algorithm);
         let bad = |e: &dyn fmt::Display| HarnessError::BadConfig {
             what: what.clone(),
-            reason: one_line(&e.to_string()),
+            reason: crate::config::with_field_hint(one_line(&e.to_string())),
         };
         let resolve = |overrides: &toml::Table| -> Result<toml::Table, HarnessError> {
             let mut merged = toml::Table::try_from(L::preset(source, task)).map_err(|e| bad(&e))?;

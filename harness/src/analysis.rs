@@ -218,9 +218,10 @@ pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
 
 /// Percentile bootstrap confidence interval of the mean of `x` at level `level`
 /// (e.g. 0.95), from `resamples` resamples with replacement drawn from
-/// `envs::stream(seed, &[BOOTSTRAP])` — deterministic for a given seed.
+/// `envs::stream(seed, &[BOOTSTRAP])` — deterministic for a given seed. Undefined (NaN)
+/// for fewer than two values, whose resamples are all the same, or no resamples.
 pub fn bootstrap_ci(x: &[f64], level: f64, resamples: usize, seed: u64) -> (f64, f64) {
-    if x.is_empty() || resamples == 0 {
+    if x.len() < 2 || resamples == 0 {
         return (f64::NAN, f64::NAN);
     }
     const BOOTSTRAP: u64 = 0x424f_4f54; // "BOOT"
@@ -355,6 +356,9 @@ mod tests {
         assert_eq!((lo, hi), (0.5, 0.5));
         // Constant data: a point interval.
         assert_eq!(bootstrap_ci(&[2.5; 6], 0.95, 100, 3), (2.5, 2.5));
+        // One value (one seed): no interval.
+        let (lo, hi) = bootstrap_ci(&[2.5], 0.95, 100, 3);
+        assert!(lo.is_nan() && hi.is_nan());
         // Deterministic per seed.
         let x: Vec<f64> = (0..10).map(|i| (i * i) as f64).collect();
         assert_eq!(

@@ -66,7 +66,8 @@ pub enum Command {
 /// `harness study …`.
 #[derive(Debug, Subcommand)]
 pub enum StudyCommand {
-    /// Train P3O's linear belief-mean policy on linear-2d (preset `linear-2d-lqg`) per
+    /// Train P3O's linear belief-mean policy on linear-2d (P3O's own settings
+    /// `linear-2d-lqg` of EVALUATION.md §4.3, not a `--preset` of `harness list`) per
     /// seed; write `smc_policy_training.csv`, `lqg_optimal_baseline.csv` and
     /// `lqg_tempered_objective.csv` (learned vs LQR gains under P3O's objective).
     Lqg {
@@ -149,7 +150,7 @@ pub struct CommonArgs {
     /// Budget in counted environment steps (default: the learner's budget field where
     /// `--config` or `--set` gives it, e.g. `dvrl.sac.total_time_steps` or
     /// `p3o.total_time_steps`; else the preset's, per task).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub budget: Option<u64>,
     /// TOML file with `[task_options]` and per-algorithm tables (`[p3o]`, `[slac]`, …),
     /// or a `config.toml` written by the harness.
@@ -176,7 +177,7 @@ pub struct CommonArgs {
     pub checkpoint_every: f64,
     /// Save no checkpoints and go on from none: every unfinished run trains from its
     /// start.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "checkpoint_every")]
     pub no_checkpoints: bool,
 }
 
@@ -204,7 +205,8 @@ pub struct SweepArgs {
     #[arg(long, value_delimiter = ',')]
     pub algos: Vec<String>,
     /// Tasks, comma-separated, or `all` (default: light-dark-2d with the `quick`
-    /// preset, else the four paper tasks pendulum, cartpole, light-dark-2d, triangulation).
+    /// preset, else those of the four paper tasks pendulum, cartpole, light-dark-2d,
+    /// triangulation that the preset defines: light-dark-2d alone for `readme`).
     #[arg(long, value_delimiter = ',')]
     pub envs: Vec<String>,
     /// Seeds: `0..10` (end exclusive), `0..=9`, `1,4,7` or `3` (default: `0..2` with
@@ -318,7 +320,7 @@ pub struct FigureArgs {
     /// Downsample each curve to this many steps (0: keep all).
     #[arg(long, default_value_t = 0)]
     pub num_points: usize,
-    /// Bootstrap resamples for the summary's 95 % interval.
+    /// Bootstrap resamples for the summary's 95 % interval (0: no interval).
     #[arg(long, default_value_t = 10_000)]
     pub bootstrap: usize,
     /// Where to write the figures (default `<dir>/figures`).
@@ -416,10 +418,14 @@ fn checkpoint_every(common: &CommonArgs) -> Result<Option<std::time::Duration>, 
         })
 }
 
+/// `--preset`, else the preset of the harness-written `config.toml` given with
+/// `--config` (the run it reproduces), else `default`.
 fn preset_or(common: &CommonArgs, default: Preset) -> Result<Preset, HarnessError> {
     match &common.preset {
         Some(p) => p.trim().parse(),
-        None => Ok(default),
+        None => Ok((overrides(common)?.written_run)
+            .and_then(|w| w.preset)
+            .unwrap_or(default)),
     }
 }
 
@@ -558,6 +564,12 @@ fn lqg(a: &LqgArgs) -> Result<(), HarnessError> {
     let init: KalmanInit = parse_enum("--init", &a.init, "oracle, prior-mean")?;
     let schedule: GainSchedule =
         parse_enum("--schedule", &a.schedule, "stationary, finite-horizon")?;
+    if a.iterations == 0 {
+        return Err(HarnessError::BadConfig {
+            what: "--iterations".into(),
+            reason: "must be at least 1 (the CSV has one row per iteration)".into(),
+        });
+    }
     let (mean, sem) = crate::study::lqg_optimum(a.trajectories, a.seed, init, schedule)?;
     let path = a.out.join("lqg_optimal_baseline.csv");
     crate::output::atomic_write(
@@ -817,7 +829,11 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
                 if preset == Preset::Quick {
                     vec![TaskName::LightDark2d]
                 } else {
-                    PAPER_TASKS.to_vec()
+                    // The paper's tasks that the preset defines (`readme`: light-dark-2d).
+                    let defined = preset.tasks();
+                    (PAPER_TASKS.iter().copied())
+                        .filter(|t| defined.contains(t))
+                        .collect()
                 }
             } else {
                 parse_list::<TaskName, envs::EnvError>(&a.envs, &TaskName::ALL)?
@@ -848,7 +864,7 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
                 let out = req.out.join("figures");
                 let written = render_all(&req.out, &out, &FigureOptions::default())?;
                 println!(
-                    "figures ({} files) and summary.md in {}",
+                    "figures and summary ({} files) in {}",
                     written.len(),
                     out.display()
                 );

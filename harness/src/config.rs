@@ -183,6 +183,23 @@ pub struct Overrides {
     pub task: toml::Table,
     /// Overrides per algorithm.
     pub algorithms: BTreeMap<Algorithm, toml::Table>,
+    /// The `[run]` table of a `config.toml` written by the harness, if one was given.
+    pub written_run: Option<WrittenRun>,
+}
+
+/// What a harness-written `config.toml` says of the run it was written for: its preset
+/// is the default of a command given that file (so that the run is reproduced, and its
+/// directory's configuration matches), and a task other than its own gets a note.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WrittenRun {
+    /// The file.
+    pub path: std::path::PathBuf,
+    /// `[run] algorithm`.
+    pub algorithm: Algorithm,
+    /// `[run] task`, if it names a known one.
+    pub task: Option<TaskName>,
+    /// `[run] preset`, if it names a known one.
+    pub preset: Option<Preset>,
 }
 
 impl Overrides {
@@ -208,6 +225,13 @@ impl Overrides {
                 .and_then(|v| v.as_str())
                 .ok_or_else(|| bad("[run] has no `algorithm` string".into()))?;
             let algo: Algorithm = name.parse().map_err(|e: HarnessError| bad(e.to_string()))?;
+            let field = |k: &str| run.get(k).and_then(|v| v.as_str()).map(str::trim);
+            self.written_run = Some(WrittenRun {
+                path: path.to_path_buf(),
+                algorithm: algo,
+                task: field("task").and_then(|t| t.parse().ok()),
+                preset: field("preset").and_then(|p| p.parse().ok()),
+            });
             table.remove("provenance");
             if let Some(a) = table.remove("algorithm") {
                 table.insert(algo.as_str().to_string(), a);
@@ -358,6 +382,9 @@ pub fn check_known_keys(
                 return Err(HarnessError::UnknownKey {
                     key: path.join("."),
                     what: what.to_string(),
+                    hint: nearest(k, resolved.keys())
+                        .map(|n| format!("; did you mean `{n}`?"))
+                        .unwrap_or_default(),
                     valid: resolved.keys().cloned().collect::<Vec<_>>().join(", "),
                 });
             }
@@ -370,6 +397,37 @@ pub fn check_known_keys(
         }
     }
     Ok(())
+}
+
+/// `message` with `; did you mean `…`?` added where it is serde's "unknown field `x`,
+/// expected one of `a`, `b`, …" (or "expected `a` or `b`") and one field is alike enough.
+pub(crate) fn with_field_hint(message: String) -> String {
+    let Some(rest) = message.split("unknown field `").nth(1) else {
+        return message;
+    };
+    let Some((field, expected)) = rest.split_once('`') else {
+        return message;
+    };
+    let candidates: Vec<String> = expected
+        .split('`')
+        .skip(1)
+        .step_by(2)
+        .map(str::to_string)
+        .collect();
+    match nearest(field, candidates.iter()) {
+        Some(n) => format!("{message}; did you mean `{n}`?"),
+        None => message,
+    }
+}
+
+/// The candidate most like `key` (Jaro–Winkler similarity, as clap suggests its own
+/// options), if one is alike enough to be a likely misspelling.
+fn nearest<'a>(key: &str, candidates: impl Iterator<Item = &'a String>) -> Option<&'a str> {
+    candidates
+        .map(|c| (strsim::jaro_winkler(key, c), c.as_str()))
+        .filter(|(s, _)| *s > 0.8)
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, c)| c)
 }
 
 /// Remove the key at `path` (table names, then the key) from `table`, if present.
@@ -392,7 +450,7 @@ pub fn resolve_task_options(overrides: &toml::Table) -> Result<TaskOptions, Harn
     let what = "task options";
     let bad = |e: &dyn fmt::Display| HarnessError::BadConfig {
         what: what.into(),
-        reason: one_line(&e.to_string()),
+        reason: with_field_hint(one_line(&e.to_string())),
     };
     let mut table = toml::Table::try_from(TaskOptions::default()).map_err(|e| bad(&e))?;
     merge_into(&mut table, overrides);
@@ -493,6 +551,29 @@ impl ResolvedConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn misspelt_fields_get_the_nearest_valid_one() {
+        let serde = |f: &str| {
+            format!("unknown field `{f}`, expected one of `policy`, `learning_rate`, `batch_size`")
+        };
+        assert!(
+            with_field_hint(serde("learnng_rate")).ends_with("; did you mean `learning_rate`?")
+        );
+        assert!(with_field_hint(serde("batchsize")).ends_with("; did you mean `batch_size`?"));
+        // Nothing alike: the message as it was.
+        assert_eq!(with_field_hint(serde("zzz")), serde("zzz"));
+        let two = "unknown field `dynamcs`, expected `dynamics` or `noise` in `light_dark`";
+        assert!(with_field_hint(two.into()).ends_with("did you mean `dynamics`?"));
+        assert_eq!(with_field_hint("invalid type".into()), "invalid type");
+        // The harness's own check of keys that serde let through names one too.
+        let resolved: toml::Table = toml::from_str("gamma = 0.99\ntau = 0.005").unwrap();
+        let overrides: toml::Table = toml::from_str("gama = 0.9").unwrap();
+        let e = check_known_keys(&overrides, &resolved, &[], "algorithm x", &|_| false)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("did you mean `gamma`?"), "{e}");
+    }
 
     #[test]
     fn set_parses_values_and_prefixes() {

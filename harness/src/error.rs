@@ -64,12 +64,14 @@ pub enum HarnessError {
         reason: String,
     },
     /// An override naming a key that the configuration does not have.
-    #[error("unknown configuration key `{key}` for {what}; valid keys here are: {valid}")]
+    #[error("unknown configuration key `{key}` for {what}{hint}; valid keys here are: {valid}")]
     UnknownKey {
         /// The dotted key.
         key: String,
         /// Which configuration.
         what: String,
+        /// `; did you mean `…`?` with the nearest valid key, or empty.
+        hint: String,
         /// The keys at that level.
         valid: String,
     },
@@ -78,7 +80,7 @@ pub enum HarnessError {
     ZeroBudget(u64),
     /// A seed list that cannot be parsed or is empty.
     #[error(
-        "bad --seeds `{arg}`: {reason}; expected a range `A..B` (B exclusive), a list `0,3,7` or one seed"
+        "bad --seeds `{arg}`: {reason}; expected a range `A..B` (B exclusive) or `A..=B`, a list `0,3,7` or one seed"
     )]
     BadSeeds {
         /// The argument as given.
@@ -113,6 +115,14 @@ pub enum HarnessError {
     /// An algorithm whose crate is not merged into this harness yet.
     #[error("algorithm `{0}` is not built into this harness yet")]
     NotBuilt(String),
+    /// A path given on the command line that is missing or of the wrong kind.
+    #[error("{} {reason}", path.display())]
+    BadPath {
+        /// The path.
+        path: PathBuf,
+        /// What is wrong with it, and what it was given for.
+        reason: String,
+    },
     /// A directory without any run CSVs where some were expected.
     #[error("no run CSVs (`<task>/<algorithm>/seed-<k>.csv`) found under {}", .0.display())]
     NoRuns(PathBuf),

@@ -623,21 +623,32 @@ pub fn read_run_config(dir: &Path) -> Result<Option<ResolvedConfig>, HarnessErro
     }
 }
 
-fn not_a_directory(dir: &Path) -> HarnessError {
-    // The first component of `dir` that exists and is not a directory: usually `--out`.
-    let culprit = dir
+/// An error naming the first folder of `dir` (or `dir` itself) that exists and is not
+/// a directory, `flag` the option that gave it; `Ok` if there is none (`dir` may not
+/// exist yet).
+pub fn check_directory_path(dir: &Path, flag: &str) -> Result<(), HarnessError> {
+    match dir
         .ancestors()
         .filter(|a| !a.as_os_str().is_empty())
         .filter(|a| a.exists() && !a.is_dir())
         .last()
-        .unwrap_or(dir);
-    HarnessError::BadConfig {
-        what: "the output directory".into(),
-        reason: format!(
-            "{} is a file, not a directory (check --out)",
-            culprit.display()
-        ),
+    {
+        Some(file) => Err(HarnessError::BadPath {
+            path: file.to_path_buf(),
+            reason: format!("is a file, not a directory (check {flag})"),
+        }),
+        None => Ok(()),
     }
+}
+
+fn not_a_directory(dir: &Path) -> HarnessError {
+    // The first component of `dir` that exists and is not a directory: usually `--out`.
+    check_directory_path(dir, "--out")
+        .err()
+        .unwrap_or_else(|| HarnessError::BadPath {
+            path: dir.to_path_buf(),
+            reason: "is not a directory (check --out)".into(),
+        })
 }
 
 /// Every belief path (`beliefs/seed-<k>/*.csv`, partial or final) under a run directory.

@@ -35,8 +35,6 @@ pub enum RunProgress {
     Log {
         /// `<task>/<algorithm>/seed-<k>`.
         label: String,
-        /// When the run started.
-        start: Instant,
         /// When the sweep started (the time stamp of every log line).
         sweep_start: Instant,
     },
@@ -89,11 +87,11 @@ impl Progress {
         }
     }
 
-    /// A run starts.
-    pub fn start_run(&self, label: &str, budget: u64) -> RunProgress {
+    /// A run starts: `steps` is the bar's length, `about` what its budget means (logged).
+    pub fn start_run(&self, label: &str, steps: u64, about: &str) -> RunProgress {
         match self {
             Progress::Bars { multi, sweep } => {
-                let bar = multi.insert_before(sweep, ProgressBar::new(budget));
+                let bar = multi.insert_before(sweep, ProgressBar::new(steps));
                 bar.set_style(style(
                     "{prefix:32} {bar:30.green/white} {pos:>8}/{len} steps  ETA {eta}  {msg}",
                 ));
@@ -102,10 +100,9 @@ impl Progress {
                 RunProgress::Bar(bar)
             }
             Progress::Log { start, .. } => {
-                self.println(&format!("{label}: started, budget {budget} steps"));
+                self.println(&format!("{label}: started, {about}"));
                 RunProgress::Log {
                     label: label.to_string(),
-                    start: Instant::now(),
                     sweep_start: *start,
                 }
             }
@@ -125,12 +122,10 @@ impl Progress {
                     let _ = multi.println(format!("{label}: {outcome}"));
                 }
             }
-            (Progress::Log { done, total, .. }, RunProgress::Log { label, start, .. }) => {
+            (Progress::Log { done, total, .. }, RunProgress::Log { label, .. }) => {
                 let d = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
-                self.println(&format!(
-                    "{label}: {outcome} after {:.1}s [{d}/{total} runs]",
-                    start.elapsed().as_secs_f64()
-                ));
+                // The outcome says how long the run took.
+                self.println(&format!("{label}: {outcome} [{d}/{total} runs]"));
             }
             (_, _) => {}
         }

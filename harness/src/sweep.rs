@@ -18,7 +18,7 @@ use crate::output::{
     run_dir,
 };
 use crate::progress::Progress;
-use envs::{Task, TaskName};
+use envs::{Pomdp, Task, TaskName};
 use std::fmt;
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -244,9 +244,28 @@ pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, Harness
         );
         let task = Task::new(config.run.task, &config.task_options);
         runner.validate(&config.algorithm, &task)?;
+        if let BudgetMeaning::NoLearning { starts } = budget_meaning(&config, task.horizon()) {
+            notes.push(format!(
+                "{} on {}: the budget {} is not above sac.learning_starts ({starts}): \
+                 these runs collect random-action episodes only and take no gradient step",
+                config.run.algorithm, config.run.task, config.run.budget
+            ));
+        }
         resolved.push((Arc::new(config), runner, dir));
     }
     notes.extend(check_unused_overrides(req, registry)?);
+    if let Some(w) = &req.overrides.written_run
+        && let Some(t) = w.task
+        && !req.tasks.contains(&t)
+    {
+        let tasks: Vec<&str> = req.tasks.iter().map(|t| t.as_str()).collect();
+        notes.push(format!(
+            "{} was written for {} on {t}; its settings are applied on {} here",
+            w.path.display(),
+            w.algorithm,
+            tasks.join(", ")
+        ));
+    }
     if req.tasks.contains(&TaskName::Linear2d)
         && let Some(a) = req.algorithms.iter().find(|a| a.is_baseline())
     {
@@ -383,7 +402,26 @@ pub struct SweepOutcome {
 /// Run one planned run to completion: train, record every report, write the CSV.
 pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, HarnessError> {
     let label = run.key.to_string();
-    let bar = progress.start_run(&label, run.spec.budget);
+    let budget = run.spec.budget;
+    let bar = match budget_meaning(&run.config, run.spec.task.horizon()) {
+        BudgetMeaning::Iterations { count, each } => progress.start_run(
+            &label,
+            count * each,
+            &format!(
+                "budget {budget} steps: {count} iteration{} of {each} steps, to step {}",
+                if count == 1 { "" } else { "s" },
+                count * each
+            ),
+        ),
+        BudgetMeaning::NoLearning { starts } => progress.start_run(
+            &label,
+            budget,
+            &format!("budget {budget} steps, not above learning_starts {starts}: no learning"),
+        ),
+        BudgetMeaning::Steps => {
+            progress.start_run(&label, budget, &format!("budget {budget} steps"))
+        }
+    };
     // Held until the run's files are written: another process cannot run this seed here,
     // nor replace the directory's configuration under it. Taking it also checks, before
     // any training, that the directory can be written. Under it, the directory is checked
@@ -515,7 +553,7 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
             started.elapsed().as_secs_f64(),
             p.display()
         ),
-        Err(e) => format!("FAILED: {e}"),
+        Err(e) => format!("FAILED after {:.1}s: {e}", started.elapsed().as_secs_f64()),
     };
     progress.end_run(bar, outcome.is_ok(), &msg);
     outcome
@@ -692,6 +730,49 @@ pub fn execute(plan: &Plan, jobs: usize, progress: &Progress) -> SweepOutcome {
     }
     progress.finish();
     outcome
+}
+
+/// What a run's budget means for its learner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BudgetMeaning {
+    /// P3O: `count` whole iterations of `each` counted steps, run while the steps so far
+    /// are at most the budget (the reference's loop), so the run ends past the budget.
+    Iterations {
+        /// Iterations.
+        count: u64,
+        /// Counted steps per iteration, `N·(T+1)`.
+        each: u64,
+    },
+    /// A baseline whose budget is not above `learning_starts`: no gradient step.
+    NoLearning {
+        /// `sac.learning_starts`.
+        starts: u64,
+    },
+    /// Counted steps up to the budget.
+    Steps,
+}
+
+/// [`BudgetMeaning`] of `config`'s budget on a task of horizon `horizon`, read from the
+/// resolved algorithm table (P3O's `smc.num_history_particles`, a baseline's
+/// `sac.learning_starts`).
+pub fn budget_meaning(config: &ResolvedConfig, horizon: usize) -> BudgetMeaning {
+    let int = |path: &[&str]| {
+        crate::config::get_path(&config.algorithm, path)
+            .and_then(toml::Value::as_integer)
+            .and_then(|v| u64::try_from(v).ok())
+    };
+    let budget = config.run.budget;
+    if let Some(n) = int(&["smc", "num_history_particles"]).filter(|&n| n > 0) {
+        let each = n * (horizon as u64 + 1);
+        return BudgetMeaning::Iterations {
+            count: p3o::train::iterations_for_budget(budget, n as usize, horizon),
+            each,
+        };
+    }
+    match int(&["sac", "learning_starts"]) {
+        Some(starts) if budget <= starts => BudgetMeaning::NoLearning { starts },
+        _ => BudgetMeaning::Steps,
+    }
 }
 
 /// The budget an override table gives in `algorithm`'s budget field, if it names one.

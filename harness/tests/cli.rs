@@ -118,6 +118,14 @@ fn bad_budget_seeds_shard_and_smoothing() {
         &["figures", out, "--smooth", "box:3"],
         &["`box:3` is not a smoothing", "ravg", "gauss"],
     );
+    // A negative budget is a bad value, not an unknown option (clap's message, with its
+    // hint line).
+    let (code, _, err) = harness(&with(&["--budget", "-5"]));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.starts_with("error: invalid value '-5' for '--budget"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -248,6 +256,28 @@ fn list_names_every_task_algorithm_and_preset() {
 fn figures_from_the_command_line() {
     let dir = tempfile::tempdir().unwrap();
     assert_usage_error(&["figures", dir.path().to_str().unwrap()], &["no run CSVs"]);
+    let missing = dir.path().join("missing");
+    assert_usage_error(
+        &["figures", missing.to_str().unwrap()],
+        &["missing does not exist (the results directory to draw from)"],
+    );
+    let file = dir.path().join("afile");
+    std::fs::write(&file, "").unwrap();
+    assert_usage_error(
+        &["figures", file.to_str().unwrap()],
+        &["afile is a file, not a directory (the results directory"],
+    );
+    let below_file = file.join("figures");
+    assert_usage_error(
+        &[
+            "figures",
+            dir.path().to_str().unwrap(),
+            "--out",
+            below_file.to_str().unwrap(),
+        ],
+        &["afile is a file, not a directory (check --out)"],
+    );
+    std::fs::remove_file(&file).unwrap();
     let run_dir = dir.path().join("triangulation").join("p3o-attention");
     std::fs::create_dir_all(&run_dir).unwrap();
     for seed in 0..2 {
@@ -296,6 +326,54 @@ fn lqg_optimum_csv() {
     assert_usage_error(
         &["lqg", "--out", out, "--init", "perfect"],
         &["--init", "`perfect` is not valid", "oracle, prior-mean"],
+    );
+    assert_usage_error(
+        &["lqg", "--out", out, "--iterations", "0"],
+        &["--iterations", "at least 1"],
+    );
+}
+
+#[test]
+fn sweep_defaults_follow_the_preset_and_budgets_are_explained() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    // `readme` defines light-dark-2d only: that is its default grid.
+    let (code, stdout, err) = harness(&[
+        "sweep",
+        "--preset",
+        "readme",
+        "--algos",
+        "p3o",
+        "--seeds",
+        "0",
+        "--out",
+        out,
+        "--dry-run",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("run  light-dark-2d/p3o/seed-0"), "{stdout}");
+    assert!(!stdout.contains("pendulum"), "{stdout}");
+    // A baseline's budget at or below learning_starts trains nothing: said before it runs.
+    let (code, _, err) = harness(&[
+        "sweep",
+        "--preset",
+        "quick",
+        "--algos",
+        "slac",
+        "--envs",
+        "pendulum",
+        "--seeds",
+        "0",
+        "--budget",
+        "3000",
+        "--out",
+        out,
+        "--dry-run",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("the budget 3000 is not above sac.learning_starts (5000)"),
+        "{err}"
     );
 }
 
@@ -439,5 +517,72 @@ fn learner_refused_settings_are_bad_input_before_any_run() {
         file,
         &[],
         &["afile is a file, not a directory (check --out)"],
+    );
+}
+
+#[test]
+fn a_written_config_given_back_reproduces_its_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    let (code, stdout, err) = harness(&[
+        "run",
+        "--algo",
+        "p3o",
+        "--env",
+        "linear-2d",
+        "--preset",
+        "quick",
+        "--budget",
+        "1",
+        "--out",
+        out,
+        "-q",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    // P3O runs whole iterations of N(T+1) = 128·51 counted steps: the log says so.
+    assert!(
+        stdout.contains("started, budget 1 steps: 1 iteration of 6528 steps, to step 6528"),
+        "{stdout}"
+    );
+    let config = dir.path().join("linear-2d/p3o/config.toml");
+    let config = config.to_str().unwrap();
+    // Its preset (quick) is the default: the directory's configuration matches.
+    let (code, stdout, err) = harness(&[
+        "run",
+        "--algo",
+        "p3o",
+        "--env",
+        "linear-2d",
+        "--seed",
+        "1",
+        "--out",
+        out,
+        "--config",
+        config,
+        "--dry-run",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        stdout.contains("run  linear-2d/p3o/seed-1 (budget 1)"),
+        "{stdout}"
+    );
+    // On another task, a note says whose settings these are.
+    let elsewhere = dir.path().join("elsewhere");
+    let (code, _, err) = harness(&[
+        "run",
+        "--algo",
+        "p3o",
+        "--env",
+        "pendulum",
+        "--out",
+        elsewhere.to_str().unwrap(),
+        "--config",
+        config,
+        "--dry-run",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("was written for p3o on linear-2d; its settings are applied on pendulum"),
+        "{err}"
     );
 }

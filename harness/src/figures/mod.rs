@@ -153,16 +153,20 @@ pub(crate) fn padded_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) 
     (lo - pad, hi + pad)
 }
 
-/// Compact tick labels (`250k`, `1.5M`) for step axes.
+/// Compact tick labels (`250k`, `1.5k`, `1.25M`) for step axes: up to two decimals, so
+/// that the ticks' round values (1, 2, 2.5, 5 times a power of ten) keep distinct labels.
 pub(crate) fn step_label(v: &f64) -> String {
     let a = v.abs();
-    if a >= 1e6 {
-        format!("{:.2}M", v / 1e6).replace(".00M", "M")
+    let (scaled, unit) = if a >= 1e6 {
+        (v / 1e6, "M")
     } else if a >= 1e3 {
-        format!("{:.0}k", v / 1e3)
+        (v / 1e3, "k")
     } else {
-        format!("{v:.0}")
-    }
+        return format!("{v:.0}");
+    };
+    let text = format!("{scaled:.2}");
+    let text = text.trim_end_matches('0').trim_end_matches('.');
+    format!("{text}{unit}")
 }
 
 /// Draw everything `dir` allows into `out`: learning curves and the summary if `dir`
@@ -174,13 +178,19 @@ pub fn render_all(
     out: &Path,
     options: &FigureOptions,
 ) -> Result<Vec<PathBuf>, HarnessError> {
-    if !dir.is_dir() {
-        return Err(HarnessError::io(
-            "reading results directory",
-            dir,
-            std::io::Error::new(std::io::ErrorKind::NotFound, "not a directory"),
-        ));
+    let bad = |reason: &str| {
+        Err(HarnessError::BadPath {
+            path: dir.to_path_buf(),
+            reason: reason.into(),
+        })
+    };
+    if !dir.exists() {
+        return bad("does not exist (the results directory to draw from)");
     }
+    if !dir.is_dir() {
+        return bad("is a file, not a directory (the results directory to draw from)");
+    }
+    crate::output::check_directory_path(out, "--out")?;
     let mut written = Vec::new();
     let runs = discover_runs(dir)?;
     if !runs.is_empty() {
@@ -202,4 +212,21 @@ pub fn render_all(
         return Err(HarnessError::NoRuns(dir.to_path_buf()));
     }
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn step_labels_stay_distinct_at_round_ticks() {
+        let ticks = [
+            0.0, 500.0, 1e3, 1.5e3, 2e3, 2.5e3, 3.5e3, 12.5e3, 250e3, 1.25e6, 2e6,
+        ];
+        let labels: Vec<String> = ticks.iter().map(super::step_label).collect();
+        assert_eq!(
+            labels,
+            [
+                "0", "500", "1k", "1.5k", "2k", "2.5k", "3.5k", "12.5k", "250k", "1.25M", "2M"
+            ]
+        );
+    }
 }
