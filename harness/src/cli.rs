@@ -32,7 +32,7 @@ command again to go on (it reuses the runs that finished).";
 /// p3o-rs lab: train P3O and the SAC baselines on the benchmark POMDPs, sweep seeds,
 /// and draw the figures from the CSVs.
 #[derive(Debug, Parser)]
-#[command(name = "harness", version, about, long_about = None)]
+#[command(name = "harness", version = crate::config::VERSION_AND_REVISION, about, long_about = None)]
 pub struct Cli {
     /// What to do.
     #[command(subcommand)]

@@ -22,10 +22,18 @@ use std::str::FromStr;
 /// The harness's version (the workspace version).
 pub const HARNESS_VERSION: &str = env!("CARGO_PKG_VERSION");
 
+/// `--version`: the version and the git revision, as `harness list` shows them.
+pub const VERSION_AND_REVISION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (",
+    env!("P3O_GIT_REVISION"),
+    ")"
+);
+
 /// The git revision the binary was built from (`git describe --always --dirty` at build
 /// time, or the `P3O_GIT_REVISION` environment variable), or `unknown`.
 pub fn git_revision() -> &'static str {
-    option_env!("P3O_GIT_REVISION").unwrap_or("unknown")
+    env!("P3O_GIT_REVISION")
 }
 
 /// This build, as checkpoints record it (a run goes on only from a checkpoint of the

@@ -97,7 +97,7 @@ pub fn markdown(rows: &[SummaryRow]) -> String {
     );
     s.push_str(&format!("| task | {} |\n", algos.join(" | ")));
     s.push_str(&format!("|---|{}\n", "---|".repeat(algos.len())));
-    for task in tasks {
+    for &task in &tasks {
         let best = rows
             .iter()
             .filter(|r| r.task == task && r.mean.is_finite())
@@ -127,6 +127,30 @@ pub fn markdown(rows: &[SummaryRow]) -> String {
             .collect();
         s.push_str(&format!("| {task} | {} |\n", cells.join(" | ")));
     }
+    s.push_str(&step_notes(rows, &tasks));
+    s
+}
+
+/// A line for each task whose algorithms' last evaluations are at different steps (P3O
+/// ends on whole iterations, the baselines every 20 episodes): their final returns are
+/// then not from the same budget.
+fn step_notes(rows: &[SummaryRow], tasks: &[&str]) -> String {
+    let mut s = String::new();
+    for task in tasks {
+        let here: Vec<&SummaryRow> = rows.iter().filter(|r| r.task == *task).collect();
+        if here.iter().all(|r| r.final_step == here[0].final_step) {
+            continue;
+        }
+        let steps: Vec<String> = here
+            .iter()
+            .map(|r| format!("{} {}", r.algorithm, r.final_step))
+            .collect();
+        s.push_str(&format!(
+            "\nOn {task} the last evaluations are at different steps (each algorithm's \
+             latest over its seeds): {}.\n",
+            steps.join(", ")
+        ));
+    }
     s
 }
 
@@ -154,4 +178,42 @@ pub fn write_summary(
     atomic_write(&md, markdown(&rows).as_bytes())?;
     atomic_write(&cs, csv(&rows).as_bytes())?;
     Ok(vec![md, cs])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(task: &str, algorithm: &str, final_step: u64, mean: f64) -> SummaryRow {
+        SummaryRow {
+            task: task.into(),
+            algorithm: algorithm.into(),
+            runs: 2,
+            final_step,
+            mean,
+            sem: 0.5,
+            ci_low: mean - 1.0,
+            ci_high: mean + 1.0,
+        }
+    }
+
+    #[test]
+    fn the_table_says_where_final_steps_differ() {
+        let rows = [
+            row("linear-2d", "p3o", 6528, -3.0),
+            row("linear-2d", "slac", 2000, -9.0),
+            row("pendulum", "p3o", 1000, -200.0),
+            row("pendulum", "slac", 1000, -300.0),
+        ];
+        let md = markdown(&rows);
+        assert!(
+            md.contains("| linear-2d | **-3.00** ± 0.5000 [-4.00, -2.00] (2) |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("On linear-2d the last evaluations are at different steps (each algorithm's latest over its seeds): p3o 6528, slac 2000."),
+            "{md}"
+        );
+        assert!(!md.contains("On pendulum"), "{md}");
+    }
 }
