@@ -230,7 +230,7 @@ impl<P: Pomdp> Dvrl<P> {
             .collect();
         let eps = |v, s: usize| row_slice(v, &ranges[s], da);
         let next_actor = self.config.quirks.dvrl_actor_next_belief();
-        let (gamma, dev) = (self.config.sac.gamma, &self.device);
+        let gamma = self.config.sac.gamma;
         fused_update(
             &mut self.core,
             (&mut self.actor, &mut self.critic, &mut self.target),
@@ -244,7 +244,6 @@ impl<P: Pomdp> Dvrl<P> {
                     eps(&noise.next, s),
                     (gamma, alpha),
                     weights[s],
-                    dev,
                 )
             },
             |s, critic, alpha| {
@@ -256,7 +255,6 @@ impl<P: Pomdp> Dvrl<P> {
                     alpha,
                     next_actor,
                     weights[s],
-                    dev,
                 )
             },
         )

@@ -24,11 +24,15 @@
 
 use crate::belief_actor::BeliefActor;
 use crate::error::BaselineError;
-use crate::sac::{Critic, Decoder, LossPart, SacCore, StepStats, head_input, squashed_entry};
+use crate::sac::{
+    Critic, Decoder, LossPart, SacCore, StepStats, blend_f32, head_input, squashed_entry,
+};
 use crate::slac::RecurrentActor;
+use burn::module::ParamId;
 use burn::prelude::*;
 use p3o::nets::Activation;
-use p3o::nets::fused::{EncoderPass, GradDense, GradGruEncoder, GradMlp, Grads};
+use p3o::nets::fused::{EncoderPass, GradDense, GradGruEncoder, GradMlp, Grads, ParamSlot};
+use p3o::nets::optim::install;
 use p3o::nets::train::in_parallel;
 
 pub use p3o::nets::fused::Gradients;
@@ -333,6 +337,51 @@ impl FusedCritic {
         self.heads.len()
     }
 
+    /// Every parameter (the encoder's, then each head's), to change in place.
+    pub fn params_mut(&mut self) -> Vec<ParamSlot<'_>> {
+        let mut out = Vec::new();
+        if let Some(e) = &mut self.encoder {
+            e.params_mut(&mut out);
+        }
+        self.heads.iter_mut().for_each(|h| h.params_mut(&mut out));
+        out
+    }
+
+    /// Every parameter, in the order of [`FusedCritic::params_mut`].
+    pub fn params(&self) -> Vec<(ParamId, &[f32], Vec<usize>)> {
+        let mut out = Vec::new();
+        if let Some(e) = &self.encoder {
+            e.params(&mut out);
+        }
+        self.heads.iter().for_each(|h| h.params(&mut out));
+        out
+    }
+
+    /// `critic` (the module this copy was read from) with this copy's values.
+    pub fn install(&self, critic: &Critic) -> Critic {
+        let values = (self.params().into_iter())
+            .map(|(id, v, shape)| (id, TensorData::new(v.to_vec(), shape)))
+            .collect();
+        install(critic.clone(), values)
+    }
+
+    /// The Polyak blend toward `online` (a copy of a critic of the same layout), in
+    /// place: [`crate::sac::polyak`]'s arithmetic.
+    ///
+    /// # Panics
+    /// If the layouts differ.
+    pub fn blend_toward(&mut self, online: &FusedCritic, tau: f64) {
+        use rayon::prelude::*;
+        let (mine, theirs) = (self.params_mut(), online.params());
+        assert_eq!(mine.len(), theirs.len(), "blend_toward: parameter counts");
+        mine.into_par_iter()
+            .zip(theirs)
+            .for_each(|(t, (_, s, shape))| {
+                assert_eq!(t.shape, shape, "blend_toward: shape of parameter {}", t.id);
+                blend_f32(t.values, s, tau);
+            });
+    }
+
     /// All heads on `n` rows: `input` (`n × d_input`), `action` (`n × d_a`), `time`
     /// (`n`, `t/T`), as [`Critic::forward`].
     ///
@@ -435,34 +484,27 @@ impl FusedCritic {
     }
 }
 
-/// One SAC step ([`SacCore::update_from_parts`]) whose `count` data-parallel shards'
+/// One SAC step ([`SacCore::update_on_copies`]) whose `count` data-parallel shards'
 /// loss parts come from hand-written passes on f32 copies of the networks, computed on
 /// the shards' own cores: `critic_part(s, critic, target, α)` against the critic and the
 /// target before the critic's step, then `actor_part(s, critic, α)` against the critic
 /// after it.
 ///
 /// # Errors
-/// A loss that is not finite ([`SacCore::update_from_parts`]).
+/// A loss that is not finite ([`SacCore::update_on_copies`]).
 pub fn fused_update<A: burn::module::Module + Sync>(
     core: &mut SacCore,
     (actor, critic, target): (&mut A, &mut Critic, &mut Critic),
     count: usize,
-    critic_part: impl Fn(usize, &FusedCritic, &FusedCritic, f64) -> LossPart + Sync,
-    actor_part: impl Fn(usize, &FusedCritic, f64) -> LossPart + Sync,
+    critic_part: impl Fn(usize, &FusedCritic, &FusedCritic, f64) -> LossPart<Grads> + Sync,
+    actor_part: impl Fn(usize, &FusedCritic, f64) -> LossPart<Grads> + Sync + Send,
 ) -> Result<StepStats, BaselineError> {
-    core.update_from_parts(
+    core.update_on_copies(
         actor,
         critic,
         target,
-        |_, critic, target, alpha| {
-            let (critic, target) =
-                rayon::join(|| FusedCritic::new(critic), || FusedCritic::new(target));
-            in_parallel(count, |s| Ok(critic_part(s, &critic, &target, alpha)))
-        },
-        |_, critic, alpha| {
-            let critic = FusedCritic::new(critic);
-            in_parallel(count, |s| Ok(actor_part(s, &critic, alpha)))
-        },
+        |critic, target, alpha| in_parallel(count, |s| Ok(critic_part(s, critic, target, alpha))),
+        |critic, alpha| in_parallel(count, |s| Ok(actor_part(s, critic, alpha))),
     )
 }
 
@@ -518,8 +560,7 @@ pub fn soft_q_part(
     target: &FusedCritic,
     (gamma, alpha): (f64, f64),
     (weight, factor): (f64, f64),
-    device: &Device,
-) -> LossPart {
+) -> LossPart<Grads> {
     let n = rows.n;
     let q_next = target.forward(rows.next_features, &next.action, rows.next_time, n);
     let nh = critic.heads();
@@ -547,7 +588,7 @@ pub fn soft_q_part(
     let mut grads = Grads::new();
     critic.param_grads(rows.features, &pass, &g_q, n, &mut grads);
     LossPart {
-        grads: grads.into_params(device),
+        grads,
         value: value * scale * factor,
         stat: sum_q * scale,
     }
@@ -609,8 +650,7 @@ pub fn critic_part(
     eps_next: &[f32],
     gamma_alpha: (f64, f64),
     weight: f64,
-    device: &Device,
-) -> LossPart {
+) -> LossPart<Grads> {
     let next = actor.sample(rows.next_features, rows.n, eps_next);
     soft_q_part(
         rows,
@@ -619,7 +659,6 @@ pub fn critic_part(
         target,
         gamma_alpha,
         (weight, 1.0),
-        device,
     )
 }
 
@@ -635,8 +674,7 @@ pub fn actor_part(
     alpha: f64,
     next_belief: bool,
     weight: f64,
-    device: &Device,
-) -> LossPart {
+) -> LossPart<Grads> {
     let n = rows.n;
     let policy_input = if next_belief {
         rows.next_features
@@ -661,7 +699,7 @@ pub fn actor_part(
         &mut grads,
     );
     LossPart {
-        grads: grads.into_params(device),
+        grads,
         value: part.value,
         stat: part.stat,
     }

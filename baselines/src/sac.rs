@@ -19,6 +19,7 @@
 use crate::config::SacConfig;
 use crate::error::BaselineError;
 use crate::features::time_column;
+use crate::fused::FusedCritic;
 use crate::replay::{Ring, SavedRing};
 use burn::module::{ModuleVisitor, Param, ParamId};
 use burn::nn::Linear;
@@ -29,6 +30,7 @@ use envs::Rng;
 use envs::pomdp::HALF_LN_2PI;
 use p3o::nets::checkpoint::{CheckpointError, SavedAdam, SavedModule, load_module, save_module};
 use p3o::nets::frozen::{FrozenLinear, FrozenMlp, tanh_via_sigmoid};
+use p3o::nets::fused::Grads;
 use p3o::nets::init::dense;
 use p3o::nets::optim::{Adam, FlatMut, aligned, flatten, update_parameters, values_of};
 use p3o::nets::train::in_parallel;
@@ -440,6 +442,14 @@ pub fn actor_loss(log_prob: Tensor<1>, q_min: Tensor<1>, alpha: f64) -> Tensor<1
     (log_prob * alpha - q_min).mean()
 }
 
+/// `t ← t·(1−τ) + s·τ` on f32 values, as the tensor expression of [`polyak`] computes it.
+pub fn blend_f32(t: &mut [f32], s: &[f32], tau: f64) {
+    let (keep, take) = ((1.0 - tau) as f32, tau as f32);
+    t.iter_mut()
+        .zip(s)
+        .for_each(|(t, s)| *t = *t * keep + *s * take);
+}
+
 /// Polyak update `target ← τ·online + (1−τ)·target` over every float parameter, in
 /// parallel over the parameters. The two modules' parameters are matched by position
 /// (the same module type visits its parameters in one order), not by parameter id: the
@@ -476,10 +486,7 @@ pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
             FlatMut::F32(t) => {
                 let s = values_of::<f32>(&online, what, id);
                 assert_eq!(t.len(), s.len(), "polyak: shape of parameter {id}");
-                let (keep, take) = ((1.0 - tau) as f32, tau as f32);
-                t.iter_mut()
-                    .zip(s)
-                    .for_each(|(t, s)| *t = *t * keep + *s * take);
+                blend_f32(t, s, tau);
             }
             FlatMut::F64(t) => {
                 let s = values_of::<f64>(&online, what, id);
@@ -557,10 +564,11 @@ pub struct ActorLoss {
     pub log_prob: Tensor<1>,
 }
 
-/// One data-parallel shard's part of a loss ([`SacCore::update_from_parts`]).
-pub struct LossPart {
+/// One data-parallel shard's part of a loss ([`SacCore::update_from_parts`]; with the
+/// hand-written passes' gradients, [`SacCore::update_on_copies`]).
+pub struct LossPart<G = GradientsParams> {
     /// The gradient of the shard's weighted loss `weights[s]·L_s`.
-    pub grads: GradientsParams,
+    pub grads: G,
     /// The weighted loss `weights[s]·L_s`.
     pub value: f64,
     /// The loss's weighted diagnostic: mean online Q (critic), mean `log π` (actor).
@@ -843,18 +851,85 @@ impl SacCore {
             || polyak(target_now.clone(), critic_now, tau),
         );
         (*actor, *target) = (new_actor, new_target);
+        Ok(self.finish(alpha, (critic_value, mean_q), (actor_value, mean_log_prob)))
+    }
 
+    /// [`SacCore::update_from_parts`] for the hand-written passes ([`crate::fused`]): the
+    /// critic and the target are read into f32 copies once, Adam steps the critic's copy
+    /// in place and the Polyak blend the target's, and the modules are written from the
+    /// copies (the critic's beside the actor's loss, which reads the stepped copy). The
+    /// networks and optimiser states it leaves are those of `update_from_parts` with the
+    /// same gradients, bit for bit: the same Adam and blend arithmetic, without reading
+    /// the modules again or building burn gradients for the critic.
+    ///
+    /// # Errors
+    /// A loss that is not finite, as [`SacCore::update_from_parts`].
+    pub fn update_on_copies<A, FC, FA>(
+        &mut self,
+        actor: &mut A,
+        critic: &mut Critic,
+        target: &mut Critic,
+        critic_parts: FC,
+        actor_parts: FA,
+    ) -> Result<StepStats, BaselineError>
+    where
+        A: Module + Sync,
+        FC: FnOnce(&FusedCritic, &FusedCritic, f64) -> Result<Vec<LossPart<Grads>>, BaselineError>,
+        FA: FnOnce(&FusedCritic, f64) -> Result<Vec<LossPart<Grads>>, BaselineError> + Send,
+    {
+        let alpha = self.alpha();
+        let (mut online, mut blended) =
+            rayon::join(|| FusedCritic::new(critic), || FusedCritic::new(target));
+        let parts = critic_parts(&online, &blended, alpha)?;
+        let critic_value: f64 = parts.iter().map(|p| p.value).sum();
+        let mean_q: f64 = parts.iter().map(|p| p.stat).sum();
+        self.check("critic loss", critic_value)?;
+        let grads = parts.into_iter().map(|p| p.grads).collect();
+        (self.critic_opt).step_in_place(self.config.critic_lr, online.params_mut(), grads);
+
+        // The critic module from its stepped copy, beside the actor's loss on that copy.
+        let (new_critic, parts) =
+            rayon::join(|| online.install(critic), || actor_parts(&online, alpha));
+        *critic = new_critic;
+        let parts = parts?;
+        let actor_value: f64 = parts.iter().map(|p| p.value).sum();
+        let mean_log_prob: f64 = parts.iter().map(|p| p.stat).sum();
+        self.check("actor loss", actor_value)?;
+        let device = critic.device();
+        let grads = (parts.into_iter())
+            .map(|p| p.grads.into_params(&device))
+            .collect();
+        let (policy_lr, tau) = (self.config.policy_lr, self.config.tau);
+        let actor_opt = &mut self.actor_opt;
+        let (new_actor, new_target) = rayon::join(
+            || actor_opt.step_sum(policy_lr, actor.clone(), grads),
+            || {
+                blended.blend_toward(&online, tau);
+                blended.install(target)
+            },
+        );
+        (*actor, *target) = (new_actor, new_target);
+        Ok(self.finish(alpha, (critic_value, mean_q), (actor_value, mean_log_prob)))
+    }
+
+    /// The end of a step: α's own step (with `auto_alpha`), the count, the statistics.
+    fn finish(
+        &mut self,
+        alpha: f64,
+        (critic_value, mean_q): (f64, f64),
+        (actor_value, mean_log_prob): (f64, f64),
+    ) -> StepStats {
         if self.config.auto_alpha {
             self.alpha_step(mean_log_prob);
         }
         self.steps += 1;
-        Ok(StepStats {
+        StepStats {
             critic_loss: critic_value,
             actor_loss: actor_value,
             entropy: -mean_log_prob,
             mean_q,
             alpha,
-        })
+        }
     }
 
     /// The optimisers' moments (for the parameters of `actor` and `critic`), `log α`
@@ -1129,7 +1204,20 @@ pub(crate) mod tests {
         let want: Vec<f64> = (flat(&separate).iter().zip(flat(&online)))
             .map(|(&t, s)| f64::from(t as f32 * keep + s as f32 * take))
             .collect();
-        assert_eq!(flat(&polyak(separate, &online, tau)), want);
+        assert_eq!(flat(&polyak(separate.clone(), &online, tau)), want);
+
+        // The hand-written step's copies: the blend in place and `install` give the
+        // module's bits, and the target keeps its ids (of the separate one too).
+        for target in [target, separate] {
+            let mut copy = crate::fused::FusedCritic::new(&target);
+            copy.blend_toward(&crate::fused::FusedCritic::new(&online), tau);
+            let installed = copy.install(&target);
+            assert_eq!(
+                flat(&installed),
+                flat(&polyak(target.clone(), &online, tau))
+            );
+            assert_eq!(ids(&installed), ids(&target));
+        }
     }
 
     #[test]

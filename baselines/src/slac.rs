@@ -337,7 +337,7 @@ impl<P: Pomdp> Slac<P> {
         let count = shards.len();
         let actor = FusedRecurrentActor::new(&self.actor);
         let passes = in_parallel::<_, BaselineError>(count, |s| Ok(shards[s].forward(&actor)))?;
-        let (gamma, dev) = (self.config.sac.gamma, &self.device);
+        let gamma = self.config.sac.gamma;
         fused_update(
             &mut self.core,
             (&mut self.actor, &mut self.critic, &mut self.target),
@@ -348,11 +348,10 @@ impl<P: Pomdp> Slac<P> {
                     (critic, target),
                     (gamma, alpha),
                     weights[s],
-                    dev,
                 )
             },
             |s, critic, alpha| {
-                shards[s].actor_part((&actor, &passes[s]), critic, alpha, weights[s], dev)
+                shards[s].actor_part((&actor, &passes[s]), critic, alpha, weights[s])
             },
         )
     }
@@ -473,8 +472,7 @@ impl SlacShard {
         (critic, target): (&FusedCritic, &FusedCritic),
         gamma_alpha: (f64, f64),
         weight: f64,
-        device: &Device,
-    ) -> LossPart {
+    ) -> LossPart<Grads> {
         let heads = &pass.heads;
         let from = self.batch * actor.decoder.d_action();
         let next = (actor.decoder).sample(&heads.mean[from..], &heads.rho[from..], &self.eps_next);
@@ -485,7 +483,6 @@ impl SlacShard {
             target,
             gamma_alpha,
             (weight, self.steps as f64),
-            device,
         )
     }
 
@@ -498,8 +495,7 @@ impl SlacShard {
         critic: &FusedCritic,
         alpha: f64,
         weight: f64,
-        device: &Device,
-    ) -> LossPart {
+    ) -> LossPart<Grads> {
         let heads = &pass.heads;
         let len = self.batch * self.steps * actor.decoder.d_action();
         let sample = (actor.decoder).sample(&heads.mean[..len], &heads.rho[..len], &self.eps_actor);
@@ -521,7 +517,7 @@ impl SlacShard {
         let mut grads = Grads::new();
         actor.backward(pass, (&g_m, &g_rho), &mut grads);
         LossPart {
-            grads: grads.into_params(device),
+            grads,
             value: part.value,
             stat: part.stat,
         }

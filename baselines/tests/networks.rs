@@ -521,6 +521,11 @@ fn sharded_gradient_steps_equal_the_whole_batch_step() {
 }
 
 /// Every parameter's gradient in `grads`, flattened in the module's visiting order.
+/// [`grads_in_order`] of the hand-written passes' gradients.
+fn fused_in_order<M: Module>(m: &M, grads: p3o::nets::fused::Grads, d: &Device) -> Vec<Vec<f64>> {
+    grads_in_order(m, &grads.into_params(d))
+}
+
 fn grads_in_order<M: Module>(m: &M, grads: &burn::optim::GradientsParams) -> Vec<Vec<f64>> {
     struct V<'a>(&'a burn::optim::GradientsParams, Vec<Vec<f64>>);
     impl ModuleVisitor for V<'_> {
@@ -651,9 +656,8 @@ fn fused_dvrl_gradients_equal_autodiff() {
             &noise.next,
             (gamma, alpha),
             1.0,
-            &d,
         );
-        let fused_critic = (grads_in_order(&dvrl.critic, &part.grads), part.value);
+        let fused_critic = (fused_in_order(&dvrl.critic, part.grads, &d), part.value);
         assert_same_gradients(&format!("{name} critic"), fused_critic, auto_critic);
 
         for next_belief in [false, true] {
@@ -676,9 +680,8 @@ fn fused_dvrl_gradients_equal_autodiff() {
                 alpha,
                 next_belief,
                 1.0,
-                &d,
             );
-            let fused = (grads_in_order(&dvrl.actor, &part.grads), part.value);
+            let fused = (fused_in_order(&dvrl.actor, part.grads, &d), part.value);
             assert_same_gradients(
                 &format!("{name} actor (next belief {next_belief})"),
                 fused,
@@ -809,9 +812,8 @@ fn fused_slac_gradients_equal_autodiff() {
             (&f_critic, &f_target),
             (gamma, alpha),
             1.0,
-            &d,
         );
-        let fused_critic = (grads_in_order(&slac.critic, &part.grads), part.value);
+        let fused_critic = (fused_in_order(&slac.critic, part.grads, &d), part.value);
         assert_same_gradients(&format!("{name} SLAC critic"), fused_critic, auto_critic);
 
         let actor = slac.actor.valid().train();
@@ -824,8 +826,8 @@ fn fused_slac_gradients_equal_autodiff() {
         )
         .loss;
         let auto = autodiff_grads(loss, &actor);
-        let part = shard.actor_part((&f_actor, &f_pass), &f_critic, alpha, 1.0, &d);
-        let fused = (grads_in_order(&slac.actor, &part.grads), part.value);
+        let part = shard.actor_part((&f_actor, &f_pass), &f_critic, alpha, 1.0);
+        let fused = (fused_in_order(&slac.actor, part.grads, &d), part.value);
         assert_same_gradients(&format!("{name} SLAC actor"), fused, auto);
     }
 }

@@ -253,6 +253,17 @@ pub(crate) fn f32_values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 }
 
 impl FrozenLinear {
+    /// The weights (`d_input × d_output`, row-major) and the bias (`d_output`), to be
+    /// changed in place (a training step on this copy).
+    pub(crate) fn values_mut(&mut self) -> (&mut [f32], &mut [f32]) {
+        (&mut self.weight, &mut self.bias)
+    }
+
+    /// The weights and the bias, as [`FrozenLinear::values_mut`] lays them out.
+    pub(crate) fn values(&self) -> (&[f32], &[f32]) {
+        (&self.weight, &self.bias)
+    }
+
     /// The current weights of `layer`.
     pub fn new(layer: &Linear) -> Self {
         let weight = layer.weight.val();

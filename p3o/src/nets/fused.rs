@@ -87,6 +87,11 @@ impl Grads {
         self.parts.is_empty()
     }
 
+    /// Each parameter's id and gradient values, in the order recorded.
+    pub fn into_values(self) -> impl Iterator<Item = (ParamId, Vec<f32>)> {
+        self.parts.into_iter().map(|(id, values, _)| (id, values))
+    }
+
     /// The gradients as burn's container, tensors on `device`.
     ///
     /// # Panics
@@ -113,7 +118,48 @@ pub struct GradDense {
     bias_id: Option<ParamId>,
 }
 
+/// One parameter of a hand-written pass's f32 copy, to be changed in place (Adam, the
+/// Polyak blend): its id, values (row-major) and shape.
+#[derive(Debug)]
+pub struct ParamSlot<'a> {
+    /// The parameter's id in the module the copy was taken from.
+    pub id: ParamId,
+    /// Its values.
+    pub values: &'a mut [f32],
+    /// Its shape.
+    pub shape: Vec<usize>,
+}
+
 impl GradDense {
+    /// The layer's parameters (weight, then bias if it has one), to change in place.
+    pub fn params_mut<'a>(&'a mut self, out: &mut Vec<ParamSlot<'a>>) {
+        let (d_in, d_out) = (self.d_input(), self.d_output());
+        let (weight_id, bias_id) = (self.weight_id, self.bias_id);
+        let (w, b) = self.layer.values_mut();
+        out.push(ParamSlot {
+            id: weight_id,
+            values: w,
+            shape: vec![d_in, d_out],
+        });
+        if let Some(id) = bias_id {
+            out.push(ParamSlot {
+                id,
+                values: b,
+                shape: vec![d_out],
+            });
+        }
+    }
+
+    /// The layer's parameters (weight, then bias if it has one): id, values and shape.
+    pub fn params<'a>(&'a self, out: &mut Vec<(ParamId, &'a [f32], Vec<usize>)>) {
+        let (d_in, d_out) = (self.d_input(), self.d_output());
+        let (w, b) = self.layer.values();
+        out.push((self.weight_id, w, vec![d_in, d_out]));
+        if let Some(id) = self.bias_id {
+            out.push((id, b, vec![d_out]));
+        }
+    }
+
     /// The current weights of `layer`.
     pub fn new(layer: &Linear) -> Self {
         Self {
@@ -196,6 +242,16 @@ pub struct GradMlp {
 }
 
 impl GradMlp {
+    /// Every layer's parameters, in order, to change in place.
+    pub fn params_mut<'a>(&'a mut self, out: &mut Vec<ParamSlot<'a>>) {
+        self.layers.iter_mut().for_each(|l| l.params_mut(out));
+    }
+
+    /// Every layer's parameters, in order.
+    pub fn params<'a>(&'a self, out: &mut Vec<(ParamId, &'a [f32], Vec<usize>)>) {
+        self.layers.iter().for_each(|l| l.params(out));
+    }
+
     /// The current weights of `mlp`, with `output_activation` after its last layer.
     ///
     /// # Panics

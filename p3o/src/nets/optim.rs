@@ -25,6 +25,7 @@
 //! DVRL's gradient step (2026-12-18, Zen 3 EPYC) the Adam pass fell from 8.2 % of the
 //! samples to 2.3 %, the Polyak blend from 2.6 % to 1.7 %.
 
+use super::fused::{Grads, ParamSlot};
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
@@ -80,6 +81,8 @@ trait Element:
     fn of_f32(x: f32) -> Self;
     fn of_f64(x: f64) -> Self;
     fn sqrt(self) -> Self;
+    /// `v` read as this type's values, if this type is f32.
+    fn of_f32_slice(v: &[f32]) -> Option<&[Self]>;
 }
 
 impl Element for f32 {
@@ -92,6 +95,9 @@ impl Element for f32 {
     fn sqrt(self) -> Self {
         f32::sqrt(self)
     }
+    fn of_f32_slice(v: &[f32]) -> Option<&[Self]> {
+        Some(v)
+    }
 }
 
 impl Element for f64 {
@@ -103,6 +109,9 @@ impl Element for f64 {
     }
     fn sqrt(self) -> Self {
         f64::sqrt(self)
+    }
+    fn of_f32_slice(_: &[f32]) -> Option<&[Self]> {
+        None
     }
 }
 
@@ -227,6 +236,51 @@ impl Adam {
     }
 }
 
+impl Adam {
+    /// [`Adam::step_sum`] on a hand-written pass's f32 copy of a network, in place: each
+    /// slot of `params` that has gradients in `parts` (summed in order, as `step_sum`
+    /// sums them) takes one step, with the moments and learning-rate multiple of its id.
+    /// The values are those `step_sum` gives the module, bit for bit; gradients of ids
+    /// that are not in `params` are ignored. The slots are updated in parallel.
+    pub fn step_in_place(&mut self, lr: f64, params: Vec<ParamSlot<'_>>, parts: Vec<Grads>) {
+        let mut grads: HashMap<ParamId, Vec<Vec<f32>>> = HashMap::new();
+        for part in parts {
+            for (id, values) in part.into_values() {
+                grads.entry(id).or_default().push(values);
+            }
+        }
+        // A slot with its gradient parts, moments and learning rate.
+        struct Job<'a>(ParamSlot<'a>, Vec<Vec<f32>>, Option<Moments>, f64);
+        let jobs: Vec<Job<'_>> = params
+            .into_iter()
+            .filter_map(|slot| {
+                let g = grads.remove(&slot.id)?;
+                let moments = self.moments.remove(&slot.id);
+                let scale = self.lr_scale.get(&slot.id).copied().unwrap_or(1.0);
+                Some(Job(slot, g, moments, lr * scale))
+            })
+            .collect();
+        let (b1, b2, eps) = (self.beta_1, self.beta_2, self.epsilon);
+        let moments: Vec<(ParamId, Moments)> = jobs
+            .into_par_iter()
+            .map(|Job(slot, g, moments, lr)| {
+                let id = slot.id;
+                let m = moments.map(|m| match m {
+                    Moments::F32(m) => m,
+                    Moments::F64(_) => panic!("Adam: parameter {id} changed element type"),
+                });
+                let parts: Vec<PartData> = g.into_iter().map(PartData::F32).collect();
+                let g = summed::<f32>(&parts, id);
+                (
+                    id,
+                    Moments::F32(adam_update(id, lr, slot.values, &g, m, b1, b2, eps)),
+                )
+            })
+            .collect();
+        self.moments.extend(moments);
+    }
+}
+
 /// What one parameter's Adam step needs: its gradient parts, moments and learning rate.
 struct AdamJob {
     grads: Vec<Tensor<1>>,
@@ -234,13 +288,17 @@ struct AdamJob {
     lr: f64,
 }
 
+/// A gradient part's values: tensor data read in place, or f32 values.
+enum PartData {
+    Data(TensorData),
+    F32(Vec<f32>),
+}
+
 impl AdamJob {
     /// Sum the gradient parts and update `values` and the moments (the formula above).
     fn apply(self, id: ParamId, values: &mut FlatMut<'_>, b1: f32, b2: f32, eps: f32) -> Moments {
-        let parts: Vec<TensorData> = self
-            .grads
-            .into_iter()
-            .map(|g| aligned(g.into_data()))
+        let parts: Vec<PartData> = (self.grads.into_iter())
+            .map(|g| PartData::Data(aligned(g.into_data())))
             .collect();
         match (values, self.moments) {
             (FlatMut::F32(w), m) => {
@@ -269,8 +327,16 @@ impl AdamJob {
 /// # Panics
 /// If there is no part, or a part's element type is not the parameter's or its length
 /// differs from the first part's.
-fn summed<T: Element>(parts: &[TensorData], id: ParamId) -> std::borrow::Cow<'_, [T]> {
-    let slice = |d| values_of::<T>(d, "Adam: the gradient", id);
+fn summed<T: Element>(parts: &[PartData], id: ParamId) -> std::borrow::Cow<'_, [T]> {
+    fn slice<T: Element>(d: &PartData, id: ParamId) -> &[T] {
+        match d {
+            PartData::Data(d) => values_of::<T>(d, "Adam: the gradient", id),
+            PartData::F32(v) => T::of_f32_slice(v).unwrap_or_else(|| {
+                panic!("Adam: an f32 gradient of parameter {id}, which is not f32")
+            }),
+        }
+    }
+    let slice = |d| slice::<T>(d, id);
     match parts {
         [] => panic!("Adam: parameter {id} has no gradient part"),
         [one] => std::borrow::Cow::Borrowed(slice(one)),
@@ -554,6 +620,13 @@ where
         values.insert(id, data);
         outputs.insert(id, out);
     }
+    (install(module, values), outputs)
+}
+
+/// `module` with the parameters named in `values` replaced by those values (row-major,
+/// shaped as given); the others unchanged. Ids, devices, element types and
+/// `require_grad` are kept.
+pub fn install<M: Module>(module: M, values: HashMap<ParamId, TensorData>) -> M {
     struct Install(HashMap<ParamId, TensorData>);
     impl ModuleMapper for Install {
         fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
@@ -570,7 +643,7 @@ where
             Param::from_mapped_value(id, updated, mapper)
         }
     }
-    (module.map(&mut Install(values)), outputs)
+    module.map(&mut Install(values))
 }
 
 #[cfg(test)]
@@ -706,6 +779,92 @@ mod tests {
             assert_ne!(values(&ours), values(&start));
             assert_eq!(a.steps_of(ours.wide.weight.id), 4);
         }
+    }
+
+    /// `step_in_place` on f32 copies of the Dense layers (`GradDense`) gives their values
+    /// the bits `step_sum` gives the module, with the same gradient parts (three shards),
+    /// the moments and a learning-rate multiple; the parameters it is not given (the
+    /// LayerNorm, ρ) are left alone, their gradients ignored; `install` writes the copies
+    /// back.
+    #[test]
+    fn step_in_place_on_copies_equals_step_sum() {
+        use crate::nets::fused::{GradDense, Grads};
+        let device = Device::flex().autodiff();
+        let start = net(&device);
+        let mut module = start.clone();
+        let mut copies: Vec<GradDense> = [&module.a, &module.wide, &module.b]
+            .into_iter()
+            .map(GradDense::new)
+            .collect();
+        let scaled = module.wide.weight.id;
+        let mut a = Adam::new(0.9, 0.999, 1e-8).with_lr_scale(scaled, 3.0);
+        let mut b = Adam::new(0.9, 0.999, 1e-8).with_lr_scale(scaled, 3.0);
+        for step in 0..4 {
+            let parts: Vec<GradientsParams> = (0..3)
+                .map(|s| {
+                    let x = input(3 * step + s, &device, DType::F32);
+                    GradientsParams::from_grads(loss(&module, x).backward(), &module)
+                })
+                .collect();
+            // The same gradients as f32 vectors, every parameter's (the copies' and not).
+            struct Flat<'a>(&'a GradientsParams, Grads);
+            impl burn::module::ModuleVisitor for Flat<'_> {
+                fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                    let g = self.0.get::<D>(p.id).expect("a gradient");
+                    let shape = g.dims().to_vec();
+                    let v = g.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+                    self.1.add(p.id, v, shape);
+                }
+            }
+            let flat: Vec<Grads> = (parts.iter())
+                .map(|g| {
+                    let mut f = Flat(g, Grads::new());
+                    module.visit(&mut f);
+                    f.1
+                })
+                .collect();
+            module = a.step_sum(1e-2, module, parts);
+            let mut slots = Vec::new();
+            copies.iter_mut().for_each(|c| c.params_mut(&mut slots));
+            b.step_in_place(1e-2, slots, flat);
+            let mut ours = Vec::new();
+            copies.iter().for_each(|c| c.params(&mut ours));
+            for ((id, v, _), layer) in
+                ours.chunks(2)
+                    .map(|w| w[0].clone())
+                    .zip([&module.a, &module.wide, &module.b])
+            {
+                assert_eq!(id, layer.weight.id);
+                let theirs = layer.weight.val().into_data().try_to_vec::<f32>().unwrap();
+                assert_eq!(v, &theirs[..], "step {step}: weight of {id}");
+            }
+            for (k, layer) in [&module.a, &module.wide, &module.b].into_iter().enumerate() {
+                let (id, v, _) = &ours[2 * k + 1];
+                let bias = layer.bias.as_ref().unwrap();
+                assert_eq!(*id, bias.id);
+                let theirs = bias.val().into_data().try_to_vec::<f32>().unwrap();
+                assert_eq!(*v, &theirs[..], "step {step}: bias");
+            }
+            assert_eq!(b.steps_of(scaled), step as i32 + 1);
+            assert_eq!(b.steps_of(module.rho.id), 0, "ρ was not given");
+        }
+        // `install` writes the copies' values into the module they were read from.
+        let fresh = start;
+        let mut ours = Vec::new();
+        copies.iter().for_each(|c| c.params(&mut ours));
+        let values = (ours.into_iter())
+            .map(|(id, v, shape)| (id, TensorData::new(v.to_vec(), shape)))
+            .collect();
+        let installed = install(fresh.clone(), values);
+        assert_eq!(
+            installed.wide.weight.val().into_data(),
+            module.wide.weight.val().into_data()
+        );
+        assert_eq!(
+            installed.norm.gamma.val().into_data(),
+            fresh.norm.gamma.val().into_data()
+        );
+        assert!(installed.a.weight.val().is_require_grad());
     }
 
     /// `aligned` keeps a readable buffer as it is, and its copy of one that is not
