@@ -524,20 +524,13 @@ fn learner_refused_settings_are_bad_input_before_any_run() {
 fn a_written_config_given_back_reproduces_its_run() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().to_str().unwrap();
-    let (code, stdout, err) = harness(&[
-        "run",
-        "--algo",
-        "p3o",
-        "--env",
+    let p3o = |env: &str, extra: &[&str]| {
+        harness(&[&["run", "--algo", "p3o", "--env", env], extra].concat())
+    };
+    let (code, stdout, err) = p3o(
         "linear-2d",
-        "--preset",
-        "quick",
-        "--budget",
-        "1",
-        "--out",
-        out,
-        "-q",
-    ]);
+        &["--preset", "quick", "--budget", "1", "--out", out, "-q"],
+    );
     assert_eq!(code, 0, "{err}");
     // P3O runs whole iterations of N(T+1) = 128·51 counted steps: the log says so.
     assert!(
@@ -547,20 +540,10 @@ fn a_written_config_given_back_reproduces_its_run() {
     let config = dir.path().join("linear-2d/p3o/config.toml");
     let config = config.to_str().unwrap();
     // Its preset (quick) is the default: the directory's configuration matches.
-    let (code, stdout, err) = harness(&[
-        "run",
-        "--algo",
-        "p3o",
-        "--env",
+    let (code, stdout, err) = p3o(
         "linear-2d",
-        "--seed",
-        "1",
-        "--out",
-        out,
-        "--config",
-        config,
-        "--dry-run",
-    ]);
+        &["--seed", "1", "--out", out, "--config", config, "--dry-run"],
+    );
     assert_eq!(code, 0, "{err}");
     assert!(
         stdout.contains("run  linear-2d/p3o/seed-1 (budget 1)"),
@@ -568,18 +551,11 @@ fn a_written_config_given_back_reproduces_its_run() {
     );
     // On another task, a note says whose settings these are.
     let elsewhere = dir.path().join("elsewhere");
-    let (code, _, err) = harness(&[
-        "run",
-        "--algo",
-        "p3o",
-        "--env",
+    let elsewhere = elsewhere.to_str().unwrap();
+    let (code, _, err) = p3o(
         "pendulum",
-        "--out",
-        elsewhere.to_str().unwrap(),
-        "--config",
-        config,
-        "--dry-run",
-    ]);
+        &["--out", elsewhere, "--config", config, "--dry-run"],
+    );
     assert_eq!(code, 0, "{err}");
     assert!(
         err.contains("was written for p3o on linear-2d; its settings are applied on pendulum"),
