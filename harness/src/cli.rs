@@ -274,7 +274,7 @@ pub struct BenchArgs {
     /// round) and the timed runs under `runs/`
     /// (`runs/repeat-<k>/` with `--repeats`; finished runs there are reused; delete it to
     /// measure again).
-    #[arg(long, default_value = "results/bench")]
+    #[arg(long, default_value = "results/runs/bench")]
     pub out: PathBuf,
     /// Plain log lines instead of progress bars.
     #[arg(long, short)]
