@@ -1,6 +1,6 @@
 //! The gradient steps of DVRL and SLAC by hand-written passes ([`p3o::nets::fused`])
 //! instead of burn's autodiff: the same losses (BASELINES.md §5.3, §4.3–§4.4), the same
-//! Adam and Polyak steps of the [`SacCore`](crate::sac::SacCore), with none of autodiff's
+//! Adam and Polyak steps of the [`SacCore`], with none of autodiff's
 //! graph bookkeeping (`DvrlConfig::gradients` and `SlacConfig::gradients`, default
 //! [`Gradients::Fused`]). On this project's 2-vCPU machine a DVRL step takes about 0.8 of
 //! the autodiff step's time, of which the matrix products are about 0.7
