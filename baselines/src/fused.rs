@@ -13,7 +13,9 @@
 //! * [`FusedRecurrentActor`]: SLAC's GRU actor over whole episodes, back-propagated
 //!   through time;
 //! * [`FusedCritic`]: the critic's optional shared encoder and heads, forward, the
-//!   parameters' gradients (critic loss) and the action's gradient (actor loss);
+//!   parameters' gradients (critic loss) and the action's gradient (actor loss); the step
+//!   ([`fused_update`], [`SacCore::update_on_copies`]) moves the critic's and the target's
+//!   copies in place (Adam, the Polyak blend) and writes the modules from them;
 //! * [`soft_q_part`] and [`soft_policy_part`]: the SAC losses of one shard and their
 //!   gradients; [`critic_part`] and [`actor_part`] are DVRL's
 //!   (SLAC's are `slac::SlacShard::critic_part` and `actor_part`).
