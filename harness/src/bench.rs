@@ -109,10 +109,6 @@ pub const NUMBERS: usize = 13;
 /// Seconds of each machine-speed measurement around a run.
 const SPEED_SECONDS: f64 = 0.25;
 
-fn toml_int(t: &toml::Table, path: &[&str]) -> Option<i64> {
-    crate::config::get_path(t, path)?.as_integer()
-}
-
 /// The budget of the short run: `iterations` P3O iterations (the `≤` loop needs
 /// `(iterations − 1)·N(T+1)`), or `learning_starts + learning_steps` for a baseline.
 fn bench_budget(
@@ -127,7 +123,7 @@ fn bench_budget(
             .runner(algorithm)?
             .resolve(source, task, &req.overrides.algorithm(algorithm))?;
     let horizon = Task::from_name(task.as_str())?.horizon();
-    if let Some(n) = toml_int(&resolved, &["smc", "num_history_particles"]) {
+    if let Some(n) = crate::config::get_int(&resolved, &["smc", "num_history_particles"]) {
         if req.iterations == 0 {
             return Err(HarnessError::BadConfig {
                 what: "--iterations".into(),
@@ -140,18 +136,19 @@ fn bench_budget(
             horizon,
         ));
     }
-    let starts = toml_int(&resolved, &["sac", "learning_starts"]).ok_or_else(|| {
-        HarnessError::BadConfig {
+    let starts =
+        crate::config::get_int(&resolved, &["sac", "learning_starts"]).ok_or_else(|| {
+            HarnessError::BadConfig {
             what: format!("bench {algorithm}"),
             reason:
                 "the configuration has neither smc.num_history_particles nor sac.learning_starts"
                     .into(),
         }
-    })?;
+        })?;
     // The timing spans two evaluations after `learning_starts`, which come every
     // `eval_every_episodes·T` counted steps and strictly below the budget: check that
     // the learning phase holds two before anything runs.
-    let every = toml_int(&resolved, &["sac", "eval_every_episodes"])
+    let every = crate::config::get_int(&resolved, &["sac", "eval_every_episodes"])
         .unwrap_or(20)
         .max(1) as u64
         * horizon as u64;

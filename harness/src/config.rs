@@ -338,6 +338,11 @@ pub(crate) fn get_path<'a>(table: &'a toml::Table, path: &[&str]) -> Option<&'a 
         .get(*last)
 }
 
+/// The integer at `path` (table names, then the key), if there is one.
+pub(crate) fn get_int(table: &toml::Table, path: &[&str]) -> Option<i64> {
+    get_path(table, path)?.as_integer()
+}
+
 /// Set `path` (nested tables, created as needed) to `value`.
 pub(crate) fn set_path(
     table: &mut toml::Table,

@@ -403,25 +403,22 @@ pub struct SweepOutcome {
 pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, HarnessError> {
     let label = run.key.to_string();
     let budget = run.spec.budget;
-    let bar = match budget_meaning(&run.config, run.spec.task.horizon()) {
-        BudgetMeaning::Iterations { count, each } => progress.start_run(
-            &label,
+    let (steps, about) = match budget_meaning(&run.config, run.spec.task.horizon()) {
+        BudgetMeaning::Iterations { count, each } => (
             count * each,
-            &format!(
+            format!(
                 "budget {budget} steps: {count} iteration{} of {each} steps, to step {}",
                 if count == 1 { "" } else { "s" },
                 count * each
             ),
         ),
-        BudgetMeaning::NoLearning { starts } => progress.start_run(
-            &label,
+        BudgetMeaning::NoLearning { starts } => (
             budget,
-            &format!("budget {budget} steps, not above learning_starts {starts}: no learning"),
+            format!("budget {budget} steps, not above learning_starts {starts}: no learning"),
         ),
-        BudgetMeaning::Steps => {
-            progress.start_run(&label, budget, &format!("budget {budget} steps"))
-        }
+        BudgetMeaning::Steps => (budget, format!("budget {budget} steps")),
     };
+    let bar = progress.start_run(&label, steps, &about);
     // Held until the run's files are written: another process cannot run this seed here,
     // nor replace the directory's configuration under it. Taking it also checks, before
     // any training, that the directory can be written. Under it, the directory is checked
@@ -757,9 +754,7 @@ pub enum BudgetMeaning {
 /// `sac.learning_starts`).
 pub fn budget_meaning(config: &ResolvedConfig, horizon: usize) -> BudgetMeaning {
     let int = |path: &[&str]| {
-        crate::config::get_path(&config.algorithm, path)
-            .and_then(toml::Value::as_integer)
-            .and_then(|v| u64::try_from(v).ok())
+        crate::config::get_int(&config.algorithm, path).and_then(|v| u64::try_from(v).ok())
     };
     let budget = config.run.budget;
     if let Some(n) = int(&["smc", "num_history_particles"]).filter(|&n| n > 0) {
