@@ -81,8 +81,6 @@ trait Element:
     fn of_f32(x: f32) -> Self;
     fn of_f64(x: f64) -> Self;
     fn sqrt(self) -> Self;
-    /// `v` read as this type's values, if this type is f32.
-    fn of_f32_slice(v: &[f32]) -> Option<&[Self]>;
 }
 
 impl Element for f32 {
@@ -95,9 +93,6 @@ impl Element for f32 {
     fn sqrt(self) -> Self {
         f32::sqrt(self)
     }
-    fn of_f32_slice(v: &[f32]) -> Option<&[Self]> {
-        Some(v)
-    }
 }
 
 impl Element for f64 {
@@ -109,9 +104,6 @@ impl Element for f64 {
     }
     fn sqrt(self) -> Self {
         f64::sqrt(self)
-    }
-    fn of_f32_slice(_: &[f32]) -> Option<&[Self]> {
-        None
     }
 }
 
@@ -269,8 +261,8 @@ impl Adam {
                     Moments::F32(m) => m,
                     Moments::F64(_) => panic!("Adam: parameter {id} changed element type"),
                 });
-                let parts: Vec<PartData> = g.into_iter().map(PartData::F32).collect();
-                let g = summed::<f32>(&parts, id);
+                let parts: Vec<&[f32]> = g.iter().map(Vec::as_slice).collect();
+                let g = summed(&parts, id);
                 (
                     id,
                     Moments::F32(adam_update(id, lr, slot.values, &g, m, b1, b2, eps)),
@@ -288,25 +280,21 @@ struct AdamJob {
     lr: f64,
 }
 
-/// A gradient part's values: tensor data read in place, or f32 values.
-enum PartData {
-    Data(TensorData),
-    F32(Vec<f32>),
-}
-
 impl AdamJob {
     /// Sum the gradient parts and update `values` and the moments (the formula above).
     fn apply(self, id: ParamId, values: &mut FlatMut<'_>, b1: f32, b2: f32, eps: f32) -> Moments {
-        let parts: Vec<PartData> = (self.grads.into_iter())
-            .map(|g| PartData::Data(aligned(g.into_data())))
+        let parts: Vec<TensorData> = (self.grads.into_iter())
+            .map(|g| aligned(g.into_data()))
             .collect();
+        let what = "Adam: the gradient";
         match (values, self.moments) {
             (FlatMut::F32(w), m) => {
                 let m = m.map(|m| match m {
                     Moments::F32(m) => m,
                     Moments::F64(_) => panic!("Adam: parameter {id} changed element type"),
                 });
-                let g = summed::<f32>(&parts, id);
+                let parts: Vec<&[f32]> = parts.iter().map(|d| values_of(d, what, id)).collect();
+                let g = summed(&parts, id);
                 Moments::F32(adam_update(id, self.lr, w, &g, m, b1, b2, eps))
             }
             (FlatMut::F64(w), m) => {
@@ -314,7 +302,8 @@ impl AdamJob {
                     Moments::F64(m) => m,
                     Moments::F32(_) => panic!("Adam: parameter {id} changed element type"),
                 });
-                let g = summed::<f64>(&parts, id);
+                let parts: Vec<&[f64]> = parts.iter().map(|d| values_of(d, what, id)).collect();
+                let g = summed(&parts, id);
                 Moments::F64(adam_update(id, self.lr, w, &g, m, b1, b2, eps))
             }
         }
@@ -325,27 +314,18 @@ impl AdamJob {
 /// place, when there is only one).
 ///
 /// # Panics
-/// If there is no part, or a part's element type is not the parameter's or its length
-/// differs from the first part's.
-fn summed<T: Element>(parts: &[PartData], id: ParamId) -> std::borrow::Cow<'_, [T]> {
-    fn slice<T: Element>(d: &PartData, id: ParamId) -> &[T] {
-        match d {
-            PartData::Data(d) => values_of::<T>(d, "Adam: the gradient", id),
-            PartData::F32(v) => T::of_f32_slice(v).unwrap_or_else(|| {
-                panic!("Adam: an f32 gradient of parameter {id}, which is not f32")
-            }),
-        }
-    }
-    let slice = |d| slice::<T>(d, id);
+/// If there is no part, or a part's length differs from the first part's (a part of
+/// another element type than the parameter's is refused where it is read, by
+/// [`values_of`]).
+fn summed<'a, T: Element>(parts: &[&'a [T]], id: ParamId) -> std::borrow::Cow<'a, [T]> {
     match parts {
         [] => panic!("Adam: parameter {id} has no gradient part"),
-        [one] => std::borrow::Cow::Borrowed(slice(one)),
+        [one] => std::borrow::Cow::Borrowed(one),
         [first, rest @ ..] => {
-            let mut sum = slice(first).to_vec();
+            let mut sum = first.to_vec();
             for part in rest {
-                let part = slice(part);
                 assert_eq!(sum.len(), part.len(), "lengths of parameter {id}'s parts");
-                sum.iter_mut().zip(part).for_each(|(a, &b)| *a = *a + b);
+                sum.iter_mut().zip(*part).for_each(|(a, &b)| *a = *a + b);
             }
             std::borrow::Cow::Owned(sum)
         }
