@@ -1,11 +1,11 @@
-"""Pair each default-build run of runs.csv with the x86-64-v3 run of the same script, job
+"""Pair each default-build run of runs.csv with the x86-64-v3 run of the same session, job
 and half-round; print the medians and the ratio default / v3 (above 1: v3 faster).
 Run from this folder: `python3 pairs.py`."""
 import csv, statistics
 runs = {}
 for r in csv.DictReader(open("runs.csv")):
     v = r["iteration_s"] if r["algorithm"] == "p3o" else r["per_1000_steps_s"]
-    runs[(r["script"], r["task"], r["algorithm"], r["half"], r["build"])] = float(v)
+    runs[(r["session"], r["task"], r["algorithm"], r["half"], r["build"])] = float(v)
 jobs = sorted({(t, a) for (_, t, a, _, _) in runs})
 for t, a in jobs:
     keys = sorted({(s, h) for (s, t2, a2, h, _) in runs if (t2, a2) == (t, a)})
