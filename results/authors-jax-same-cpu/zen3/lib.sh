@@ -6,7 +6,7 @@ H=${H:-/work/main/target/release/harness}
 A=${A:-/tmp/authors/particle-pomdp/experiments}
 PY=${PY:-/tmp/authors/venv/bin/python}
 # The drivers import `ppomdp` and `baselines` from the repository root (no package is installed).
-export PYTHONPATH=${PYTHONPATH:-$(dirname "$A")}
+export PYTHONPATH="$(dirname "$A")${PYTHONPATH:+:$PYTHONPATH}"
 OUT=${OUT:-/tmp/ab}
 mkdir -p "$OUT"
 HERE=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
