@@ -384,6 +384,11 @@ pub struct DsmcConfig {
     /// without the skip (the same law). Turn it off only to reproduce the reference's
     /// wall-clock cost. No effect without Q2 (the planner then really plans).
     pub skip_collapsed_planner: bool,
+    /// How the gradient step computes its gradients: `"fused"` (the default), by the
+    /// hand-written passes of [`crate::fused`], or `"autodiff"`, by burn's autodiff. The
+    /// two agree to f32 rounding. Not written to a resolved configuration at its default.
+    #[serde(skip_serializing_if = "is_default_gradients")]
+    pub gradients: Gradients,
 }
 
 impl Default for DsmcConfig {
@@ -397,6 +402,7 @@ impl Default for DsmcConfig {
             num_planner_steps: 10,
             quirks: Quirks::default(),
             skip_collapsed_planner: true,
+            gradients: Gradients::default(),
         }
     }
 }

@@ -19,7 +19,10 @@ use crate::belief_actor::{BeliefActor, BeliefEval, BeliefFeatures, FrozenBeliefA
 use crate::collect::Actor;
 use crate::config::{DsmcConfig, SacConfig};
 use crate::error::BaselineError;
-use crate::features::{dsmc_features, resample_stored, sampled_state_features};
+use crate::features::{dsmc_features, resample_stored, sampled_state_features, time_column};
+use crate::fused::{
+    FusedActor, Gradients, ShardRows, actor_part, critic_part, fused_update, row_slice,
+};
 use crate::replay::{Batch, Episode, Layout, TransitionBuffer};
 use crate::sac::{
     ActorLoss, Critic, CriticLoss, FrozenCritic, SacCore, StepStats, Transitions, normals, rows,
@@ -455,6 +458,10 @@ impl<P: Pomdp> Dsmc<P> {
     pub fn core(&self) -> &SacCore {
         &self.core
     }
+    /// The replay buffer.
+    pub fn buffer(&self) -> &TransitionBuffer {
+        &self.buffer
+    }
     /// The planner settings in force.
     pub fn planner_config(&self) -> PlannerConfig {
         PlannerConfig {
@@ -480,69 +487,37 @@ impl<P: Pomdp> Dsmc<P> {
 
     /// One gradient step on `batch` (§6.2), with policy noise and belief draws from `rng`.
     pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<StepStats, BaselineError> {
-        let task = &self.task;
-        let (n, m, ds, da, df) = (
-            batch.rows,
-            batch.layout.particles,
-            task.state_dim(),
-            task.action_dim(),
-            task.feature_dim(),
-        );
         let resample = !self.config.quirks.dsmc_raw_policy_input();
-        let policy_features = |x: &[f32], w: &[f32], rng: &mut Rng| {
-            if resample {
-                let (x, _) = resample_stored(x, w, m, ds, rng);
-                dsmc_features(task, &x, m)
-            } else {
-                dsmc_features(task, x, m)
-            }
-        };
-        let dev = self.device.clone();
-        let width = BeliefFeatures::Dsmc.width(task, m);
-        let f_next = tensor2(
-            policy_features(&batch.next_particles, &batch.next_weights, rng),
-            n,
-            width,
-            &dev,
-        );
-        let f_now = tensor2(
-            policy_features(&batch.particles, &batch.weights, rng),
-            n,
-            width,
-            &dev,
-        );
-        let s_next = tensor2(
-            sampled_state_features(task, &batch.next_particles, &batch.next_weights, m, rng),
-            n,
-            df,
-            &dev,
-        );
-        let s_now = tensor2(
-            sampled_state_features(task, &batch.particles, &batch.weights, m, rng),
-            n,
-            df,
-            &dev,
-        );
-        let s_actor = tensor2(
-            sampled_state_features(task, &batch.particles, &batch.weights, m, rng),
-            n,
-            df,
-            &dev,
-        );
-        let noise = crate::sac::StepNoise::draw(batch, da, rng);
-        let inputs = DsmcInputs {
-            policy_features: f_now,
-            next_policy_features: f_next,
-            state: s_now,
-            next_state: s_next,
-            actor_state: s_actor,
-            transitions: Transitions::new(task, batch, &dev),
-        };
+        let draws = DsmcDraws::draw(&self.task, batch, resample, rng);
+        self.update_with(batch, &draws)
+    }
+
+    /// One gradient step on `batch` with explicit draws (for exact checks), its gradients
+    /// computed as `config.gradients` says.
+    pub fn update_with(
+        &mut self,
+        batch: &Batch,
+        draws: &DsmcDraws,
+    ) -> Result<StepStats, BaselineError> {
+        match self.config.gradients {
+            Gradients::Fused => self.update_fused(batch, draws),
+            Gradients::Autodiff => self.update_autodiff(batch, draws),
+        }
+    }
+
+    /// [`Dsmc::update_with`] through burn's autodiff.
+    fn update_autodiff(
+        &mut self,
+        batch: &Batch,
+        draws: &DsmcDraws,
+    ) -> Result<StepStats, BaselineError> {
+        let (dev, gamma) = (self.device.clone(), self.config.sac.gamma);
+        let inputs = DsmcInputs::new(&self.task, batch, draws, &dev);
+        let (n, da) = (batch.rows, self.task.action_dim());
         let (eps_next, eps_actor) = (
-            tensor2(noise.next, n, da, &dev),
-            tensor2(noise.actor, n, da, &dev),
+            tensor2(draws.noise.next.clone(), n, da, &dev),
+            tensor2(draws.noise.actor.clone(), n, da, &dev),
         );
-        let gamma = self.config.sac.gamma;
         let (ranges, weights) = shard_rows(n, self.config.sac.gradient_shards);
         self.core.update(
             &mut self.actor,
@@ -573,6 +548,140 @@ impl<P: Pomdp> Dsmc<P> {
             },
         )
     }
+
+    /// [`Dsmc::update_with`] through the hand-written passes of [`crate::fused`] (the
+    /// DVRL step's parts, with the critic on the drawn states and the policy on the
+    /// particle sets); the shards run in parallel.
+    fn update_fused(
+        &mut self,
+        batch: &Batch,
+        draws: &DsmcDraws,
+    ) -> Result<StepStats, BaselineError> {
+        let (n, da, horizon) = (batch.rows, self.task.action_dim(), self.task.horizon());
+        let times = [
+            time_column(&batch.t, 0, horizon),
+            time_column(&batch.t, 1, horizon),
+        ];
+        let (ranges, weights) = shard_rows(n, self.config.sac.gradient_shards);
+        let shards: Vec<[ShardRows<'_>; 2]> = (ranges.iter())
+            .map(|r| draws.shard_rows(batch, &times, r))
+            .collect();
+        let eps = |v, s: usize| row_slice(v, &ranges[s], da);
+        let actor = FusedActor::new(&self.actor);
+        let gamma = self.config.sac.gamma;
+        fused_update(
+            &mut self.core,
+            (&mut self.actor, &mut self.critic, &mut self.target),
+            ranges.len(),
+            |s, critic, target, alpha| {
+                critic_part(
+                    &shards[s][0],
+                    &actor,
+                    critic,
+                    target,
+                    eps(&draws.noise.next, s),
+                    (gamma, alpha),
+                    weights[s],
+                )
+            },
+            |s, critic, alpha| {
+                actor_part(
+                    &shards[s][1],
+                    &actor,
+                    critic,
+                    eps(&draws.noise.actor, s),
+                    alpha,
+                    false,
+                    weights[s],
+                )
+            },
+        )
+    }
+}
+
+/// The random draws of one DualSMC gradient step (§6.2) as plain rows, drawn in this
+/// order: the policy's features of the next and of the current particle sets (each
+/// adaptively resampled first unless the quirk Q3 is on), the critic's state draws
+/// `s' ~ b_{t+1}`, `s ~ b_t` and the actor loss's fresh `s ~ b_t`, then the noise.
+#[derive(Debug, Clone)]
+pub struct DsmcDraws {
+    /// The policy's features of `(X, w)`: `B × (M+1)·d_φ`.
+    pub policy_features: Vec<f32>,
+    /// The policy's features of `(X', w')`.
+    pub next_policy_features: Vec<f32>,
+    /// `φ(s)` of a state drawn from `(X, w)`: `B × d_φ` (the critic's input).
+    pub state: Vec<f32>,
+    /// `φ(s')` of a state drawn from `(X', w')` (the target's input).
+    pub next_state: Vec<f32>,
+    /// `φ` of a fresh draw from `(X, w)` (the actor loss's critic input).
+    pub actor_state: Vec<f32>,
+    /// The standard normals of `a'` and `ã`.
+    pub noise: crate::sac::StepNoise,
+}
+
+impl DsmcDraws {
+    /// The draws for `batch` from `rng`; `resample`: the policy sees adaptively
+    /// resampled particle sets (the default; off with the quirk Q3).
+    pub fn draw<P: Pomdp + ?Sized>(task: &P, batch: &Batch, resample: bool, rng: &mut Rng) -> Self {
+        let (m, ds) = (batch.layout.particles, task.state_dim());
+        let policy_features = |x: &[f32], w: &[f32], rng: &mut Rng| {
+            if resample {
+                let (x, _) = resample_stored(x, w, m, ds, rng);
+                dsmc_features(task, &x, m)
+            } else {
+                dsmc_features(task, x, m)
+            }
+        };
+        let next_policy_features = policy_features(&batch.next_particles, &batch.next_weights, rng);
+        let policy_features = policy_features(&batch.particles, &batch.weights, rng);
+        let mut state = |x: &[f32], w: &[f32]| sampled_state_features(task, x, w, m, rng);
+        let next_state = state(&batch.next_particles, &batch.next_weights);
+        let state_now = state(&batch.particles, &batch.weights);
+        let actor_state = state(&batch.particles, &batch.weights);
+        let noise = crate::sac::StepNoise::draw(batch, task.action_dim(), rng);
+        Self {
+            policy_features,
+            next_policy_features,
+            state: state_now,
+            next_state,
+            actor_state,
+            noise,
+        }
+    }
+
+    /// The critic loss's and the actor loss's rows `r` of `batch` with these draws (the
+    /// actor loss's critic input is its own draw `s ~ b_t`); `times`: `t/T` and
+    /// `(t+1)/T` of the batch's rows ([`time_column`] at offsets 0 and 1).
+    pub fn shard_rows<'a>(
+        &'a self,
+        batch: &'a Batch,
+        times: &'a [Vec<f32>; 2],
+        r: &std::ops::Range<usize>,
+    ) -> [ShardRows<'a>; 2] {
+        let n = batch.rows.max(1);
+        let (df, width, da) = (
+            self.state.len() / n,
+            self.policy_features.len() / n,
+            batch.layout.action_dim,
+        );
+        let critic = ShardRows {
+            n: r.len(),
+            features: row_slice(&self.state, r, df),
+            next_features: row_slice(&self.next_state, r, df),
+            policy_features: row_slice(&self.policy_features, r, width),
+            next_policy_features: row_slice(&self.next_policy_features, r, width),
+            action: row_slice(&batch.action, r, da),
+            time: row_slice(&times[0], r, 1),
+            next_time: row_slice(&times[1], r, 1),
+            reward: row_slice(&batch.reward, r, 1),
+            done: row_slice(&batch.done, r, 1),
+        };
+        let actor = ShardRows {
+            features: row_slice(&self.actor_state, r, df),
+            ..critic
+        };
+        [critic, actor]
+    }
 }
 
 /// The tensors of a DualSMC batch (§6.2).
@@ -592,6 +701,26 @@ pub struct DsmcInputs {
 }
 
 impl DsmcInputs {
+    /// The tensors of `batch` and its `draws` on `device`.
+    pub fn new<P: Pomdp + ?Sized>(
+        task: &P,
+        batch: &Batch,
+        draws: &DsmcDraws,
+        device: &Device,
+    ) -> Self {
+        let n = batch.rows;
+        let (df, width) = (task.feature_dim(), draws.policy_features.len() / n.max(1));
+        let t = |v: &Vec<f32>, w| tensor2(v.clone(), n, w, device);
+        Self {
+            policy_features: t(&draws.policy_features, width),
+            next_policy_features: t(&draws.next_policy_features, width),
+            state: t(&draws.state, df),
+            next_state: t(&draws.next_state, df),
+            actor_state: t(&draws.actor_state, df),
+            transitions: Transitions::new(task, batch, device),
+        }
+    }
+
     /// The rows `range` of every tensor (a data-parallel shard of the batch).
     pub fn rows(&self, range: &std::ops::Range<usize>) -> Self {
         Self {

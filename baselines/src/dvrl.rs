@@ -221,6 +221,8 @@ impl<P: Pomdp> Dvrl<P> {
                 n: r.len(),
                 features: f,
                 next_features: f_next,
+                policy_features: f,
+                next_policy_features: f_next,
                 action: row_slice(&batch.action, r, da),
                 time: row_slice(&time, r, 1),
                 next_time: row_slice(&next_time, r, 1),

@@ -1,15 +1,16 @@
-//! The gradient steps of DVRL and SLAC by hand-written passes ([`p3o::nets::fused`])
-//! instead of burn's autodiff: the same losses (BASELINES.md §5.3, §4.3–§4.4), the same
-//! Adam and Polyak steps of the [`SacCore`], with none of autodiff's
-//! graph bookkeeping (`DvrlConfig::gradients` and `SlacConfig::gradients`, default
-//! [`Gradients::Fused`]). On this project's 2-vCPU machine a DVRL step takes about 0.8 of
-//! the autodiff step's time, of which the matrix products are about 0.7
-//! (`examples/dvrl_matmul_bound.rs`); a SLAC step, whose GRU autodiff records step by
-//! step, about 0.5 (`examples/gradient_paths.rs`).
+//! The gradient steps of DVRL, DualSMC and SLAC by hand-written passes
+//! ([`p3o::nets::fused`]) instead of burn's autodiff: the same losses (BASELINES.md §5.3,
+//! §6.2, §4.3–§4.4), the same Adam and Polyak steps of the [`SacCore`], with none of
+//! autodiff's graph bookkeeping (`DvrlConfig::gradients`, `DsmcConfig::gradients` and
+//! `SlacConfig::gradients`, default [`Gradients::Fused`]). On this project's 2-vCPU
+//! machine a DVRL step takes about 0.8 of the autodiff step's time, of which the matrix
+//! products are about 0.7 (`examples/dvrl_matmul_bound.rs`); a DualSMC step about 0.8
+//! (3.1–3.4 ms against 4.0–4.6 on the Zen 5, `harness bench`); a SLAC step, whose GRU
+//! autodiff records step by step, about 0.5 (`examples/gradient_paths.rs`).
 //!
 //! * [`FusedDecoder`]: the SAC decoder's heads and its squashed-Gaussian sample and
 //!   log-density, forward and backward; the actors' common part;
-//! * [`FusedActor`]: DVRL's belief actor `DECODER(ENC_π(features))`;
+//! * [`FusedActor`]: DVRL's and DualSMC's belief actor `DECODER(ENC_π(features))`;
 //! * [`FusedRecurrentActor`]: SLAC's GRU actor over whole episodes, back-propagated
 //!   through time;
 //! * [`FusedCritic`]: the critic's optional shared encoder and heads, forward, the
@@ -17,8 +18,9 @@
 //!   ([`fused_update`], [`SacCore::update_on_copies`]) moves the critic's and the target's
 //!   copies in place (Adam, the Polyak blend) and writes the modules from them;
 //! * [`soft_q_part`] and [`soft_policy_part`]: the SAC losses of one shard and their
-//!   gradients; [`critic_part`] and [`actor_part`] are DVRL's
-//!   (SLAC's are `slac::SlacShard::critic_part` and `actor_part`).
+//!   gradients; [`critic_part`] and [`actor_part`] are DVRL's and DualSMC's (whose
+//!   critic reads drawn states, [`ShardRows`]); SLAC's are `slac::SlacShard::critic_part`
+//!   and `actor_part`.
 //!
 //! Values and gradients agree with the autodiff path to f32 rounding (tests in
 //! `tests/networks.rs`), so the two paths are the same algorithm; a run's numbers differ
@@ -519,15 +521,20 @@ fn gather_rows(v: &[f32], rows: &[usize], width: usize) -> Vec<f32> {
     out
 }
 
-/// One shard's rows of a DVRL batch as plain values.
+/// One shard's rows of a DVRL or DualSMC batch as plain values.
 #[derive(Debug, Clone, Copy)]
 pub struct ShardRows<'a> {
     /// Rows.
     pub n: usize,
-    /// Features of `(X, w)`, `n × width`.
+    /// The critic's input at `(X, w)`, `n × width`: DVRL's belief features, DualSMC's
+    /// `φ(s)` of a state drawn from the belief.
     pub features: &'a [f32],
-    /// Features of `(X', w')`.
+    /// The target critic's input at `(X', w')`.
     pub next_features: &'a [f32],
+    /// The policy's input at `(X, w)` (DVRL: `features` again).
+    pub policy_features: &'a [f32],
+    /// The policy's input at `(X', w')` (DVRL: `next_features` again).
+    pub next_policy_features: &'a [f32],
     /// Stored actions, `n × d_a`.
     pub action: &'a [f32],
     /// `t/T`.
@@ -640,9 +647,10 @@ pub struct PolicyPart {
     pub stat: f64,
 }
 
-/// One shard's weighted critic loss `weight · ½ mean_{b,j}(Q_j − y)²` (§5.3) and its
-/// gradient, `y` from the target critic and the actor's sample `a'` with normals
-/// `eps_next`, as `dvrl_critic_loss`; the stat is the weighted mean online Q.
+/// One shard's weighted critic loss `weight · ½ mean_{b,j}(Q_j − y)²` (§5.3, §6.2) and
+/// its gradient, `y` from the target critic at `rows.next_features` and the actor's
+/// sample `a'` at `rows.next_policy_features` with normals `eps_next`, as
+/// `dvrl_critic_loss` and `dsmc_critic_loss`; the stat is the weighted mean online Q.
 #[allow(clippy::too_many_arguments)]
 pub fn critic_part(
     rows: &ShardRows<'_>,
@@ -653,7 +661,7 @@ pub fn critic_part(
     gamma_alpha: (f64, f64),
     weight: f64,
 ) -> LossPart<Grads> {
-    let next = actor.sample(rows.next_features, rows.n, eps_next);
+    let next = actor.sample(rows.next_policy_features, rows.n, eps_next);
     soft_q_part(
         rows,
         &next.sample,
@@ -664,9 +672,11 @@ pub fn critic_part(
     )
 }
 
-/// One shard's weighted actor loss `weight · mean_b(α log π(ã) − min_j Q_j(ã))` (§5.3)
-/// and its gradient, with normals `eps`, as `dvrl_actor_loss` (`next_belief`: the quirk
-/// Q1, the actor reads the next belief); the stat is the weighted mean `log π`.
+/// One shard's weighted actor loss `weight · mean_b(α log π(ã) − min_j Q_j(ã))` (§5.3,
+/// §6.2) and its gradient, `ã` sampled at `rows.policy_features` with normals `eps` and
+/// the critic at `rows.features`, as `dvrl_actor_loss` and `dsmc_actor_loss`
+/// (`next_belief`: DVRL's quirk Q1, the actor reads `rows.next_policy_features`); the
+/// stat is the weighted mean `log π`.
 #[allow(clippy::too_many_arguments)]
 pub fn actor_part(
     rows: &ShardRows<'_>,
@@ -679,9 +689,9 @@ pub fn actor_part(
 ) -> LossPart<Grads> {
     let n = rows.n;
     let policy_input = if next_belief {
-        rows.next_features
+        rows.next_policy_features
     } else {
-        rows.features
+        rows.policy_features
     };
     let sample = actor.sample(policy_input, n, eps);
     let part = soft_policy_part(

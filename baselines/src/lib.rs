@@ -18,7 +18,7 @@
 //! * [`features`], [`belief_actor`]: network inputs built from stored beliefs and the
 //!   belief-input actor of DVRL and DualSMC;
 //! * [`slac`], [`dvrl`], [`dsmc`]: the three methods, each a [`train::Method`];
-//! * [`fused`]: DVRL's and SLAC's gradient steps by hand-written passes (the default;
+//! * [`fused`]: the three methods' gradient steps by hand-written passes (the default;
 //!   burn's autodiff with `gradients = "autodiff"`);
 //! * [`train`](mod@train): the outer loop, reporting through [`envs::Reporter`].
 //!

@@ -450,6 +450,9 @@ impl SlacShard {
             n: self.batch * self.steps,
             features: &self.state,
             next_features: &self.next_state,
+            // The recurrent policy reads the observations, not these rows.
+            policy_features: &[],
+            next_policy_features: &[],
             action: &self.action,
             time: &self.time,
             next_time: &self.next_time,

@@ -637,6 +637,8 @@ fn fused_dvrl_gradients_equal_autodiff() {
             n,
             features: &features,
             next_features: &next_features,
+            policy_features: &features,
+            next_policy_features: &next_features,
             action: &batch.action,
             time: &time,
             next_time: &next_time,
@@ -688,6 +690,94 @@ fn fused_dvrl_gradients_equal_autodiff() {
                 auto,
             );
         }
+    }
+}
+
+/// DualSMC's hand-written training passes (the default path: the DVRL step's parts with
+/// the critic on drawn states and the policy on the particle sets) against burn's
+/// autodiff on the same networks, batch, belief draws and noise: the critic loss (§6.2)
+/// and its gradient with respect to every critic parameter, and the actor loss and its
+/// gradient with respect to every actor parameter, on light-dark-2d and pendulum, with
+/// α = 0.2 and 0.05, with the policy's particle sets resampled (the default) and raw
+/// (quirk Q3).
+#[test]
+fn fused_dsmc_gradients_equal_autodiff() {
+    use baselines::dsmc::{DsmcDraws, DsmcInputs, dsmc_actor_loss, dsmc_critic_loss};
+    use baselines::features::time_column;
+    use baselines::fused::{FusedActor, FusedCritic, actor_part, critic_part};
+    let d = dev();
+    for ((name, alpha), resample) in [("light-dark-2d", 0.2), ("pendulum", 0.05)]
+        .into_iter()
+        .zip([true, false])
+    {
+        let task = Task::from_name(name).unwrap();
+        let mut config = DsmcConfig::paper();
+        config.batch_size = 48;
+        let mut dsmc = Dsmc::new(task.clone(), config, 7, &d).unwrap();
+        let mut rng = trained_off_init(&mut dsmc);
+        let batch = dsmc.buffer().sample(&mut rng, 48).unwrap();
+        let draws = DsmcDraws::draw(&task, &batch, resample, &mut rng);
+        let (n, da, gamma) = (batch.rows, task.action_dim(), config.sac.gamma);
+
+        // Autodiff, as `SacCore::update` runs it (one shard).
+        let inputs = DsmcInputs::new(&task, &batch, &draws, &d);
+        let eps = |v: &Vec<f32>| tensor2(v.clone(), n, da, &d);
+        let critic = dsmc.critic.valid().train();
+        let loss = dsmc_critic_loss(
+            &inputs,
+            &dsmc.actor.valid(),
+            &critic,
+            &dsmc.target,
+            eps(&draws.noise.next),
+            gamma,
+            alpha,
+        )
+        .loss;
+        let auto_critic = autodiff_grads(loss, &critic);
+        let actor = dsmc.actor.valid().train();
+        let loss = dsmc_actor_loss(
+            &inputs,
+            &actor,
+            &dsmc.critic.valid().train().no_grad(),
+            eps(&draws.noise.actor),
+            alpha,
+        )
+        .loss;
+        let auto_actor = autodiff_grads(loss, &actor);
+
+        // The fused passes on the same rows.
+        let times = [
+            time_column(&batch.t, 0, task.horizon()),
+            time_column(&batch.t, 1, task.horizon()),
+        ];
+        let [critic_rows, actor_rows] = draws.shard_rows(&batch, &times, &(0..n));
+        let (f_actor, f_critic, f_target) = (
+            FusedActor::new(&dsmc.actor),
+            FusedCritic::new(&dsmc.critic),
+            FusedCritic::new(&dsmc.target),
+        );
+        let part = critic_part(
+            &critic_rows,
+            &f_actor,
+            &f_critic,
+            &f_target,
+            &draws.noise.next,
+            (gamma, alpha),
+            1.0,
+        );
+        let fused = (fused_in_order(&dsmc.critic, part.grads, &d), part.value);
+        assert_same_gradients(&format!("{name} DualSMC critic"), fused, auto_critic);
+        let part = actor_part(
+            &actor_rows,
+            &f_actor,
+            &f_critic,
+            &draws.noise.actor,
+            alpha,
+            false,
+            1.0,
+        );
+        let fused = (fused_in_order(&dsmc.actor, part.grads, &d), part.value);
+        assert_same_gradients(&format!("{name} DualSMC actor"), fused, auto_actor);
     }
 }
 
@@ -767,6 +857,26 @@ fn fused_and_autodiff_dvrl_steps_agree() {
         config.sac.auto_alpha = true;
         let dvrl = Dvrl::new(task.clone(), config, 11, &d).unwrap();
         two_steps(dvrl, |m| {
+            let nets = (flat(&m.actor), flat(&m.critic), flat(&m.target));
+            (nets, m.core().alpha())
+        })
+    };
+    assert_steps_agree(run(Gradients::Fused), run(Gradients::Autodiff));
+}
+
+/// Two whole DualSMC gradient steps (two shards, α tuned) on the fused and on the
+/// autodiff path, from the same learner and stream ([`assert_steps_agree`]).
+#[test]
+fn fused_and_autodiff_dsmc_steps_agree() {
+    use baselines::fused::Gradients;
+    let d = dev();
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let run = |gradients| {
+        let mut config = DsmcConfig::paper();
+        (config.batch_size, config.gradients) = (64, gradients);
+        config.sac.auto_alpha = true;
+        let dsmc = Dsmc::new(task.clone(), config, 11, &d).unwrap();
+        two_steps(dsmc, |m| {
             let nets = (flat(&m.actor), flat(&m.critic), flat(&m.target));
             (nets, m.core().alpha())
         })

@@ -289,6 +289,23 @@ mod tests {
         );
         let typo = set(&[("sac.gradient_shard", toml::Value::Integer(2))]);
         assert!(slac.resolve(src, TaskName::Pendulum, &typo).is_err());
+
+        let dsmc = TypedRunner::<DualSmc>::new(Algorithm::Dualsmc);
+        let plain = dsmc
+            .resolve(src, TaskName::Pendulum, &toml::Table::new())
+            .unwrap();
+        assert_eq!(plain.get("gradients"), None, "omitted at its default");
+        let explicit = set(&[("gradients", toml::Value::String("fused".into()))]);
+        assert_eq!(
+            dsmc.resolve(src, TaskName::Pendulum, &explicit).unwrap(),
+            plain
+        );
+        let autodiff = set(&[("gradients", toml::Value::String("autodiff".into()))]);
+        let r = dsmc.resolve(src, TaskName::Pendulum, &autodiff).unwrap();
+        assert_eq!(
+            r.get("gradients"),
+            Some(&toml::Value::String("autodiff".into()))
+        );
     }
 
     /// A checkpoint that decodes and belongs to the run but cannot be restored (here an
