@@ -6,7 +6,10 @@
 //! A snapshot copies the weights out of burn into f32 row-major matrices and evaluates
 //! them with the `gemm` crate — the kernels the Flex backend itself calls — then adds
 //! the bias and applies the activation in one pass over each output row block, eight
-//! values at a time for the `exp`-based activations. Through burn the same forward allocates and zero-fills every
+//! values at a time for the `exp`-based activations; the ReLU and identity passes are
+//! compiled for AVX-512 and AVX2 as well and chosen at run time (`multiversion`; on the
+//! Zen 5 the planner's share of them fell from 6 % to 2 %, with the same values). Through
+//! burn the same forward allocates and zero-fills every
 //! output, adds the bias and applies the activation as separate passes, and lets each
 //! product spread over the thread pool; in the planner that bookkeeping was a quarter of
 //! the time. A snapshot is single-threaded: callers split rows over threads themselves.
@@ -374,24 +377,23 @@ impl FrozenLinear {
         out
     }
 
-    /// The bias added to every row of `out` and the activation applied, in one pass.
+    /// The bias added to every row of `out` and the activation applied (ReLU and identity
+    /// in one pass).
     fn bias_and_activation(&self, out: &mut [f32], activation: Activation) {
         if self.d_output == 0 {
             return;
         }
-        for row in out.chunks_exact_mut(self.d_output) {
-            let pairs = row.iter_mut().zip(&self.bias);
-            match activation {
-                Activation::Relu => pairs.for_each(|(v, b)| *v = (*v + b).max(0.0)),
-                Activation::Identity => pairs.for_each(|(v, b)| *v += b),
-                Activation::Gelu => {
-                    pairs.for_each(|(v, b)| *v += b);
-                    map_lanes(row, gelu_tanh8);
-                }
-                Activation::Tanh => {
-                    pairs.for_each(|(v, b)| *v += b);
-                    map_lanes(row, tanh_via_sigmoid8);
-                }
+        match activation {
+            Activation::Relu => add_bias_relu(out, &self.bias),
+            Activation::Identity => add_bias(out, &self.bias),
+            Activation::Gelu | Activation::Tanh => {
+                add_bias(out, &self.bias);
+                let f = match activation {
+                    Activation::Gelu => gelu_tanh8,
+                    _ => tanh_via_sigmoid8,
+                };
+                out.chunks_exact_mut(self.d_output)
+                    .for_each(|row| map_lanes(row, f));
             }
         }
     }
@@ -404,6 +406,28 @@ impl FrozenLinear {
         let mut out = vec![0.0; n * self.d_output];
         self.forward_into(x, n, &mut out);
         out
+    }
+}
+
+/// `ReLU(v + b)` for every row `v` of `out` (rows `bias.len()` wide), compiled for
+/// AVX-512 and for AVX2 beside the portable build and chosen at run time. The same bits in
+/// every version: an add is exact, and the ReLU is a select (`s > 0 ? s : +0`, so NaN and
+/// −0 give +0), where `f32::max` would leave the sign of a zero to the instruction.
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2"))]
+fn add_bias_relu(out: &mut [f32], bias: &[f32]) {
+    for row in out.chunks_exact_mut(bias.len()) {
+        row.iter_mut().zip(bias).for_each(|(v, b)| {
+            let s = *v + b;
+            *v = if s > 0.0 { s } else { 0.0 };
+        });
+    }
+}
+
+/// `v + b` for every row `v` of `out`, as [`add_bias_relu`] without the max.
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2"))]
+fn add_bias(out: &mut [f32], bias: &[f32]) {
+    for row in out.chunks_exact_mut(bias.len()) {
+        row.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
     }
 }
 
@@ -990,6 +1014,53 @@ impl FrozenAttentionEncoder {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The bias-and-activation loops in the version chosen for this CPU (AVX-512, AVX2 or
+    /// the portable build) give exactly the definition's bits, signed zeros, subnormals,
+    /// infinities and NaNs included (NaN and −0 through the ReLU give +0), on a row width
+    /// that is not a multiple of any vector width.
+    #[test]
+    fn bias_loops_equal_the_portable_arithmetic_bit_for_bit() {
+        let specials = [
+            0.0,
+            -0.0,
+            1e-40,
+            -1e-40,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            f32::MAX,
+            -f32::MIN_POSITIVE,
+        ];
+        let width = 37;
+        let bias: Vec<f32> = (0..width)
+            .map(|j| {
+                specials
+                    .get(j % 12)
+                    .copied()
+                    .unwrap_or(j as f32 * 0.37 - 5.0)
+            })
+            .collect();
+        let x: Vec<f32> = (0..width * 23)
+            .map(|i| {
+                specials
+                    .get(i % 17)
+                    .copied()
+                    .unwrap_or((i as f32 * 0.731).sin() * 9.0)
+            })
+            .collect();
+        let (mut relu, mut plain) = (x.clone(), x.clone());
+        add_bias_relu(&mut relu, &bias);
+        add_bias(&mut plain, &bias);
+        for (i, ((&v, &r), &p)) in x.iter().zip(&relu).zip(&plain).enumerate() {
+            let b = bias[i % width];
+            let s = v + b;
+            let want = if s > 0.0 { s } else { 0.0 };
+            assert_eq!(r.to_bits(), want.to_bits(), "ReLU at {i}: {v} + {b}");
+            assert!(s > 0.0 || r.to_bits() == 0, "ReLU at {i}: +0 for {s}");
+            assert_eq!(p.to_bits(), (v + b).to_bits(), "identity at {i}: {v} + {b}");
+        }
+    }
 
     #[test]
     fn lane_activations_match_their_definitions() {
