@@ -423,7 +423,7 @@ fn add_bias_relu(out: &mut [f32], bias: &[f32]) {
     }
 }
 
-/// `v + b` for every row `v` of `out`, as [`add_bias_relu`] without the max.
+/// `v + b` for every row `v` of `out`, as [`add_bias_relu`] without the ReLU.
 #[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2"))]
 fn add_bias(out: &mut [f32], bias: &[f32]) {
     for row in out.chunks_exact_mut(bias.len()) {
