@@ -323,6 +323,10 @@ pub struct FigureArgs {
     /// Bootstrap resamples for the summary's 95 % interval (0: no interval).
     #[arg(long, default_value_t = 10_000)]
     pub bootstrap: usize,
+    /// The summary's final return of a run: the mean of its last K evaluations (1: the
+    /// last evaluation; the P3O issue's light-dark figure is the mean of the last 5).
+    #[arg(long, default_value_t = 1, value_name = "K")]
+    pub final_window: usize,
     /// Where to write the figures (default `<dir>/figures`).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -876,11 +880,18 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
         Command::Study(c) => study(c),
         Command::Figures(a) => {
             let smoothing: Smoothing = a.smooth.parse()?;
+            if a.final_window == 0 {
+                return Err(HarnessError::BadConfig {
+                    what: "--final-window".into(),
+                    reason: "must be at least 1 (1: each run's last evaluation)".into(),
+                });
+            }
             let out = a.out.clone().unwrap_or_else(|| a.dir.join("figures"));
             let options = FigureOptions {
                 smoothing,
                 num_points: a.num_points,
                 bootstrap_resamples: a.bootstrap,
+                final_window: a.final_window,
                 light_dark_y: parse_range("--light-dark-y", &a.light_dark_y)?,
             };
             if let Ok(unfinished) = crate::output::unfinished_runs(&a.dir)

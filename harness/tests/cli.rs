@@ -277,6 +277,15 @@ fn figures_from_the_command_line() {
         ],
         &["afile is a file, not a directory (check --out)"],
     );
+    assert_usage_error(
+        &[
+            "figures",
+            dir.path().to_str().unwrap(),
+            "--final-window",
+            "0",
+        ],
+        &["--final-window", "must be at least 1"],
+    );
     std::fs::remove_file(&file).unwrap();
     let run_dir = dir.path().join("triangulation").join("p3o-attention");
     std::fs::create_dir_all(&run_dir).unwrap();

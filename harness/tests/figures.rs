@@ -133,6 +133,56 @@ fn learning_curves_and_summary_from_synthetic_runs() {
 }
 
 #[test]
+fn the_summary_averages_each_runs_last_k_evaluations() {
+    let dir = tempfile::tempdir().unwrap();
+    synthetic_results(dir.path());
+    let out = dir.path().join("window");
+    let options = FigureOptions {
+        final_window: 5,
+        bootstrap_resamples: 200,
+        ..FigureOptions::default()
+    };
+    render_all(dir.path(), &out, &options).unwrap();
+    // The last five returns of a run are its last one minus 20, 15, 10, 5 and 0: their
+    // mean is the last one minus 10, so pendulum's p3o goes from -99 to -109.
+    let md = fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(
+        md.contains("each run's mean of its last 5 evaluations"),
+        "{md}"
+    );
+    assert!(md.contains("| pendulum | -109.0 ± 0.5774"), "{md}");
+    let csv = fs::read_to_string(out.join("summary.csv")).unwrap();
+    assert!(
+        csv.starts_with(
+            "task,algorithm,runs,final_step,mean,sem,ci95_low,ci95_high,final_window\n"
+        )
+    );
+    let row = csv
+        .lines()
+        .find(|l| l.starts_with("light-dark-2d,dvrl,"))
+        .unwrap();
+    let f: Vec<&str> = row.split(',').collect();
+    assert_eq!(f[4].parse::<f64>().unwrap(), -89.0);
+    assert_eq!(f[8], "5");
+    // A window longer than a run averages all of it: -100 - 5·9.5 + 20 + 1 = -126.5.
+    let long = FigureOptions {
+        final_window: 1000,
+        ..options
+    };
+    let out = dir.path().join("long");
+    render_all(dir.path(), &out, &long).unwrap();
+    let csv = fs::read_to_string(out.join("summary.csv")).unwrap();
+    let row = csv
+        .lines()
+        .find(|l| l.starts_with("light-dark-2d,dvrl,"))
+        .unwrap();
+    assert_eq!(
+        row.split(',').nth(4).unwrap().parse::<f64>().unwrap(),
+        -126.5
+    );
+}
+
+#[test]
 fn smoothing_and_downsampling_reach_the_figures() {
     let dir = tempfile::tempdir().unwrap();
     synthetic_results(dir.path());

@@ -37,6 +37,9 @@ pub struct FigureOptions {
     pub num_points: usize,
     /// Bootstrap resamples for the summary's 95 % interval.
     pub bootstrap_resamples: usize,
+    /// The summary's final return of a run: the mean of its last this many evaluations
+    /// (1: the last evaluation).
+    pub final_window: usize,
     /// The y-range of the light-dark belief figure (EVALUATION.md §5.1: `[−1.5, 2.5]`
     /// for the attention policy's figure, `[−1, 2.5]` for the recurrent one's); it is
     /// widened if the path or its ellipses leave it.
@@ -49,6 +52,7 @@ impl Default for FigureOptions {
             smoothing: Smoothing::None,
             num_points: 0,
             bootstrap_resamples: 10_000,
+            final_window: 1,
             light_dark_y: (-1.5, 2.5),
         }
     }
@@ -205,6 +209,7 @@ pub fn render_all(
             &data,
             out,
             options.bootstrap_resamples,
+            options.final_window,
         )?);
     }
     written.extend(special::render_found(dir, out, options)?);

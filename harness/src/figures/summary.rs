@@ -1,6 +1,8 @@
-//! The summary table: the final return (the last evaluation of each run) per task and
-//! algorithm, as mean ± SEM over seeds (ddof = 1) with a 95 % percentile-bootstrap
-//! confidence interval of the mean; the best mean per task in bold.
+//! The summary table: the final return per task and algorithm, as mean ± SEM over seeds
+//! (ddof = 1) with a 95 % percentile-bootstrap confidence interval of the mean; the best
+//! mean per task in bold. A run's final return is its last evaluation, or with a final
+//! window of K the mean of its last K evaluations (the P3O issue's "mean of the last five
+//! evaluations" is K = 5).
 
 use super::curves::TaskRuns;
 use crate::analysis::bootstrap_ci;
@@ -21,6 +23,8 @@ pub struct SummaryRow {
     pub final_step: u64,
     /// Mean final return.
     pub mean: f64,
+    /// Evaluations averaged per run for its final return (the last `final_window`).
+    pub final_window: usize,
     /// Its SEM (ddof = 1; NaN for one run).
     pub sem: f64,
     /// 95 % bootstrap interval, low end.
@@ -29,16 +33,25 @@ pub struct SummaryRow {
     pub ci_high: f64,
 }
 
-/// The summary rows, in task and algorithm order. The bootstrap of cell `(i, j)` uses
-/// seed `i·1000 + j`, so the table is reproducible.
-pub fn summarize(data: &[TaskRuns], resamples: usize) -> Vec<SummaryRow> {
+/// A run's final return: the mean of its last `window` evaluations (all of them if it has
+/// fewer; `None` without any). `window` 0 counts as 1.
+pub fn final_return(returns: &[f64], window: usize) -> Option<f64> {
+    let tail = &returns[returns.len().saturating_sub(window.max(1))..];
+    (!tail.is_empty()).then(|| tail.iter().sum::<f64>() / tail.len() as f64)
+}
+
+/// The summary rows, in task and algorithm order, each run's final return the mean of its
+/// last `final_window` evaluations. The bootstrap of cell `(i, j)` uses seed
+/// `i·1000 + j`, so the table is reproducible.
+pub fn summarize(data: &[TaskRuns], resamples: usize, final_window: usize) -> Vec<SummaryRow> {
+    let final_window = final_window.max(1);
     let mut rows = Vec::new();
     for (i, t) in data.iter().enumerate() {
         for (j, g) in t.groups.iter().enumerate() {
             let finals: Vec<f64> = g
                 .curves
                 .iter()
-                .filter_map(|c| c.returns.last().copied())
+                .filter_map(|c| final_return(&c.returns, final_window))
                 .collect();
             let final_step = g
                 .curves
@@ -54,6 +67,7 @@ pub fn summarize(data: &[TaskRuns], resamples: usize) -> Vec<SummaryRow> {
                 runs: finals.len(),
                 final_step,
                 mean,
+                final_window,
                 sem,
                 ci_low,
                 ci_high,
@@ -90,8 +104,14 @@ pub fn markdown(rows: &[SummaryRow]) -> String {
             tasks.push(&r.task);
         }
     }
-    let mut s = String::from(
-        "# Final average return\n\nMean ± SEM (ddof = 1) over seeds of the last evaluation of each run, \
+    let window = rows.first().map_or(1, |r| r.final_window);
+    let what = if window == 1 {
+        "the last evaluation of each run".to_string()
+    } else {
+        format!("each run's mean of its last {window} evaluations")
+    };
+    let mut s = format!(
+        "# Final average return\n\nMean ± SEM (ddof = 1) over seeds of {what}, \
          95 % bootstrap interval of the mean in brackets, number of seeds in parentheses. \
          Best mean per task in bold.\n\n",
     );
@@ -154,13 +174,22 @@ fn step_notes(rows: &[SummaryRow], tasks: &[&str]) -> String {
     s
 }
 
-/// The CSV: `task,algorithm,runs,final_step,mean,sem,ci95_low,ci95_high`.
+/// The CSV: `task,algorithm,runs,final_step,mean,sem,ci95_low,ci95_high,final_window`.
 pub fn csv(rows: &[SummaryRow]) -> String {
-    let mut s = String::from("task,algorithm,runs,final_step,mean,sem,ci95_low,ci95_high\n");
+    let mut s =
+        String::from("task,algorithm,runs,final_step,mean,sem,ci95_low,ci95_high,final_window\n");
     for r in rows {
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{}\n",
-            r.task, r.algorithm, r.runs, r.final_step, r.mean, r.sem, r.ci_low, r.ci_high
+            "{},{},{},{},{},{},{},{},{}\n",
+            r.task,
+            r.algorithm,
+            r.runs,
+            r.final_step,
+            r.mean,
+            r.sem,
+            r.ci_low,
+            r.ci_high,
+            r.final_window
         ));
     }
     s
@@ -171,8 +200,9 @@ pub fn write_summary(
     data: &[TaskRuns],
     out: &Path,
     resamples: usize,
+    final_window: usize,
 ) -> Result<Vec<PathBuf>, HarnessError> {
-    let rows = summarize(data, resamples);
+    let rows = summarize(data, resamples, final_window);
     let md = out.join("summary.md");
     let cs = out.join("summary.csv");
     atomic_write(&md, markdown(&rows).as_bytes())?;
@@ -191,6 +221,7 @@ mod tests {
             runs: 2,
             final_step,
             mean,
+            final_window: 1,
             sem: 0.5,
             ci_low: mean - 1.0,
             ci_high: mean + 1.0,
