@@ -413,9 +413,13 @@ impl<P: Pomdp> Dsmc<P> {
                 config.num_planner_particles
             )));
         }
-        if config.batch_size == 0 || config.encoder_dim == 0 || config.num_planner_particles == 0 {
+        if config.batch_size == 0
+            || config.num_batches == 0
+            || config.encoder_dim == 0
+            || config.num_planner_particles == 0
+        {
             return Err(BaselineError::InvalidConfig(
-                "DualSMC needs batch_size, encoder_dim and num_planner_particles > 0".into(),
+                "DualSMC needs batch_size, num_batches (gradient steps per episode), encoder_dim and num_planner_particles > 0".into(),
             ));
         }
         let da = task.action_dim();

@@ -61,9 +61,9 @@ impl<P: Pomdp> Dvrl<P> {
     ) -> Result<Self, BaselineError> {
         let sac = &config.sac;
         config.quirks.check_method(crate::Quirks::DVRL)?;
-        if config.batch_size == 0 || config.encoder_dim == 0 {
+        if config.batch_size == 0 || config.num_batches == 0 || config.encoder_dim == 0 {
             return Err(BaselineError::InvalidConfig(
-                "DVRL needs batch_size > 0 and encoder_dim > 0".into(),
+                "DVRL needs batch_size, num_batches (gradient steps per episode) and encoder_dim > 0".into(),
             ));
         }
         let m = sac.num_belief_particles;

@@ -989,10 +989,29 @@ impl SacCore {
 
 fn validate(c: &SacConfig) -> Result<(), BaselineError> {
     let bad = |msg: String| Err(BaselineError::InvalidConfig(msg));
-    if !(c.policy_lr > 0.0 && c.critic_lr > 0.0 && c.alpha_lr > 0.0) {
+    let positive = |v: f64| v.is_finite() && v > 0.0;
+    if !(positive(c.policy_lr) && positive(c.critic_lr) && positive(c.alpha_lr)) {
         return bad(format!(
-            "learning rates must be positive (policy_lr = {}, critic_lr = {}, alpha_lr = {})",
+            "learning rates must be finite and positive (policy_lr = {}, critic_lr = {}, alpha_lr = {})",
             c.policy_lr, c.critic_lr, c.alpha_lr
+        ));
+    }
+    for (what, v) in [("adam_beta1", c.adam_beta1), ("adam_beta2", c.adam_beta2)] {
+        if !(0.0..1.0).contains(&v) {
+            return bad(format!("{what} must lie in [0, 1), got {v}"));
+        }
+    }
+    if !positive(c.adam_epsilon) {
+        return bad(format!(
+            "adam_epsilon must be finite and positive (the reference uses 1e-8), got {}",
+            c.adam_epsilon
+        ));
+    }
+    if let Some(h) = c.target_entropy
+        && !h.is_finite()
+    {
+        return bad(format!(
+            "target_entropy must be a finite number (leave it out for −dim(A)), got {h}"
         ));
     }
     if !(c.tau > 0.0 && c.tau <= 1.0) {
@@ -1001,10 +1020,15 @@ fn validate(c: &SacConfig) -> Result<(), BaselineError> {
     if !(0.0..=1.0).contains(&c.gamma) {
         return bad(format!("gamma must lie in [0, 1], got {}", c.gamma));
     }
-    if c.alpha.is_nan() || c.alpha <= 0.0 {
-        return bad(format!("alpha must be positive, got {}", c.alpha));
+    if !positive(c.alpha) {
+        return bad(format!(
+            "alpha must be finite and positive, got {}",
+            c.alpha
+        ));
     }
-    if c.log_std_min.partial_cmp(&c.log_std_max) != Some(std::cmp::Ordering::Less) {
+    if !(c.log_std_min.is_finite() && c.log_std_max.is_finite())
+        || c.log_std_min.partial_cmp(&c.log_std_max) != Some(std::cmp::Ordering::Less)
+    {
         return bad(format!(
             "log_std_min ({}) must be below log_std_max ({})",
             c.log_std_min, c.log_std_max

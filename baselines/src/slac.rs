@@ -140,9 +140,9 @@ impl<P: Pomdp> Slac<P> {
         device: &Device,
     ) -> Result<Self, BaselineError> {
         let sac = &config.sac;
-        if config.batch_size == 0 {
+        if config.batch_size == 0 || config.num_batches == 0 {
             return Err(BaselineError::InvalidConfig(
-                "SLAC needs batch_size > 0".into(),
+                "SLAC needs batch_size and num_batches (gradient steps per episode) > 0".into(),
             ));
         }
         let da = task.action_dim();

@@ -111,6 +111,18 @@ impl Algorithm {
         }
     }
 
+    /// Settings of the learner's configuration that change no reported number, only when
+    /// the work is done (the baselines' evaluation beside training): results written with
+    /// one value may be continued with the other.
+    pub fn result_neutral_keys(self) -> &'static [&'static [&'static str]] {
+        match self {
+            Algorithm::P3o | Algorithm::P3oAttention => &[],
+            Algorithm::Slac | Algorithm::Dvrl | Algorithm::Dualsmc => {
+                &[&["sac", "overlap_evaluation"]]
+            }
+        }
+    }
+
     /// Whether it is one of the SAC baselines (their reward convention, EVALUATION.md §2).
     pub fn is_baseline(self) -> bool {
         matches!(self, Algorithm::Slac | Algorithm::Dvrl | Algorithm::Dualsmc)

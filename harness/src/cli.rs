@@ -45,14 +45,18 @@ pub enum Command {
     /// List the tasks, algorithms (and whether they are built in) and presets.
     List,
     /// Train one run: one algorithm, one task, one seed.
+    #[command(allow_negative_numbers = true)]
     Run(RunArgs),
     /// Train a grid of runs (algorithms × tasks × seeds), skipping finished ones.
+    #[command(allow_negative_numbers = true)]
     Sweep(SweepArgs),
     /// Compute the LQG optimum on linear-2d (EVALUATION.md §6) and write
     /// `lqg_optimal_baseline.csv` for the P3O-vs-LQG figure.
+    #[command(allow_negative_numbers = true)]
     Lqg(LqgArgs),
     /// Draw learning curves and the summary table from a results directory, plus the
     /// special figures for any of their CSVs found below it.
+    #[command(allow_negative_numbers = true)]
     Figures(FigureArgs),
     /// The runs behind the special figures: `lqg` (P3O linear policy vs the LQG
     /// optimum), `eta` (gradient variance vs temperature), `trajectory` (belief path).
@@ -60,6 +64,7 @@ pub enum Command {
     Study(StudyCommand),
     /// Time every algorithm on short real runs: P3O's per-iteration phases and the
     /// baselines' wall time per 1000 steps; print a table and write `bench.csv`.
+    #[command(allow_negative_numbers = true)]
     Bench(BenchArgs),
 }
 
@@ -465,12 +470,15 @@ fn run_sweep(
     );
     if common.dry_run {
         println!("{summary}");
+        println!("out  {}", req.out.display());
         for r in &planned.runs {
             // Whether the run can use it is checked when it starts (its build and
-            // settings); a changed configuration removes it (the plan's note says so).
+            // settings); a changed configuration removes it (the plan's note says so),
+            // so it is not mentioned then.
             let found = r.checkpoint_every.is_some()
                 && r.runner.checkpoints()
-                && crate::output::checkpoint_file(&r.dir, r.key.seed).exists();
+                && crate::output::checkpoint_file(&r.dir, r.key.seed).exists()
+                && crate::output::holds_config(&r.dir, &r.config);
             let from = if found { ", a checkpoint is there" } else { "" };
             println!("run  {} (budget {}{from})", r.key, r.spec.budget);
         }
@@ -574,6 +582,17 @@ fn lqg(a: &LqgArgs) -> Result<(), HarnessError> {
             reason: "must be at least 1 (the CSV has one row per iteration)".into(),
         });
     }
+    let record = a.out.join("study.toml");
+    if record.exists() {
+        return Err(HarnessError::BadPath {
+            path: a.out.clone(),
+            reason: format!(
+                "holds a study ({}), whose lqg_optimal_baseline.csv belongs to it; write the optimum into another --out",
+                record.display()
+            ),
+        });
+    }
+    crate::output::check_directory_path(&a.out, "--out")?;
     let (mean, sem) = crate::study::lqg_optimum(a.trajectories, a.seed, init, schedule)?;
     let path = a.out.join("lqg_optimal_baseline.csv");
     crate::output::atomic_write(
@@ -611,23 +630,20 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
             slew_rate_penalty,
             out,
             ..
-        } => (
-            out,
-            vec![
-                ("study", Value::from("lqg")),
-                ("seeds", seed_list(seeds)?),
-                (
-                    "iterations",
-                    Value::from(iterations.map_or(-1, |i| i as i64)),
-                ),
-                ("fit_epochs", Value::from(*fit_epochs as i64)),
-                ("fit_method", Value::from(fit_method.as_str())),
-                (
-                    "slew_rate_penalty",
-                    Value::from(slew_rate_penalty.unwrap_or(-1.0)),
-                ),
-            ],
-        ),
+        } => {
+            let (iterations, lambda) = study::lqg_settings(*iterations, *slew_rate_penalty)?;
+            (
+                out,
+                vec![
+                    ("study", Value::from("lqg")),
+                    ("seeds", seed_list(seeds)?),
+                    ("iterations", Value::from(iterations as i64)),
+                    ("fit_epochs", Value::from(*fit_epochs as i64)),
+                    ("fit_method", Value::from(fit_method.as_str())),
+                    ("slew_rate_penalty", Value::from(lambda)),
+                ],
+            )
+        }
         StudyCommand::Eta {
             temperatures,
             seeds,
@@ -650,22 +666,21 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
             seed,
             out,
             ..
-        } => (
-            out,
-            vec![
-                ("study", Value::from("trajectory")),
-                ("env", Value::from(env.trim())),
-                (
-                    "preset",
-                    Value::from(preset.as_deref().unwrap_or("(default)")),
-                ),
-                (
-                    "iterations",
-                    Value::from(iterations.map_or(-1, |i| i as i64)),
-                ),
-                ("seed", Value::from(*seed as i64)),
-            ],
-        ),
+        } => {
+            let task: TaskName = env.trim().parse()?;
+            let (preset, iterations) =
+                study::trajectory_settings(task, preset.as_deref(), *iterations)?;
+            (
+                out,
+                vec![
+                    ("study", Value::from("trajectory")),
+                    ("env", Value::from(env.trim())),
+                    ("preset", Value::from(preset)),
+                    ("iterations", Value::from(iterations as i64)),
+                    ("seed", Value::from(*seed as i64)),
+                ],
+            )
+        }
     };
     let settings: toml::Table = settings
         .into_iter()
@@ -903,9 +918,30 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
                     unfinished.join(", ")
                 );
             }
+            let no_runs = crate::output::discover_runs(&a.dir).is_ok_and(|r| r.is_empty());
             let written = render_all(&a.dir, &out, &options)?;
             for p in written {
                 println!("wrote {}", p.display());
+            }
+            if no_runs {
+                // Only special figures were found (belief paths, study CSVs).
+                let task_dir = a
+                    .dir
+                    .file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.parse::<TaskName>().is_ok());
+                let hint = if task_dir {
+                    format!(
+                        "; {} looks like one task's folder: for learning curves and the summary, draw its parent",
+                        a.dir.display()
+                    )
+                } else {
+                    String::new()
+                };
+                eprintln!(
+                    "note: no run CSVs (<task>/<algorithm>/seed-<k>.csv) below {}, so no learning curves or summary{hint}",
+                    a.dir.display()
+                );
             }
             Ok(())
         }

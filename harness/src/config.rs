@@ -222,7 +222,10 @@ impl Overrides {
             path: path.to_path_buf(),
             reason,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let text = std::fs::read_to_string(path).map_err(|e| HarnessError::BadPath {
+            path: path.to_path_buf(),
+            reason: format!("cannot be read as a config file (--config): {e}"),
+        })?;
         let mut table: toml::Table = text
             .parse()
             .map_err(|e: toml::de::Error| bad(one_line(&e.to_string())))?;
@@ -363,11 +366,19 @@ pub(crate) fn set_path(
     Ok(())
 }
 
-/// Deep-merge `over` into `base`: tables merge key by key, anything else replaces.
+/// Deep-merge `over` into `base`: tables merge key by key, anything else replaces. A
+/// table that names another `kind` than the one in `base` (a tagged enum such as
+/// `extraction.method` switching from `mcmc` to `tracing`) replaces it whole: the old
+/// variant's fields do not belong to the new one.
 pub fn merge_into(base: &mut toml::Table, over: &toml::Table) {
     for (k, v) in over {
         match (base.get_mut(k), v) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_into(b, o),
+            (Some(toml::Value::Table(b)), toml::Value::Table(o))
+                if o.get("kind")
+                    .is_none_or(|kind| b.get("kind").is_none_or(|was| was == kind)) =>
+            {
+                merge_into(b, o)
+            }
             _ => {
                 base.insert(k.clone(), v.clone());
             }
@@ -623,6 +634,64 @@ mod tests {
                 "{bad} should be rejected"
             );
         }
+    }
+
+    #[test]
+    fn a_set_that_changes_an_enums_kind_replaces_its_table() {
+        // The P3O preset's extraction is MCMC with `mult`; each override below must give
+        // a table that deserialises as the variant it names.
+        let base = || {
+            let c = p3o::P3oConfig::default();
+            toml::Table::try_from(&c).unwrap()
+        };
+        let method = |sets: &[&str]| {
+            let mut o = Overrides::default();
+            for s in sets {
+                o.add_set(s).unwrap();
+            }
+            let mut t = base();
+            merge_into(&mut t, &o.algorithm(Algorithm::P3o));
+            let c: p3o::P3oConfig = t.try_into().unwrap();
+            c.extraction.method
+        };
+        use p3o::smc::Extraction;
+        assert_eq!(
+            method(&["p3o.extraction.method.kind=tracing"]),
+            Extraction::Tracing { resample: true }
+        );
+        for sets in [
+            &[
+                "p3o.extraction.method.kind=tracing",
+                "p3o.extraction.method.resample=false",
+            ][..],
+            &[
+                "p3o.extraction.method.resample=false",
+                "p3o.extraction.method.kind=tracing",
+            ],
+            &["p3o.extraction.method={kind=\"tracing\",resample=false}"],
+        ] {
+            assert_eq!(
+                method(sets),
+                Extraction::Tracing { resample: false },
+                "{sets:?}"
+            );
+        }
+        assert_eq!(
+            method(&["p3o.extraction.method.kind=ffbs"]),
+            Extraction::Ffbs { mult: 2.0 }
+        );
+        // The same kind merges key by key.
+        assert_eq!(
+            method(&["p3o.extraction.method.mult=3"]),
+            Extraction::Mcmc { mult: 3.0 }
+        );
+        assert_eq!(
+            method(&[
+                "p3o.extraction.method.kind=mcmc",
+                "p3o.extraction.method.mult=0.5"
+            ]),
+            Extraction::Mcmc { mult: 0.5 }
+        );
     }
 
     #[test]

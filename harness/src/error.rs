@@ -124,7 +124,7 @@ pub enum HarnessError {
         reason: String,
     },
     /// A directory without any run CSVs where some were expected.
-    #[error("no run CSVs (`<task>/<algorithm>/seed-<k>.csv`) found under {}", .0.display())]
+    #[error("no run CSVs (`<task>/<algorithm>/seed-<k>.csv`) and no CSV of a special figure (`light_dark_belief.csv`, `smc_policy_training.csv` beside `lqg_optimal_baseline.csv`, …) found under {}", .0.display())]
     NoRuns(PathBuf),
     /// A CSV with missing columns or unparsable values.
     #[error("bad CSV {}: {reason}", path.display())]

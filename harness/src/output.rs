@@ -450,39 +450,62 @@ pub fn config_difference(
     if a.task != b.task {
         return Some(format!("task {} there, {} now", a.task, b.task));
     }
-    if a.preset != b.preset {
-        return Some(format!("preset {} there, {} now", a.preset, b.preset));
-    }
+    // The preset is only where the settings started: the resolved algorithm table below
+    // is what the runs ran, so `--preset quick` and `--preset default` that resolve alike
+    // are the same configuration.
     if a.budget != b.budget {
         return Some(format!("budget {} there, {} now", a.budget, b.budget));
     }
-    if there.task_options != now.task_options {
-        return Some(format!(
-            "task options {:?} there, {:?} now",
-            there.task_options, now.task_options
-        ));
+    // Only this task's options: another task's (from a sweep's shared `--set task.…`)
+    // change nothing here.
+    let (x, y) = (
+        there.task_options.for_task(b.task),
+        now.task_options.for_task(b.task),
+    );
+    if x != y {
+        let table = |o: &envs::TaskOptions| toml::Table::try_from(o).unwrap_or_default();
+        return Some(
+            table_difference(&table(&x), &table(&y), "task_options")
+                .unwrap_or_else(|| format!("task options {x:?} there, {y:?} now")),
+        );
     }
     if with_algorithm {
         // The budget is compared above; the algorithm's own budget field holds the preset
         // default in directories written before it was set to the run's budget.
-        let key: Vec<String> = b
-            .algorithm
-            .budget_key()
-            .iter()
-            .map(|k| k.to_string())
+        let skipped: Vec<Vec<String>> = std::iter::once(b.algorithm.budget_key())
+            .chain(b.algorithm.result_neutral_keys().iter().copied())
+            .map(|key| key.iter().map(|k| k.to_string()).collect())
             .collect();
-        let without_budget = |t: &toml::Table| {
+        let compared = |t: &toml::Table| {
             let mut t = t.clone();
-            crate::config::remove_path(&mut t, &key);
+            for key in &skipped {
+                crate::config::remove_path(&mut t, key);
+            }
             t
         };
         return table_difference(
-            &without_budget(&there.algorithm),
-            &without_budget(&now.algorithm),
+            &compared(&there.algorithm),
+            &compared(&now.algorithm),
             "algorithm",
         );
     }
     None
+}
+
+/// Equality of two settings, where a NaN equals a NaN (a setting is the same setting
+/// whatever its value).
+fn same_value(x: Option<&toml::Value>, y: Option<&toml::Value>) -> bool {
+    use toml::Value;
+    match (x, y) {
+        (Some(Value::Float(a)), Some(Value::Float(b))) => a == b || (a.is_nan() && b.is_nan()),
+        (Some(Value::Array(a)), Some(Value::Array(b))) => {
+            a.len() == b.len() && a.iter().zip(b).all(|(a, b)| same_value(Some(a), Some(b)))
+        }
+        (Some(Value::Table(a)), Some(Value::Table(b))) => {
+            a.len() == b.len() && a.iter().all(|(k, v)| same_value(Some(v), b.get(k)))
+        }
+        _ => x == y,
+    }
 }
 
 fn table_difference(a: &toml::Table, b: &toml::Table, prefix: &str) -> Option<String> {
@@ -497,7 +520,7 @@ fn table_difference(a: &toml::Table, b: &toml::Table, prefix: &str) -> Option<St
                     return Some(d);
                 }
             }
-            (x, y) if x != y => {
+            (x, y) if !same_value(x, y) => {
                 let show =
                     |v: Option<&toml::Value>| v.map_or("unset".to_string(), |v| v.to_string());
                 return Some(format!("{key} = {} there, {} now", show(x), show(y)));
@@ -506,6 +529,12 @@ fn table_difference(a: &toml::Table, b: &toml::Table, prefix: &str) -> Option<St
         }
     }
     None
+}
+
+/// Whether `dir`'s `config.toml` is `config` (provenance aside): a run there keeps its
+/// checkpoints and partial files.
+pub fn holds_config(dir: &Path, config: &ResolvedConfig) -> bool {
+    matches!(read_run_config(dir), Ok(Some(there)) if config_difference(&there, config, true).is_none())
 }
 
 /// How far [`prepare_run_dir`] goes.
@@ -541,6 +570,7 @@ pub fn prepare_run_dir(
     config: &ResolvedConfig,
     mode: DirCheck,
 ) -> Result<Option<String>, HarnessError> {
+    check_directory_path(dir, "--out")?;
     let path = dir.join("config.toml");
     let existing = read_run_config(dir)?;
     let conflict = match &existing {
@@ -627,18 +657,53 @@ pub fn read_run_config(dir: &Path) -> Result<Option<ResolvedConfig>, HarnessErro
 /// a directory, `flag` the option that gave it; `Ok` if there is none (`dir` may not
 /// exist yet).
 pub fn check_directory_path(dir: &Path, flag: &str) -> Result<(), HarnessError> {
-    match dir
+    if let Some(file) = dir
         .ancestors()
         .filter(|a| !a.as_os_str().is_empty())
         .filter(|a| a.exists() && !a.is_dir())
         .last()
     {
-        Some(file) => Err(HarnessError::BadPath {
+        return Err(HarnessError::BadPath {
             path: file.to_path_buf(),
             reason: format!("is a file, not a directory (check {flag})"),
-        }),
-        None => Ok(()),
+        });
     }
+    // The deepest directory that exists must let this process create entries in it (a
+    // dry run checks this too, without writing anything).
+    let existing = dir
+        .ancestors()
+        .map(|a| {
+            if a.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                a
+            }
+        })
+        .find(|a| a.is_dir());
+    if let Some(existing) = existing
+        && !may_create_in(existing)
+    {
+        return Err(HarnessError::BadPath {
+            path: existing.to_path_buf(),
+            reason: format!(
+                "is not writable by this user, so nothing can be written below it (check {flag})"
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Whether this process may create files in the directory `dir` (`access(2)` with write
+/// and search permission: the real user's rights, root's included, and a read-only
+/// mount).
+fn may_create_in(dir: &Path) -> bool {
+    use std::os::unix::ffi::OsStrExt;
+    let Ok(c) = std::ffi::CString::new(dir.as_os_str().as_bytes()) else {
+        return true; // a path with a NUL byte fails later, with the OS's own message
+    };
+    // SAFETY: `c` is a valid NUL-terminated string that outlives the call; `access` only
+    // reads it.
+    unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) == 0 }
 }
 
 fn not_a_directory(dir: &Path) -> HarnessError {
@@ -850,6 +915,70 @@ fn discover(dir: &Path) -> Result<(Vec<RunFile>, Vec<String>), HarnessError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// What makes two configurations of a run directory differ: not the preset's name, a
+    /// NaN against a NaN, another task's options or the baselines' evaluation overlap; a
+    /// real difference is named by its key.
+    #[test]
+    fn configurations_differ_only_where_the_runs_would() {
+        use crate::config::{Preset, Provenance, ResolvedConfig, RunSection};
+        use envs::TaskOptions;
+        let config =
+            |preset: Preset, task: TaskName, options: TaskOptions, sac: &str| ResolvedConfig {
+                run: RunSection {
+                    algorithm: Algorithm::Slac,
+                    task,
+                    preset,
+                    budget: 1000,
+                },
+                task_options: options,
+                algorithm: toml::from_str(sac).unwrap(),
+                provenance: Provenance::current(),
+            };
+        let trapezoidal = {
+            let mut o = TaskOptions::default();
+            o.light_dark.dynamics = envs::tasks::LightDarkDynamics::Trapezoidal;
+            o
+        };
+        let base = "batch_size = 16\n[sac]\nalpha = nan\noverlap_evaluation = false\n";
+        let there = config(
+            Preset::Paper,
+            TaskName::Pendulum,
+            TaskOptions::default(),
+            base,
+        );
+        let same = [
+            config(
+                Preset::Default,
+                TaskName::Pendulum,
+                TaskOptions::default(),
+                base,
+            ),
+            config(Preset::Paper, TaskName::Pendulum, trapezoidal, base),
+            config(
+                Preset::Paper,
+                TaskName::Pendulum,
+                TaskOptions::default(),
+                "batch_size = 16\n[sac]\nalpha = nan\noverlap_evaluation = true\n",
+            ),
+        ];
+        for now in &same {
+            assert_eq!(config_difference(&there, now, true), None, "{now:?}");
+        }
+        let differ = |now: &ResolvedConfig| config_difference(&there, now, true).unwrap();
+        let alpha = config(
+            Preset::Paper,
+            TaskName::Pendulum,
+            TaskOptions::default(),
+            "batch_size = 16\n[sac]\nalpha = 0.2\n",
+        );
+        assert_eq!(differ(&alpha), "algorithm.sac.alpha = nan there, 0.2 now");
+        let ld = |options| config(Preset::Paper, TaskName::LightDark2d, options, base);
+        assert_eq!(
+            config_difference(&ld(TaskOptions::default()), &ld(trapezoidal), true).unwrap(),
+            "task_options.light_dark.dynamics = \"reference\" there, \"trapezoidal\" now"
+        );
+    }
 
     /// A seed's cut-off checkpoint writes go; its checkpoint, other seeds' files and
     /// look-alikes stay.

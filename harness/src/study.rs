@@ -64,6 +64,45 @@ fn with_iterations(mut c: P3oConfig, iterations: Option<u64>, task: &Task) -> P3
     c
 }
 
+/// The iterations and slew-rate penalty `study lqg` runs with, given its flags (the
+/// preset's where a flag is left out): what its `study.toml` records, so that giving a
+/// default explicitly is the same study.
+pub fn lqg_settings(
+    iterations: Option<u64>,
+    slew_rate_penalty: Option<f64>,
+) -> Result<(u64, f64), HarnessError> {
+    let task = Task::from_name("linear-2d")?;
+    let c = with_iterations(p3o_preset("linear-2d-lqg")?, iterations, &task);
+    Ok((
+        effective_iterations(&c, &task),
+        slew_rate_penalty.unwrap_or(c.smc.slew_rate_penalty),
+    ))
+}
+
+/// The preset and iterations `study trajectory` runs with on `task_name`, given its flags
+/// (what its `study.toml` records).
+pub fn trajectory_settings(
+    task_name: TaskName,
+    preset: Option<&str>,
+    iterations: Option<u64>,
+) -> Result<(String, u64), HarnessError> {
+    let preset = match preset {
+        Some(p) => p.to_string(),
+        None => trajectory_preset(task_name)?.to_string(),
+    };
+    let task = Task::from_name(task_name.as_str())?;
+    let c = with_iterations(p3o_preset(&preset)?, iterations, &task);
+    Ok((preset, effective_iterations(&c, &task)))
+}
+
+fn effective_iterations(c: &P3oConfig, task: &Task) -> u64 {
+    p3o::train::iterations_for_budget(
+        c.total_time_steps,
+        c.smc.num_history_particles,
+        task.horizon(),
+    )
+}
+
 /// The LQG optimum of linear-2d (EVALUATION.md §6): mean and SEM over `trajectories`.
 pub fn lqg_optimum(
     trajectories: usize,
@@ -400,6 +439,24 @@ mod tests {
         t.insert("study".into(), "eta".into());
         t.insert("temperatures".into(), toml::Value::from(vec![eta]));
         t
+    }
+
+    /// A flag left out and the same flag at its default record the same settings.
+    #[test]
+    fn a_default_given_explicitly_is_the_same_study() {
+        let (iterations, lambda) = lqg_settings(None, None).unwrap();
+        assert_eq!((iterations, lambda), (100, 0.001), "EVALUATION.md §4.3");
+        assert_eq!(
+            lqg_settings(Some(100), Some(0.001)).unwrap(),
+            (iterations, lambda)
+        );
+        assert_eq!(lqg_settings(Some(7), Some(0.0)).unwrap(), (7, 0.0));
+        let (preset, iterations) = trajectory_settings(TaskName::LightDark2d, None, None).unwrap();
+        assert_eq!(preset, "light-dark-recurrent");
+        assert_eq!(
+            trajectory_settings(TaskName::LightDark2d, Some(&preset), Some(iterations)).unwrap(),
+            (preset, iterations)
+        );
     }
 
     /// A study directory records its settings; the same settings rerun in place, others

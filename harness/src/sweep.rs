@@ -27,7 +27,13 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-/// Parse `--seeds`: `A..B` (B exclusive), `A..=B`, a comma list, or one seed.
+/// The most seeds one `--seeds` may name: far more than any sweep trains, few enough that
+/// a mistyped range (an extra zero or two) is an error instead of a plan of billions of
+/// runs held in memory.
+pub const MAX_SEEDS: u64 = 100_000;
+
+/// Parse `--seeds`: `A..B` (B exclusive), `A..=B`, a comma list, or one seed; at most
+/// [`MAX_SEEDS`] of them.
 pub fn parse_seeds(arg: &str) -> Result<Vec<u64>, HarnessError> {
     let bad = |reason: &str| HarnessError::BadSeeds {
         arg: arg.to_string(),
@@ -38,13 +44,28 @@ pub fn parse_seeds(arg: &str) -> Result<Vec<u64>, HarnessError> {
             .parse::<u64>()
             .map_err(|_| bad(&format!("`{}` is not a non-negative integer", s.trim())))
     };
+    let too_many = |n: u128| {
+        bad(&format!(
+            "it names {n} seeds; at most {MAX_SEEDS} are allowed (a typo in the range?)"
+        ))
+    };
+    let range = |lo: u64, hi_exclusive: u128| {
+        let n = hi_exclusive.saturating_sub(lo as u128);
+        if n > MAX_SEEDS as u128 {
+            return Err(too_many(n));
+        }
+        Ok((0..n as u64).map(|k| lo + k).collect())
+    };
     let seeds: Vec<u64> = if let Some((a, b)) = arg.split_once("..=") {
-        (num(a)?..=num(b)?).collect()
+        range(num(a)?, num(b)? as u128 + 1)?
     } else if let Some((a, b)) = arg.split_once("..") {
-        (num(a)?..num(b)?).collect()
+        range(num(a)?, num(b)? as u128)?
     } else {
         arg.split(',').map(num).collect::<Result<_, _>>()?
     };
+    if seeds.len() as u64 > MAX_SEEDS {
+        return Err(too_many(seeds.len() as u128));
+    }
     if seeds.is_empty() {
         return Err(bad("the range is empty"));
     }
@@ -812,6 +833,15 @@ mod tests {
         assert_eq!(parse_seeds("7").unwrap(), vec![7]);
         for bad in ["3..3", "a..4", "1,1", "", "-1"] {
             assert!(parse_seeds(bad).is_err(), "{bad}");
+        }
+        // Ranges are counted before they are built: a billion seeds is refused at once.
+        assert_eq!(parse_seeds("0..100000").unwrap().len(), 100_000);
+        assert_eq!(parse_seeds("5..=100004").unwrap().len(), 100_000);
+        let max = u64::MAX;
+        assert_eq!(parse_seeds(&format!("{max}..={max}")).unwrap(), vec![max]);
+        for huge in ["0..100001", "0..1000000000", "0..=18446744073709551615"] {
+            let e = parse_seeds(huge).unwrap_err().to_string();
+            assert!(e.contains("at most 100000 are allowed"), "{huge}: {e}");
         }
     }
 

@@ -175,7 +175,7 @@ fn malformed_set_and_config_file() {
     let missing = dir.path().join("missing.toml");
     run(
         with(&["--config", missing.to_str().unwrap()]),
-        &["malformed config file", "missing.toml"],
+        &["missing.toml cannot be read as a config file (--config)"],
     );
     assert!(!Path::new(out).exists(), "nothing written");
 }
@@ -507,6 +507,53 @@ fn learner_refused_settings_are_bad_input_before_any_run() {
         out,
         &["--set", "dvrl.sac.eval_every_episodes=0"],
         &["eval_every_episodes must be positive"],
+    );
+    // Settings that used to pass the check and then failed mid-run, or did nothing.
+    for heads in ["3", "0"] {
+        check(
+            "p3o-attention",
+            "linear-2d",
+            out,
+            &["--set", &format!("p3o-attention.attention_heads={heads}")],
+            &[&format!(
+                "attention_heads must divide the attention width 128 (1, 2, 4, 8, …), got {heads}"
+            )],
+        );
+    }
+    for (set, needle) in [
+        (
+            "dvrl.sac.adam_beta1=1.5",
+            "adam_beta1 must lie in [0, 1), got 1.5",
+        ),
+        (
+            "dvrl.sac.adam_epsilon=0",
+            "adam_epsilon must be finite and positive",
+        ),
+        (
+            "dvrl.sac.target_entropy=nan",
+            "target_entropy must be a finite number",
+        ),
+        (
+            "dvrl.sac.policy_lr=inf",
+            "learning rates must be finite and positive",
+        ),
+        ("dvrl.num_batches=0", "DVRL needs batch_size, num_batches"),
+    ] {
+        check("dvrl", "light-dark-2d", out, &["--set", set], &[needle]);
+    }
+    check(
+        "slac",
+        "light-dark-2d",
+        out,
+        &["--set", "slac.num_batches=0"],
+        &["SLAC needs batch_size and num_batches"],
+    );
+    check(
+        "dualsmc",
+        "light-dark-2d",
+        out,
+        &["--set", "dualsmc.num_batches=0"],
+        &["DualSMC needs batch_size, num_batches"],
     );
     // A quirk of another method would do nothing.
     check(

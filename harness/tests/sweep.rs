@@ -471,7 +471,18 @@ fn a_different_config_is_refused_and_nothing_is_overwritten() {
     let e = plan(&other_task, &Test)
         .err()
         .expect("task option conflict");
-    assert!(e.to_string().contains("task options"), "{e}");
+    // The light-dark directory is refused, naming the option; pendulum's would not be.
+    assert!(
+        e.to_string().contains("light-dark-2d")
+            && e.to_string().contains(
+                "task_options.light_dark.dynamics = \"reference\" there, \"trapezoidal\" now"
+            ),
+        "{e}"
+    );
+    let mut pendulum_only = other_task.clone();
+    pendulum_only.tasks = vec![TaskName::Pendulum];
+    let p = plan(&pendulum_only, &Test).expect("a light-dark option does not act on pendulum");
+    assert!(p.runs.is_empty(), "pendulum's finished runs are kept");
 
     assert_eq!(std::fs::read(&csv_path).unwrap(), csv);
     assert_eq!(std::fs::read(&cfg_path).unwrap(), cfg);

@@ -489,6 +489,15 @@ impl P3oConfig {
                 ));
             }
         }
+        if self.policy == PolicyKind::Attention {
+            let width = crate::nets::AttentionEncoderConfig::new(1).d_attention;
+            if self.attention_heads == 0 || !width.is_multiple_of(self.attention_heads) {
+                return bad(format!(
+                    "attention_heads must divide the attention width {width} (1, 2, 4, 8, …), got {}",
+                    self.attention_heads
+                ));
+            }
+        }
         if !self.fit_method.is_adam() && self.policy != PolicyKind::Linear {
             return bad(format!(
                 "fit_method `{}` needs the linear policy (only its fit has a closed form); this run's policy is {:?}",

@@ -100,6 +100,24 @@ pub struct TaskOptions {
     pub triangulation: TriangulationOptions,
 }
 
+impl TaskOptions {
+    /// The options that act on `task`, the other tasks' left at their defaults: two
+    /// option sets give the same `task` exactly when their `for_task(task)` are equal.
+    pub fn for_task(&self, task: TaskName) -> TaskOptions {
+        let Self {
+            light_dark,
+            triangulation,
+        } = *self;
+        let mut o = TaskOptions::default();
+        match task {
+            TaskName::LightDark2d => o.light_dark = light_dark,
+            TaskName::Triangulation => o.triangulation = triangulation,
+            TaskName::Pendulum | TaskName::Cartpole | TaskName::Linear2d => {}
+        }
+        o
+    }
+}
+
 /// Any of the five tasks, dispatched statically (a `match`, no virtual calls).
 #[derive(Debug, Clone)]
 pub enum Task {

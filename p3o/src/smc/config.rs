@@ -56,25 +56,42 @@ pub enum Extraction {
     /// Genealogy tracing of `N` paths (§7.1).
     Tracing {
         /// Draw the `N` final particles from `W_T` with the outer resampler (reference
-        /// default), instead of taking each final particle once.
+        /// default, and the default when only `kind` is given), instead of taking each
+        /// final particle once.
+        #[serde(default = "default_resample")]
         resample: bool,
     },
     /// MCMC backward sampling of `⌊N·mult⌋` paths (§7.4).
     Mcmc {
         /// Paths per outer particle (default 2).
+        #[serde(default = "default_mult")]
         mult: f64,
     },
     /// Full forward-filtering backward-sampling of `⌊N·mult⌋` paths (§7.5); costs `N`
     /// times more than MCMC, for small `N`.
     Ffbs {
-        /// Paths per outer particle.
+        /// Paths per outer particle (default 2, the reference's `backward_sampling_mult`).
+        #[serde(default = "default_mult")]
         mult: f64,
     },
 }
 
+/// [`Extraction::Tracing`]'s `resample` when a configuration gives only the kind.
+fn default_resample() -> bool {
+    true
+}
+
+/// The paths per outer particle of MCMC and FFBS when a configuration gives only the
+/// kind (the reference's `backward_sampling_mult`).
+fn default_mult() -> f64 {
+    2.0
+}
+
 impl Default for Extraction {
     fn default() -> Self {
-        Extraction::Mcmc { mult: 2.0 }
+        Extraction::Mcmc {
+            mult: default_mult(),
+        }
     }
 }
 
