@@ -490,9 +490,12 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
     let mut partial_belief_ok = true;
     let started = Instant::now();
     let checkpoint = checkpoint_file(&run.dir, run.key.seed);
+    // The step of the checkpoint the run goes on from: its evaluations up to there come
+    // again from the checkpoint, into the CSV, but are not shown as new.
+    let resumed_at = std::cell::Cell::new(None);
     let (mut save, mut note) = (
         checkpoint_saver(&label, &checkpoint, progress),
-        checkpoint_note(&label, &checkpoint, progress),
+        checkpoint_note(&label, &checkpoint, progress, &resumed_at),
     );
     let checkpoints = run
         .checkpoint_every
@@ -520,7 +523,9 @@ pub fn execute_run(run: &PlannedRun, progress: &Progress) -> Result<PathBuf, Har
                     partial_belief_ok = false;
                     progress.println(&format!("{label}: warning: {e}; the run goes on"));
                 }
-                bar.report(r);
+                if resumed_at.get().is_none_or(|step| r.step > step) {
+                    bar.report(r);
+                }
             },
             checkpoints,
         )
@@ -621,10 +626,12 @@ fn checkpoint_note<'a>(
     label: &'a str,
     path: &'a Path,
     progress: &'a Progress,
+    resumed_at: &'a std::cell::Cell<Option<u64>>,
 ) -> impl FnMut(CheckpointUse) + 'a {
     move |what: CheckpointUse| {
         let (why, not_used, start) = match what {
             CheckpointUse::Resumed { step, detail } => {
+                resumed_at.set(Some(step));
                 crate::interrupt::checkpointed(label, step);
                 progress.println(&format!(
                     "{label}: goes on from its checkpoint at step {step} ({detail})"
@@ -638,6 +645,7 @@ fn checkpoint_note<'a>(
                 "trains from its start instead",
             ),
         };
+        resumed_at.set(None);
         crate::interrupt::forget_checkpoint(label);
         let removed = match fs::remove_file(path) {
             Ok(()) => "removed it".to_string(),

@@ -518,6 +518,18 @@ fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
         account.contains(&format!("step {step}")),
         "{account} / {said}"
     );
+    // The evaluations up to the checkpoint come back into the CSV, but the log shows
+    // only the new ones.
+    let from: u64 = step.parse().unwrap();
+    let shown: Vec<u64> = said
+        .lines()
+        .filter(|l| l.contains(" iteration ") && l.contains(" return "))
+        .filter_map(|l| l.split(": step ").nth(1)?.split(' ').next()?.parse().ok())
+        .collect();
+    assert!(
+        !shown.is_empty() && shown.iter().all(|&s| s > from),
+        "{shown:?} after step {from}: {said}"
+    );
     assert_eq!(
         without_timings(&csv(&stopped)),
         without_timings(&csv(&whole))
