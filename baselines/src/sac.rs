@@ -506,7 +506,11 @@ pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
 macro_rules! learner_state_methods {
     () => {
         fn settings(&self) -> String {
-            format!("{:?} {:?}", self.task, self.config)
+            // Whether evaluations run beside training changes no number a run reports:
+            // a run may go on from its checkpoint with the switch flipped.
+            let mut config = self.config;
+            config.sac.overlap_evaluation = false;
+            format!("{:?} {config:?}", self.task)
         }
         fn save_state(&self) -> crate::sac::LearnerState {
             crate::sac::LearnerState::save(
@@ -1030,7 +1034,7 @@ fn validate(c: &SacConfig) -> Result<(), BaselineError> {
         || c.log_std_min.partial_cmp(&c.log_std_max) != Some(std::cmp::Ordering::Less)
     {
         return bad(format!(
-            "log_std_min ({}) must be below log_std_max ({})",
+            "log_std_min ({}) and log_std_max ({}) must be finite, with log_std_min below",
             c.log_std_min, c.log_std_max
         ));
     }

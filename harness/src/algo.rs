@@ -111,9 +111,10 @@ impl Algorithm {
         }
     }
 
-    /// Settings of the learner's configuration that change no reported number, only when
-    /// the work is done (the baselines' evaluation beside training): results written with
-    /// one value may be continued with the other.
+    /// Settings of the learner's configuration that change no reported number apart from
+    /// the time columns, only when the work is done (the baselines' evaluation beside
+    /// training): results and checkpoints written with one value are continued with the
+    /// other (the directory's `config.toml` keeps the value of its first runs).
     pub fn result_neutral_keys(self) -> &'static [&'static [&'static str]] {
         match self {
             Algorithm::P3o | Algorithm::P3oAttention => &[],

@@ -75,6 +75,7 @@ pub enum StudyCommand {
     /// `linear-2d-lqg` of EVALUATION.md §4.3, not a `--preset` of `harness list`) per
     /// seed; write `smc_policy_training.csv`, `lqg_optimal_baseline.csv` and
     /// `lqg_tempered_objective.csv` (learned vs LQR gains under P3O's objective).
+    #[command(allow_negative_numbers = true)]
     Lqg {
         /// Training seeds: `0..3`, `0..=2`, `1,4` or `3`.
         #[arg(long, default_value = "0..3")]
@@ -103,6 +104,7 @@ pub enum StudyCommand {
     },
     /// The linear-2d gradient-variance study (EVALUATION.md §5.1): write
     /// `tempering_covariance_trace.csv`, `tempering_log_marginal.csv` and the per-seed values.
+    #[command(allow_negative_numbers = true)]
     Eta {
         /// Temperatures η, comma-separated (default: the reference's nine).
         #[arg(long, value_delimiter = ',')]
@@ -122,6 +124,7 @@ pub enum StudyCommand {
     },
     /// One P3O run on light-dark-2d or triangulation; write the final evaluation's mean
     /// belief path (`light_dark_belief.csv` / `triangulation_belief.csv`) and its curve.
+    #[command(allow_negative_numbers = true)]
     Trajectory {
         /// `light-dark-2d` or `triangulation`.
         #[arg(long)]
@@ -582,13 +585,15 @@ fn lqg(a: &LqgArgs) -> Result<(), HarnessError> {
             reason: "must be at least 1 (the CSV has one row per iteration)".into(),
         });
     }
-    let record = a.out.join("study.toml");
-    if record.exists() {
+    // `study lqg` writes the same file beside its own CSVs: leave that one to it.
+    if let Some(own) = ["smc_policy_training.csv", "lqg_tempered_objective.csv"]
+        .iter()
+        .find(|f| a.out.join(f).exists())
+    {
         return Err(HarnessError::BadPath {
             path: a.out.clone(),
             reason: format!(
-                "holds a study ({}), whose lqg_optimal_baseline.csv belongs to it; write the optimum into another --out",
-                record.display()
+                "holds a `study lqg` ({own}), whose lqg_optimal_baseline.csv belongs to it; write the optimum into another --out"
             ),
         });
     }
@@ -620,8 +625,13 @@ fn seed_list(seeds: &str) -> Result<toml::Value, HarnessError> {
 fn study(c: StudyCommand) -> Result<(), HarnessError> {
     use crate::study;
     use toml::Value;
-    // What shapes a study's numbers, recorded in (and checked against) `out/study.toml`.
-    let (out, settings): (&std::path::Path, Vec<(&str, Value)>) = match &c {
+    // What shapes a study's numbers, recorded in (and checked against) `out/study.toml`,
+    // and the stand-ins that builds before 2026-12-25 recorded for the flags left out
+    // (`-1`, `(default)`, `[]`), so that their directories still take the same command.
+    type Settings<'a> = Vec<(&'a str, Value)>;
+    let omitted =
+        |given: bool, key: &'static str, stand_in: Value| (!given).then_some((key, stand_in));
+    let (out, settings, legacy): (&std::path::Path, Settings, Settings) = match &c {
         StudyCommand::Lqg {
             seeds,
             iterations,
@@ -631,6 +641,14 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
             out,
             ..
         } => {
+            let legacy = [
+                omitted(iterations.is_some(), "iterations", Value::from(-1)),
+                omitted(
+                    slew_rate_penalty.is_some(),
+                    "slew_rate_penalty",
+                    Value::from(-1.0),
+                ),
+            ];
             let (iterations, lambda) = study::lqg_settings(*iterations, *slew_rate_penalty)?;
             (
                 out,
@@ -642,6 +660,7 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
                     ("fit_method", Value::from(fit_method.as_str())),
                     ("slew_rate_penalty", Value::from(lambda)),
                 ],
+                legacy.into_iter().flatten().collect(),
             )
         }
         StudyCommand::Eta {
@@ -650,15 +669,29 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
             particles,
             out,
             ..
-        } => (
-            out,
-            vec![
-                ("study", Value::from("eta")),
-                ("temperatures", Value::from(temperatures.clone())),
-                ("seeds", seed_list(seeds)?),
-                ("particles", Value::from(*particles as i64)),
-            ],
-        ),
+        } => {
+            let effective = if temperatures.is_empty() {
+                p3o::study::GradientStudy::default().temperatures
+            } else {
+                temperatures.clone()
+            };
+            (
+                out,
+                vec![
+                    ("study", Value::from("eta")),
+                    ("temperatures", Value::from(effective)),
+                    ("seeds", seed_list(seeds)?),
+                    ("particles", Value::from(*particles as i64)),
+                ],
+                omitted(
+                    !temperatures.is_empty(),
+                    "temperatures",
+                    Value::Array(vec![]),
+                )
+                .into_iter()
+                .collect(),
+            )
+        }
         StudyCommand::Trajectory {
             env,
             preset,
@@ -667,6 +700,10 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
             out,
             ..
         } => {
+            let legacy = [
+                omitted(preset.is_some(), "preset", Value::from("(default)")),
+                omitted(iterations.is_some(), "iterations", Value::from(-1)),
+            ];
             let task: TaskName = env.trim().parse()?;
             let (preset, iterations) =
                 study::trajectory_settings(task, preset.as_deref(), *iterations)?;
@@ -679,6 +716,7 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
                     ("iterations", Value::from(iterations as i64)),
                     ("seed", Value::from(*seed as i64)),
                 ],
+                legacy.into_iter().flatten().collect(),
             )
         }
     };
@@ -686,7 +724,13 @@ fn study(c: StudyCommand) -> Result<(), HarnessError> {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-    let (record, note) = study::guard_study(out, settings)?;
+    // The same command as an older build recorded it (only when a flag was left out).
+    let legacy = (!legacy.is_empty()).then(|| {
+        let mut t = settings.clone();
+        t.extend(legacy.into_iter().map(|(k, v)| (k.to_string(), v)));
+        t
+    });
+    let (record, note) = study::guard_study(out, settings, legacy)?;
     if let Some(note) = note {
         eprintln!("note: {note}");
     }

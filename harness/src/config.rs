@@ -295,7 +295,13 @@ impl Overrides {
                 Algorithm::valid_names()
             ))
         })?;
-        set_path(target, &path[1..], value).map_err(bad)
+        // Merged as a one-key table, under the same rules as a config file: a `kind` that
+        // changes a tagged enum's variant replaces the table given before (by a
+        // `--config` file or an earlier `--set`).
+        let mut one = toml::Table::new();
+        set_path(&mut one, &path[1..], value).map_err(bad)?;
+        merge_into(target, &one);
+        Ok(())
     }
 
     fn target(&mut self, prefix: &str) -> Result<&mut toml::Table, ()> {
@@ -685,6 +691,22 @@ mod tests {
             method(&["p3o.extraction.method.mult=3"]),
             Extraction::Mcmc { mult: 3.0 }
         );
+        // A `--set` of the kind switches what a `--config` file gave (a written
+        // config.toml holds the whole table, `resample` included).
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("c.toml");
+        std::fs::write(
+            &file,
+            "[p3o.extraction.method]\nkind = \"tracing\"\nresample = false\n",
+        )
+        .unwrap();
+        let mut o = Overrides::default();
+        o.add_file(&file).unwrap();
+        o.add_set("p3o.extraction.method.kind=mcmc").unwrap();
+        let mut t = base();
+        merge_into(&mut t, &o.algorithm(Algorithm::P3o));
+        let c: p3o::P3oConfig = t.try_into().unwrap();
+        assert_eq!(c.extraction.method, Extraction::Mcmc { mult: 2.0 });
         assert_eq!(
             method(&[
                 "p3o.extraction.method.kind=mcmc",

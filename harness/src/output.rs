@@ -570,7 +570,6 @@ pub fn prepare_run_dir(
     config: &ResolvedConfig,
     mode: DirCheck,
 ) -> Result<Option<String>, HarnessError> {
-    check_directory_path(dir, "--out")?;
     let path = dir.join("config.toml");
     let existing = read_run_config(dir)?;
     let conflict = match &existing {
@@ -657,6 +656,12 @@ pub fn read_run_config(dir: &Path) -> Result<Option<ResolvedConfig>, HarnessErro
 /// a directory, `flag` the option that gave it; `Ok` if there is none (`dir` may not
 /// exist yet).
 pub fn check_directory_path(dir: &Path, flag: &str) -> Result<(), HarnessError> {
+    check_no_file_above(dir, flag)?;
+    check_writable(dir, flag)
+}
+
+/// The first half of [`check_directory_path`]: no folder of `dir` is a file.
+pub fn check_no_file_above(dir: &Path, flag: &str) -> Result<(), HarnessError> {
     if let Some(file) = dir
         .ancestors()
         .filter(|a| !a.as_os_str().is_empty())
@@ -668,8 +673,12 @@ pub fn check_directory_path(dir: &Path, flag: &str) -> Result<(), HarnessError> 
             reason: format!("is a file, not a directory (check {flag})"),
         });
     }
-    // The deepest directory that exists must let this process create entries in it (a
-    // dry run checks this too, without writing anything).
+    Ok(())
+}
+
+/// The second half of [`check_directory_path`]: the deepest folder of `dir` that exists
+/// lets this process create entries in it (checked without writing anything).
+pub fn check_writable(dir: &Path, flag: &str) -> Result<(), HarnessError> {
     let existing = dir
         .ancestors()
         .map(|a| {
@@ -693,22 +702,29 @@ pub fn check_directory_path(dir: &Path, flag: &str) -> Result<(), HarnessError> 
     Ok(())
 }
 
-/// Whether this process may create files in the directory `dir` (`access(2)` with write
-/// and search permission: the real user's rights, root's included, and a read-only
-/// mount).
+/// Whether this process may create files in the directory `dir` (`faccessat(2)` for
+/// write and search permission with the effective ids: root's rights and capabilities
+/// count, and a read-only mount refuses).
 fn may_create_in(dir: &Path) -> bool {
     use std::os::unix::ffi::OsStrExt;
     let Ok(c) = std::ffi::CString::new(dir.as_os_str().as_bytes()) else {
         return true; // a path with a NUL byte fails later, with the OS's own message
     };
-    // SAFETY: `c` is a valid NUL-terminated string that outlives the call; `access` only
-    // reads it.
-    unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) == 0 }
+    // SAFETY: `c` is a valid NUL-terminated string that outlives the call; `faccessat`
+    // only reads it.
+    unsafe {
+        libc::faccessat(
+            libc::AT_FDCWD,
+            c.as_ptr(),
+            libc::W_OK | libc::X_OK,
+            libc::AT_EACCESS,
+        ) == 0
+    }
 }
 
 fn not_a_directory(dir: &Path) -> HarnessError {
     // The first component of `dir` that exists and is not a directory: usually `--out`.
-    check_directory_path(dir, "--out")
+    check_no_file_above(dir, "--out")
         .err()
         .unwrap_or_else(|| HarnessError::BadPath {
             path: dir.to_path_buf(),

@@ -371,11 +371,14 @@ impl StudyRecord {
 /// `study.toml` records other settings is refused ([`HarnessError::ConfigConflict`],
 /// nothing is overwritten: use another `--out`); one with the same settings is rerun in
 /// place. A directory that holds CSVs but no `study.toml` (an interrupted study, or one
-/// written before studies kept a record) is overwritten with a note. Returns the record
-/// to write after the study and that note.
+/// written before studies kept a record) is overwritten with a note. `legacy`: the same
+/// settings as older builds recorded them (stand-ins for flags left out), also accepted
+/// (the record is then rewritten with `settings`). Returns the record to write after the
+/// study and that note.
 pub fn guard_study(
     out: &Path,
     settings: toml::Table,
+    legacy: Option<toml::Table>,
 ) -> Result<(StudyRecord, Option<String>), HarnessError> {
     let path = out.join("study.toml");
     let mut record = toml::Table::new();
@@ -395,7 +398,10 @@ pub fn guard_study(
                         path: path.clone(),
                         reason: crate::error::one_line(&e.to_string()),
                     })?;
-            if there.get("settings") != record.get("settings") {
+            let legacy = legacy.map(toml::Value::Table);
+            if there.get("settings") != record.get("settings")
+                && (legacy.is_none() || there.get("settings") != legacy.as_ref())
+            {
                 let show = |t: Option<&toml::Value>| {
                     t.map_or("nothing".to_string(), |v| v.to_string().replace('\n', " "))
                 };
@@ -465,7 +471,7 @@ mod tests {
     fn a_study_directory_keeps_its_settings() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("eta");
-        let (record, note) = guard_study(&out, settings(0.5)).unwrap();
+        let (record, note) = guard_study(&out, settings(0.5), None).unwrap();
         assert_eq!(note, None);
         assert!(
             !out.join("study.toml").exists(),
@@ -476,8 +482,8 @@ mod tests {
         record.write().unwrap();
         let record = std::fs::read_to_string(out.join("study.toml")).unwrap();
         assert!(record.contains("temperatures = [0.5]"), "{record}");
-        assert_eq!(guard_study(&out, settings(0.5)).unwrap().1, None);
-        let e = guard_study(&out, settings(0.1)).unwrap_err();
+        assert_eq!(guard_study(&out, settings(0.5), None).unwrap().1, None);
+        let e = guard_study(&out, settings(0.1), None).unwrap_err();
         assert!(matches!(e, HarnessError::ConfigConflict { .. }), "{e}");
         assert!(e.to_string().contains("[0.1]"), "{e}");
         assert_eq!(
@@ -491,7 +497,31 @@ mod tests {
         let old = dir.path().join("old");
         std::fs::create_dir(&old).unwrap();
         std::fs::write(old.join("tempering_log_marginal.csv"), "x\n1\n").unwrap();
-        let note = guard_study(&old, settings(0.5)).unwrap().1.unwrap();
+        let note = guard_study(&old, settings(0.5), None).unwrap().1.unwrap();
         assert!(note.contains("no study.toml"), "{note}");
+    }
+
+    /// A record an older build wrote with stand-ins for the flags left out takes the same
+    /// command (whose record now holds the effective values), and only that command.
+    #[test]
+    fn an_older_builds_record_takes_the_same_command() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("eta");
+        let stand_in = {
+            let mut t = settings(0.5);
+            t.insert("temperatures".into(), toml::Value::Array(vec![]));
+            t
+        };
+        let (record, _) = guard_study(&out, stand_in.clone(), None).unwrap();
+        std::fs::create_dir_all(&out).unwrap();
+        record.write().unwrap();
+        // The effective list with the stand-in as the legacy form: accepted.
+        let (record, _) = guard_study(&out, settings(0.5), Some(stand_in.clone())).unwrap();
+        // Another effective list whose legacy form is not what is recorded: refused.
+        assert!(guard_study(&out, settings(0.1), Some(settings(0.2))).is_err());
+        record.write().unwrap();
+        let text = std::fs::read_to_string(out.join("study.toml")).unwrap();
+        assert!(text.contains("temperatures = [0.5]"), "rewritten: {text}");
+        assert!(guard_study(&out, settings(0.5), None).is_ok());
     }
 }

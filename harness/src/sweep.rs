@@ -313,6 +313,16 @@ pub fn plan(req: &SweepRequest, registry: &dyn Registry) -> Result<Plan, Harness
         if req.dry_run {
             notes.extend(note);
         }
+        // A directory a run is due in must take its files; one whose runs have all
+        // finished is only read (an archived, read-only results tree can be planned).
+        let due = mine.iter().any(|k| {
+            k.task == config.run.task
+                && k.algorithm == config.run.algorithm
+                && !run_csv(dir, k.seed).exists()
+        });
+        if due {
+            crate::output::check_writable(dir, "--out")?;
+        }
     }
     if !req.dry_run {
         for (config, dir) in &dirs {

@@ -332,6 +332,19 @@ fn lqg_optimum_csv() {
         "{reward:?} ± {sem:?}"
     );
     assert!(sem[0] > 0.0 && sem[0] < 0.2);
+    // A `study lqg` folder keeps its own baseline CSV.
+    let study = dir.path().join("study");
+    std::fs::create_dir_all(&study).unwrap();
+    std::fs::write(
+        study.join("smc_policy_training.csv"),
+        "Iteration,Reward\n0,-3\n",
+    )
+    .unwrap();
+    assert_usage_error(
+        &["lqg", "--out", study.to_str().unwrap()],
+        &["holds a `study lqg` (smc_policy_training.csv)"],
+    );
+    assert!(!study.join("lqg_optimal_baseline.csv").exists());
     assert_usage_error(
         &["lqg", "--out", out, "--init", "perfect"],
         &["--init", "`perfect` is not valid", "oracle, prior-mean"],

@@ -390,7 +390,7 @@ fn with_a_shape_transposed(bytes: &[u8], format: u32) -> Vec<u8> {
 /// learner cannot restore, are removed with a warning and the run trains from its start,
 /// to the same CSV. `settings` shrink the run;
 /// `algo` is its algorithm on light-dark-2d, seed 0.
-fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
+fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str], resume_with: &[&str]) {
     use std::os::unix::process::ExitStatusExt;
     let dir = tempfile::tempdir().unwrap();
     let run = |out: &Path, extra: &[&str]| {
@@ -506,7 +506,10 @@ fn stopped_run_goes_on_from_its_checkpoint(algo: &str, settings: &[&str]) {
         ],
     );
 
-    let again = run(&stopped, &every).output().unwrap();
+    // The resumed run may differ from the stopped one in settings that change no
+    // reported number (`resume_with`).
+    let resume: Vec<&str> = every.iter().chain(resume_with).copied().collect();
+    let again = run(&stopped, &resume).output().unwrap();
     let said = String::from_utf8_lossy(&again.stdout);
     assert!(again.status.success(), "{again:?}");
     let step = said
@@ -557,13 +560,15 @@ fn a_stopped_baseline_run_goes_on_from_its_checkpoint() {
             "--set",
             "dvrl.num_batches=2",
         ],
+        // Evaluating beside training gives the same reports: the checkpoint still serves.
+        &["--set", "dvrl.sac.overlap_evaluation=true"],
     );
 }
 
 /// P3O's recurrent policy, stopped after its first iteration.
 #[test]
 fn a_stopped_p3o_run_goes_on_from_its_checkpoint() {
-    stopped_run_goes_on_from_its_checkpoint("p3o", TINY_P3O);
+    stopped_run_goes_on_from_its_checkpoint("p3o", TINY_P3O, &[]);
 }
 
 /// Output into a pipe whose reader has gone (`harness list | head -1`) ends the harness
