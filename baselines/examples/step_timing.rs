@@ -81,7 +81,7 @@ fn run() {
         }
         let (nets, cfg) = (dsmc.planner_nets(), dsmc.planner_config());
         time("DualSMC planner call (P = M = 32, K = 5)", 10, || {
-            plan(&task, beliefs.get(0), 3, &nets, &cfg, &mut rng);
+            plan(&task, beliefs.get(0), 3, &nets, &cfg, &mut rng).unwrap();
         });
         time("DualSMC learned episode (planner every step)", 1, || {
             dsmc.collect(true, &mut stream(3, &[0]), &mut stream(3, &[1]))

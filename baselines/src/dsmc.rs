@@ -89,7 +89,7 @@ pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
     nets: &N,
     cfg: &PlannerConfig,
     rng: &mut Rng,
-) -> PlanOutcome {
+) -> Result<PlanOutcome, BaselineError> {
     let (ds, da, horizon) = (task.state_dim(), task.action_dim(), task.horizon());
     let (np, m) = (cfg.particles.max(1), belief.len());
     let cloud_len = m * ds;
@@ -105,11 +105,11 @@ pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
     let (mut actions, _) = nets.sample(&clouds, np, rng);
     let first_samples = actions.clone();
     if cfg.unnormalised_init && cfg.skip_collapsed {
-        return PlanOutcome {
+        return Ok(PlanOutcome {
             action: first_samples[..da].to_vec(),
             first_samples,
             chosen: 0,
-        };
+        });
     }
     let mut tau = vec![t; np];
     let mut done = vec![false; np];
@@ -121,7 +121,7 @@ pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
     let mut ancestors: Vec<Vec<usize>> = Vec::with_capacity(cfg.steps);
     let mut parents = vec![0usize; np];
     let mut next = [0.0; MAX_DIM];
-    for _k in 0..cfg.steps {
+    for depth in 0..cfg.steps {
         if done.iter().any(|&d| d) {
             ancestors.push((0..np).collect());
             continue;
@@ -197,6 +197,16 @@ pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
             }
             log_w[i] = acc / m as f64;
         }
+        // A NaN would make every weight NaN and systematic resampling would then pick
+        // particle 0 throughout, silently: it is an error, naming where it arose.
+        if let Some((particle, &value)) = log_w.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(BaselineError::PlannerWeights {
+                t,
+                depth,
+                particle,
+                value,
+            });
+        }
         normalise(&log_w, &mut weights);
         clouds = new_clouds;
         actions = new_actions;
@@ -212,11 +222,11 @@ pub fn plan<P: Pomdp + ?Sized, N: PlannerNets + ?Sized>(
     }
     let c = rng.random_range(0..np);
     let chosen = lineage[c];
-    PlanOutcome {
+    Ok(PlanOutcome {
         action: first_samples[chosen * da..(chosen + 1) * da].to_vec(),
         first_samples,
         chosen,
-    }
+    })
 }
 
 /// Rows of critic inputs: states `n × d_s`, actions `n × d_a`, normalised times `n`.
@@ -375,7 +385,7 @@ impl<P: Pomdp + ?Sized> Actor for PlannerActor<'_, P> {
         rng: &mut Rng,
         action: &mut [f64],
     ) -> Result<(), BaselineError> {
-        let out = plan(self.nets.task, belief, t, &self.nets, &self.config, rng);
+        let out = plan(self.nets.task, belief, t, &self.nets, &self.config, rng)?;
         action.copy_from_slice(&out.action);
         Ok(())
     }
@@ -863,6 +873,67 @@ mod tests {
         }
     }
 
+    /// [`Fake`], whose critic gives NaN for the target network's rows past the first.
+    struct NanCritic(Fake);
+    impl PlannerNets for NanCritic {
+        fn sample(&self, clouds: &[f64], n: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
+            self.0.sample(clouds, n, rng)
+        }
+        fn q(&self, s: &[f64], actions: &[f64], t: &[f64], target: bool) -> Vec<f64> {
+            let mut q = self.0.q(s, actions, t, target);
+            if target && q.len() > 5 {
+                q[5] = f64::NAN;
+            }
+            q
+        }
+    }
+
+    #[test]
+    fn a_non_finite_advantage_is_an_error_naming_where() {
+        let task = Task::from_name("light-dark-2d").unwrap();
+        let b = fixed_belief(&task, 4);
+        let cfg = PlannerConfig {
+            particles: 8,
+            steps: 3,
+            gamma: 0.99,
+            alpha: 0.2,
+            unnormalised_init: false,
+            past_horizon: false,
+            skip_collapsed: false,
+        };
+        // Without the NaN the same call plans.
+        plan(
+            &task,
+            b.get(0),
+            2,
+            &Fake { da: 2 },
+            &cfg,
+            &mut stream(1, &[]),
+        )
+        .unwrap();
+        let err = plan(
+            &task,
+            b.get(0),
+            2,
+            &NanCritic(Fake { da: 2 }),
+            &cfg,
+            &mut stream(1, &[]),
+        )
+        .expect_err("a NaN critic value must not give an action");
+        match &err {
+            // Row 5 of the 8 × 4 (particle, cloud) rows belongs to planner particle 1.
+            BaselineError::PlannerWeights {
+                t: 2,
+                depth: 0,
+                particle: 1,
+                value,
+            } => assert!(value.is_nan()),
+            other => panic!("unexpected error {other:?}"),
+        }
+        let text = err.to_string();
+        assert!(text.contains("planner particle 1 at depth 0"), "{text}");
+    }
+
     fn fixed_belief(task: &Task, m: usize) -> Beliefs {
         let mut b = Beliefs::new(1, m, task.state_dim());
         let mut rng = stream(5, &[]);
@@ -890,7 +961,7 @@ mod tests {
         let (mut planned, mut bare, mut first_chosen) = (Vec::new(), Vec::new(), 0);
         for k in 0..trials {
             let mut rng = stream(7, &[k]);
-            let out = plan(&task, b.get(0), 3, &nets, &cfg, &mut rng);
+            let out = plan(&task, b.get(0), 3, &nets, &cfg, &mut rng).unwrap();
             planned.push(out.action[0]);
             // A bare policy sample: the first depth-0 sample, independent of the weights.
             bare.push(out.first_samples[0]);
@@ -1046,7 +1117,7 @@ mod tests {
                 past_horizon: quirk,
                 skip_collapsed: false,
             };
-            plan(&task, b.get(0), t, &nets, &cfg, &mut stream(1, &[]));
+            plan(&task, b.get(0), t, &nets, &cfg, &mut stream(1, &[])).unwrap();
             let calls = nets.0.load(std::sync::atomic::Ordering::Relaxed);
             assert_eq!(calls, depths, "quirk {quirk}, t = {t}");
         }
@@ -1067,9 +1138,9 @@ mod tests {
         };
         let nets = Fake { da: 2 };
         for k in 0..10 {
-            let full = plan(&task, b.get(0), 2, &nets, &cfg, &mut stream(3, &[k]));
+            let full = plan(&task, b.get(0), 2, &nets, &cfg, &mut stream(3, &[k])).unwrap();
             cfg.skip_collapsed = true;
-            let fast = plan(&task, b.get(0), 2, &nets, &cfg, &mut stream(3, &[k]));
+            let fast = plan(&task, b.get(0), 2, &nets, &cfg, &mut stream(3, &[k])).unwrap();
             cfg.skip_collapsed = false;
             assert_eq!(full, fast);
         }
@@ -1115,7 +1186,7 @@ mod tests {
         let nets = d.planner_nets();
         let cfg = d.planner_config();
         for k in 0..5 {
-            let out = plan(&task, b.get(0), 10, &nets, &cfg, &mut stream(11, &[k]));
+            let out = plan(&task, b.get(0), 10, &nets, &cfg, &mut stream(11, &[k])).unwrap();
             assert_eq!(out.chosen, 0);
             assert_eq!(out.action, out.first_samples[..1]);
         }
@@ -1127,7 +1198,10 @@ mod tests {
         let (nets2, cfg2) = (d2.planner_nets(), d2.planner_config());
         let others = (0..8)
             .filter(|&k| {
-                plan(&task, b.get(0), 10, &nets2, &cfg2, &mut stream(12, &[k])).chosen != 0
+                plan(&task, b.get(0), 10, &nets2, &cfg2, &mut stream(12, &[k]))
+                    .unwrap()
+                    .chosen
+                    != 0
             })
             .count();
         assert!(others > 0);

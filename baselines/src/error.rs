@@ -35,6 +35,20 @@ pub enum BaselineError {
         /// Gradient steps taken so far.
         step: u64,
     },
+    /// DualSMC's planner scored its particles with a non-finite advantage.
+    #[error(
+        "non-finite advantage ({value}) for planner particle {particle} at depth {depth} of the plan from step {t}: the critic or the rewards gave a non-finite value; lower the learning rates or check the rewards' scale"
+    )]
+    PlannerWeights {
+        /// The task step the plan starts from.
+        t: usize,
+        /// The planner depth (0-based) whose weights are non-finite.
+        depth: usize,
+        /// The first planner particle with a non-finite advantage.
+        particle: usize,
+        /// Its advantage.
+        value: f64,
+    },
     /// A checkpoint that cannot be read or belongs to another run.
     #[error(transparent)]
     Checkpoint(#[from] p3o::nets::checkpoint::CheckpointError),

@@ -1532,7 +1532,9 @@ fn dsmc_planner_matches_the_reference_in_distribution() {
             .into_par_iter()
             .map(|k| {
                 let mut rng = stream(17, &[c as u64, k]);
-                plan(&task, belief.get(0), start, &nets, &cfg, &mut rng).action
+                plan(&task, belief.get(0), start, &nets, &cfg, &mut rng)
+                    .unwrap()
+                    .action
             })
             .collect();
         let theirs = case["actions"]
