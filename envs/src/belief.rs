@@ -18,7 +18,7 @@
 
 use crate::error::EnvError;
 use crate::pomdp::{MAX_DIM, Pomdp};
-use crate::resample::{ESS_THRESHOLD, Resampler, categorical, ess, log_sum_exp};
+use crate::resample::{ResampleWhen, Resampler, categorical, ess, log_sum_exp};
 use crate::rng::Rng;
 use rayon::prelude::*;
 
@@ -77,7 +77,7 @@ impl<'a> Belief<'a> {
     /// Whether the adaptive rule would resample (`ESS < 0.75·M`, strict).
     #[inline]
     pub fn needs_resampling(&self) -> bool {
-        self.ess() < ESS_THRESHOLD * self.len() as f64
+        ResampleWhen::Adaptive.due(self.ess(), self.len())
     }
     /// Normalised weights `W = softmax(lw)` written into `out`.
     pub fn weights(&self, out: &mut [f64]) {
@@ -229,7 +229,19 @@ impl<'a> BeliefMut<'a> {
     /// ancestors and keep the weights. Returns whether it resampled.
     #[inline]
     pub fn resample_if_needed(&mut self, resampler: Resampler, rng: &mut Rng) -> bool {
-        if self.as_ref().needs_resampling() {
+        self.resample_when(ResampleWhen::Adaptive, resampler, rng)
+    }
+
+    /// Resample if `when` says so (the adaptive rule, or every step); otherwise record
+    /// the identity ancestors and keep the weights. Returns whether it resampled.
+    #[inline]
+    pub fn resample_when(
+        &mut self,
+        when: ResampleWhen,
+        resampler: Resampler,
+        rng: &mut Rng,
+    ) -> bool {
+        if when == ResampleWhen::EveryStep || self.as_ref().needs_resampling() {
             self.resample(resampler, rng);
             true
         } else {
@@ -486,6 +498,32 @@ mod tests {
             );
             assert_eq!(v.as_ref().particles.len(), before.len());
         }
+    }
+
+    /// `EveryStep` resamples whatever the ESS, uniform weights included (P3O.md §15's
+    /// always-resample alternative), and `Adaptive` is `resample_if_needed`.
+    #[test]
+    fn every_step_resamples_uniform_weights_too() {
+        let mut rng = stream(4, &[]);
+        let mut b = Beliefs::new(1, 6, 1);
+        let mut v = b.get_mut(0);
+        for (m, x) in v.particles.iter_mut().enumerate() {
+            *x = m as f64;
+        }
+        assert!(!v.resample_when(ResampleWhen::Adaptive, Resampler::Multinomial, &mut rng));
+        assert_eq!(v.ancestors, &[0, 1, 2, 3, 4, 5]);
+        // Multinomial draws from six equal weights repeat an index with probability
+        // 1 − 6!/6⁶ ≈ 0.985; the stream is fixed, so check what it drew is a gather.
+        assert!(v.resample_when(ResampleWhen::EveryStep, Resampler::Multinomial, &mut rng));
+        let anc = v.ancestors.to_vec();
+        assert!(anc != [0, 1, 2, 3, 4, 5], "{anc:?}");
+        for (j, &i) in anc.iter().enumerate() {
+            assert_eq!(v.particles[j], i as f64);
+        }
+        assert!(v.log_weights.iter().all(|&x| x == 0.0));
+        assert!(ResampleWhen::EveryStep.due(6.0, 6));
+        assert!(!ResampleWhen::Adaptive.due(4.5, 6));
+        assert!(ResampleWhen::Adaptive.due(4.49, 6));
     }
 
     /// The threshold is strict (ENVIRONMENTS.md §2.5, EVALUATION.md §7.2.3): M = 4 with

@@ -30,6 +30,6 @@ pub use belief::{Belief, BeliefMut, Beliefs};
 pub use error::EnvError;
 pub use pomdp::Pomdp;
 pub use report::{Report, Reporter};
-pub use resample::Resampler;
+pub use resample::{ResampleWhen, Resampler};
 pub use rng::{Rng, stream};
 pub use tasks::{Task, TaskName, TaskOptions};

@@ -83,6 +83,39 @@ impl Resampler {
     }
 }
 
+/// When a particle filter resamples (P3O.md §15 `history_resampling` and
+/// `belief_resampling`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ResampleWhen {
+    /// The adaptive rule, `ESS < 0.75·n` (strict; the reference, and the default).
+    #[default]
+    Adaptive,
+    /// At every step, whatever the ESS. For the beliefs this makes eq. (14)'s
+    /// integration over the resampling indices exact (D8); for the history particles,
+    /// with the multinomial resampler, it is the setting the Dau–Chopin backward
+    /// sampler assumes (D9).
+    EveryStep,
+}
+
+impl ResampleWhen {
+    /// Whether a filter of `n` particles whose weights have effective sample size `ess`
+    /// resamples now.
+    #[inline]
+    pub fn due(self, ess: f64, n: usize) -> bool {
+        match self {
+            ResampleWhen::Adaptive => ess < ESS_THRESHOLD * n as f64,
+            ResampleWhen::EveryStep => true,
+        }
+    }
+
+    /// Whether this is the default, [`ResampleWhen::Adaptive`] (a `skip_serializing_if`
+    /// predicate: configurations written before the switch existed stay the same).
+    pub fn is_adaptive(&self) -> bool {
+        *self == ResampleWhen::Adaptive
+    }
+}
+
 /// Systematic resampling with the given uniform `u ∈ [0, 1)`: for `j = 0..K−1` the
 /// index is the first `i` with `cumsum(W)_i ≥ (j + u)/K` (a left-sided search), clipped
 /// to `n − 1` in case the cumulative sum falls short of 1 by rounding.

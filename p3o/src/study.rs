@@ -53,6 +53,7 @@ impl Default for GradientStudy {
                 slew_rate_penalty: 0.001,
                 history_resampler: Resampler::Systematic,
                 belief_resampler: Resampler::Systematic,
+                ..SmcConfig::default()
             },
             traced_parameters: 3,
         }

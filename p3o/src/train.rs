@@ -127,6 +127,12 @@ pub struct P3oConfig {
     pub attention_heads: usize,
     /// GRU encoder layout (D1/D2): the reference's (observations only) or the appendix's.
     pub encoder_layout: EncoderLayout,
+    /// Whether the GRU encoder's input is `concat(z, a_prev)` (§15 `encoder_uses_action`,
+    /// D1), changing the input alone; `None` (default): the layout's own input, `z` for
+    /// `Reference` and `(z, a_prev)` for `Appendix`. Not written to a resolved
+    /// configuration when `None`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub encoder_uses_action: Option<bool>,
     /// Evaluation after every iteration.
     pub eval: EvalSettings,
 }
@@ -149,6 +155,7 @@ impl Default for P3oConfig {
             log_std_lr_scale: 1.0,
             attention_heads: 8,
             encoder_layout: EncoderLayout::Reference,
+            encoder_uses_action: None,
             eval: EvalSettings::default(),
         }
     }
@@ -738,6 +745,7 @@ pub fn train_with(
         PolicyKind::Recurrent => {
             let mut enc = nets::GruEncoderConfig::new(task.obs_dim(), task.action_dim());
             enc.layout = config.encoder_layout;
+            enc.uses_action = config.encoder_uses_action;
             let policy = RecurrentPolicyConfig::new(enc)
                 .with_squashed(task.squashed_actions())
                 .with_init_std(config.init_std)

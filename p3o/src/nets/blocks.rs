@@ -217,7 +217,9 @@ impl GruCell {
 
 // ----- GRU history encoder -------------------------------------------------------------
 
-/// Layer layout of the [`GruEncoder`] (P3O.md §13 D1/D2, §15 `encoder_uses_action`).
+/// Layer layout of the [`GruEncoder`] (P3O.md §13 D1/D2). Each layout brings its own
+/// input (D1), which [`GruEncoderConfig::uses_action`] (§15 `encoder_uses_action`) can
+/// change on its own.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
 pub enum EncoderLayout {
     /// The authors' code (default): input `z` only; `Dense → LN → ReLU` for each Dense
@@ -231,12 +233,29 @@ pub enum EncoderLayout {
     Appendix,
 }
 
+/// Every encoder input the tests cover: each layout with its own input, and each with the
+/// other's (`uses_action` set against the layout).
+#[cfg(test)]
+pub(crate) const ENCODER_INPUTS: [(EncoderLayout, Option<bool>); 4] = [
+    (EncoderLayout::Reference, None),
+    (EncoderLayout::Appendix, None),
+    (EncoderLayout::Reference, Some(true)),
+    (EncoderLayout::Appendix, Some(false)),
+];
+
+impl EncoderLayout {
+    /// Whether the layout's own input has the previous action (`Appendix`, D1).
+    pub fn own_input_has_action(self) -> bool {
+        self == EncoderLayout::Appendix
+    }
+}
+
 /// Configuration of a [`GruEncoder`] (defaults: the paper's sizes).
 #[derive(Config, Debug)]
 pub struct GruEncoderConfig {
     /// Observation dimension `d_z`.
     pub d_obs: usize,
-    /// Action dimension `d_a` (read only by the `Appendix` layout).
+    /// Action dimension `d_a` (read only when the input has the previous action).
     pub d_action: usize,
     /// Widths of the Dense layers before the embedding layer.
     #[config(default = "vec![256, 256]")]
@@ -253,6 +272,11 @@ pub struct GruEncoderConfig {
     /// Layer layout.
     #[config(default = "EncoderLayout::Reference")]
     pub layout: EncoderLayout,
+    /// Whether the input is `concat(z, a_prev)` (§15 `encoder_uses_action`, D1) whatever
+    /// the layout; `None` (default): the layout's own input (`Reference` `z` only,
+    /// `Appendix` with the action).
+    #[config(default = "None")]
+    pub uses_action: Option<bool>,
     /// Seed of [`GruEncoderConfig::init`].
     #[config(default = 0)]
     pub seed: u64,
@@ -273,6 +297,9 @@ pub struct GruEncoder {
     /// Layer layout.
     #[module(skip)]
     pub layout: EncoderLayout,
+    /// Whether the input is `concat(z, a_prev)`.
+    #[module(skip)]
+    pub uses_action: bool,
     /// Observation dimension `d_z`.
     #[module(skip)]
     pub d_obs: usize,
@@ -282,6 +309,13 @@ pub struct GruEncoder {
 }
 
 impl GruEncoderConfig {
+    /// Whether the encoder built reads the previous actions: [`Self::uses_action`], or
+    /// the layout's own input.
+    pub fn reads_actions(&self) -> bool {
+        self.uses_action
+            .unwrap_or_else(|| self.layout.own_input_has_action())
+    }
+
     /// Build with weights from `envs::stream(seed, &[NETS])`.
     pub fn init(&self, device: &Device) -> GruEncoder {
         self.init_with(&mut envs::stream(self.seed, &[NETS]), device)
@@ -289,10 +323,8 @@ impl GruEncoderConfig {
 
     /// Build with weights drawn from `rng` in layer order.
     pub fn init_with(&self, rng: &mut Rng, device: &Device) -> GruEncoder {
-        let mut d_in = match self.layout {
-            EncoderLayout::Reference => self.d_obs,
-            EncoderLayout::Appendix => self.d_obs + self.d_action,
-        };
+        let uses_action = self.reads_actions();
+        let mut d_in = self.d_obs + if uses_action { self.d_action } else { 0 };
         let mut dense_layers = Vec::new();
         let mut norms = Vec::new();
         for &w in self.dense.iter().chain(std::iter::once(&self.d_embed)) {
@@ -313,6 +345,7 @@ impl GruEncoderConfig {
             cells,
             output,
             layout: self.layout,
+            uses_action,
             d_obs: self.d_obs,
             d_action: self.d_action,
         }
@@ -412,24 +445,30 @@ impl GruEncoder {
         self.cells.iter().map(|c| c.d_hidden).collect()
     }
 
+    /// Whether the input is `concat(z, a_prev)` (the `Appendix` layout's own input, or
+    /// [`GruEncoderConfig::uses_action`]).
+    pub fn reads_actions(&self) -> bool {
+        self.uses_action
+    }
+
     /// The Dense part: `[..., d_z]` (and `[..., d_a]` previous actions) → `[..., d_embed]`.
     /// It has no recurrence, so it can be applied to a whole `[B, T, ·]` sequence at once.
-    /// The `Reference` layout ignores `prev_action` (D1).
+    /// An encoder whose input has no action ignores `prev_action` (D1).
     pub fn embed<const D: usize>(
         &self,
         obs: Tensor<D>,
         prev_action: Option<Tensor<D>>,
     ) -> Tensor<D> {
-        let mut y = match (self.layout, prev_action) {
-            (EncoderLayout::Appendix, Some(a)) => Tensor::cat(vec![obs, a], D - 1),
-            (EncoderLayout::Appendix, None) => {
+        let mut y = match (self.uses_action, prev_action) {
+            (true, Some(a)) => Tensor::cat(vec![obs, a], D - 1),
+            (true, None) => {
                 // No previous action given: the zero action of slot 0.
                 let mut dims = obs.shape().dims::<D>();
                 dims[D - 1] = self.d_action;
                 let zeros = Tensor::zeros(dims, (&obs.device(), obs.dtype()));
                 Tensor::cat(vec![obs, zeros], D - 1)
             }
-            (EncoderLayout::Reference, _) => obs,
+            (false, _) => obs,
         };
         let last = self.dense.len() - 1;
         for (i, (layer, norm)) in self.dense.iter().zip(&self.norms).enumerate() {
@@ -455,8 +494,8 @@ impl GruEncoder {
         (next, self.head(x))
     }
 
-    /// One full step: observation `[B, d_z]`, previous action `[B, d_a]` (ignored by the
-    /// `Reference` layout) and carry → (new carry, output).
+    /// One full step: observation `[B, d_z]`, previous action `[B, d_a]` (ignored without
+    /// [`Self::reads_actions`]) and carry → (new carry, output).
     pub fn step(
         &self,
         obs: Tensor<2>,

@@ -700,6 +700,7 @@ pub struct FrozenGruEncoder {
     cells: Vec<FrozenGruCell>,
     output: Option<FrozenLinear>,
     layout: EncoderLayout,
+    uses_action: bool,
     d_obs: usize,
     d_action: usize,
 }
@@ -713,6 +714,7 @@ impl FrozenGruEncoder {
             cells: encoder.cells.iter().map(FrozenGruCell::new).collect(),
             output: encoder.output.as_ref().map(FrozenLinear::new),
             layout: encoder.layout,
+            uses_action: encoder.uses_action,
             d_obs: encoder.d_obs,
             d_action: encoder.d_action,
         }
@@ -728,9 +730,9 @@ impl FrozenGruEncoder {
         self.cells.iter().map(|c| c.d_hidden).collect()
     }
 
-    /// Whether [`Self::step`] reads the previous actions (the `Appendix` layout).
+    /// Whether [`Self::step`] reads the previous actions ([`GruEncoder::reads_actions`]).
     pub fn reads_actions(&self) -> bool {
-        self.layout == EncoderLayout::Appendix
+        self.uses_action
     }
 
     /// Width of the output embedding.
@@ -750,7 +752,7 @@ impl FrozenGruEncoder {
     }
 
     /// One step, as [`GruEncoder::step`]: observations `n × d_z`, previous actions
-    /// `n × d_a` (read only by the `Appendix` layout; zeros if `None`) and the carry →
+    /// `n × d_a` (read only if [`Self::reads_actions`]; zeros if `None`) and the carry →
     /// (new carry, output `n × output_dim`). Rows go through in blocks of
     /// [`ROW_BLOCK`].
     pub fn step(
@@ -771,11 +773,10 @@ impl FrozenGruEncoder {
         let mut out = Vec::with_capacity(n * self.output_dim());
         for r0 in (0..n).step_by(ROW_BLOCK) {
             let rows = ROW_BLOCK.min(n - r0);
-            let mut y = match self.layout {
-                EncoderLayout::Reference => obs[r0 * dz..(r0 + rows) * dz].to_vec(),
-                EncoderLayout::Appendix => {
-                    appendix_input(obs, prev_action, r0..r0 + rows, (dz, da))
-                }
+            let mut y = if self.uses_action {
+                action_input(obs, prev_action, r0..r0 + rows, (dz, da))
+            } else {
+                obs[r0 * dz..(r0 + rows) * dz].to_vec()
             };
             let last = self.dense.len() - 1;
             for (i, (layer, norm)) in self.dense.iter().zip(&self.norms).enumerate() {
@@ -813,9 +814,10 @@ impl FrozenGruEncoder {
     }
 }
 
-/// The `Appendix` layout's input rows `[z, a_prev]` of `rows` (`obs` `· × d_z`,
-/// `prev_action` `· × d_a`, zeros if `None`), as [`GruEncoder::embed`] concatenates them.
-pub(crate) fn appendix_input(
+/// The input rows `[z, a_prev]` of an encoder that reads the previous actions, for
+/// `rows` (`obs` `· × d_z`, `prev_action` `· × d_a`, zeros if `None`), as
+/// [`GruEncoder::embed`] concatenates them.
+pub(crate) fn action_input(
     obs: &[f32],
     prev_action: Option<&[f32]>,
     rows: std::ops::Range<usize>,

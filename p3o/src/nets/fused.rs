@@ -26,7 +26,7 @@
 use super::blocks::{Activation, EncoderLayout, GruCell, GruEncoder, Mlp};
 use super::data::{ActionTargets, NetError, Paths, check};
 use super::frozen::{
-    FrozenLayerNorm, FrozenLinear, Stored, appendix_input, f32_values, gru_elementwise, matmul,
+    FrozenLayerNorm, FrozenLinear, Stored, action_input, f32_values, gru_elementwise, matmul,
     matmul_new,
 };
 use super::policies::RecurrentPolicy;
@@ -621,6 +621,7 @@ pub struct GradGruEncoder {
     cells: Vec<GradGruCell>,
     output: Option<GradDense>,
     layout: EncoderLayout,
+    uses_action: bool,
     d_obs: usize,
     d_action: usize,
 }
@@ -629,7 +630,7 @@ pub struct GradGruEncoder {
 #[derive(Debug, Clone)]
 pub struct EncoderPass {
     /// The input of every Dense layer (the first: the observations, with the previous
-    /// actions in the `Appendix` layout).
+    /// actions if the encoder reads them).
     dense_in: Vec<Vec<f32>>,
     /// `Appendix`: the ReLU outputs before each LayerNorm.
     relu: Vec<Vec<f32>>,
@@ -652,6 +653,7 @@ impl GradGruEncoder {
             cells: encoder.cells.iter().map(GradGruCell::new).collect(),
             output: encoder.output.as_ref().map(GradDense::new),
             layout: encoder.layout,
+            uses_action: encoder.uses_action,
             d_obs: encoder.d_obs,
             d_action: encoder.d_action,
         }
@@ -667,7 +669,7 @@ impl GradGruEncoder {
 
     /// The encoder over `steps` steps of `batch` sequences from the zero carry, as
     /// [`GruEncoder::forward_sequence`]: observations `steps · batch × d_z` and (read by
-    /// the `Appendix` layout only; zeros if `None`) previous actions `steps · batch × d_a`,
+    /// an encoder that reads them only; zeros if `None`) previous actions `steps · batch × d_a`,
     /// both time-major. The output is [`EncoderPass::out`].
     ///
     /// # Panics
@@ -682,9 +684,10 @@ impl GradGruEncoder {
         let rows = batch * steps;
         let (dz, da) = (self.d_obs, self.d_action);
         assert_eq!(obs.len(), rows * dz, "GradGruEncoder: observation length");
-        let mut y = match self.layout {
-            EncoderLayout::Reference => obs.to_vec(),
-            EncoderLayout::Appendix => appendix_input(obs, prev_action, 0..rows, (dz, da)),
+        let mut y = if self.uses_action {
+            action_input(obs, prev_action, 0..rows, (dz, da))
+        } else {
+            obs.to_vec()
         };
         let last = self.dense.len() - 1;
         let (mut dense_in, mut relu, mut norms) = (Vec::new(), Vec::new(), Vec::new());
@@ -918,15 +921,18 @@ mod tests {
     fn grad_gru_encoder_matches_autodiff() {
         let d = Device::flex().autodiff();
         let (batch, steps, dz, da) = (3, 5, 3, 2);
-        for layout in [EncoderLayout::Reference, EncoderLayout::Appendix] {
+        for (layout, uses_action) in crate::nets::blocks::ENCODER_INPUTS {
             let enc = crate::nets::GruEncoderConfig::new(dz, da)
                 .with_dense(vec![7])
                 .with_d_embed(6)
                 .with_recurrent(vec![5, 4])
                 .with_d_output(3)
                 .with_layout(layout)
+                .with_uses_action(uses_action)
                 .with_seed(11)
                 .init(&d);
+            let d_in = enc.dense[0].weight.val().dims()[0];
+            assert_eq!(d_in, if enc.reads_actions() { dz + da } else { dz });
             let width = enc.output_dim();
             // Batch-major values [b][k][·] for burn, time-major rows k·B + b for ours.
             let value =
@@ -956,7 +962,7 @@ mod tests {
                 let want = got_out[(b * steps + k) * width + i];
                 assert!(
                     (pass.out[j] as f64 - want).abs() < 1e-5,
-                    "{layout:?} output {j}"
+                    "{layout:?} {uses_action:?} output {j}"
                 );
             }
             let mut ours = Grads::new();
@@ -971,7 +977,7 @@ mod tests {
             assert_eq!(
                 check_param_grads(&enc, &grads, &ours, 1e-5),
                 n_params,
-                "{layout:?}"
+                "{layout:?} {uses_action:?}"
             );
         }
     }
@@ -994,16 +1000,19 @@ mod tests {
             .collect();
         act[..b * da].fill(0.0);
         let paths = Paths::new(b, slots, dz, da, obs, act).unwrap();
-        for (layout, squashed) in [
-            (EncoderLayout::Reference, true),
-            (EncoderLayout::Appendix, false),
+        for (layout, uses_action, squashed) in [
+            (EncoderLayout::Reference, None, true),
+            (EncoderLayout::Appendix, None, false),
+            (EncoderLayout::Reference, Some(true), false),
+            (EncoderLayout::Appendix, Some(false), true),
         ] {
             let enc = GruEncoderConfig::new(dz, da)
                 .with_dense(vec![9])
                 .with_d_embed(7)
                 .with_recurrent(vec![6, 5])
                 .with_d_output(4)
-                .with_layout(layout);
+                .with_layout(layout)
+                .with_uses_action(uses_action);
             let mut policy = RecurrentPolicyConfig::new(enc)
                 .with_decoder_hidden(vec![8, 8])
                 .with_squashed(squashed)
@@ -1022,7 +1031,7 @@ mod tests {
                 .unwrap();
             assert!(
                 (value - want_value).abs() < 1e-5 * want_value.abs().max(1.0),
-                "{layout:?}: loss {value} vs {want_value}"
+                "{layout:?} {uses_action:?}: loss {value} vs {want_value}"
             );
             let ours = ours.into_params(&d);
             let n_params = match layout {
@@ -1032,7 +1041,7 @@ mod tests {
             assert_eq!(
                 check_param_grads(&policy, &grads, &ours, 1e-5),
                 n_params,
-                "{layout:?}"
+                "{layout:?} {uses_action:?}"
             );
         }
     }

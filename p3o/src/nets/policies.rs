@@ -100,7 +100,7 @@ fn recurrent_halves<F>(
         let part = RecurrentInputs {
             carries: &x.carries[r0 * cd..(r0 + n) * cd],
             observations: &x.observations[r0 * dz..(r0 + n) * dz],
-            // Only the `Appendix` layout reads them: a caller may pass none.
+            // Only an encoder with the action input reads them: a caller may pass none.
             prev_actions: x.prev_actions.get(r0 * da..(r0 + n) * da).unwrap_or(&[]),
         };
         f(n, part, nc, m)
@@ -191,7 +191,7 @@ impl RecurrentPolicy {
         self.log_std.val().dims()[0]
     }
 
-    /// One step: observation `[B, d_z]` (previous action for the `Appendix` layout) and
+    /// One step: observation `[B, d_z]` (previous action, if the encoder reads it) and
     /// carry → (new carry, pre-squash mean `[B, d_a]`).
     pub fn step(
         &self,
@@ -242,7 +242,7 @@ impl RecurrentPolicy {
     }
 
     /// Batched inference on flat buffers (see [`SmcPolicy::forward`]), with optional
-    /// previous actions (`rows × d_a`, needed by the `Appendix` layout).
+    /// previous actions (`rows × d_a`, needed if the encoder reads them).
     pub fn forward_rows(
         &self,
         rows: usize,
@@ -297,7 +297,8 @@ impl SmcPolicy for RecurrentPolicy {
     fn log_std(&self) -> Vec<f64> {
         to_f64_vec(self.log_std.val())
     }
-    /// The `Reference` layout ignores `prev_actions`; the `Appendix` layout feeds them
+    /// An encoder without the action input (the `Reference` layout's own) ignores
+    /// `prev_actions`; one with it (the `Appendix` layout's, or `uses_action`) feeds them
     /// to the encoder with the observations.
     fn forward(
         &self,
@@ -309,7 +310,7 @@ impl SmcPolicy for RecurrentPolicy {
         new_carries: &mut [f32],
         means: &mut [f64],
     ) {
-        let appendix = self.encoder.layout == super::blocks::EncoderLayout::Appendix;
+        let reads_actions = self.encoder.reads_actions();
         let widths = (
             self.encoder.carry_dim(),
             RecurrentPolicy::action_dim(self),
@@ -328,7 +329,7 @@ impl SmcPolicy for RecurrentPolicy {
             new_carries,
             means,
             &|n, x, nc, m| {
-                let prev = appendix.then_some(x.prev_actions);
+                let prev = reads_actions.then_some(x.prev_actions);
                 self.forward_rows(n, x.carries, x.observations, prev, nc, m)
             },
         );

@@ -42,6 +42,15 @@ fn parameter_counts_match_the_reference() {
     // P3O.md §8.4: GRU policy, d_z = 2, d_a = 1.
     let gru = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1)).init(&dev());
     assert_eq!(gru.num_params(), 397_442);
+    assert!(!gru.encoder.reads_actions());
+    // §15 `encoder_uses_action` alone: the first Dense layer (256 wide) gets one input
+    // row per action dimension, and nothing else changes.
+    let with_action =
+        RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1).with_uses_action(Some(true)))
+            .init(&dev());
+    assert_eq!(with_action.num_params(), 397_442 + 256);
+    assert!(with_action.encoder.reads_actions());
+    assert_eq!(with_action.encoder.output_dim(), 128);
     assert_eq!(gru.encoder.carry_dim(), 256);
     assert_eq!(SmcPolicy::carry_dim(&gru), 256);
     // §8.5: attention policy with pendulum features (d_φ = 3), d_a = 1; any head count.
@@ -366,8 +375,11 @@ fn check_gradients<P: train::Fit>(plain: P, batch: &P::Batch, zero: &[usize]) {
 #[test]
 fn sequence_log_likelihood_gradient_matches_finite_differences() {
     let paths = random_paths(8, 3, 6, 2, 1);
-    for layout in [EncoderLayout::Reference, EncoderLayout::Appendix] {
-        let plain = RecurrentPolicyConfig::new(GruEncoderConfig::new(2, 1).with_layout(layout))
+    for (layout, uses_action) in crate::nets::blocks::ENCODER_INPUTS {
+        let enc = GruEncoderConfig::new(2, 1)
+            .with_layout(layout)
+            .with_uses_action(uses_action);
+        let plain = RecurrentPolicyConfig::new(enc)
             .with_seed(21)
             .with_init_std(0.7)
             .init(&dev());
@@ -1072,7 +1084,7 @@ fn frozen_linear_refuses_a_wrong_input_length() {
 
 #[test]
 fn frozen_gru_encoder_matches_the_module_over_several_steps() {
-    for layout in [EncoderLayout::Reference, EncoderLayout::Appendix] {
+    for (layout, uses_action) in crate::nets::blocks::ENCODER_INPUTS {
         let (dz, da) = (3, 2);
         let encoder = GruEncoderConfig::new(dz, da)
             .with_dense(vec![24])
@@ -1080,6 +1092,7 @@ fn frozen_gru_encoder_matches_the_module_over_several_steps() {
             .with_recurrent(vec![12, 10])
             .with_d_output(8)
             .with_layout(layout)
+            .with_uses_action(uses_action)
             .init(&dev())
             .map(&mut Randomise(envs::stream(21, &[])));
         let frozen = FrozenGruEncoder::new(&encoder);
@@ -1107,17 +1120,25 @@ fn frozen_gru_encoder_matches_the_module_over_several_steps() {
                 &carry,
             );
             let (fc, fe) = frozen.step(&obs, Some(&act), &frozen_carry, n);
+            // The actions change the output exactly when the encoder reads them.
+            let (_, without) = frozen.step(&obs, None, &frozen_carry, n);
+            assert_eq!(
+                without == fe,
+                !frozen.reads_actions(),
+                "{layout:?} {uses_action:?}"
+            );
+            assert_eq!(frozen.reads_actions(), encoder.reads_actions());
             let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
             let diff = max_abs_diff(&f64s(&fe), &to_f64_vec(e));
             assert!(
                 diff < 2e-5,
-                "{layout:?} step {step}: output differs by {diff}"
+                "{layout:?} {uses_action:?} step {step}: output differs by {diff}"
             );
             for (l, (a, b)) in fc.iter().zip(&c).enumerate() {
                 let diff = max_abs_diff(&f64s(a), &to_f64_vec(b.clone()));
                 assert!(
                     diff < 2e-5,
-                    "{layout:?} step {step} cell {l}: differs by {diff}"
+                    "{layout:?} {uses_action:?} step {step} cell {l}: differs by {diff}"
                 );
             }
             (carry, frozen_carry) = (c, fc);
@@ -1185,13 +1206,16 @@ fn log_std_learning_rate_scale_moves_only_rho_faster() {
 fn the_recurrent_snapshot_matches_the_module_step_by_step() {
     // The paper's sizes (256-wide carry), both layouts, a batch over two row blocks and
     // split over two threads; the carries are fed back for several steps.
-    for (layout, split) in [
-        (EncoderLayout::Reference, policies::NO_SPLIT),
-        (EncoderLayout::Appendix, 100),
+    for (layout, uses_action, split) in [
+        (EncoderLayout::Reference, None, policies::NO_SPLIT),
+        (EncoderLayout::Appendix, None, 100),
+        (EncoderLayout::Reference, Some(true), 100),
+        (EncoderLayout::Appendix, Some(false), policies::NO_SPLIT),
     ] {
         let (dz, da, rows) = (2, 2, frozen::ROW_BLOCK + 37);
         let mut enc = GruEncoderConfig::new(dz, da);
         enc.layout = layout;
+        enc.uses_action = uses_action;
         let mut policy = RecurrentPolicyConfig::new(enc)
             .with_seed(4)
             .with_init_std(0.7)
@@ -1226,13 +1250,13 @@ fn the_recurrent_snapshot_matches_the_module_step_by_step() {
             let diff = max_abs_diff(&fmu, &mu);
             assert!(
                 diff < 1e-5 * scale,
-                "{layout:?} step {step}: means differ by {diff} (scale {scale})"
+                "{layout:?} {uses_action:?} step {step}: means differ by {diff} (scale {scale})"
             );
             let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
             let diff = max_abs_diff(&f64s(&fnc), &f64s(&nc));
             assert!(
                 diff < 2e-5,
-                "{layout:?} step {step}: carries differ by {diff}"
+                "{layout:?} {uses_action:?} step {step}: carries differ by {diff}"
             );
             (carry, frozen_carry) = (nc, fnc);
         }

@@ -1,7 +1,7 @@
 //! Configuration of the nested SMC and of trajectory extraction, with the spec's
 //! defaults (P3O.md §10, §15).
 
-use envs::Resampler;
+use envs::{ResampleWhen, Resampler};
 use serde::{Deserialize, Serialize};
 
 /// The nested SMC forward pass (P3O.md §6).
@@ -16,12 +16,24 @@ pub struct SmcConfig {
     pub tempering: f64,
     /// Slew-rate penalty `λ` inside the potential (default 0.05).
     pub slew_rate_penalty: f64,
-    /// Outer adaptive resampler (default systematic).
+    /// Outer resampler (default systematic).
     pub history_resampler: Resampler,
-    /// Inner adaptive resampler. The reference uses multinomial exactly when backward
+    /// When the outer filter resamples (§15 `history_resampling`): `adaptive`, at
+    /// `ESS < 0.75·N` (the reference, default), or `every-step`; with the multinomial
+    /// `history_resampler` the latter is the setting the Dau–Chopin backward sampler
+    /// assumes (D9). Not written to a resolved configuration when adaptive.
+    #[serde(skip_serializing_if = "ResampleWhen::is_adaptive")]
+    pub history_resampling: ResampleWhen,
+    /// Inner resampler. The reference uses multinomial exactly when backward
     /// sampling is on (eq. 14 assumes i.i.d. categorical indices, D8), systematic
     /// otherwise; the default here is multinomial, matching the default extraction.
     pub belief_resampler: Resampler,
+    /// When each belief resamples (§15 `belief_resampling`): `adaptive`, at
+    /// `ESS < 0.75·M` (the reference, default), or `every-step`, which makes eq. (14)'s
+    /// integration over the inner resampling indices exact (D8). Not written to a
+    /// resolved configuration when adaptive.
+    #[serde(skip_serializing_if = "ResampleWhen::is_adaptive")]
+    pub belief_resampling: ResampleWhen,
 }
 
 impl Default for SmcConfig {
@@ -32,7 +44,9 @@ impl Default for SmcConfig {
             tempering: 0.3,
             slew_rate_penalty: 0.05,
             history_resampler: Resampler::Systematic,
+            history_resampling: ResampleWhen::Adaptive,
             belief_resampler: Resampler::Multinomial,
+            belief_resampling: ResampleWhen::Adaptive,
         }
     }
 }

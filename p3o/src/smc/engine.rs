@@ -5,8 +5,8 @@
 //! log-normaliser and stores the history that trajectory extraction needs.
 //!
 //! One step `t = 1..T` (P3O.md §6.2 steps 1, 7, 8):
-//! 1. if `ESS(lw) < 0.75·N` (strict) draw ancestors `A` from `W = softmax(lw)` and set
-//!    `lw ← 0`, else `A = identity`;
+//! 1. if `ESS(lw) < 0.75·N` (strict; or at every step, [`ResampleWhen::EveryStep`])
+//!    draw ancestors `A` from `W = softmax(lw)` and set `lw ← 0`, else `A = identity`;
 //! 2. `x_t = M_t(x_{t−1}, A)` (the model gathers by `A` itself);
 //! 3. `lw_new = lw + log G_t(x_{t−1}[A], x_t)`;
 //! 4. `Δlog Ẑ = LSE(lw_new) − LSE(lw)` with `lw` the post-resampling log-weights.
@@ -16,7 +16,7 @@
 //! log-weights after reweighting.
 
 use super::error::SmcError;
-use envs::resample::{ESS_THRESHOLD, ess, log_sum_exp, normalise};
+use envs::resample::{ResampleWhen, ess, log_sum_exp, normalise};
 use envs::{Resampler, Rng, stream};
 
 /// A batched Feynman–Kac model: `N` particles, horizon `T`, kernels and potentials.
@@ -162,11 +162,12 @@ impl<S> SmcRun<S> {
     }
 }
 
-/// Run the SMC: `M_0`, then `T` steps of adaptive resampling (with `resampler`, from
-/// the stream `keys.stream([t, OUTER])`), propagation and reweighting.
+/// Run the SMC: `M_0`, then `T` steps of resampling (with `resampler`, when `when`
+/// says, from the stream `keys.stream([t, OUTER])`), propagation and reweighting.
 pub fn run<F: FeynmanKac, C: Collector<F::State>>(
     model: &F,
     resampler: Resampler,
+    when: ResampleWhen,
     keys: &Keys,
     collector: &mut C,
 ) -> Result<SmcRun<F::State>, SmcError> {
@@ -201,7 +202,7 @@ pub fn run<F: FeynmanKac, C: Collector<F::State>>(
     for t in 1..=horizon {
         let prev_lw = &out.log_weights[t - 1];
         let ess_before = ess(prev_lw);
-        let resampled = ess_before < ESS_THRESHOLD * n as f64;
+        let resampled = when.due(ess_before, n);
         let mut ancestors: Vec<usize> = (0..n).collect();
         let mut lw = if resampled {
             normalise(prev_lw, &mut w);

@@ -180,13 +180,13 @@ impl<P: Pomdp, Pi: SmcPolicy> FeynmanKac for NestedModel<'_, P, Pi> {
         let tt = t as u64;
         // 1. Gather whole belief sets by the outer ancestors, 2. inner adaptive resampling.
         let mut beliefs = prev.beliefs.gather(ancestors);
-        let resampler = self.config.belief_resampler;
+        let (resampler, when) = (self.config.belief_resampler, self.config.belief_resampling);
         let inner_resampled: Vec<bool> = beliefs
             .par_iter_mut()
             .enumerate()
             .map(|(i, mut b)| {
                 let mut rng = self.keys.stream(&[tt, tag::INNER, i as u64]);
-                b.resample_if_needed(resampler, &mut rng)
+                b.resample_when(when, resampler, &mut rng)
             })
             .collect();
         // 3. One batched policy call over all N rows.
@@ -207,8 +207,9 @@ impl<P: Pomdp, Pi: SmcPolicy> FeynmanKac for NestedModel<'_, P, Pi> {
                     &mut means,
                 );
             }
-            // The inner-resampled beliefs already passed the adaptive rule, so they are
-            // the policy input of §9.2 (a second adaptive resample would be a no-op).
+            // The inner-resampled beliefs already passed the adaptive rule (or were just
+            // resampled, every step), so they are the policy input of §9.2 (a second
+            // adaptive resample would be a no-op).
             InputKind::Belief => self.policy.forward(
                 n,
                 &[],
@@ -435,7 +436,13 @@ pub fn nested_smc<P: Pomdp, Pi: SmcPolicy>(
     };
     let model = NestedModel::new(pomdp, policy, config, keys)?;
     let mut diagnostics = DiagnosticsCollector::default();
-    let run = engine::run(&model, config.history_resampler, &keys, &mut diagnostics)?;
+    let run = engine::run(
+        &model,
+        config.history_resampler,
+        config.history_resampling,
+        &keys,
+        &mut diagnostics,
+    )?;
     Ok(NestedRun {
         run,
         diagnostics: diagnostics.slots,

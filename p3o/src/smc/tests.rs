@@ -9,7 +9,7 @@ use super::testing::{EmaPolicy, LinearBeliefPolicy, ToyPomdp, ToyReward};
 use crate::head;
 use crate::policy::SmcPolicy;
 use envs::resample::{categorical, normalise};
-use envs::{Beliefs, Pomdp, Resampler, Rng, stream};
+use envs::{Beliefs, Pomdp, ResampleWhen, Resampler, Rng, stream};
 
 fn config(n: usize, m: usize, eta: f64, lambda: f64) -> SmcConfig {
     SmcConfig {
@@ -103,7 +103,12 @@ fn normaliser_is_unbiased() {
 
 /// Ẑ of the null policy over 20 000 seeds agrees with `exact` within 3 SEM.
 fn assert_unbiased(task: &ToyPomdp, cfg: &SmcConfig, exact: f64) {
-    let z: Vec<f64> = (0..20_000u64)
+    assert_unbiased_over(task, cfg, exact, 0..20_000);
+}
+
+/// [`assert_unbiased`] over the given seeds.
+fn assert_unbiased_over(task: &ToyPomdp, cfg: &SmcConfig, exact: f64, seeds: std::ops::Range<u64>) {
+    let z: Vec<f64> = seeds
         .map(|seed| {
             nested_smc(task, &null_policy(), cfg, seed, 7)
                 .unwrap()
@@ -141,6 +146,52 @@ fn normaliser_is_unbiased_with_the_slew_penalty() {
     let exact = d.powf(-0.5);
     assert!((exact - 0.217571).abs() < 1e-6, "{exact}");
     assert_unbiased(&task, &cfg, exact);
+    // §15's alternatives: both filters resampling at every step, the history
+    // multinomially (D9), so every slot's previous action comes through drawn ancestors.
+    // On other seeds than the adaptive check's: the same seeds draw the same actions, so
+    // the two means would move together and not be two checks (on seeds 0..20 000 both
+    // fall low, by 2.4 and 3.0 SEM; on 400 000 seeds from 100 000 they are off by −0.64
+    // and +0.58 SEM).
+    let every_step = SmcConfig {
+        history_resampler: Resampler::Multinomial,
+        history_resampling: ResampleWhen::EveryStep,
+        belief_resampling: ResampleWhen::EveryStep,
+        ..cfg
+    };
+    assert_unbiased_over(&task, &every_step, exact, 20_000..40_000);
+}
+
+/// `every-step` resampling (§15): every belief and the outer filter resample at every
+/// step, the policy sees uniformly weighted beliefs, and the constant-reward oracle still
+/// holds exactly.
+#[test]
+fn every_step_schedules_resample_at_every_step() {
+    let reward = ToyReward {
+        state: 0.0,
+        action: 0.0,
+        constant: 1.7,
+    };
+    let task = ToyPomdp::new(1, 1, 1, 3, reward);
+    let smc = SmcConfig {
+        history_resampling: ResampleWhen::EveryStep,
+        belief_resampling: ResampleWhen::EveryStep,
+        ..config(16, 4, 0.5, 0.0)
+    };
+    let policy = CheckedInput(null_policy());
+    let run = nested_smc(&task, &policy, &smc, 3, 0).unwrap();
+    assert!((run.log_z() - (-2.55)).abs() < 1e-13, "{}", run.log_z());
+    for t in 1..=3 {
+        assert!(run.run.resampled[t], "slot {t}");
+        assert!(
+            run.run.states[t].inner_resampled.iter().all(|&r| r),
+            "slot {t}"
+        );
+        assert_eq!(run.diagnostics[t].inner_resampled_fraction, 1.0);
+    }
+    // Adaptive (the default) on the same run: the potentials are constant, so the
+    // outer weights stay uniform and the outer filter never resamples.
+    let adaptive = nested_smc(&task, &policy, &config(16, 4, 0.5, 0.0), 3, 0).unwrap();
+    assert!(adaptive.run.resampled.iter().all(|&r| !r));
 }
 
 fn belief_1d(particles: &[f64], log_weights: &[f64]) -> Beliefs {
@@ -723,6 +774,10 @@ fn config_defaults_follow_the_spec() {
     assert_eq!(smc.num_belief_particles, 32);
     assert_eq!(smc.tempering, 0.3);
     assert_eq!(smc.slew_rate_penalty, 0.05);
+    // §15: both filters resample adaptively, the history systematically.
+    assert_eq!(smc.history_resampler, Resampler::Systematic);
+    assert_eq!(smc.history_resampling, ResampleWhen::Adaptive);
+    assert_eq!(smc.belief_resampling, ResampleWhen::Adaptive);
     let ex = ExtractConfig::default();
     assert_eq!(ex.method.num_paths(128), 256);
     assert_eq!(ex.trans_marg_weights, TransMargWeights::Normalised);
@@ -772,16 +827,21 @@ impl super::FeynmanKac for GaussianPotential {
     }
 }
 
-/// Checks the adaptive rule on every step.
+/// Checks the resampling rule on every step.
 struct RuleChecker {
     n: usize,
     steps: usize,
+    when: ResampleWhen,
 }
 
 impl super::Collector<Vec<f64>> for RuleChecker {
     fn collect(&mut self, info: &super::StepInfo<'_, Vec<f64>>) {
         if info.t > 0 {
-            assert_eq!(info.resampled, info.ess_before < 0.75 * self.n as f64);
+            let due = match self.when {
+                ResampleWhen::Adaptive => info.ess_before < 0.75 * self.n as f64,
+                ResampleWhen::EveryStep => true,
+            };
+            assert_eq!(info.resampled, due);
         }
         self.steps += 1;
     }
@@ -789,7 +849,12 @@ impl super::Collector<Vec<f64>> for RuleChecker {
 
 #[test]
 fn engine_normaliser_is_unbiased_and_resamples_by_the_ess_rule() {
-    for resampler in [Resampler::Systematic, Resampler::Multinomial] {
+    for (resampler, when) in [
+        (Resampler::Systematic, ResampleWhen::Adaptive),
+        (Resampler::Multinomial, ResampleWhen::Adaptive),
+        (Resampler::Multinomial, ResampleWhen::EveryStep),
+        (Resampler::Systematic, ResampleWhen::EveryStep),
+    ] {
         let runs = 4000u64;
         let mut z = Vec::new();
         let mut any_resampled = false;
@@ -804,8 +869,12 @@ fn engine_normaliser_is_unbiased_and_resamples_by_the_ess_rule() {
                 horizon: 4,
                 keys,
             };
-            let mut checker = RuleChecker { n: 8, steps: 0 };
-            let run = super::engine::run(&model, resampler, &keys, &mut checker).unwrap();
+            let mut checker = RuleChecker {
+                n: 8,
+                steps: 0,
+                when,
+            };
+            let run = super::engine::run(&model, resampler, when, &keys, &mut checker).unwrap();
             assert_eq!(checker.steps, 5);
             any_resampled |= run.resampled.iter().any(|&r| r);
             let sum: f64 = run.log_z_increments.iter().sum();
@@ -816,7 +885,7 @@ fn engine_normaliser_is_unbiased_and_resamples_by_the_ess_rule() {
         let (mean, sem) = envs::stats::mean_sem(&z);
         assert!(
             (mean - 0.25).abs() < 3.0 * sem,
-            "{resampler:?}: {mean} ± {sem}"
+            "{resampler:?} {when:?}: {mean} ± {sem}"
         );
     }
 }
