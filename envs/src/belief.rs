@@ -241,7 +241,7 @@ impl<'a> BeliefMut<'a> {
         resampler: Resampler,
         rng: &mut Rng,
     ) -> bool {
-        if when == ResampleWhen::EveryStep || self.as_ref().needs_resampling() {
+        if when.due(self.as_ref().ess(), self.len()) {
             self.resample(resampler, rng);
             true
         } else {
