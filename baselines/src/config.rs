@@ -16,6 +16,7 @@
 
 use crate::fused::Gradients;
 use envs::TaskName;
+use p3o::nets::{EncoderLayout, GruEncoderConfig};
 use serde::{Deserialize, Serialize};
 
 /// Settings shared by SLAC, DVRL and DualSMC: the SAC core and the outer loop.
@@ -271,6 +272,18 @@ pub struct SlacConfig {
     /// a resolved configuration at its default.
     #[serde(skip_serializing_if = "is_default_gradients")]
     pub gradients: Gradients,
+    /// The actor's GRU encoder layout (BASELINES.md §8.1.1, P3O.md §13 D1/D2):
+    /// `Reference` (the default, as the authors' code: `Dense → LN → ReLU`, input `z`) or
+    /// `Appendix` (Table 1: `Dense → ReLU → LN`, a final Dense, input `(z, a_prev)`). Not
+    /// written to a resolved configuration at its default.
+    #[serde(skip_serializing_if = "is_reference_layout")]
+    pub encoder_layout: EncoderLayout,
+    /// Whether the actor's GRU encoder reads `concat(z_t, a_{t−1})` (the previous
+    /// behaviour action, zero at `t = 0`), changing the input alone, as P3O's
+    /// `encoder_uses_action`; `None` (default): the layout's own input. Not written to a
+    /// resolved configuration when `None`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub encoder_uses_action: Option<bool>,
 }
 
 impl Default for SlacConfig {
@@ -280,8 +293,15 @@ impl Default for SlacConfig {
             batch_size: 16,
             num_batches: 1,
             gradients: Gradients::default(),
+            encoder_layout: EncoderLayout::Reference,
+            encoder_uses_action: None,
         }
     }
+}
+
+/// `skip_serializing_if` predicate: the encoder layout is the reference's.
+fn is_reference_layout(layout: &EncoderLayout) -> bool {
+    *layout == EncoderLayout::Reference
 }
 
 /// `skip_serializing_if` predicate: the value is the default 1.
@@ -300,6 +320,15 @@ impl SlacConfig {
     /// The preset for `task` (the same for every task: the reference has none per task).
     pub fn preset(_task: TaskName) -> Self {
         Self::paper()
+    }
+
+    /// The actor's GRU encoder for `d_z` observations and `d_a` actions, as
+    /// `encoder_layout` and `encoder_uses_action` say.
+    pub fn encoder(&self, obs_dim: usize, action_dim: usize) -> GruEncoderConfig {
+        let mut encoder = GruEncoderConfig::new(obs_dim, action_dim);
+        encoder.layout = self.encoder_layout;
+        encoder.uses_action = self.encoder_uses_action;
+        encoder
     }
 }
 

@@ -285,9 +285,19 @@ impl FusedRecurrentActor {
     }
 
     /// `(m, ρ)` over `steps` observations of `batch` sequences (`steps · batch × d_z`,
-    /// time-major) from the zero carry: row `k·B + b` has seen `z_0..z_k` of sequence `b`.
-    pub fn forward(&self, obs: &[f32], batch: usize, steps: usize) -> RecurrentPass {
-        let encoder = self.encoder.forward_sequence(obs, None, batch, steps);
+    /// time-major; with their previous actions `steps · batch × d_a`, read by an encoder
+    /// that reads them only, zeros if `None`) from the zero carry: row `k·B + b` has seen
+    /// `z_0..z_k` of sequence `b`.
+    pub fn forward(
+        &self,
+        obs: &[f32],
+        prev_action: Option<&[f32]>,
+        batch: usize,
+        steps: usize,
+    ) -> RecurrentPass {
+        let encoder = self
+            .encoder
+            .forward_sequence(obs, prev_action, batch, steps);
         let heads = self.decoder.heads(&encoder.out, batch * steps);
         RecurrentPass { encoder, heads }
     }

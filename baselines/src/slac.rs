@@ -1,8 +1,10 @@
 //! SLAC as the reference builds it (BASELINES.md §4): a recurrent actor on the
 //! observation history with a belief-sampled state critic; no latent model.
 //!
-//! * actor: the GRU history encoder of P3O (`p3o::nets::GruEncoder`, reference layout,
-//!   observations only) followed by the squashed-Gaussian [`Decoder`];
+//! * actor: the GRU history encoder of P3O (`p3o::nets::GruEncoder`; by default the
+//!   reference layout on observations only, or as `SlacConfig::encoder_layout` and
+//!   `encoder_uses_action` say, §8.1.1: then slot `t` also reads the previous behaviour
+//!   action `a_{t−1}`, zero at `t = 0`) followed by the squashed-Gaussian [`Decoder`];
 //! * critic: two heads on `[φ(s), a, t/T]`, `s` one particle drawn from the stored belief;
 //! * batches: 16 whole episodes aligned at `t = 0`; the GRU is re-run from zeros with
 //!   the current parameters inside each loss; both losses are **sums over time** of
@@ -47,7 +49,8 @@ pub struct RecurrentActor {
 }
 
 impl RecurrentActor {
-    /// Build from `rng`: encoder for `d_z` observations, decoder to `d_a` actions.
+    /// Build from `rng`: the reference encoder for `d_z` observations, decoder to `d_a`
+    /// actions.
     pub fn new(
         rng: &mut Rng,
         obs_dim: usize,
@@ -55,7 +58,23 @@ impl RecurrentActor {
         config: &SacConfig,
         device: &Device,
     ) -> Self {
-        let encoder = GruEncoderConfig::new(obs_dim, action_dim).init_with(rng, device);
+        Self::with_encoder(
+            rng,
+            &GruEncoderConfig::new(obs_dim, action_dim),
+            config,
+            device,
+        )
+    }
+
+    /// Build from `rng`: the encoder `encoder` says, decoder to its `d_action` actions.
+    pub fn with_encoder(
+        rng: &mut Rng,
+        encoder: &GruEncoderConfig,
+        config: &SacConfig,
+        device: &Device,
+    ) -> Self {
+        let action_dim = encoder.d_action;
+        let encoder = encoder.init_with(rng, device);
         let decoder = Decoder::new(
             rng,
             encoder.output_dim(),
@@ -70,11 +89,17 @@ impl RecurrentActor {
     pub fn device(&self) -> Device {
         self.decoder.mean.weight.val().device()
     }
-    /// `(m, log σ)` over whole sequences `obs [B, L, d_z]` from the zero carry:
-    /// `[B·L, d_a]` each, row `b·L + k` having seen `z_0..z_k`.
-    pub fn forward_sequence(&self, obs: Tensor<3>) -> (Tensor<2>, Tensor<2>) {
+    /// `(m, log σ)` over whole sequences `obs [B, L, d_z]` (and, read by an encoder that
+    /// reads them only, previous actions `prev_action [B, L, d_a]`, zeros if `None`) from
+    /// the zero carry: `[B·L, d_a]` each, row `b·L + k` having seen `z_0..z_k` (and
+    /// `a_{−1}..a_{k−1}`).
+    pub fn forward_sequence(
+        &self,
+        obs: Tensor<3>,
+        prev_action: Option<Tensor<3>>,
+    ) -> (Tensor<2>, Tensor<2>) {
         let [b, l, _] = obs.shape().dims();
-        let (e, _) = self.encoder.forward_sequence(obs, None);
+        let (e, _) = self.encoder.forward_sequence(obs, prev_action);
         let d = e.shape().dims::<3>()[2];
         self.decoder.forward(e.reshape([b * l, d]))
     }
@@ -102,6 +127,9 @@ pub type SlacNoise = crate::sac::StepNoise;
 pub struct SlacInputs {
     /// `[z_0, …, z_{T+1}]`: `[B, T+2, d_z]`.
     obs_ext: Tensor<3>,
+    /// `[0, a_0, …, a_T]`, the previous action of each slot of `obs_ext`: `[B, T+2, d_a]`;
+    /// `None` if the encoder does not read actions.
+    prev_ext: Option<Tensor<3>>,
     transitions: Transitions,
     state: Tensor<2>,
     next_state: Tensor<2>,
@@ -119,6 +147,7 @@ impl SlacInputs {
         let r = (range.start * steps)..(range.end * steps);
         SlacInputs {
             obs_ext: rows(&self.obs_ext, range),
+            prev_ext: self.prev_ext.as_ref().map(|p| rows(p, range)),
             transitions: self.transitions.rows(&r),
             state: rows(&self.state, &r),
             next_state: rows(&self.next_state, &r),
@@ -147,7 +176,12 @@ impl<P: Pomdp> Slac<P> {
         }
         let da = task.action_dim();
         let mut rng = stream(seed, &[NETS, SLAC]);
-        let actor = RecurrentActor::new(&mut rng, task.obs_dim(), da, sac, device);
+        let actor = RecurrentActor::with_encoder(
+            &mut rng,
+            &config.encoder(task.obs_dim(), da),
+            sac,
+            device,
+        );
         let critic = Critic::new(
             &mut rng,
             task.feature_dim(),
@@ -218,6 +252,19 @@ impl<P: Pomdp> Slac<P> {
             }
             obs_ext.extend_from_slice(batch.record((steps - 1) * nb + b).next_obs);
         }
+        let action = pick(&batch.action, da);
+        // The previous action of slot k of `obs_ext` is a_{k−1} (zero at k = 0): the
+        // behaviour actions the observations followed.
+        let prev_ext = if self.actor.encoder.reads_actions() {
+            (0..nb)
+                .flat_map(|b| {
+                    std::iter::repeat_n(0.0, da)
+                        .chain(action[b * steps * da..(b + 1) * steps * da].iter().copied())
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         let (x, w) = (
             pick(&batch.particles, m * task.state_dim()),
             pick(&batch.weights, m),
@@ -231,7 +278,8 @@ impl<P: Pomdp> Slac<P> {
         let actor_state = sampled_state_features(task, &x, &w, m, rng);
         SlacRows {
             obs_ext,
-            action: pick(&batch.action, da),
+            prev_ext,
+            action,
             time: order.iter().map(|&r| batch.t[r] as f32 / horizon).collect(),
             next_time: order
                 .iter()
@@ -264,6 +312,10 @@ impl<P: Pomdp> Slac<P> {
                 dev,
             )
             .reshape([nb, steps + 1, dz]),
+            prev_ext: (!r.prev_ext.is_empty()).then(|| {
+                Tensor::<1>::from_data(TensorData::new(r.prev_ext, [nb * (steps + 1) * da]), dev)
+                    .reshape([nb, steps + 1, da])
+            }),
             transitions: Transitions {
                 action: tensor2(r.action, n, da, dev),
                 time: tensor2(r.time, n, 1, dev),
@@ -377,6 +429,9 @@ impl<P: Pomdp> Slac<P> {
 /// `[B, T+2, d_z]`).
 struct SlacRows {
     obs_ext: Vec<f32>,
+    /// `[B, T+2, d_a]`, the previous action of each slot of `obs_ext`; empty if the
+    /// encoder does not read actions.
+    prev_ext: Vec<f32>,
     action: Vec<f32>,
     time: Vec<f32>,
     next_time: Vec<f32>,
@@ -394,6 +449,9 @@ struct SlacRows {
 pub struct SlacShard {
     /// `z_0..z_{T+1}`: `(T+2)·B_s × d_z`.
     obs: Vec<f32>,
+    /// Their previous actions `0, a_0..a_T`: `(T+2)·B_s × d_a`; `None` if the encoder
+    /// does not read actions.
+    prev: Option<Vec<f32>>,
     state: Vec<f32>,
     next_state: Vec<f32>,
     actor_state: Vec<f32>,
@@ -429,6 +487,7 @@ impl SlacShard {
         };
         Self {
             obs: tm(&rows.obs_ext, dz, steps + 1),
+            prev: (!rows.prev_ext.is_empty()).then(|| tm(&rows.prev_ext, da, steps + 1)),
             state: tm(&rows.state, df, steps),
             next_state: tm(&rows.next_state, df, steps),
             actor_state: tm(&rows.actor_state, df, steps),
@@ -463,7 +522,7 @@ impl SlacShard {
 
     /// The actor's pass over `z_0..z_{T+1}` of every episode.
     pub fn forward(&self, actor: &FusedRecurrentActor) -> RecurrentPass {
-        actor.forward(&self.obs, self.batch, self.steps + 1)
+        actor.forward(&self.obs, self.prev.as_deref(), self.batch, self.steps + 1)
     }
 
     /// The shard's critic loss (§4.3) times `weight`, and its gradient, as
@@ -538,12 +597,8 @@ pub struct SlacActorPass {
 impl SlacActorPass {
     /// Run `actor` over the batch's extended observation sequences, on its autodiff graph.
     pub fn new(inp: &SlacInputs, actor: &RecurrentActor) -> Self {
-        Self::run(actor, inp.obs_ext.clone(), inp)
-    }
-
-    fn run(actor: &RecurrentActor, obs_ext: Tensor<3>, inp: &SlacInputs) -> Self {
         let (nb, slots) = (inp.batch, inp.steps + 1);
-        let (mu, log_std) = actor.forward_sequence(obs_ext);
+        let (mu, log_std) = actor.forward_sequence(inp.obs_ext.clone(), inp.prev_ext.clone());
         let da = mu.shape().dims::<2>()[1];
         Self {
             mean: mu.reshape([nb, slots, da]),
@@ -634,17 +689,21 @@ impl FrozenRecurrentActor {
         }
     }
 
-    /// One step of `n` rows: observations `n × d_z` and the carry (the zero carry if
-    /// `None`) → (new carry, `m`, `log σ`), each of the latter `n × d_a`.
+    /// One step of `n` rows: observations `n × d_z`, the previous actions `n × d_a`
+    /// (read only if the encoder reads actions) and the carry (the zero carry if `None`)
+    /// → (new carry, `m`, `log σ`), each of the latter `n × d_a`.
     pub fn step(
         &self,
         obs: &[f64],
+        prev_action: &[f64],
         carry: Option<Vec<Vec<f32>>>,
         n: usize,
     ) -> (Vec<Vec<f32>>, Vec<f32>, Vec<f32>) {
         let z: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+        let a: Option<Vec<f32>> =
+            (self.encoder.reads_actions()).then(|| prev_action.iter().map(|&v| v as f32).collect());
         let carry = carry.unwrap_or_else(|| self.encoder.zero_carry(n));
-        let (carry, e) = self.encoder.step(&z, None, &carry, n);
+        let (carry, e) = self.encoder.step(&z, a.as_deref(), &carry, n);
         let (m, log_std) = self.decoder.forward(&e, n);
         (carry, m, log_std)
     }
@@ -655,18 +714,25 @@ pub struct RecurrentBehaviour {
     /// A snapshot of the actor.
     pub actor: FrozenRecurrentActor,
     carry: Option<Vec<Vec<f32>>>,
+    /// The action of the previous step (empty before the first: the zero action).
+    prev_action: Vec<f64>,
 }
 
 impl RecurrentBehaviour {
     /// Act with a snapshot of the actor.
     pub fn new(actor: FrozenRecurrentActor) -> Self {
-        Self { actor, carry: None }
+        Self {
+            actor,
+            carry: None,
+            prev_action: Vec::new(),
+        }
     }
 }
 
 impl Actor for RecurrentBehaviour {
     fn reset(&mut self) {
         self.carry = None;
+        self.prev_action.clear();
     }
     fn act(
         &mut self,
@@ -676,10 +742,14 @@ impl Actor for RecurrentBehaviour {
         rng: &mut Rng,
         action: &mut [f64],
     ) -> Result<(), BaselineError> {
-        let (carry, m, log_std) = self.actor.step(obs, self.carry.take(), 1);
+        self.prev_action.resize(action.len(), 0.0);
+        let (carry, m, log_std) = self
+            .actor
+            .step(obs, &self.prev_action, self.carry.take(), 1);
         self.carry = Some(carry);
         let eps = normals(rng, 1, action.len());
         action.copy_from_slice(&squashed_sample_values(&m, &log_std, &eps, action.len()).0);
+        self.prev_action.copy_from_slice(action);
         Ok(())
     }
 }
@@ -700,7 +770,8 @@ impl Policy for RecurrentEval {
     }
     fn act(&self, state: &mut Self::State, ctx: &ActContext<'_>, actions: &mut [f64]) {
         let rows = ctx.beliefs.count();
-        let (carry, m, log_std) = self.actor.step(ctx.observations, state.take(), rows);
+        let (carry, m, log_std) =
+            (self.actor).step(ctx.observations, ctx.prev_actions, state.take(), rows);
         *state = Some(carry);
         let da = actions.len() / rows.max(1);
         actions.copy_from_slice(&eval_actions(ctx.mode, ctx.noise, &m, &log_std, da));
@@ -749,35 +820,60 @@ mod tests {
     use super::*;
     use crate::sac::tests::Randomise;
     use crate::sac::values;
+    use p3o::nets::EncoderLayout;
+
+    /// Every encoder input: each layout with its own input, and each with the other's.
+    pub(crate) const ENCODER_INPUTS: [(EncoderLayout, Option<bool>); 4] = [
+        (EncoderLayout::Reference, None),
+        (EncoderLayout::Appendix, None),
+        (EncoderLayout::Reference, Some(true)),
+        (EncoderLayout::Appendix, Some(false)),
+    ];
 
     #[test]
     fn frozen_recurrent_actor_steps_like_the_actor() {
         let d = Device::flex();
         let (dz, da, n) = (2, 2, 150);
-        let actor =
-            RecurrentActor::new(&mut envs::stream(5, &[]), dz, da, &SacConfig::default(), &d)
-                .map(&mut Randomise(envs::stream(6, &[])));
-        let frozen = FrozenRecurrentActor::new(&actor);
-        let mut rng = envs::stream(7, &[]);
-        let (mut carry, mut frozen_carry) = (None::<Vec<Tensor<2>>>, None);
-        for step in 0..3 {
-            let obs: Vec<f64> = normals(&mut rng, n, dz).iter().map(|&v| v as f64).collect();
-            let z = tensor2(obs.iter().map(|&v| v as f32).collect(), n, dz, &d);
-            let c = carry
-                .take()
-                .unwrap_or_else(|| actor.encoder.zero_carry(n, &z));
-            let (c, e) = actor.encoder.step(z, None, &c);
-            let (m, log_std) = actor.decoder.forward(e);
-            let (fc, fm, fls) = frozen.step(&obs, frozen_carry.take(), n);
-            for (want, got) in [(values(m), fm), (values(log_std), fls)] {
-                let diff = want
-                    .iter()
-                    .zip(&got)
-                    .map(|(w, g)| (w - *g as f64).abs())
-                    .fold(0.0, f64::max);
-                assert!(diff < 5e-5, "step {step}: differs by {diff}");
+        for (layout, uses_action) in ENCODER_INPUTS {
+            let config = SlacConfig {
+                encoder_layout: layout,
+                encoder_uses_action: uses_action,
+                ..SlacConfig::default()
+            };
+            let actor = RecurrentActor::with_encoder(
+                &mut envs::stream(5, &[]),
+                &config.encoder(dz, da),
+                &SacConfig::default(),
+                &d,
+            )
+            .map(&mut Randomise(envs::stream(6, &[])));
+            let frozen = FrozenRecurrentActor::new(&actor);
+            let mut rng = envs::stream(7, &[]);
+            let (mut carry, mut frozen_carry) = (None::<Vec<Tensor<2>>>, None);
+            for step in 0..3 {
+                let obs: Vec<f64> = normals(&mut rng, n, dz).iter().map(|&v| v as f64).collect();
+                let prev: Vec<f64> = normals(&mut rng, n, da).iter().map(|&v| v as f64).collect();
+                let z = tensor2(obs.iter().map(|&v| v as f32).collect(), n, dz, &d);
+                let a = tensor2(prev.iter().map(|&v| v as f32).collect(), n, da, &d);
+                let c = carry
+                    .take()
+                    .unwrap_or_else(|| actor.encoder.zero_carry(n, &z));
+                let (c, e) = actor.encoder.step(z, Some(a), &c);
+                let (m, log_std) = actor.decoder.forward(e);
+                let (fc, fm, fls) = frozen.step(&obs, &prev, frozen_carry.take(), n);
+                for (want, got) in [(values(m), fm), (values(log_std), fls)] {
+                    let diff = want
+                        .iter()
+                        .zip(&got)
+                        .map(|(w, g)| (w - *g as f64).abs())
+                        .fold(0.0, f64::max);
+                    assert!(
+                        diff < 5e-5,
+                        "{layout:?} {uses_action:?}, step {step}: differs by {diff}"
+                    );
+                }
+                (carry, frozen_carry) = (Some(c), Some(fc));
             }
-            (carry, frozen_carry) = (Some(c), Some(fc));
         }
     }
 }

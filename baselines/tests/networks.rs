@@ -14,6 +14,7 @@ use baselines::{Dsmc, DsmcConfig, Dvrl, DvrlConfig, SacConfig, Slac, SlacConfig}
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::prelude::*;
 use envs::{Pomdp, Task, stream};
+use p3o::nets::EncoderLayout;
 use p3o::nets::data::parameter_values;
 
 fn dev() -> Device {
@@ -63,6 +64,26 @@ fn parameter_counts_match_section_7_3() {
         let task = Task::from_name(name).unwrap();
         let slac = Slac::new(task.clone(), SlacConfig::default(), 0, &d).unwrap();
         assert_eq!(slac.actor.num_params(), sa, "{name} SLAC actor");
+        // The other encoders (§8.1.1): the action input widens the first Dense layer
+        // (256 units) by d_a; Table 1's layout adds a final Dense 128 → 128.
+        let (width, output) = (256 * task.action_dim(), 128 * 128 + 128);
+        for (layout, uses_action, extra) in [
+            (EncoderLayout::Reference, Some(true), width),
+            (EncoderLayout::Appendix, None, width + output),
+            (EncoderLayout::Appendix, Some(false), output),
+        ] {
+            let config = SlacConfig {
+                encoder_layout: layout,
+                encoder_uses_action: uses_action,
+                ..SlacConfig::default()
+            };
+            let other = Slac::new(task.clone(), config, 0, &d).unwrap();
+            assert_eq!(
+                other.actor.num_params(),
+                sa + extra,
+                "{name} SLAC actor, {layout:?} with action input {uses_action:?}"
+            );
+        }
         assert_eq!(slac.critic.num_params(), sc, "{name} SLAC critic");
         assert_eq!(slac.target.num_params(), sc, "{name} SLAC target");
         let dvrl = Dvrl::new(task.clone(), DvrlConfig::default(), 0, &d).unwrap();
@@ -365,7 +386,7 @@ fn slac_losses_are_sums_over_time_with_shifted_target_actions() {
     z.push(ep.record(steps - 1).next_obs[0]);
     let obs =
         Tensor::<1>::from_data(TensorData::new(z, [steps + 1]), &d).reshape([1, steps + 1, 1]);
-    let (mu, ls) = slac.actor.forward_sequence(obs);
+    let (mu, ls) = slac.actor.forward_sequence(obs, None);
     let (mu, ls) = (values(mu), values(ls));
     let ds = task.state_dim();
     let q_of = |net: &baselines::sac::Critic, s: &[f32], a: f64, t: f64| {
@@ -888,16 +909,26 @@ fn fused_and_autodiff_dsmc_steps_agree() {
 /// GRU encoder included) against burn's autodiff on the same networks, episodes, belief
 /// draws and noise: the critic loss (§4.3) and its gradient with respect to every critic
 /// parameter, and the actor loss (§4.4) and its gradient with respect to every actor
-/// parameter, on light-dark-2d and pendulum, with α = 0.2 and 0.05.
+/// parameter, on light-dark-2d and pendulum, with α = 0.2 and 0.05; on light-dark-2d
+/// also for every other encoder (Table 1's layout, the previous action as input).
 #[test]
 fn fused_slac_gradients_equal_autodiff() {
     use baselines::fused::{FusedCritic, FusedRecurrentActor};
     use baselines::slac::{SlacActorPass, SlacNoise, slac_actor_loss, slac_critic_loss};
     let d = dev();
-    for (name, alpha) in [("light-dark-2d", 0.2), ("pendulum", 0.05)] {
-        let task = Task::from_name(name).unwrap();
+    let cases = [
+        ("light-dark-2d", 0.2, EncoderLayout::Reference, None),
+        ("pendulum", 0.05, EncoderLayout::Reference, None),
+        ("light-dark-2d", 0.2, EncoderLayout::Reference, Some(true)),
+        ("light-dark-2d", 0.2, EncoderLayout::Appendix, None),
+        ("pendulum", 0.05, EncoderLayout::Appendix, Some(false)),
+    ];
+    for (task_name, alpha, layout, uses_action) in cases {
+        let name = format!("{task_name} ({layout:?}, action input {uses_action:?})");
+        let task = Task::from_name(task_name).unwrap();
         let mut config = SlacConfig::paper();
         config.batch_size = 4;
+        (config.encoder_layout, config.encoder_uses_action) = (layout, uses_action);
         let mut slac = Slac::new(task.clone(), config, 7, &d).unwrap();
         let mut rng = trained_off_init(&mut slac);
         let batch = slac.buffer().sample(&mut rng, 4).unwrap();
@@ -943,23 +974,103 @@ fn fused_slac_gradients_equal_autodiff() {
 }
 
 /// Two whole SLAC gradient steps (two shards, α tuned) on the fused and on the autodiff
-/// path, from the same learner and stream ([`assert_steps_agree`]).
+/// path, from the same learner and stream ([`assert_steps_agree`]), with the reference
+/// encoder and with the previous action as its input (the batch's action sequences).
 #[test]
 fn fused_and_autodiff_slac_steps_agree() {
     use baselines::fused::Gradients;
     let d = dev();
     let task = Task::from_name("light-dark-2d").unwrap();
-    let run = |gradients| {
-        let mut config = SlacConfig::paper();
-        (config.batch_size, config.gradients) = (6, gradients);
-        config.sac.auto_alpha = true;
-        let slac = Slac::new(task.clone(), config, 11, &d).unwrap();
-        two_steps(slac, |m| {
-            let nets = (flat(&m.actor), flat(&m.critic), flat(&m.target));
-            (nets, m.core().alpha())
-        })
+    for uses_action in [None, Some(true)] {
+        let run = |gradients| {
+            let mut config = SlacConfig::paper();
+            (config.batch_size, config.gradients) = (6, gradients);
+            config.sac.auto_alpha = true;
+            config.encoder_uses_action = uses_action;
+            let slac = Slac::new(task.clone(), config, 11, &d).unwrap();
+            two_steps(slac, |m| {
+                let nets = (flat(&m.actor), flat(&m.critic), flat(&m.target));
+                (nets, m.core().alpha())
+            })
+        };
+        assert_steps_agree(run(Gradients::Fused), run(Gradients::Autodiff));
+    }
+}
+
+/// With the previous action as encoder input, SLAC's training pass over a stored episode
+/// sees what its behaviour policy saw while acting: slot `k` of the pass reads `z_k` and
+/// `a_{k−1}` (zero at `k = 0`), so its means equal the frozen actor stepped along the
+/// episode with the stored actions, and differ once the actions are shifted by one slot.
+#[test]
+fn slac_action_input_replays_the_behaviour_recursion() {
+    use baselines::Method;
+    use baselines::collect::collect_episode;
+    use baselines::fused::FusedRecurrentActor;
+    use baselines::slac::{FrozenRecurrentActor, SlacNoise};
+    let d = dev();
+    let task = Task::from_name("light-dark-2d").unwrap();
+    let mut config = SlacConfig {
+        encoder_uses_action: Some(true),
+        ..SlacConfig::default()
     };
-    assert_steps_agree(run(Gradients::Fused), run(Gradients::Autodiff));
+    config.sac.num_belief_particles = 8;
+    let mut slac = Slac::new(task.clone(), config, 3, &d).unwrap();
+    let mut behaviour = slac.behaviour();
+    let ep = collect_episode(
+        &task,
+        8,
+        &mut behaviour,
+        &mut stream(4, &[0]),
+        &mut stream(4, &[1]),
+    )
+    .unwrap();
+    slac.store(&ep).unwrap();
+    let mut rng = stream(5, &[]);
+    let batch = slac.buffer().sample(&mut rng, 1).unwrap();
+    let noise = SlacNoise::draw(&batch, task.action_dim(), &mut rng);
+    let shard = slac.fused_batch(&batch, &noise, &mut rng);
+    let pass = shard.forward(&FusedRecurrentActor::new(&slac.actor));
+    let steps = ep.len();
+    let (dz, da) = (task.obs_dim(), task.action_dim());
+    let frozen = FrozenRecurrentActor::new(&slac.actor);
+    let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
+    let replay = |shift: usize| {
+        let mut carry = None;
+        let mut means = Vec::new();
+        for k in 0..=steps {
+            let z = if k < steps {
+                f64s(ep.record(k).obs)
+            } else {
+                f64s(ep.record(steps - 1).next_obs)
+            };
+            let prev = match k.checked_sub(1 + shift) {
+                Some(j) => f64s(ep.record(j).action),
+                None => vec![0.0; da],
+            };
+            let (c, m, _) = frozen.step(&z, &prev, carry.take(), 1);
+            carry = Some(c);
+            means.extend(m);
+        }
+        means
+    };
+    let max_diff = |want: &[f32]| {
+        want.iter()
+            .zip(&pass.heads.mean)
+            .map(|(w, g)| (w - g).abs())
+            .fold(0.0f32, f32::max)
+    };
+    assert_eq!(pass.heads.mean.len(), (steps + 1) * da);
+    assert_eq!(dz, 2);
+    let aligned = max_diff(&replay(0));
+    assert!(
+        aligned < 1e-5,
+        "the pass differs from the behaviour's recursion by {aligned}"
+    );
+    let shifted = max_diff(&replay(1));
+    assert!(
+        shifted > 1e-3,
+        "a one-slot shift of the actions went unseen ({shifted})"
+    );
 }
 
 #[path = "../../p3o/tests/support/reference_fixture.rs"]
@@ -2153,7 +2264,7 @@ fn a_short_slac_run_matches_the_reference_in_distribution() {
         let q = |c: &baselines::sac::Critic| {
             mean_value(c.forward(state.clone(), action.clone(), time.clone()))
         };
-        let (mean, log_std) = slac.actor.forward_sequence(obs.clone());
+        let (mean, log_std) = slac.actor.forward_sequence(obs.clone(), None);
         [
             q(&slac.critic),
             q(&slac.target),
