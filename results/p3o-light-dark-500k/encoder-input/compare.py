@@ -21,7 +21,7 @@ common=sorted(set(a)&set(b))
 diff=[a[s]-b[s] for s in common]
 print(f"A {sys.argv[1]}: n={len(a)} mean {st.mean(a.values()):.2f} ± {st.stdev(a.values())/len(a)**.5:.2f} sd {st.stdev(a.values()):.2f} median {st.median(a.values()):.2f}")
 print(f"B: n={len(b)} mean {st.mean(b.values()):.2f} ± {st.stdev(b.values())/len(b)**.5:.2f} sd {st.stdev(b.values()):.2f} median {st.median(b.values()):.2f}")
-print(f"paired on {len(common)} seeds: mean diff {st.mean(diff):+.2f} (sd {st.stdev(diff):.2f}), A better on {sum(d>0 for d in diff)}; median {st.median(diff):+.2f}")
+if len(common)>1: print(f"paired on {len(common)} seeds: mean diff {st.mean(diff):+.2f} (sd {st.stdev(diff):.2f}), A better on {sum(d>0 for d in diff)}; median {st.median(diff):+.2f}")
 # two-sample permutation on means, and Mann-Whitney U
 A=list(a.values()); B=list(b.values()); obs=st.mean(A)-st.mean(B)
 pool=A+B; rng=random.Random(0); cnt=0; R=20000
@@ -31,6 +31,7 @@ for _ in range(R):
 U=sum((x>y)+0.5*(x==y) for x in A for y in B)
 print(f"unpaired: diff of means {obs:+.2f}, two-sided permutation p = {cnt/R:.4f}; U = {U} of {len(A)*len(B)}")
 # paired sign-flip permutation
+if len(common)<2: sys.exit()
 cnt=0
 for _ in range(R):
     m=st.mean(d if rng.random()<.5 else -d for d in diff)
