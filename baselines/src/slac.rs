@@ -49,25 +49,9 @@ pub struct RecurrentActor {
 }
 
 impl RecurrentActor {
-    /// Build from `rng`: the reference encoder for `d_z` observations, decoder to `d_a`
-    /// actions.
+    /// Build from `rng`: the encoder `encoder` says (`SlacConfig::encoder`), decoder to
+    /// its `d_action` actions.
     pub fn new(
-        rng: &mut Rng,
-        obs_dim: usize,
-        action_dim: usize,
-        config: &SacConfig,
-        device: &Device,
-    ) -> Self {
-        Self::with_encoder(
-            rng,
-            &GruEncoderConfig::new(obs_dim, action_dim),
-            config,
-            device,
-        )
-    }
-
-    /// Build from `rng`: the encoder `encoder` says, decoder to its `d_action` actions.
-    pub fn with_encoder(
         rng: &mut Rng,
         encoder: &GruEncoderConfig,
         config: &SacConfig,
@@ -176,12 +160,7 @@ impl<P: Pomdp> Slac<P> {
         }
         let da = task.action_dim();
         let mut rng = stream(seed, &[NETS, SLAC]);
-        let actor = RecurrentActor::with_encoder(
-            &mut rng,
-            &config.encoder(task.obs_dim(), da),
-            sac,
-            device,
-        );
+        let actor = RecurrentActor::new(&mut rng, &config.encoder(task.obs_dim(), da), sac, device);
         let critic = Critic::new(
             &mut rng,
             task.feature_dim(),
@@ -840,7 +819,7 @@ mod tests {
                 encoder_uses_action: uses_action,
                 ..SlacConfig::default()
             };
-            let actor = RecurrentActor::with_encoder(
+            let actor = RecurrentActor::new(
                 &mut envs::stream(5, &[]),
                 &config.encoder(dz, da),
                 &SacConfig::default(),
