@@ -1004,7 +1004,6 @@ fn fused_and_autodiff_slac_steps_agree() {
 #[test]
 fn slac_action_input_replays_the_behaviour_recursion() {
     use baselines::Method;
-    use baselines::collect::collect_episode;
     use baselines::fused::FusedRecurrentActor;
     use baselines::slac::{FrozenRecurrentActor, SlacNoise};
     let d = dev();
@@ -1031,7 +1030,7 @@ fn slac_action_input_replays_the_behaviour_recursion() {
     let shard = slac.fused_batch(&batch, &noise, &mut rng);
     let pass = shard.forward(&FusedRecurrentActor::new(&slac.actor));
     let steps = ep.len();
-    let (dz, da) = (task.obs_dim(), task.action_dim());
+    let da = task.action_dim();
     let frozen = FrozenRecurrentActor::new(&slac.actor);
     let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
     let replay = |shift: usize| {
@@ -1060,7 +1059,6 @@ fn slac_action_input_replays_the_behaviour_recursion() {
             .fold(0.0f32, f32::max)
     };
     assert_eq!(pass.heads.mean.len(), (steps + 1) * da);
-    assert_eq!(dz, 2);
     let aligned = max_diff(&replay(0));
     assert!(
         aligned < 1e-5,
