@@ -10,6 +10,8 @@
 //!   resampling) with the resamplers of [`resample`];
 //! * [`lqg`]: the Kalman filter, the discrete-time LQR and the LQG controller's expected
 //!   return — the ground truth for `linear-2d`;
+//! * [`open_loop`]: the best plan that ignores every observation, in closed form, for the
+//!   tasks that are linear-quadratic once observations are ignored (light-dark-2d, linear-2d);
 //! * [`rollout`]: evaluation of a policy in the true simulator, parallel over rollouts
 //!   and bit-reproducible for any number of threads.
 //!
@@ -18,6 +20,7 @@
 pub mod belief;
 pub mod error;
 pub mod lqg;
+pub mod open_loop;
 pub mod pomdp;
 pub mod report;
 pub mod resample;

@@ -8,7 +8,7 @@ use crate::figures::{FigureOptions, render_all};
 use crate::progress::Progress;
 use crate::sweep::{Shard, SweepRequest, execute, parse_seeds, plan};
 use clap::{Args, Parser, Subcommand};
-use envs::TaskName;
+use envs::{Pomdp, TaskName};
 use std::path::PathBuf;
 
 /// What rerunning an interrupted `run` or `sweep` does (the interrupt message's last part).
@@ -54,6 +54,12 @@ pub enum Command {
     /// `lqg_optimal_baseline.csv` for the P3O-vs-LQG figure.
     #[command(allow_negative_numbers = true)]
     Lqg(LqgArgs),
+    /// The best plan that ignores every observation, in closed form, on a task that is
+    /// linear-quadratic once the observations are ignored (light-dark-2d, linear-2d): the
+    /// no-information bound that a policy must beat to be using what it observes. Checks
+    /// it by rolling the plan out in the true simulator.
+    #[command(allow_negative_numbers = true)]
+    OpenLoop(OpenLoopArgs),
     /// Draw learning curves and the summary table from a results directory, plus the
     /// special figures for any of their CSVs found below it.
     #[command(allow_negative_numbers = true)]
@@ -312,6 +318,33 @@ pub struct LqgArgs {
     /// Directory to write `lqg_optimal_baseline.csv` into.
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// `harness open-loop`.
+#[derive(Debug, Args)]
+pub struct OpenLoopArgs {
+    /// Task: `light-dark-2d` or `linear-2d` (the others are refused: their dynamics or
+    /// costs are not linear-quadratic).
+    #[arg(long, default_value = "light-dark-2d")]
+    pub env: String,
+    /// Return convention: `p3o` (Σ_{t=1}^{T} R(s_t, a_{t−1}), P3O's evaluations) or
+    /// `baseline` (Σ_{t=0}^{T} R(s_t, a_t), the baselines').
+    #[arg(long, default_value = "p3o")]
+    pub convention: String,
+    /// Rollouts of the plan in the true simulator, as a check of the closed form (0: none).
+    #[arg(long, default_value_t = 100_000)]
+    pub rollouts: usize,
+    /// Seed of those rollouts.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// A task option `task.KEY=VALUE`, as for `run` (e.g.
+    /// `task.light_dark.dynamics=trapezoidal`); repeatable.
+    #[arg(long = "set", value_name = "task.KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Directory to write `open_loop_optimum.csv` and `open_loop_plan.csv` into
+    /// (default: print only).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 /// `harness figures`.
@@ -613,6 +646,117 @@ fn lqg(a: &LqgArgs) -> Result<(), HarnessError> {
         1.96 * sem,
         path.display()
     );
+    Ok(())
+}
+
+fn open_loop(a: &OpenLoopArgs) -> Result<(), HarnessError> {
+    use envs::open_loop::LinearQuadratic;
+    use envs::rollout::{EvalConfig, RewardConvention, evaluate};
+    let name: TaskName = a.env.trim().parse()?;
+    let convention: RewardConvention = parse_enum("--convention", &a.convention, "p3o, baseline")?;
+    let mut o = Overrides::default();
+    for s in &a.set {
+        o.add_set(s)?;
+    }
+    if let Some((algo, _)) = o.algorithms.iter().next() {
+        return Err(HarnessError::BadConfig {
+            what: "--set".into(),
+            reason: format!(
+                "open-loop takes task options only (`task.KEY=VALUE`), not `{algo}.…`: no algorithm runs"
+            ),
+        });
+    }
+    let options = crate::config::resolve_task_options(&o.task)?;
+    let task = envs::Task::new(name, &options);
+    let bad_env = |e: envs::EnvError| HarnessError::BadConfig {
+        what: "--env".into(),
+        reason: match e {
+            envs::EnvError::InvalidConfig(m) => m,
+            other => other.to_string(),
+        },
+    };
+    let model = LinearQuadratic::from_task(&task).map_err(bad_env)?;
+    let plan = model.open_loop_optimum(convention).map_err(bad_env)?;
+    if let Some(out) = &a.out {
+        crate::output::check_directory_path(out, "--out")?;
+    }
+    let v = plan.value;
+    // Tasks with an action scale take squashed actions in (-1, 1); the others any action.
+    let boxed = task.action_scale().is_some();
+    println!(
+        "open-loop optimum on {name} ({} return): {:.6} = {:.6} (steering the mean) + {:.6} (the noise, the same for every plan); largest |a| {:.4}{}",
+        a.convention.trim(),
+        v.expected_return,
+        v.mean_part,
+        v.noise_part,
+        plan.max_abs_action,
+        match (boxed, plan.max_abs_action < 1.0) {
+            (false, _) => " (the task's actions are unbounded)",
+            (true, true) => ", inside the squashed actions' box (-1, 1)",
+            (true, false) => {
+                ": outside the squashed actions' box (-1, 1), so only an upper bound for the plans inside it"
+            }
+        }
+    );
+    let check = if a.rollouts > 0 {
+        let cfg = EvalConfig {
+            rollouts: a.rollouts,
+            particles: 1,
+            convention,
+            ..Default::default()
+        };
+        let ev = evaluate(&task, &plan, &cfg, a.seed, 0)?;
+        let z = (ev.average_return - v.expected_return) / ev.return_sem;
+        println!(
+            "the plan in the true simulator ({} rollouts, seed {}): {:.4} ± {:.4} (SEM), {z:+.2} standard errors from the closed form",
+            a.rollouts, a.seed, ev.average_return, ev.return_sem
+        );
+        Some((ev.average_return, ev.return_sem))
+    } else {
+        None
+    };
+    if let Some(out) = &a.out {
+        let (mc_mean, mc_sem) = check.unwrap_or((f64::NAN, f64::NAN));
+        let summary = format!(
+            "task,convention,expected_return,mean_part,noise_part,max_abs_action,rollouts,seed,simulated_mean,simulated_sem\n\
+             {name},{},{},{},{},{},{},{},{mc_mean},{mc_sem}\n",
+            a.convention.trim(),
+            v.expected_return,
+            v.mean_part,
+            v.noise_part,
+            plan.max_abs_action,
+            a.rollouts,
+            a.seed
+        );
+        let path = model.mean_path(&plan.actions).map_err(bad_env)?;
+        let (ds, da) = (model.a.nrows(), model.b.ncols());
+        let mut rows = String::from("t");
+        (0..da).for_each(|i| rows.push_str(&format!(",a{i}")));
+        (0..ds).for_each(|i| rows.push_str(&format!(",mean_s{i}")));
+        rows.push('\n');
+        for (t, m) in path.iter().enumerate() {
+            rows.push_str(&t.to_string());
+            for i in 0..da {
+                // At t = T the baselines' convention takes the zero action; P3O's none.
+                let act = match (plan.actions.get(t), convention) {
+                    (Some(act), _) => act[i],
+                    (None, RewardConvention::Baseline) => 0.0,
+                    (None, RewardConvention::P3o) => f64::NAN,
+                };
+                rows.push_str(&format!(",{act}"));
+            }
+            m.iter().for_each(|x| rows.push_str(&format!(",{x}")));
+            rows.push('\n');
+        }
+        for (file, text) in [
+            ("open_loop_optimum.csv", summary),
+            ("open_loop_plan.csv", rows),
+        ] {
+            let p = out.join(file);
+            crate::output::atomic_write(&p, text.as_bytes())?;
+            println!("wrote {}", p.display());
+        }
+    }
     Ok(())
 }
 
@@ -936,6 +1080,7 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
         }
         Command::Bench(a) => bench_command(&a, registry),
         Command::Lqg(a) => lqg(&a),
+        Command::OpenLoop(a) => open_loop(&a),
         Command::Study(c) => study(c),
         Command::Figures(a) => {
             let smoothing: Smoothing = a.smooth.parse()?;

@@ -356,6 +356,85 @@ fn lqg_optimum_csv() {
 }
 
 #[test]
+fn open_loop_optimum_csvs_and_refusals() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ol");
+    let out_s = out.to_str().unwrap();
+    let (code, stdout, err) = harness(&[
+        "open-loop",
+        "--rollouts",
+        "20000",
+        "--seed",
+        "3",
+        "--out",
+        out_s,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        stdout.contains("open-loop optimum on light-dark-2d"),
+        "{stdout}"
+    );
+    let mut r = csv::Reader::from_path(out.join("open_loop_optimum.csv")).unwrap();
+    let head = r.headers().unwrap().clone();
+    let rows: Vec<csv::StringRecord> = r.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 1);
+    let field = |k: &str| &rows[0][head.iter().position(|h| h == k).unwrap()];
+    let num = |k: &str| field(k).parse::<f64>().unwrap();
+    assert_eq!(
+        (field("task"), field("convention")),
+        ("light-dark-2d", "p3o")
+    );
+    let (value, mc, sem) = (
+        num("expected_return"),
+        num("simulated_mean"),
+        num("simulated_sem"),
+    );
+    // The closed form (envs/tests/open_loop.rs) and its rollouts in the true simulator.
+    assert!((value + 18.604_554_676).abs() < 1e-6, "{value}");
+    assert!((mc - value).abs() < 4.0 * sem, "{mc} ± {sem} vs {value}");
+    let plan = harness::output::NumericTable::read(&out.join("open_loop_plan.csv")).unwrap();
+    // T + 1 mean states from the prior mean (2, 2, 0, 0) to near the goal.
+    let (x, y) = (
+        plan.column("mean_s0").unwrap(),
+        plan.column("mean_s1").unwrap(),
+    );
+    assert_eq!(x.len(), 31);
+    assert_eq!((x[0], y[0]), (2.0, 2.0));
+    assert!(
+        x[30].abs() < 0.05 && y[30].abs() < 0.05,
+        "{} {}",
+        x[30],
+        y[30]
+    );
+    assert_usage_error(
+        &["open-loop", "--env", "pendulum", "--rollouts", "0"],
+        &[
+            "--env",
+            "task pendulum has no closed-form open-loop optimum",
+            "not linear",
+        ],
+    );
+    assert_usage_error(
+        &["open-loop", "--set", "p3o.eta=1", "--rollouts", "0"],
+        &["--set", "task options only"],
+    );
+    assert_usage_error(
+        &["open-loop", "--convention", "p3", "--rollouts", "0"],
+        &["--convention", "`p3` is not valid", "p3o, baseline"],
+    );
+    assert_usage_error(
+        &[
+            "open-loop",
+            "--set",
+            "task.light_dark.dynamics=curved",
+            "--rollouts",
+            "0",
+        ],
+        &["curved"],
+    );
+}
+
+#[test]
 fn sweep_defaults_follow_the_preset_and_budgets_are_explained() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().to_str().unwrap();
