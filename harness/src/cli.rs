@@ -375,6 +375,10 @@ pub struct FigureArgs {
     /// for the attention policy and `-1,2.5` for the recurrent one).
     #[arg(long, default_value = "-1.5,2.5", allow_hyphen_values = true)]
     pub light_dark_y: String,
+    /// Leave out the dashed open-loop bound (the best return of a plan that ignores every
+    /// observation, `harness open-loop`) drawn in the light-dark learning-curve panel.
+    #[arg(long)]
+    pub no_open_loop_bound: bool,
 }
 
 fn parse_list<T, E>(items: &[String], all: &[T]) -> Result<Vec<T>, HarnessError>
@@ -1097,6 +1101,7 @@ pub fn run_with(cli: Cli, registry: &dyn Registry) -> Result<(), HarnessError> {
                 bootstrap_resamples: a.bootstrap,
                 final_window: a.final_window,
                 light_dark_y: parse_range("--light-dark-y", &a.light_dark_y)?,
+                open_loop_bound: !a.no_open_loop_bound,
             };
             if let Ok(unfinished) = crate::output::unfinished_runs(&a.dir)
                 && !unfinished.is_empty()

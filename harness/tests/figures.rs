@@ -133,6 +133,39 @@ fn learning_curves_and_summary_from_synthetic_runs() {
 }
 
 #[test]
+fn the_light_dark_panel_shows_the_open_loop_bound() {
+    use harness::figures::curves::open_loop_bound;
+    // envs::open_loop's closed form (envs/tests/open_loop.rs); linear-2d's two return
+    // conventions differ (-7.25 and -7.75), and the nonlinear tasks have none.
+    let b = open_loop_bound("light-dark-2d").unwrap();
+    assert!((b + 18.604_554_676).abs() < 1e-6, "{b}");
+    for task in [
+        "linear-2d",
+        "pendulum",
+        "cartpole",
+        "triangulation",
+        "not-a-task",
+    ] {
+        assert_eq!(open_loop_bound(task), None, "{task}");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    synthetic_results(dir.path());
+    let label = "open-loop bound -18.60 (no observations)";
+    for (draw, count) in [(true, 1), (false, 0)] {
+        let out = dir.path().join(format!("bound-{draw}"));
+        let options = FigureOptions {
+            open_loop_bound: draw,
+            bootstrap_resamples: 200,
+            ..FigureOptions::default()
+        };
+        render_all(dir.path(), &out, &options).unwrap();
+        let svg = parse_svg(&out.join("learning-curves.svg"));
+        // In the light-dark panel only (the synthetic pendulum runs have no bound).
+        assert_eq!(texts(&svg).iter().filter(|t| *t == label).count(), count);
+    }
+}
+
+#[test]
 fn the_summary_averages_each_runs_last_k_evaluations() {
     let dir = tempfile::tempdir().unwrap();
     synthetic_results(dir.path());

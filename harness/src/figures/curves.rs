@@ -102,12 +102,37 @@ pub fn write_aggregates(
     Ok(written)
 }
 
+/// The best return of a plan that ignores every observation on `task` (a task directory's
+/// name), for the learning-curve panel: `envs::open_loop`'s optimum of the task with its
+/// reference options, where the task is linear-quadratic once the observations are
+/// ignored and P3O's and the baselines' return conventions give the same bound (to
+/// 10⁻³; light-dark-2d: −18.605). `None` for every other task (linear-2d's bounds differ
+/// by the baselines' extra start cost, so no one line fits both kinds of curve).
+pub fn open_loop_bound(task: &str) -> Option<f64> {
+    use envs::open_loop::LinearQuadratic;
+    use envs::rollout::RewardConvention;
+    let name: envs::TaskName = task.parse().ok()?;
+    let model = LinearQuadratic::from_task(&envs::Task::new(name, &Default::default())).ok()?;
+    let value = |c| {
+        model
+            .open_loop_optimum(c)
+            .ok()
+            .map(|p| p.value.expected_return)
+    };
+    let (p3o, baseline) = (
+        value(RewardConvention::P3o)?,
+        value(RewardConvention::Baseline)?,
+    );
+    ((p3o - baseline).abs() < 1e-3).then_some(p3o)
+}
+
 /// Series with at most this many points get a marker at each point.
 pub const MARKER_MAX_POINTS: usize = 40;
 
 /// Draw the learning curves of every task into one SVG (panels in a grid of up to two
 /// columns). Each algorithm is one line (its mean) with a ±1 SEM band; with a single
-/// seed there is no band. Series of up to [`MARKER_MAX_POINTS`] points are marked.
+/// seed there is no band. Series of up to [`MARKER_MAX_POINTS`] points are marked. With
+/// [`FigureOptions::open_loop_bound`], a task's [`open_loop_bound`] is a dashed grey line.
 pub fn plot_learning_curves(
     data: &[TaskRuns],
     path: &Path,
@@ -140,16 +165,24 @@ pub fn plot_learning_curves(
                     .flat_map(|(_, a, _)| a.steps.iter().map(|&s| s as f64)),
             );
             let (x0, x1) = (x0.max(0.0), x1);
-            let (y0, y1) = padded_range(aggs.iter().flat_map(|(_, a, _)| {
-                a.mean
-                    .iter()
-                    .zip(&a.sem)
-                    .flat_map(|(m, s)| {
-                        let s = if s.is_finite() { *s } else { 0.0 };
-                        [m - s, m + s]
+            let bound = options
+                .open_loop_bound
+                .then(|| open_loop_bound(&t.task))
+                .flatten();
+            let (y0, y1) = padded_range(
+                aggs.iter()
+                    .flat_map(|(_, a, _)| {
+                        a.mean
+                            .iter()
+                            .zip(&a.sem)
+                            .flat_map(|(m, s)| {
+                                let s = if s.is_finite() { *s } else { 0.0 };
+                                [m - s, m + s]
+                            })
+                            .collect::<Vec<_>>()
                     })
-                    .collect::<Vec<_>>()
-            }));
+                    .chain(bound),
+            );
             let caption = match options.smoothing {
                 crate::analysis::Smoothing::None => t.task.clone(),
                 s => format!("{} (smoothing {s})", t.task),
@@ -171,6 +204,21 @@ pub fn plot_learning_curves(
                 .light_line_style(WHITE.mix(0.0))
                 .draw()
                 .map_err(&err)?;
+            if let Some(b) = bound {
+                let grey = BLACK.mix(0.55);
+                chart
+                    .draw_series(DashedLineSeries::new(
+                        vec![(x0, b), (x1, b)],
+                        8,
+                        5,
+                        grey.stroke_width(1),
+                    ))
+                    .map_err(&err)?
+                    .label(format!("open-loop bound {b:.2} (no observations)"))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 22, y)], grey.stroke_width(1))
+                    });
+            }
             for (i, (name, a, n)) in aggs.iter().enumerate() {
                 let color = series_color(name, i);
                 let pts: Vec<(f64, f64, f64)> = a

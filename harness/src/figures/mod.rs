@@ -44,6 +44,9 @@ pub struct FigureOptions {
     /// for the attention policy's figure, `[−1, 2.5]` for the recurrent one's); it is
     /// widened if the path or its ellipses leave it.
     pub light_dark_y: (f64, f64),
+    /// Draw each learning-curve panel's open-loop bound ([`curves::open_loop_bound`]) where
+    /// the task has one.
+    pub open_loop_bound: bool,
 }
 
 impl Default for FigureOptions {
@@ -54,6 +57,7 @@ impl Default for FigureOptions {
             bootstrap_resamples: 10_000,
             final_window: 1,
             light_dark_y: (-1.5, 2.5),
+            open_loop_bound: true,
         }
     }
 }
