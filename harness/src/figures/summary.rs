@@ -148,6 +148,15 @@ pub fn markdown(rows: &[SummaryRow]) -> String {
         s.push_str(&format!("| {task} | {} |\n", cells.join(" | ")));
     }
     s.push_str(&step_notes(rows, &tasks));
+    for task in &tasks {
+        if let Some(b) = super::curves::open_loop_bound(task) {
+            s.push_str(&format!(
+                "\nOn {task} the best plan that ignores every observation scores {} \
+                 (`harness open-loop`): a final return above it uses the observations.\n",
+                fmt_num(b)
+            ));
+        }
+    }
     s
 }
 
@@ -246,5 +255,16 @@ mod tests {
             "{md}"
         );
         assert!(!md.contains("On pendulum"), "{md}");
+        // Neither task has one open-loop bound for both return conventions.
+        assert!(!md.contains("ignores every observation"), "{md}");
+    }
+
+    #[test]
+    fn the_table_gives_light_dark_its_open_loop_bound() {
+        let md = markdown(&[row("light-dark-2d", "p3o", 500_000, -27.0)]);
+        assert!(
+            md.contains("On light-dark-2d the best plan that ignores every observation scores -18.60 (`harness open-loop`)"),
+            "{md}"
+        );
     }
 }
