@@ -6,12 +6,13 @@
 //! LQR gain on the filtered mean, `u_t = −K μ_{t|t}`.
 
 use crate::error::EnvError;
+use crate::open_loop::LinearQuadratic;
 use crate::pomdp::Pomdp;
 use crate::rng::{self, Rng};
 use crate::rollout::{ActContext, Policy, PolicyInput};
 use crate::stats::mean_sem;
 use crate::tasks::{Linear2d, LinearSystem};
-use nalgebra::{SMatrix, SVector};
+use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -142,21 +143,33 @@ impl<const S: usize, const A_: usize, const Z: usize> LinearGaussian<S, A_, Z> {
     }
 
     /// Finite-horizon LQR gains `K_0..K_{T−1}`, `K_t` computed from `P_{t+1}`, backward
-    /// from `P_T = Q_f`.
+    /// from `P_T = Q_f` (the recursion of [`LinearQuadratic::lqr_gains`], with `Q` at every
+    /// step before `T`).
     pub fn lqr_finite(
         &self,
         q_final: &SMatrix<f64, S, S>,
         horizon: usize,
     ) -> Result<Vec<SMatrix<f64, A_, S>>, EnvError> {
-        let mut p = *q_final;
-        let mut gains = vec![SMatrix::<f64, A_, S>::zeros(); horizon];
-        for t in (0..horizon).rev() {
-            let k = self.gain_from(&p)?;
-            let m = self.b.transpose() * p * self.b + self.r;
-            gains[t] = k;
-            p = self.a.transpose() * p * self.a - k.transpose() * m * k + self.q;
-        }
-        Ok(gains)
+        let dyn_of =
+            |m: &[f64], rows: usize, cols: usize| DMatrix::from_column_slice(rows, cols, m);
+        let mut q = vec![dyn_of(self.q.as_slice(), S, S); horizon + 1];
+        q[horizon] = dyn_of(q_final.as_slice(), S, S);
+        let system = LinearQuadratic {
+            task: "the linear-Gaussian system".into(),
+            a: dyn_of(self.a.as_slice(), S, S),
+            b: dyn_of(self.b.as_slice(), S, A_),
+            w: dyn_of(self.w.as_slice(), S, S),
+            q,
+            r: dyn_of(self.r.as_slice(), A_, A_),
+            init_mean: DVector::from_column_slice(self.init_mean.as_slice()),
+            init_cov: dyn_of(self.init_cov.as_slice(), S, S),
+            horizon,
+        };
+        Ok(system
+            .lqr_gains()?
+            .iter()
+            .map(|k| SMatrix::<f64, A_, S>::from_column_slice(k.as_slice()))
+            .collect())
     }
 }
 

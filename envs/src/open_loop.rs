@@ -253,21 +253,16 @@ impl LinearQuadratic {
         }
     }
 
-    /// The best open-loop plan under `convention`: the finite-horizon LQR of the mean
-    /// (`P_T = Q_T`, `K_t = (R + BᵀP_{t+1}B)⁻¹BᵀP_{t+1}A`, `P_t = Q_t + AᵀP_{t+1}(A − BK_t)`)
-    /// run forward from the prior mean. Under the baselines' convention the extra action
-    /// `a_T` is zero and the return adds the constant `−E[ℓ_0(s_0)]`.
-    pub fn open_loop_optimum(
-        &self,
-        convention: RewardConvention,
-    ) -> Result<OpenLoopPlan, EnvError> {
+    /// The finite-horizon LQR gains `K_0..K_{T−1}` (control `a_t = −K_t s_t`) of the
+    /// deterministic system: `P_T = Q_T`, `K_t = (R + BᵀP_{t+1}B)⁻¹BᵀP_{t+1}A`,
+    /// `P_t = Q_t + AᵀP_{t+1}(A − BK_t)`.
+    pub fn lqr_gains(&self) -> Result<Vec<DMatrix<f64>>, EnvError> {
         let t_max = self.horizon;
         let mut p = self.q[t_max].clone();
         let mut gains = vec![DMatrix::zeros(self.b.ncols(), self.a.nrows()); t_max];
         for t in (0..t_max).rev() {
             let m = &self.r + self.b.transpose() * &p * &self.b;
             let k = m
-                .clone()
                 .cholesky()
                 .ok_or_else(|| {
                     EnvError::InvalidConfig(format!(
@@ -279,8 +274,20 @@ impl LinearQuadratic {
             p = &self.q[t] + self.a.transpose() * &p * (&self.a - &self.b * &k);
             gains[t] = k;
         }
+        Ok(gains)
+    }
+
+    /// The best open-loop plan under `convention`: the finite-horizon LQR of the mean
+    /// ([`Self::lqr_gains`]) run forward from the prior mean. Under the baselines'
+    /// convention the extra action `a_T` is zero and the return adds the constant
+    /// `−E[ℓ_0(s_0)]`.
+    pub fn open_loop_optimum(
+        &self,
+        convention: RewardConvention,
+    ) -> Result<OpenLoopPlan, EnvError> {
+        let gains = self.lqr_gains()?;
         let mut m = self.init_mean.clone();
-        let mut actions = Vec::with_capacity(t_max);
+        let mut actions = Vec::with_capacity(gains.len());
         for k in &gains {
             let a = -(k * &m);
             m = &self.a * &m + &self.b * &a;
