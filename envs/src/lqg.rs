@@ -6,13 +6,13 @@
 //! LQR gain on the filtered mean, `u_t = −K μ_{t|t}`.
 
 use crate::error::EnvError;
-use crate::open_loop::LinearQuadratic;
+use crate::open_loop::lqr_gains;
 use crate::pomdp::Pomdp;
 use crate::rng::{self, Rng};
 use crate::rollout::{ActContext, Policy, PolicyInput};
 use crate::stats::mean_sem;
 use crate::tasks::{Linear2d, LinearSystem};
-use nalgebra::{DMatrix, DVector, SMatrix, SVector};
+use nalgebra::{DMatrix, SMatrix, SVector};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -143,8 +143,7 @@ impl<const S: usize, const A_: usize, const Z: usize> LinearGaussian<S, A_, Z> {
     }
 
     /// Finite-horizon LQR gains `K_0..K_{T−1}`, `K_t` computed from `P_{t+1}`, backward
-    /// from `P_T = Q_f` (the recursion of [`LinearQuadratic::lqr_gains`], with `Q` at every
-    /// step before `T`).
+    /// from `P_T = Q_f` (the recursion of [`lqr_gains`], with `Q` at every step before `T`).
     pub fn lqr_finite(
         &self,
         q_final: &SMatrix<f64, S, S>,
@@ -154,19 +153,15 @@ impl<const S: usize, const A_: usize, const Z: usize> LinearGaussian<S, A_, Z> {
             |m: &[f64], rows: usize, cols: usize| DMatrix::from_column_slice(rows, cols, m);
         let mut q = vec![dyn_of(self.q.as_slice(), S, S); horizon + 1];
         q[horizon] = dyn_of(q_final.as_slice(), S, S);
-        let system = LinearQuadratic {
-            task: "the linear-Gaussian system".into(),
-            a: dyn_of(self.a.as_slice(), S, S),
-            b: dyn_of(self.b.as_slice(), S, A_),
-            w: dyn_of(self.w.as_slice(), S, S),
-            q,
-            r: dyn_of(self.r.as_slice(), A_, A_),
-            init_mean: DVector::from_column_slice(self.init_mean.as_slice()),
-            init_cov: dyn_of(self.init_cov.as_slice(), S, S),
-            horizon,
-        };
-        Ok(system
-            .lqr_gains()?
+        let (a, b) = (
+            dyn_of(self.a.as_slice(), S, S),
+            dyn_of(self.b.as_slice(), S, A_),
+        );
+        let r = dyn_of(self.r.as_slice(), A_, A_);
+        Ok(lqr_gains(&a, &b, &q, &r)
+            .map_err(|t| {
+                EnvError::InvalidConfig(format!("BᵀPB + R is not positive definite at t = {t}"))
+            })?
             .iter()
             .map(|k| SMatrix::<f64, A_, S>::from_column_slice(k.as_slice()))
             .collect())

@@ -200,25 +200,20 @@ impl LinearQuadratic {
         actions: &[Vec<f64>],
         convention: RewardConvention,
     ) -> Result<Decomposition, EnvError> {
-        self.check_width(actions)?;
-        let da = self.b.ncols();
+        let path = self.mean_path(actions)?;
         let (first, n_actions) = self.slots(convention);
-        let zero = vec![0.0; da];
-        let action = |t: usize| actions.get(t).unwrap_or(&zero);
-        let (mut m, mut cov) = (self.init_mean.clone(), self.init_cov.clone());
+        let zero = vec![0.0; self.b.ncols()];
+        let mut cov = self.init_cov.clone();
         let (mut mean_part, mut noise_part) = (0.0, 0.0);
-        for t in 0..=self.horizon {
+        for (t, m) in path.iter().enumerate() {
             if t >= first {
-                mean_part -= half_quad(&self.q[t], m.as_slice());
+                mean_part -= half_quad(&self.q[t], m);
                 noise_part -= 0.5 * (&self.q[t] * &cov).trace();
             }
             if t < n_actions {
-                mean_part -= half_quad(&self.r, action(t));
+                mean_part -= half_quad(&self.r, actions.get(t).unwrap_or(&zero));
             }
-            if t < self.horizon {
-                m = &self.a * &m + &self.b * DVector::from_column_slice(action(t));
-                cov = &self.a * &cov * self.a.transpose() + &self.w;
-            }
+            cov = &self.a * &cov * self.a.transpose() + &self.w;
         }
         Ok(Decomposition {
             expected_return: mean_part + noise_part,
@@ -253,28 +248,15 @@ impl LinearQuadratic {
         }
     }
 
-    /// The finite-horizon LQR gains `K_0..K_{T−1}` (control `a_t = −K_t s_t`) of the
-    /// deterministic system: `P_T = Q_T`, `K_t = (R + BᵀP_{t+1}B)⁻¹BᵀP_{t+1}A`,
-    /// `P_t = Q_t + AᵀP_{t+1}(A − BK_t)`.
+    /// The finite-horizon LQR gains of the mean dynamics under the task's costs
+    /// ([`lqr_gains`] with its `A`, `B`, `Q_0..Q_T` and `R`).
     pub fn lqr_gains(&self) -> Result<Vec<DMatrix<f64>>, EnvError> {
-        let t_max = self.horizon;
-        let mut p = self.q[t_max].clone();
-        let mut gains = vec![DMatrix::zeros(self.b.ncols(), self.a.nrows()); t_max];
-        for t in (0..t_max).rev() {
-            let m = &self.r + self.b.transpose() * &p * &self.b;
-            let k = m
-                .cholesky()
-                .ok_or_else(|| {
-                    EnvError::InvalidConfig(format!(
-                        "{}: R + BᵀPB is not positive definite at t = {t}",
-                        self.task
-                    ))
-                })?
-                .solve(&(self.b.transpose() * &p * &self.a));
-            p = &self.q[t] + self.a.transpose() * &p * (&self.a - &self.b * &k);
-            gains[t] = k;
-        }
-        Ok(gains)
+        lqr_gains(&self.a, &self.b, &self.q, &self.r).map_err(|t| {
+            EnvError::InvalidConfig(format!(
+                "{}: R + BᵀPB is not positive definite at t = {t}",
+                self.task
+            ))
+        })
     }
 
     /// The best open-loop plan under `convention`: the finite-horizon LQR of the mean
@@ -305,6 +287,31 @@ impl LinearQuadratic {
             convention,
         })
     }
+}
+
+/// The finite-horizon LQR gains `K_0..K_{T−1}` (control `a_t = −K_t s_t`, `T = q.len() − 1`)
+/// of `s' = A s + B a` with the costs `½ sᵀQ_t s` (`t = 1..T`) and `½ aᵀRa`: `P_T = Q_T`,
+/// `K_t = (R + BᵀP_{t+1}B)⁻¹BᵀP_{t+1}A`, `P_t = Q_t + AᵀP_{t+1}(A − BK_t)`. Err(t) where
+/// `R + BᵀP_{t+1}B` is not positive definite.
+pub fn lqr_gains(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &[DMatrix<f64>],
+    r: &DMatrix<f64>,
+) -> Result<Vec<DMatrix<f64>>, usize> {
+    let t_max = q.len().saturating_sub(1);
+    let Some(q_final) = q.last() else {
+        return Ok(Vec::new());
+    };
+    let mut p = q_final.clone();
+    let mut gains = vec![DMatrix::zeros(b.ncols(), a.nrows()); t_max];
+    for t in (0..t_max).rev() {
+        let m = r + b.transpose() * &p * b;
+        let k = m.cholesky().ok_or(t)?.solve(&(b.transpose() * &p * a));
+        p = &q[t] + a.transpose() * &p * (a - b * &k);
+        gains[t] = k;
+    }
+    Ok(gains)
 }
 
 /// An expected return split into the mean trajectory's part and the noise's part.
